@@ -1,0 +1,273 @@
+"""Read and write gait logs (the input contract, ``shared/spec/gait-log-format.md``).
+
+The reader never crashes on bad bytes: every line is either a record, a header,
+a comment, a blank, or a skipped line with a reason (see
+:data:`limbwatch.trial.SKIP_REASONS`). Valid lines take a vectorised path
+(RE2 via pyarrow to validate, Arrow's CSV reader to convert); only the lines that
+fail validation are looked at one by one in Python, to name their reason.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+
+from limbwatch.errors import ParseError
+from limbwatch.fsutil import atomic_write_text
+from limbwatch.limbs import ARRAY_ORDER, Limb
+from limbwatch.trial import LOG_V1_CHANNELS, LimbRecords, ParseReport, Trial
+
+FIELDS = ("limb", "time_ms", "position_m", "velocity_mps", "current_alpha_A", "current_beta_A")
+N_FIELDS = len(FIELDS)
+
+_INT = r"[+-]?\d+"
+_NUM = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
+_SEP = r"(?:[ \t]*[,\t][ \t]*|[ \t]+)"
+# A record line, as the fast path sees it: lines keep their trailing "\n" there.
+_RECORD = rf"^[ \t]*{_INT}(?:{_SEP}{_NUM}){{{N_FIELDS - 1}}}[ \t]*\r?\n?$"
+_SPLIT = re.compile(r"[ \t]*[,\t][ \t]*|[ \t]+")
+_NUM_RE = re.compile(rf"^{_NUM}$")
+_INT_RE = re.compile(rf"^{_INT}$")
+_NONFINITE_RE = re.compile(r"^[+-]?(?:nan|inf|infinity)$", re.IGNORECASE)
+_NUMERICISH = re.compile(r"^[0-9eE+\-.]*$")
+
+
+def _line_offsets(data: bytes) -> np.ndarray:
+    """Start offsets of each line plus the end: line i is data[off[i]:off[i+1]] (with its newline)."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    nl = np.flatnonzero(buf == 10)
+    starts = np.concatenate([[0], nl + 1])
+    if starts[-1] == len(data):  # the file ends with a newline: no empty last line
+        offsets = starts
+    else:
+        offsets = np.concatenate([starts, [len(data)]])
+    return offsets.astype(np.int64)
+
+
+def _classify(raw: bytes, line_no: int, first_rec: int, last_rec: int) -> str | None:
+    """The reason a line that failed the fast record check is not a record.
+
+    ``blank``, ``header`` (``limb...``) and ``comment`` (``#...``) are lines that
+    are legitimately not records; the caller counts them apart from the skips.
+    A numeric line with too few fields before the first record or after the last
+    one (``first_rec``/``last_rec``, line numbers) is a partial line of the capture:
+    ``truncated``.
+    """
+    text = raw.decode("latin-1").rstrip("\r\n")
+    s = text.strip()
+    if not s:
+        return "blank"
+    if s.startswith("#"):
+        return "comment"
+    if s.lower().startswith("limb"):
+        return "header"
+    parts = [p for p in _SPLIT.split(s) if p != ""]
+    at_edge = line_no < first_rec or line_no > last_rec
+    if not all(_NUMERICISH.match(p) or _NONFINITE_RE.match(p) for p in parts):
+        # Letters or other bytes. A record with a non-finite value is still a record's shape.
+        if len(parts) == N_FIELDS and sum(bool(_NUM_RE.match(p)) for p in parts) >= N_FIELDS - 2:
+            if any(_NONFINITE_RE.match(p) for p in parts) and all(
+                _NUM_RE.match(p) or _NONFINITE_RE.match(p) for p in parts
+            ):
+                return "non_finite"
+            return "malformed_number"
+        return "text"
+    if len(parts) != N_FIELDS:
+        if at_edge and len(parts) < N_FIELDS:
+            return "truncated"
+        return "field_count"
+    if any(_NONFINITE_RE.match(p) for p in parts):
+        return "non_finite"
+    if not _INT_RE.match(parts[0]) or not all(_NUM_RE.match(p) for p in parts[1:]):
+        if at_edge:
+            return "truncated"
+        return "malformed_number"
+    # Matches every field pattern but not the whole-line pattern: odd separators (",,").
+    return "field_count"
+
+
+def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
+    report = ParseReport(source=source)
+    offsets = _line_offsets(data)
+    n_lines = len(offsets) - 1
+    report.lines_read = n_lines
+    if n_lines == 0:
+        raise ParseError("no records: the file is empty", path=source, reason="empty")
+    lines = pa.LargeBinaryArray.from_buffers(
+        pa.large_binary(), n_lines, [None, pa.py_buffer(offsets), pa.py_buffer(data)]
+    )
+    ok = pc.match_substring_regex(lines, _RECORD).to_numpy(zero_copy_only=False)
+    bad_idx = np.flatnonzero(~ok)
+    good_idx = np.flatnonzero(ok)
+    first_rec = int(good_idx[0]) + 1 if good_idx.size else n_lines + 1
+    last_rec = int(good_idx[-1]) + 1 if good_idx.size else 0
+    for i in bad_idx:
+        line_no = int(i) + 1
+        raw = data[offsets[i]:offsets[i + 1]]
+        reason = _classify(raw, line_no, first_rec, last_rec)
+        if reason == "blank":
+            report.blank_lines += 1
+        elif reason == "comment":
+            report.comment_lines += 1
+        elif reason == "header":
+            report.header_lines += 1
+        else:
+            if strict:
+                raise ParseError(f"line is not a record ({reason})", path=source, line=line_no,
+                                 reason=reason)
+            report.skip(reason, line_no)
+    if good_idx.size == 0:
+        raise ParseError(f"no records in {n_lines} line(s)", path=source, reason="empty")
+    table = _convert(data, offsets, ok, lines)
+    limb = table[:, 0]
+    time_ms = table[:, 1]
+    values = table[:, 2:]
+    line_nos = good_idx + 1
+
+    keep = np.ones(good_idx.size, dtype=bool)
+    bad_reason = np.full(good_idx.size, "", dtype=object)
+    finite = np.isfinite(table).all(axis=1)
+    bad_reason[~finite] = "non_finite"
+    keep &= finite
+    in_range = (limb >= 0) & (limb <= 3)
+    bad_reason[keep & ~in_range] = "limb_out_of_range"
+    keep &= in_range
+    # Time going backwards, per limb: a record older than the limb's newest kept record.
+    # A record is kept iff its time >= the running max of the earlier records of its limb
+    # (a skipped record was older than a kept one, so it never raises that max).
+    for code in range(4):
+        sel = np.flatnonzero(keep & (limb == code))
+        if sel.size < 2:
+            continue
+        t = time_ms[sel]
+        prev_max = np.maximum.accumulate(t)[:-1]
+        back = np.concatenate([[False], t[1:] < prev_max])
+        bad_reason[sel[back]] = "time_backwards"
+        keep[sel[back]] = False
+    dropped = np.flatnonzero(~keep)
+    if dropped.size:
+        if strict:
+            i = int(dropped[0])
+            raise ParseError(f"line is not a valid record ({bad_reason[i]})", path=source,
+                             line=int(line_nos[i]), reason=str(bad_reason[i]))
+        for reason in ("non_finite", "limb_out_of_range", "time_backwards"):
+            sel = dropped[bad_reason[dropped] == reason]
+            for j in sel[:5]:
+                report.skip(reason, int(line_nos[j]))
+            if sel.size > 5:
+                report.skipped_by_reason[reason] += int(sel.size) - min(5, int(sel.size))
+    records: dict[Limb, LimbRecords] = {}
+    for limb_enum in ARRAY_ORDER:
+        sel = keep & (limb == limb_enum.code)
+        if sel.any():
+            records[limb_enum] = LimbRecords(
+                time_ms=np.ascontiguousarray(time_ms[sel]),
+                values=np.ascontiguousarray(values[sel]),
+                lines=line_nos[sel],
+            )
+    report.records_kept = int(keep.sum())
+    if report.records_kept == 0:
+        raise ParseError(f"no valid records in {n_lines} line(s)", path=source, reason="empty")
+    return Trial(records=records, channels=LOG_V1_CHANNELS, source=source, report=report)
+
+
+def _convert(data: bytes, offsets: np.ndarray, ok: np.ndarray, lines: pa.Array) -> np.ndarray:
+    """The fields of the valid lines as an (n, 6) float array."""
+    if ok.all():
+        clean = data
+    else:
+        buf = np.frombuffer(data, dtype=np.uint8)
+        lengths = np.diff(offsets)
+        clean = buf[np.repeat(ok, lengths)].tobytes()
+    if not clean.endswith(b"\n"):
+        clean += b"\n"
+    if b" " in clean or b"\t" in clean:
+        # Tabs, spaces, or spaces around commas: normalise each valid line to plain commas.
+        good = lines.filter(pa.array(ok))
+        good = pc.replace_substring_regex(good, r"^[ \t]+|[ \t]*\r?\n?$", "")
+        good = pc.replace_substring_regex(good, _SEP, ",")
+        clean = b"\n".join(good.to_pylist()) + b"\n"
+    tbl = pacsv.read_csv(
+        io.BytesIO(clean),
+        read_options=pacsv.ReadOptions(column_names=list(FIELDS), use_threads=False,
+                                       block_size=1 << 26),
+        parse_options=pacsv.ParseOptions(delimiter=",", newlines_in_values=False),
+        convert_options=pacsv.ConvertOptions(
+            column_types={f: pa.float64() for f in FIELDS}, strings_can_be_null=False),
+    )
+    return np.column_stack([tbl.column(f).to_numpy() for f in FIELDS])
+
+
+def read_log(path: str | Path, *, strict: bool = False) -> Trial:
+    """Read one gait log.
+
+    Every record of the capture is kept, per limb; every other line is counted in
+    ``trial.report`` by reason. With ``strict=True`` the first bad line raises
+    :class:`~limbwatch.errors.ParseError` naming the file, the line and the reason.
+    A file with no records raises in either mode.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except IsADirectoryError:
+        raise ParseError("is a folder, not a log file", path=p, reason="io") from None
+    except OSError as exc:
+        raise ParseError(f"cannot read: {exc.strerror or exc}", path=p, reason="io") from None
+    return parse_log_bytes(data, source=str(p), strict=strict)
+
+
+def parse_log_bytes(data: bytes, *, source: str | None = None, strict: bool = False) -> Trial:
+    """Like :func:`read_log`, on the bytes of a capture."""
+    return _parse_bytes(bytes(data), source, strict)
+
+
+def _fmt(x: float, precision: int | None) -> str:
+    if precision is None:
+        return repr(float(x))
+    s = f"{x:.{precision}f}"
+    if s.startswith("-") and float(s) == 0.0:
+        s = s[1:]
+    return s
+
+
+def _fmt_time(t: float, precision: int | None) -> str:
+    if float(t).is_integer() and abs(t) < 2**53:
+        return str(int(t))
+    return _fmt(t, None if precision is None else max(precision, 3))
+
+
+def format_log_lines(trial: Trial, *, precision: int | None = 4, header: bool = True) -> list[str]:
+    """The lines of ``trial`` in the spec's format (without newlines).
+
+    Records are in time order; within a tick, limbs in code order. ``precision``
+    is the number of decimals of the signals (``None``: exact round-trip repr).
+    """
+    if len(trial.channels) != N_FIELDS - 2:
+        raise ValueError(f"the v1 log format has 4 signals per limb, this trial has {len(trial.channels)}")
+    out = [",".join(FIELDS)] if header else []
+    rows = []
+    for limb in trial.limbs:
+        rec = trial.records[limb]
+        for k in range(len(rec)):
+            rows.append((float(rec.time_ms[k]), limb.code, k))
+    rows.sort()
+    for t, code, k in rows:
+        rec = trial.records[Limb.from_code(code)]
+        vals = ",".join(_fmt(v, precision) for v in rec.values[k])
+        if not all(math.isfinite(v) for v in rec.values[k]):
+            raise ValueError(f"non-finite value for limb {Limb.from_code(code)} at {t} ms")
+        out.append(f"{code},{_fmt_time(t, precision)},{vals}")
+    return out
+
+
+def write_log(trial: Trial, path: str | Path, *, precision: int | None = 4, header: bool = True) -> None:
+    """Write ``trial`` to ``path`` in the spec's format, atomically (see :func:`format_log_lines`)."""
+    lines = format_log_lines(trial, precision=precision, header=header)
+    atomic_write_text(path, "\n".join(lines) + "\n")
