@@ -27,7 +27,7 @@ class TrialInfo:
     condition: Condition | None  # None: unlabeled
     fault_time_ms: float | None = None  # set for a mid-run fault: intact before it
     trial_id: str = ""
-    meta: Mapping[str, str] = field(default_factory=dict)
+    meta: Mapping[str, str] = field(default_factory=dict, compare=False)
     row: int | None = None  # line of the manifest, when it came from one
 
     @property

@@ -219,15 +219,29 @@ class Trial:
         return (self.records[limb].time_ms - self.t0_ms) / 1000.0
 
     def rate_hz(self) -> float:
-        """The tick rate read from the data: the median interval between a limb's records."""
-        diffs = [np.diff(r.time_ms) for r in self.records.values() if len(r) > 1]
-        if not diffs:
+        """The tick rate read from the data.
+
+        A first estimate is the mean interval between a limb's records, over the
+        intervals within 50 % of the median (single ticks, not gaps); the
+        number of intervals over a limb's whole span is then rounded with it, and
+        the span divided by that count (robust to jitter, rounding of the time
+        stamps and dropped ticks). The median over limbs is the trial's rate.
+        """
+        dts = []
+        for r in self.records.values():
+            if len(r) < 2:
+                continue
+            d = np.diff(r.time_ms)
+            d = d[d > 0]
+            if d.size == 0:
+                continue
+            med = float(np.median(d))
+            dt0 = float(d[(d > 0.5 * med) & (d < 1.5 * med)].mean())  # ticks only: no gaps
+            span = float(r.time_ms[-1] - r.time_ms[0])
+            dts.append(span / max(1, round(span / dt0)))
+        if not dts:
             return float("nan")
-        d = np.concatenate(diffs)
-        d = d[d > 0]
-        if d.size == 0:
-            return float("nan")
-        return 1000.0 / float(np.median(d))
+        return 1000.0 / float(np.median(dts))
 
     @property
     def duration_s(self) -> float:

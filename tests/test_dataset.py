@@ -1,0 +1,156 @@
+"""Datasets, manifests, splits, the cache and the robot-at-rest rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from limbwatch.cache import TrialCache
+from limbwatch.dataset import load_dataset, write_manifest
+from limbwatch.errors import DatasetError
+from limbwatch.limbs import Condition
+from limbwatch.logs import read_log, write_log
+from limbwatch.motion import MotionRule, in_motion
+from limbwatch.splits import split_samples, split_trials
+
+from helpers import synthetic_trial
+
+
+def _make_folder_dataset(root, counts):
+    for cond, n in counts.items():
+        for i in range(n):
+            trial, _ = synthetic_trial(stand_s=0.5, pronk_s=1.0, seed=i)
+            write_log(trial, root / cond / f"{cond}_{i:02d}.txt")
+
+
+def test_labels_from_parent_folders_and_unlabeled_files(tmp_path):
+    _make_folder_dataset(tmp_path, {"N": 2, "LF": 1})
+    write_log(synthetic_trial(seed=9)[0], tmp_path / "misc" / "free.txt")
+    ds = load_dataset(tmp_path, cache=False)
+    by_name = {i.path.name: i.condition for i in ds.infos}
+    assert by_name == {"N_00.txt": Condition.N, "N_01.txt": Condition.N, "LF_00.txt": Condition.LF,
+                       "free.txt": None}
+    assert not ds.has_manifest
+    assert len(ds.labeled()) == 3
+
+
+def _manifest_dataset(tmp_path, rows_extra=()):
+    for name in ("a.txt", "b.txt", "c.txt", "d.txt"):
+        write_log(synthetic_trial(stand_s=0.5, pronk_s=0.5)[0], tmp_path / name)
+    rows = [
+        {"file": "a.txt", "condition": "N", "trial": "1", "speed_mps": 0.3},
+        {"file": "b.txt", "condition": "RB", "trial": "2", "policy": "raibert"},
+        {"file": "c.txt", "condition": "LF", "trial": "3", "fault_time_ms": 6000},
+        *rows_extra,
+    ]
+    write_manifest(tmp_path / "manifest.csv", rows)
+
+
+def test_manifest_is_read_with_fault_times(tmp_path):
+    _manifest_dataset(tmp_path)
+    ds = load_dataset(tmp_path, cache=False)
+    assert ds.has_manifest
+    info = {i.path.name: i for i in ds.infos}
+    assert info["c.txt"].fault_time_ms == 6000 and info["c.txt"].is_midrun
+    assert info["b.txt"].condition is Condition.RB and info["b.txt"].meta["policy"] == "raibert"
+    assert info["a.txt"].row == 2
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        ({"file": "a.txt", "condition": "N"}, r"manifest\.csv:5: row 5: duplicate row for 'a\.txt'"),
+        ({"file": "zz.txt", "condition": "N"}, r"manifest\.csv:5: row 5: file 'zz\.txt' does not exist"),
+        ({"file": "d.txt", "condition": "XF"}, r"manifest\.csv:5: row 5: unknown condition 'XF'"),
+    ],
+    ids=["duplicate", "missing-file", "unknown-condition"],
+)
+def test_malformed_manifest_names_the_row(tmp_path, extra, message):
+    _manifest_dataset(tmp_path, [extra])
+    with pytest.raises(DatasetError, match=message):
+        load_dataset(tmp_path, cache=False)
+
+
+def test_manifest_without_condition_column(tmp_path):
+    (tmp_path / "manifest.csv").write_text("file,trial\na.txt,1\n")
+    with pytest.raises(DatasetError, match=r"manifest\.csv:1: .*'condition'"):
+        load_dataset(tmp_path, cache=False)
+
+
+def test_split_by_trial_is_stratified_seeded_and_disjoint(tmp_path):
+    _make_folder_dataset(tmp_path, {"N": 10, "LF": 5, "RF": 5, "LB": 3, "RB": 4})
+    infos = load_dataset(tmp_path, cache=False).infos
+    s = split_trials(infos, seed=7)
+    assert s.mode == "by_trial"
+    parts = [set(s.train), set(s.val), set(s.test)]
+    assert not (parts[0] & parts[1]) and not (parts[0] & parts[2]) and not (parts[1] & parts[2])
+    assert sum(map(len, parts)) == len(infos)
+    for cond, n in {"N": 10, "LF": 5, "RB": 4, "LB": 3}.items():
+        counts = [sum(1 for i in p if i.condition.value == cond) for p in parts]
+        assert sum(counts) == n and min(counts) >= 1, (cond, counts)
+    assert [sum(1 for i in p if i.condition is Condition.N) for p in parts] == [6, 2, 2]
+    assert split_trials(infos, seed=7) == s
+    assert split_trials(infos, seed=8) != s
+
+
+def test_split_by_sample_is_labelled_replication_only():
+    tr, va, te = split_samples(1000, seed=1)
+    assert (len(tr), len(va), len(te)) == (600, 200, 200)
+    assert len(np.unique(np.concatenate([tr, va, te]))) == 1000
+    assert "REPLICATION ONLY" in (split_samples.__doc__ or "")
+
+
+def test_in_motion_finds_the_known_standing_periods():
+    for seed, (stand, pronk) in enumerate([(2.0, 4.0), (5.0, 10.0), (1.5, 3.0)]):
+        trial, truth = synthetic_trial(stand_s=stand, pronk_s=pronk, seed=seed)
+        moving = in_motion(trial)
+        assert moving.shape == truth.shape
+        # Agreement everywhere but within the half window at each edge of the gait.
+        edge = int(MotionRule().window_s * 60)
+        disagree = np.flatnonzero(moving != truth)
+        bounds = np.flatnonzero(np.diff(truth.astype(int))) + 1
+        assert all(min(abs(d - b) for b in bounds) <= edge for d in disagree), disagree
+        assert abs(moving.sum() - truth.sum()) <= edge
+
+
+def test_in_motion_standing_only_and_short_twitch():
+    trial, _ = synthetic_trial(stand_s=3.0, pronk_s=0.3)  # a 0.3 s twitch is not a gait
+    assert not in_motion(trial).any()
+
+
+def test_cache_hits_match_the_parse_and_a_changed_file_misses(tmp_path):
+    trial, _ = synthetic_trial(seed=4)
+    p = tmp_path / "t.txt"
+    write_log(trial, p)
+    with p.open("a") as fh:
+        fh.write("garbled \x07 line\n")
+    cache = TrialCache(tmp_path / "cache")
+    first = cache.read(p)
+    second = cache.read(p)
+    assert (cache.misses, cache.hits) == (1, 1)
+    parsed = read_log(p)
+    for limb in parsed.limbs:
+        np.testing.assert_array_equal(second.records[limb].values, parsed.records[limb].values)
+        np.testing.assert_array_equal(second.records[limb].time_ms, parsed.records[limb].time_ms)
+        np.testing.assert_array_equal(second.records[limb].lines, parsed.records[limb].lines)
+    assert second.report.to_dict() == first.report.to_dict()
+    assert second.report.skipped_by_reason["text"] == 1
+    assert second.channels == parsed.channels
+    with p.open("a") as fh:
+        fh.write("0,999999,0.1,0.1,0.1,0.1\n")
+    third = cache.read(p)
+    assert cache.misses == 2 and third.n_records == parsed.n_records + 1
+    # A damaged entry is a miss, not a crash.
+    for entry in (tmp_path / "cache").glob("*.parquet"):
+        entry.write_bytes(b"not parquet")
+    assert cache.read(p).n_records == third.n_records and cache.misses == 3
+
+
+def test_dataset_loads_through_the_cache(tmp_path):
+    _make_folder_dataset(tmp_path / "d", {"N": 2})
+    ds = load_dataset(tmp_path / "d", cache=tmp_path / "c")
+    loaded = [t for _, t in ds.trials()]
+    assert len(loaded) == 2 and ds.cache.misses == 2
+    ds2 = load_dataset(tmp_path / "d", cache=tmp_path / "c")
+    list(ds2.trials())
+    assert ds2.cache.hits == 2
