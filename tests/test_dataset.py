@@ -154,3 +154,28 @@ def test_dataset_loads_through_the_cache(tmp_path):
     ds2 = load_dataset(tmp_path / "d", cache=tmp_path / "c")
     list(ds2.trials())
     assert ds2.cache.hits == 2
+
+
+def test_dataset_pack_round_trip_and_invalidation(tmp_path):
+    _make_folder_dataset(tmp_path / "d", {"N": 3, "RB": 2})
+    cache_dir = tmp_path / "c"
+    ds = load_dataset(tmp_path / "d", cache=cache_dir)
+    first = ds.load_all()
+    assert ds.cache.misses == 5
+    ds2 = load_dataset(tmp_path / "d", cache=cache_dir)
+    again = ds2.load_all()
+    assert ds2.cache.misses == 0 and ds2.cache.hits == 5
+    assert len(list((cache_dir / "packs").glob("*.parquet"))) == 1
+    for a, b in zip(first, again, strict=True):
+        assert a.source == b.source and a.report.to_dict() == b.report.to_dict()
+        for limb in a.limbs:
+            np.testing.assert_array_equal(a.records[limb].values, b.records[limb].values)
+            np.testing.assert_array_equal(a.records[limb].time_ms, b.records[limb].time_ms)
+    # Change one file: only it is parsed again, and the new content is what comes back.
+    changed = ds.infos[0].path
+    write_log(synthetic_trial(stand_s=0.5, pronk_s=0.7, seed=99)[0], changed)
+    ds3 = load_dataset(tmp_path / "d", cache=cache_dir)
+    third = ds3.load_all()
+    assert ds3.cache.misses == 1
+    assert third[0].n_records == read_log(changed).n_records != first[0].n_records
+    assert len(list((cache_dir / "packs").glob("*.parquet"))) == 2

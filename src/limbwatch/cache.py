@@ -1,9 +1,19 @@
 """A Parquet cache of parsed trials, keyed by the content hash of each file.
 
-An entry is ``<root>/<blake2b of the file's bytes + parser version>.parquet``: the
+An entry is ``<root>/<sha256 of the file's bytes + parser version>.parquet``: the
 records (limb, time, channels, line) and, in the schema metadata, the channel list
 and the parse report as JSON. Parquet holds data only, so a cache file from a
 stranger cannot run code. A changed file has another hash, so it misses the cache.
+
+A dataset read as a whole (:meth:`TrialCache.read_many`, used by
+``Dataset.load_all``) is also kept as one *pack*, ``packs/<hash of the files'
+content hashes>.parquet``, so that reading it again is one Parquet read. A
+changed file changes its hash and so the pack's: only that file is parsed again,
+and a new pack is written.
+
+Hashing is the largest cost of a hit, so, as git's index does, ``index.json``
+remembers each file's hash with its size, mtime (ns) and inode: while those are
+unchanged the hash is taken as known. ``TrialCache(verify=True)`` always hashes.
 """
 
 from __future__ import annotations
@@ -37,9 +47,9 @@ def default_cache_dir() -> Path:
 
 
 def content_key(data: bytes) -> str:
-    h = hashlib.blake2b(data, digest_size=20)
+    h = hashlib.sha256(data)
     h.update(b"limbwatch-parser-" + PARSER_VERSION.encode())
-    return h.hexdigest()
+    return h.hexdigest()[:40]
 
 
 def trial_to_table(trial: Trial) -> pa.Table:
@@ -63,7 +73,16 @@ def trial_to_table(trial: Trial) -> pa.Table:
         b"limbwatch.report": json.dumps(trial.report.to_dict()).encode(),
         b"limbwatch.parser": PARSER_VERSION.encode(),
     }
-    return pa.table(cols).replace_schema_metadata(meta)
+    # Non-nullable columns: Parquet then stores no definition levels, and decodes about twice as fast.
+    schema = pa.schema([pa.field(k, v.type, nullable=False) for k, v in cols.items()], metadata=meta)
+    return pa.table(cols, schema=schema)
+
+
+def _write_parquet(table: pa.Table) -> bytes:
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="none", use_dictionary=False, write_statistics=False,
+                   data_page_size=8 << 20)
+    return buf.getvalue()
 
 
 def table_to_trial(table: pa.Table, source: str | None) -> Trial:
@@ -75,46 +94,160 @@ def table_to_trial(table: pa.Table, source: str | None) -> Trial:
     t = table.column("time_ms").to_numpy()
     line = table.column("line").to_numpy()
     values = np.column_stack([table.column(c.name).to_numpy() for c in channels])
+    # Rows are grouped by limb in code order (trial_to_table writes them so): slice, don't mask.
+    if limb.size and np.any(np.diff(limb) < 0):
+        order = np.argsort(limb, kind="stable")
+        limb, t, line, values = limb[order], t[order], line[order], values[order]
+    bounds = np.searchsorted(limb, [lb.code for lb in ARRAY_ORDER] + [len(ARRAY_ORDER)])
     records = {}
-    for lb in ARRAY_ORDER:
-        sel = limb == lb.code
-        if sel.any():
-            records[Limb(lb.code)] = LimbRecords(t[sel], values[sel], line[sel])
+    for i, lb in enumerate(ARRAY_ORDER):
+        a, b = int(bounds[i]), int(bounds[i + 1])
+        if b > a:
+            records[Limb(lb.code)] = LimbRecords(t[a:b], values[a:b], line[a:b])
     return Trial(records=records, channels=channels, source=source, report=report)
 
 
 class TrialCache:
     """Read trials through the cache: parse on a miss and store the result; read Parquet on a hit."""
 
-    def __init__(self, root: str | Path | None = None):
+    def __init__(self, root: str | Path | None = None, *, verify: bool = False):
         self.root = Path(root) if root is not None else default_cache_dir()
+        self.verify = verify
         self.hits = 0
         self.misses = 0
+        self._index: dict[str, list] | None = None
 
     def entry(self, key: str) -> Path:
         return self.root / f"{key}.parquet"
 
+    def key_of(self, path: Path) -> str:
+        """The content key of a file (from the stat index while the file is unchanged)."""
+        path = Path(path)
+        try:
+            st = path.stat()
+            stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
+            index = self._load_index()
+            known = index.get(str(path.resolve()))
+            if not self.verify and known and known[:3] == stamp:
+                return str(known[3])
+            key = content_key(path.read_bytes())
+        except OSError as exc:
+            raise ParseError(f"cannot read: {exc.strerror or exc}", path=path, reason="io") from None
+        index[str(path.resolve())] = [*stamp, key]
+        return key
+
+    def read_many(self, paths: list[Path]) -> list[Trial]:
+        """Read several files; a set read before comes back from one pack file."""
+        paths = [Path(p) for p in paths]
+        keys = [self.key_of(p) for p in paths]
+        pack_key = hashlib.sha256("\n".join(keys).encode()).hexdigest()[:40]
+        pack = self.root / "packs" / f"{pack_key}.parquet"
+        trials = self._read_pack(pack, paths)
+        if trials is not None:
+            self.hits += len(paths)
+            return trials
+        trials = [self.read(p) for p in paths]
+        tables = []
+        for i, t in enumerate(trials):
+            tb = trial_to_table(t)
+            tables.append(tb.append_column(pa.field("trial", pa.int32(), nullable=False),
+                                           pa.array(np.full(tb.num_rows, i, dtype=np.int32))))
+        meta = {
+            b"limbwatch.pack": json.dumps([t.schema.metadata[b"limbwatch.report"].decode() for t in tables]).encode(),
+            b"limbwatch.channels": tables[0].schema.metadata[b"limbwatch.channels"] if tables else b"[]",
+            b"limbwatch.parser": PARSER_VERSION.encode(),
+        }
+        combined = pa.concat_tables([t.replace_schema_metadata(None) for t in tables]).replace_schema_metadata(meta)
+        try:
+            atomic_write_bytes(pack, _write_parquet(combined))
+        except OSError:
+            pass
+        self._save_index()
+        return trials
+
+    @staticmethod
+    def _read_pack(pack: Path, paths: list[Path]) -> list[Trial] | None:
+        if not pack.is_file():
+            return None
+        try:
+            table = pq.ParquetFile(pack, memory_map=True).read(use_threads=False)
+            meta = table.schema.metadata
+            reports = json.loads(meta[b"limbwatch.pack"])
+            if len(reports) != len(paths):
+                return None
+            trial_col = table.column("trial").to_numpy()
+            bounds = np.searchsorted(trial_col, np.arange(len(paths) + 1))
+            out = []
+            for i, p in enumerate(paths):
+                part = table.slice(int(bounds[i]), int(bounds[i + 1] - bounds[i]))
+                part = part.replace_schema_metadata({b"limbwatch.channels": meta[b"limbwatch.channels"],
+                                                     b"limbwatch.report": reports[i].encode()})
+                out.append(table_to_trial(part, str(p)))
+            return out
+        except Exception:
+            return None
+
+    def _load_index(self) -> dict[str, list]:
+        if self._index is None:
+            try:
+                self._index = json.loads((self.root / "index.json").read_text())
+                if not isinstance(self._index, dict):
+                    self._index = {}
+            except (OSError, ValueError):
+                self._index = {}
+        return self._index
+
+    def _save_index(self) -> None:
+        try:
+            atomic_write_bytes(self.root / "index.json", json.dumps(self._load_index()).encode())
+        except OSError:
+            pass
+
     def read(self, path: str | Path) -> Trial:
         path = Path(path)
+        try:
+            st = path.stat()
+        except OSError as exc:
+            raise ParseError(f"cannot read: {exc.strerror or exc}", path=path, reason="io") from None
+        stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
+        index = self._load_index()
+        known = index.get(str(path.resolve()))
+        if not self.verify and known and known[:3] == stamp:
+            entry = self.entry(str(known[3]))
+            trial = self._read_entry(entry, path)
+            if trial is not None:
+                self.hits += 1
+                return trial
         try:
             data = path.read_bytes()
         except OSError as exc:
             raise ParseError(f"cannot read: {exc.strerror or exc}", path=path, reason="io") from None
         key = content_key(data)
         entry = self.entry(key)
-        if entry.is_file():
-            try:
-                trial = table_to_trial(pq.read_table(entry), str(path))
-                self.hits += 1
-                return trial
-            except Exception:  # a damaged entry is a miss, and gets rewritten
-                pass
+        index[str(path.resolve())] = [*stamp, key]
+        trial = self._read_entry(entry, path)
+        if trial is not None:
+            self.hits += 1
+            self._save_index()
+            return trial
         self.misses += 1
         trial = parse_log_bytes(data, source=str(path))
-        buf = io.BytesIO()
-        pq.write_table(trial_to_table(trial), buf, compression="zstd")
         try:
-            atomic_write_bytes(entry, buf.getvalue())
+            atomic_write_bytes(entry, _write_parquet(trial_to_table(trial)))
         except OSError:
             pass  # a read-only cache folder still reads: the cache is an optimisation
+        self._save_index()
         return trial
+
+    @staticmethod
+    def _read_entry(entry: Path, path: Path) -> Trial | None:
+        """The cached trial, or None when there is no entry or it is damaged (then it is a miss)."""
+        try:
+            raw = entry.read_bytes()
+        except OSError:
+            return None
+        try:
+            table = pq.ParquetFile(pa.BufferReader(raw)).read(use_threads=False)
+            return table_to_trial(table, str(path))
+        except Exception:
+            return None

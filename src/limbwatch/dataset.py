@@ -79,6 +79,15 @@ class Dataset:
                 self._memo[info.path] = read_log(info.path)
         return self._memo[info.path]
 
+    def load_all(self, infos: Iterable[TrialInfo] | None = None) -> list[Trial]:
+        """The records of many trials at once (one pack read from the cache when it has them)."""
+        todo = list(self.infos if infos is None else infos)
+        missing = [i for i in todo if i.path not in self._memo]
+        if missing and self.cache is not None:
+            for info, trial in zip(missing, self.cache.read_many([i.path for i in missing]), strict=True):  # type: ignore[attr-defined]
+                self._memo[info.path] = trial
+        return [self.load(i) for i in todo]
+
     def trials(self, infos: Iterable[TrialInfo] | None = None) -> Iterator[tuple[TrialInfo, Trial]]:
         for info in self.infos if infos is None else infos:
             yield info, self.load(info)
