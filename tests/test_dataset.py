@@ -17,9 +17,9 @@ from helpers import synthetic_trial
 
 
 def _make_folder_dataset(root, counts):
-    for cond, n in counts.items():
+    for c, (cond, n) in enumerate(counts.items()):
         for i in range(n):
-            trial, _ = synthetic_trial(stand_s=0.5, pronk_s=1.0, seed=i)
+            trial, _ = synthetic_trial(stand_s=0.5, pronk_s=1.0, seed=100 * c + i)
             write_log(trial, root / cond / f"{cond}_{i:02d}.txt")
 
 
