@@ -233,3 +233,20 @@ def test_property_garbage_between_records_keeps_the_accounting(lines):
     for limb in trial.limbs:
         assert np.all(np.diff(trial.records[limb].time_ms) >= 0)
         assert np.isfinite(trial.records[limb].values).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(lines=line_soup)
+def test_property_stream_line_parser_agrees_with_the_batch_reader(lines):
+    """parse_line (the stream's) keeps exactly the records the batch reader keeps, bar time order."""
+    from limbwatch.logs import Record, parse_line
+
+    data = "\n".join(lines).encode()
+    streamed = [r for r in (parse_line(line) for line in data.split(b"\n")) if isinstance(r, Record)]
+    try:
+        trial = parse_log_bytes(data)
+    except ParseError:
+        assert streamed == []  # no record at all: the batch reader raised for the same reason
+        return
+    kept = trial.report.records_kept + trial.report.skipped_by_reason["time_backwards"]
+    assert len(streamed) == kept

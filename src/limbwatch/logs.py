@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -51,16 +52,20 @@ def _line_offsets(data: bytes) -> np.ndarray:
     return offsets.astype(np.int64)
 
 
-def _classify(raw: bytes, line_no: int, first_rec: int, last_rec: int) -> str | None:
+def _classify(raw: bytes, line_no: int, first_rec: int, last_rec: int) -> str:
+    return classify_line(raw, at_edge=line_no < first_rec or line_no > last_rec)
+
+
+def classify_line(raw: bytes | str, *, at_edge: bool = False) -> str:
     """The reason a line that failed the fast record check is not a record.
 
     ``blank``, ``header`` (``limb...``) and ``comment`` (``#...``) are lines that
     are legitimately not records; the caller counts them apart from the skips.
-    A numeric line with too few fields before the first record or after the last
-    one (``first_rec``/``last_rec``, line numbers) is a partial line of the capture:
-    ``truncated``.
+    A numeric line with too few fields at the edge of the capture (before the
+    first record or after the last one, or the first line after a stream
+    connects) is a partial line: ``truncated``.
     """
-    text = raw.decode("latin-1").rstrip("\r\n")
+    text = (raw.decode("latin-1") if isinstance(raw, bytes) else raw).rstrip("\r\n")
     s = text.strip()
     if not s:
         return "blank"
@@ -69,7 +74,6 @@ def _classify(raw: bytes, line_no: int, first_rec: int, last_rec: int) -> str | 
     if s.lower().startswith("limb"):
         return "header"
     parts = [p for p in _SPLIT.split(s) if p != ""]
-    at_edge = line_no < first_rec or line_no > last_rec
     if not all(_NUMERICISH.match(p) or _NONFINITE_RE.match(p) for p in parts):
         # Letters or other bytes. A record with a non-finite value is still a record's shape.
         if len(parts) == N_FIELDS and sum(bool(_NUM_RE.match(p)) for p in parts) >= N_FIELDS - 2:
@@ -91,6 +95,39 @@ def _classify(raw: bytes, line_no: int, first_rec: int, last_rec: int) -> str | 
         return "malformed_number"
     # Matches every field pattern but not the whole-line pattern: odd separators (",,").
     return "field_count"
+
+
+_RECORD_RE = re.compile(_RECORD.replace("\\n?$", "$").encode())
+
+
+@dataclass(frozen=True)
+class Record:
+    """One record line: a limb's signals at a controller time."""
+
+    limb: Limb
+    time_ms: float
+    values: tuple[float, ...]
+
+
+def parse_line(raw: bytes | str, *, at_edge: bool = False) -> Record | str:
+    """One line, as a stream reads it: a :class:`Record`, or the reason it is not one.
+
+    The reasons are those of :func:`classify_line`, plus ``non_finite`` and
+    ``limb_out_of_range``; the batch reader and the stream share these rules.
+    (``time_backwards`` needs the limb's history: the stream's tick assembler judges it.)
+    """
+    b = raw.encode("latin-1", "replace") if isinstance(raw, str) else raw
+    b = b.rstrip(b"\r\n")
+    if _RECORD_RE.match(b):
+        parts = [p for p in _SPLIT.split(b.decode("ascii").strip()) if p]
+        nums = [float(x) for x in parts[1:]]
+        if not all(math.isfinite(x) for x in nums):
+            return "non_finite"
+        code = int(parts[0])
+        if not 0 <= code <= 3:
+            return "limb_out_of_range"
+        return Record(Limb.from_code(code), nums[0], tuple(nums[1:]))
+    return classify_line(b, at_edge=at_edge)
 
 
 def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
