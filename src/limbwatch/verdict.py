@@ -1,0 +1,121 @@
+"""What a diagnosis says, and what a streaming scorer offers the monitor.
+
+A :class:`Verdict` is ``N`` (intact), a lost limb, or ``unknown`` (several limbs,
+or data too poor to judge). :func:`recovery_gait` maps it to the gait the robot
+should switch to: pure, so a controller can call it on every verdict.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from limbwatch.limbs import Condition, Limb
+
+
+class Verdict(enum.Enum):
+    N = "N"
+    LF = "LF"
+    RF = "RF"
+    LB = "LB"
+    RB = "RB"
+    UNKNOWN = "unknown"
+
+    @property
+    def limb(self) -> Limb | None:
+        return Limb[self.value] if self.value in Limb.__members__ else None
+
+    @classmethod
+    def of(cls, x: Limb | Condition | None) -> Verdict:
+        if x is None or x is Condition.N:
+            return cls.N
+        return cls[x.name]
+
+    @classmethod
+    def parse(cls, text: str) -> Verdict:
+        t = text.strip()
+        return cls.UNKNOWN if t.lower() == "unknown" else cls[Condition.parse(t).name]
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class Gait(enum.Enum):
+    """The gaits a verdict can ask for (the simulator implements each)."""
+
+    PRONK = "pronk"  # fore-aft quadrupedal pronking
+    TRIPOD_NO_LF = "tripod_no_LF"  # fore-aft tripedal pronking without the left-front limb
+    TRIPOD_NO_RF = "tripod_no_RF"
+    TRIPOD_NO_LB = "tripod_no_LB"
+    TRIPOD_NO_RB = "tripod_no_RB"
+    STAND = "stand"  # stop and stand: the data does not say which body the robot has
+
+    @property
+    def missing_limb(self) -> Limb | None:
+        return Limb[self.value[-2:]] if self.value.startswith("tripod_no_") else None
+
+    @classmethod
+    def tripod_without(cls, limb: Limb) -> Gait:
+        return cls(f"tripod_no_{limb.name}")
+
+    def __str__(self) -> str:
+        return self.value
+
+
+def recovery_gait(verdict: Verdict) -> Gait:
+    """The gait for a verdict: pronk when intact, the tripod without the lost limb, stand when unknown."""
+    if verdict is Verdict.N:
+        return Gait.PRONK
+    if verdict is Verdict.UNKNOWN:
+        return Gait.STAND
+    return Gait.tripod_without(verdict.limb)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class LimbEvidence:
+    """Why a verdict names (or clears) a limb."""
+
+    score: float  # the detector's anomaly score for this limb (higher = more anomalous)
+    flagged_share: float  # share of the samples considered that were flagged anomalous
+    channel_error: tuple[float, ...] | None = None  # per-channel reconstruction error, where the model has one
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """A verdict with its confidence and the evidence per limb."""
+
+    verdict: Verdict
+    confidence: float
+    per_limb: Mapping[Limb, LimbEvidence] = field(default_factory=dict)
+    time_ms: float | None = None
+
+    @property
+    def recovery_gait(self) -> Gait:
+        return recovery_gait(self.verdict)
+
+
+@dataclass(frozen=True, eq=False)
+class Tick:
+    """One tick of the stream: every limb's channels at one controller time.
+
+    ``present[j]`` is False where limb ``limbs[j]`` had no record this tick (its
+    ``values`` row is NaN then): a silent limb is missing data, not a lost limb.
+    """
+
+    time_ms: float
+    values: np.ndarray  # (L, C)
+    present: np.ndarray  # (L,) bool
+    limbs: tuple[Limb, ...]
+
+
+@runtime_checkable
+class StreamScorer(Protocol):
+    """What the monitor drives: a diagnosis that takes one tick at a time."""
+
+    def reset(self) -> None: ...
+
+    def update_one(self, tick: Tick) -> Assessment: ...
