@@ -1,0 +1,95 @@
+"""Run every benchmark in one process on one machine; write BENCHMARKS.md and BENCHMARKS.json.
+
+Each ``benchmarks/bench_*.py`` exposes ``run(small: bool) -> list[Section]``. Timings
+are medians of repeats (the spread is the range over the repeats relative to the
+median); a comparison between two methods is a ratio taken in this same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import importlib
+import json
+import sys
+import time
+import traceback
+from dataclasses import asdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.common import Section, fmt, machine  # noqa: E402
+
+ORDER = ["bench_parse", "bench_sim", "bench_detect", "bench_models", "bench_stream"]
+
+
+def _modules() -> list[str]:
+    found = sorted(p.stem for p in (ROOT / "benchmarks").glob("bench_*.py"))
+    return [m for m in ORDER if m in found] + [m for m in found if m not in ORDER]
+
+
+def render(sections: list[Section], meta: dict) -> str:
+    out = [
+        "# limbwatch benchmarks",
+        "",
+        f"Written by `make {'bench-small' if meta['small'] else 'bench'}` on {meta['date']} in one run "
+        f"({meta['wall_s']:.0f} s).",
+        "",
+        f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores, Python "
+        f"{meta['machine']['python']}, {meta['machine']['platform']}. The machine is shared and noisy: "
+        "every timing is the median of repeats, *spread* is the range of the repeats relative to the median.",
+        "",
+    ]
+    for sec in sections:
+        out += [f"## {sec.title}", "", "| figure | value | unit | spread | note |", "|---|---:|---|---|---|"]
+        for r in sec.rows:
+            out.append(f"| {r.name} | {fmt(r.value)} | {r.unit} | {r.spread} | {r.note} |")
+        out.append("")
+        for n in sec.notes:
+            out += [n, ""]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--small", action="store_true", help="a quick run (minutes), smaller datasets")
+    ap.add_argument("--only", nargs="*", help="run only these modules (e.g. bench_parse)")
+    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    args = ap.parse_args(argv)
+    from limbwatch.fsutil import atomic_write_text
+
+    t0 = time.perf_counter()
+    sections: list[Section] = []
+    failed = []
+    for name in _modules():
+        if args.only and name not in args.only:
+            continue
+        print(f"== {name}", flush=True)
+        try:
+            mod = importlib.import_module(f"benchmarks.{name}")
+            if not hasattr(mod, "run"):
+                continue
+            sections.extend(mod.run(args.small))
+        except Exception:  # one broken benchmark must not lose the others' figures
+            traceback.print_exc()
+            failed.append(name)
+            sections.append(Section(f"{name} (failed)", notes=["This benchmark raised; see the run's log."]))
+    meta = {
+        "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "small": args.small,
+        "machine": machine(),
+        "wall_s": time.perf_counter() - t0,
+    }
+    out = Path(args.out)
+    atomic_write_text(out, render(sections, meta) + "\n")
+    atomic_write_text(out.with_suffix(".json"), json.dumps(
+        {"meta": meta, "sections": [{"title": s.title, "rows": [asdict(r) for r in s.rows], "notes": s.notes}
+                                    for s in sections]}, indent=2) + "\n")
+    print(f"wrote {out} and {out.with_suffix('.json')}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
