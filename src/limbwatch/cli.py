@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _add_inspect(sub)
-    for module in ("limbwatch.sim.cli", "limbwatch.detect.cli"):
+    for module in ("limbwatch.sim.cli", "limbwatch.detect.cli", "limbwatch.diagnose.cli", "limbwatch.stream.cli"):
         try:
             mod = __import__(module, fromlist=["register"])
         except ModuleNotFoundError as exc:  # that part of limbwatch is not there (yet)
