@@ -1,0 +1,39 @@
+"""Detectors by name. ``--model NAME`` picks one; a bundle records the name of its model.
+
+Built-in detectors are listed by import path so that importing the registry does
+not import their dependencies; :func:`register` adds others.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from limbwatch.errors import InputError
+
+_BUILTIN: dict[str, str] = {
+    "paper": "limbwatch.detect.autoencoder:PaperDetector",
+}
+_REGISTERED: dict[str, type] = {}
+
+
+def register(cls: type) -> type:
+    """Class decorator: make a :class:`~limbwatch.detect.base.Detector` subclass available by its ``name``."""
+    if not getattr(cls, "name", ""):
+        raise ValueError(f"{cls.__name__} has no name")
+    _REGISTERED[cls.name] = cls
+    return cls
+
+
+def available() -> tuple[str, ...]:
+    return tuple(sorted(set(_BUILTIN) | set(_REGISTERED)))
+
+
+def get_detector_class(name: str) -> type:
+    if name in _REGISTERED:
+        return _REGISTERED[name]
+    if name in _BUILTIN:
+        module, attr = _BUILTIN[name].split(":")
+        cls = getattr(importlib.import_module(module), attr)
+        _REGISTERED[name] = cls
+        return cls
+    raise InputError(f"unknown model {name!r}; available: {', '.join(available())}")
