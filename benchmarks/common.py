@@ -53,6 +53,17 @@ class Section:
     title: str
     rows: list[Row] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: Side-by-side tables: (caption, header, rows of cells), rendered as Markdown tables.
+    tables: list[tuple[str, list[str], list[list[str]]]] = field(default_factory=list)
+
+    def table(self, caption: str, header: list[str], rows: list[list]) -> None:
+        cells = [[fmt(c) if isinstance(c, (int, float)) else ("-" if c is None else str(c)) for c in r]
+                 for r in rows]
+        self.tables.append((caption, list(header), cells))
+        print(f"  {caption}")
+        print("  " + " | ".join(header))
+        for r in cells:
+            print("  " + " | ".join(r), flush=True)
 
     def add(self, name: str, value: float | str, unit: str = "", spread: str = "", note: str = "") -> Row:
         r = Row(self.title, name, value, unit, spread, note)

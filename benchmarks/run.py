@@ -43,10 +43,16 @@ def render(sections: list[Section], meta: dict) -> str:
         "",
     ]
     for sec in sections:
-        out += [f"## {sec.title}", "", "| figure | value | unit | spread | note |", "|---|---:|---|---|---|"]
-        for r in sec.rows:
-            out.append(f"| {r.name} | {fmt(r.value)} | {r.unit} | {r.spread} | {r.note} |")
-        out.append("")
+        out += [f"## {sec.title}", ""]
+        if sec.rows:
+            out += ["| figure | value | unit | spread | note |", "|---|---:|---|---|---|"]
+            for r in sec.rows:
+                out.append(f"| {r.name} | {fmt(r.value)} | {r.unit} | {r.spread} | {r.note} |")
+            out.append("")
+        for caption, header, cells in sec.tables:
+            out += [caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            out += ["| " + " | ".join(c) + " |" for c in cells]
+            out.append("")
         for n in sec.notes:
             out += [n, ""]
     return "\n".join(out)
@@ -85,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     atomic_write_text(out, render(sections, meta) + "\n")
     atomic_write_text(out.with_suffix(".json"), json.dumps(
-        {"meta": meta, "sections": [{"title": s.title, "rows": [asdict(r) for r in s.rows], "notes": s.notes}
+        {"meta": meta, "sections": [{"title": s.title, "rows": [asdict(r) for r in s.rows], "notes": s.notes,
+                                     "tables": [{"caption": c, "header": h, "rows": r} for c, h, r in s.tables]}
                                     for s in sections]}, indent=2) + "\n")
     print(f"wrote {out} and {out.with_suffix('.json')}")
     return 1 if failed else 0
