@@ -157,7 +157,8 @@ class Detector(ABC):
         try:
             det.channels_ = tuple(str(c) for c in state["channels"])
             det.limbs_ = tuple(Limb[name] for name in state["limbs"])
-            det.thresholds_ = {Limb[k]: ThresholdChoice.from_dict(v) for k, v in state["thresholds"].items()}
+            det.thresholds_ = {Limb[k]: ThresholdChoice.from_dict(v) for k, v in
+                               sorted(state["thresholds"].items(), key=lambda kv: Limb[kv[0]].code)}
             meta = state["model"]
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"bundle.json: the model state is incomplete or malformed ({exc!r})") from None

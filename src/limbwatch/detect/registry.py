@@ -12,6 +12,10 @@ from limbwatch.errors import InputError
 
 _BUILTIN: dict[str, str] = {
     "paper": "limbwatch.detect.autoencoder:PaperDetector",
+    "dense16": "limbwatch.detect.models.dense:Dense16Detector",
+    "conv1d": "limbwatch.detect.models.conv:Conv1dDetector",
+    "pca": "limbwatch.detect.models.baselines:PCADetector",
+    "iforest": "limbwatch.detect.models.baselines:IForestDetector",
 }
 _REGISTERED: dict[str, type] = {}
 

@@ -1,0 +1,141 @@
+"""``limbwatch train / evaluate / report / export``: the study's detector as a tool."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from limbwatch.errors import InputError
+from limbwatch.fsutil import atomic_write_text
+from limbwatch.limbs import DISPLAY_ORDER
+
+DEFAULT_MODEL = "paper"
+
+
+def _models_and_data(paths: list[str], parser_name: str) -> tuple[list[str], str]:
+    if len(paths) < 2:
+        raise InputError(f"{parser_name}: give at least one MODEL folder and then DATA")
+    return paths[:-1], paths[-1]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from limbwatch.detect.registry import available
+
+    p = sub.add_parser(
+        "train", help="train a detector (the four limb models and their thresholds) on a dataset",
+        description="Split DATA by trial (60:20:20, stratified, seeded), fit the detector on the intact samples "
+        "of the training trials, choose each limb's threshold mean + x*std on the validation trials, and write "
+        "the model folder (bundle.json + weights.safetensors). Without fault trials, x follows from the intact "
+        "validation errors alone (a target false-alarm rate).")
+    p.add_argument("data", metavar="DATA", help="dataset folder (manifest.csv or condition folders)")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model folder to write")
+    p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=available(),
+                   help=f"detector to train (default {DEFAULT_MODEL}: the study's per-limb autoencoders)")
+    p.add_argument("--epochs", type=int, default=None, metavar="E", help="training epochs (model default if unset)")
+    p.set_defaults(func=_run_train)
+
+    p = sub.add_parser(
+        "evaluate", help="the study's table per limb (ours beside the published figures), ROC/PR-AUC, cross table",
+        description="Score MODEL(s) on the by-trial test split of DATA (the split seed is stored in the model) and "
+        "print per limb: TNR (intact samples flagged intact), TPR (that limb's damaged samples flagged anomalous) "
+        "with the study's figures beside, ROC-AUC, PR-AUC, threshold and x; then the cross table (model of limb i "
+        "x condition in effect). Several MODELs: each table, then a side-by-side comparison. Evaluating a "
+        "different dataset that holds the model's training trials is refused (see docs/detector.md).")
+    p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
+    p.add_argument("--json", metavar="OUT", help="also write the results as JSON (keys per_limb.LF.tnr ...)")
+    p.add_argument("--split", choices=("test", "all"), default="test",
+                   help="test: the model's held-out test trials (default); all: every labelled trial")
+    p.set_defaults(func=_run_evaluate)
+
+    p = sub.add_parser(
+        "report", help="the study's figures for every limb (PNG) and one self-contained report.html",
+        description="Write, per model and limb: actual vs reconstructed signals for an intact and a damaged test "
+        "trial (full and zoomed), reconstruction-loss histograms (intact, damaged, both with the threshold), "
+        "train and validation loss per epoch, the threshold trade-off curve; and DIR/report.html with the tables "
+        "and every figure inline.")
+    p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--split", choices=("test", "all"), default="test", help="as for evaluate (default test)")
+    p.set_defaults(func=_run_report)
+
+    p = sub.add_parser(
+        "export", help="export a model for the robot's computer (ONNX), checked against NumPy",
+        description="Write MODEL as one ONNX graph: input x (N, limbs, channels) raw float32 samples, outputs "
+        "score (N, limbs) and flag (N, limbs); the scaler is inside. The export is scored with onnxruntime on "
+        "random samples and compared with the NumPy scores before it is kept.")
+    p.add_argument("model", metavar="MODEL", help="model folder")
+    p.add_argument("--onnx", nargs="?", const="", default=None, metavar="OUT",
+                   help="write ONNX (default MODEL/model.onnx)")
+    p.set_defaults(func=_run_export)
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from limbwatch.detect.pipeline import train_model
+
+    if args.epochs is not None and args.epochs < 1:
+        raise InputError("--epochs must be >= 1")
+    bundle = train_model(args.data, args.out, model=args.model, seed=args.seed, epochs=args.epochs)
+    det = bundle.detector
+    hist = det.training_history()
+    print(f"model {det.name!r} written to {bundle.path}")
+    print("limb  threshold      x  rule                      epochs")
+    for lb in (lb for lb in DISPLAY_ORDER if lb in det.thresholds_):
+        c = det.thresholds_[lb]
+        ep = len(hist.get(lb, {}).get("train", [])) if hist else "-"
+        print(f"{lb.name:4s}  {c.threshold:9.3g}  {c.x:5.2f}  {c.rule:24s}  {ep}")
+    return 0
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from limbwatch.detect.evaluate import render_table
+    from limbwatch.detect.pipeline import comparison_json, comparison_table, evaluate_models
+
+    models, data = _models_and_data(args.paths, "evaluate")
+    evals = evaluate_models(models, data, split=args.split)
+    for k, e in enumerate(evals):
+        if len(evals) > 1:
+            print(f"== {e.label} ({e.result['model_path']})")
+        print(render_table(e.result))
+        if e.diagnosis_text:
+            print()
+            print("diagnosis")
+            print(e.diagnosis_text)
+        if k < len(evals) - 1:
+            print()
+    if len(evals) > 1:
+        print()
+        print(comparison_table(evals))
+    if args.json:
+        if len(evals) == 1:
+            doc = evals[0].result
+        else:
+            doc = {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)}
+        atomic_write_text(Path(args.json), json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return 0
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from limbwatch.detect.pipeline import evaluate_models
+    from limbwatch.detect.report import write_report
+
+    models, data = _models_and_data(args.paths, "report")
+    evals = evaluate_models(models, data, split=args.split)
+    html = write_report(evals, args.out)
+    print(f"report: {html}")
+    return 0
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from limbwatch.detect.bundle import load_bundle
+    from limbwatch.detect.export import export_onnx
+
+    if args.onnx is None:
+        raise InputError("export: choose a format (--onnx)")
+    bundle = load_bundle(args.model)
+    out = Path(args.onnx) if args.onnx else Path(args.model) / "model.onnx"
+    err = export_onnx(bundle.detector, out)
+    print(f"onnx: {out} (max |onnxruntime - numpy| score difference {err:.2e})", file=sys.stdout)
+    return 0

@@ -1,0 +1,244 @@
+"""Shared pieces of the extra detectors: causal hold, joint inputs, seeded torch training, NumPy layers.
+
+Conventions (all models of this package):
+
+* Inputs are a trial's grid channels ``channels_`` of the limbs ``limbs_``; a
+  missing record of a limb is held from that limb's previous record for at most
+  ``max_hold_ticks`` ticks (causal: never from a later record), else unavailable.
+* A joint model (all limbs at once) scores tick ``t`` only when every limb is
+  available at ``t`` (windowed: at every tick of the window); limb ``L`` is scored
+  when it is a sample (in motion, with a real record at ``t``).
+* Training: torch, CPU, one thread, deterministic algorithms, a seeded generator
+  for initialisation and shuffling; the best epoch on the validation loss is kept.
+  Scoring: NumPy only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from limbwatch.detect.features import STATE_INDEX, TrialFeatures, channel_indices
+from limbwatch.errors import ModelError
+from limbwatch.limbs import Condition, Limb
+
+N_IDX = STATE_INDEX[Condition.N]
+
+
+def causal_hold(values: np.ndarray, present: np.ndarray, max_hold_ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Forward-fill each limb's missing cells from its last record, at most ``max_hold_ticks`` ticks.
+
+    ``values`` (T, L, C), ``present`` (T, L). Returns (filled values, available (T, L)).
+    """
+    T, L = present.shape
+    out = values.copy()
+    avail = present.copy()
+    if T == 0 or present.all():
+        return out, avail
+    t = np.arange(T)
+    for j in range(L):
+        have = present[:, j]
+        if have.all():
+            continue
+        last = np.where(have, t, -1)
+        last = np.maximum.accumulate(last)
+        ok = (last >= 0) & (t - last <= max_hold_ticks)
+        fill = ok & ~have
+        out[fill, j, :] = values[last[fill], j, :]
+        avail[:, j] = ok
+    return out, avail
+
+
+def joint_inputs(f: TrialFeatures, limbs: Sequence[Limb], channels: Sequence[str],
+                 max_hold_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X (T, L*C) float64 limb-major, all_available (T,), sample (T, L) of ``limbs``).
+
+    ``sample[t, j]``: limb ``limbs[j]`` is a sample at ``t`` (in motion, real record).
+    Ticks where a limb is not in the grid at all are unavailable.
+    """
+    g = f.grid
+    T = g.n_ticks
+    idx = channel_indices(g, channels, where=f.name)
+    C = len(idx)
+    vals = np.full((T, len(limbs), C), np.nan)
+    pres = np.zeros((T, len(limbs)), dtype=bool)
+    for j, lb in enumerate(limbs):
+        if lb in g.limbs:
+            k = g.limb_index(lb)
+            vals[:, j, :] = g.values[:, k][:, idx]
+            pres[:, j] = g.present[:, k]
+    filled, avail = causal_hold(vals, pres, max_hold_ticks)
+    sample = pres & f.motion[:, None]
+    return filled.reshape(T, len(limbs) * C), avail.all(axis=1), sample
+
+
+def intact_motion_ticks(f: TrialFeatures) -> np.ndarray:
+    return f.motion & (f.state == N_IDX)
+
+
+class MinMax:
+    """Per-feature [0, 1] scaling fitted on training data (constant features get scale 1)."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.lo = np.asarray(lo, dtype=np.float64)
+        self.hi = np.asarray(hi, dtype=np.float64)
+        span = self.hi - self.lo
+        self.scale = np.where(span > 1e-12, 1.0 / np.where(span > 1e-12, span, 1.0), 1.0)
+
+    @classmethod
+    def fit(cls, x: np.ndarray) -> MinMax:
+        return cls(np.nanmin(x, axis=0), np.nanmax(x, axis=0))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return ((np.asarray(x, dtype=np.float64) - self.lo) * self.scale).astype(np.float32)
+
+
+def dense_forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """MLP on NumPy: ReLU after every layer but the last. Weights in torch layout (out, in)."""
+    h = x
+    last = len(layers) - 1
+    for k, (w, b) in enumerate(layers):
+        h = h @ w.T + b
+        if k < last:
+            np.maximum(h, 0, out=h)
+    return h
+
+
+def train_module(module, x_train: np.ndarray, x_val: np.ndarray | None, *, epochs: int, batch_size: int,
+                 learning_rate: float, patience: int, seed: int, threads: int = 1,
+                 loss_weight: np.ndarray | None = None) -> dict:
+    """Train an autoencoder ``module`` (target = input) with Adam; deterministic for a seed on CPU.
+
+    Returns ``{"state": {name: ndarray}, "train_loss": [...], "val_loss": [...], "best_epoch": int}``
+    with the state of the best epoch (lowest validation loss, else training loss).
+    """
+    import torch
+
+    prev_threads = torch.get_num_threads()
+    prev_det = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    try:
+        gen = torch.Generator().manual_seed(int(seed) + 1)
+        xt = torch.from_numpy(np.ascontiguousarray(x_train, dtype=np.float32))
+        xv = None if x_val is None or len(x_val) == 0 else torch.from_numpy(
+            np.ascontiguousarray(x_val, dtype=np.float32))
+        wt = None if loss_weight is None else torch.from_numpy(np.asarray(loss_weight, dtype=np.float32))
+        opt = torch.optim.Adam(module.parameters(), lr=learning_rate)
+        n = xt.shape[0]
+
+        def loss_of(x):
+            d = (module(x) - x) ** 2
+            if wt is not None:
+                d = d * wt
+            return d.mean()
+
+        best, best_epoch, bad = float("inf"), -1, 0
+        best_state = None
+        tr_hist, va_hist = [], []
+        for epoch in range(epochs):
+            module.train()
+            perm = torch.randperm(n, generator=gen)
+            total = 0.0
+            for s in range(0, n, batch_size):
+                xb = xt[perm[s:s + batch_size]]
+                loss = loss_of(xb)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * xb.shape[0]
+            tr_hist.append(total / max(n, 1))
+            module.eval()
+            with torch.no_grad():
+                if xv is not None:
+                    vl = 0.0
+                    for s in range(0, xv.shape[0], 8192):
+                        xb = xv[s:s + 8192]
+                        vl += float(loss_of(xb)) * xb.shape[0]
+                    va_hist.append(vl / xv.shape[0])
+            monitor = va_hist[-1] if va_hist else tr_hist[-1]
+            if best_state is None or monitor < best * (1 - 1e-4):
+                best, best_epoch, bad = monitor, epoch, 0
+                best_state = {k: v.detach().clone().numpy().copy() for k, v in module.state_dict().items()}
+            else:
+                bad += 1
+                if patience and bad >= patience:
+                    break
+        return {"state": best_state, "train_loss": tr_hist, "val_loss": va_hist, "best_epoch": best_epoch}
+    finally:
+        torch.set_num_threads(prev_threads)
+        torch.use_deterministic_algorithms(prev_det)
+
+
+def seeded_module(factory, seed: int):
+    """Build a torch module with a fixed seed for its initialisation (restoring the global RNG)."""
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        return factory()
+
+
+def subsample(n: int, k: int, seed: int) -> np.ndarray:
+    """At most ``k`` sorted indices of ``range(n)``, chosen with a seeded generator."""
+    if n <= k:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, k, replace=False))
+
+
+def get_array(arrays: Mapping[str, np.ndarray], key: str, shape: tuple[int, ...] | None = None,
+              dtype=np.float32) -> np.ndarray:
+    if key not in arrays:
+        raise ModelError(f"weights: the tensor {key!r} is missing")
+    a = np.asarray(arrays[key])
+    if shape is not None and tuple(a.shape) != tuple(shape):
+        raise ModelError(f"weights: the tensor {key!r} has shape {tuple(a.shape)}, expected {tuple(shape)}")
+    if a.dtype != np.dtype(dtype):
+        raise ModelError(f"weights: the tensor {key!r} is {a.dtype}, expected {np.dtype(dtype)}")
+    if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        raise ModelError(f"weights: the tensor {key!r} holds non-finite values")
+    return np.ascontiguousarray(a)
+
+
+class TickBuffer:
+    """Causal hold + ring buffer of the last ``window`` ticks of all limbs, for streaming scorers.
+
+    ``push(values (L, C), present (L,))`` with limbs in the model's order; ``window_()``
+    returns ``(values (W, L, C), available (W, L))`` oldest first, and ``filled`` ticks so far.
+    """
+
+    def __init__(self, window: int, n_limbs: int, n_channels: int, max_hold_ticks: int):
+        self.window = int(window)
+        self.max_hold = int(max_hold_ticks)
+        self.vals = np.full((self.window, n_limbs, n_channels), np.nan)
+        self.avail = np.zeros((self.window, n_limbs), dtype=bool)
+        self.last = np.full((n_limbs, n_channels), np.nan)
+        self.age = np.full(n_limbs, 1 << 30)
+        self.pos = 0
+        self.count = 0
+
+    def reset(self) -> None:
+        self.vals[:] = np.nan
+        self.avail[:] = False
+        self.last[:] = np.nan
+        self.age[:] = 1 << 30
+        self.pos = 0
+        self.count = 0
+
+    def push(self, values: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Add one tick; returns that tick's (held values (L, C), available (L,))."""
+        self.age += 1
+        self.age[present] = 0
+        self.last[present] = values[present]
+        ok = self.age <= self.max_hold
+        self.vals[self.pos] = self.last
+        self.avail[self.pos] = ok
+        self.pos = (self.pos + 1) % self.window
+        self.count += 1
+        return self.last, ok
+
+    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        i = self.pos
+        return (np.concatenate([self.vals[i:], self.vals[:i]]),
+                np.concatenate([self.avail[i:], self.avail[:i]]))

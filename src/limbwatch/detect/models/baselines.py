@@ -1,0 +1,301 @@
+"""Baselines on the same features: ``pca`` (linear reconstruction) and ``iforest`` (PyOD's IsolationForest).
+
+``pca``: one PCA over all limbs' channels at a tick (standardised on the intact
+training samples; the fewest components explaining ``variance_kept`` of the
+variance); the score of limb ``L`` is the mean squared reconstruction error of its
+standardised channels (published benchmarks find this often matches deep detectors).
+
+``iforest``: per limb, PyOD's ``IForest`` (scikit-learn's IsolationForest) on that
+limb's channels, fitted on its intact training samples (like the study's per-limb
+models). The trees are stored as arrays and scored in NumPy: the score is
+``2 ** (-mean path length / c(max_samples))``, exactly scikit-learn's
+``-score_samples``; higher = more anomalous.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from limbwatch.detect.base import Detector
+from limbwatch.detect.features import TrialFeatures, channel_indices, pool_limb
+from limbwatch.detect.models._common import (
+    N_IDX,
+    TickBuffer,
+    get_array,
+    intact_motion_ticks,
+    joint_inputs,
+    subsample,
+)
+from limbwatch.errors import ModelError
+from limbwatch.limbs import ARRAY_ORDER
+
+
+# ---------------------------------------------------------------------------------------------- PCA
+@dataclass(frozen=True)
+class PCAConfig:
+    variance_kept: float = 0.95
+    max_components: int = 12
+    max_train_samples: int = 200_000
+    max_hold_ticks: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.variance_kept <= 1 or self.max_components < 1:
+            raise ValueError("need 0 < variance_kept <= 1 and max_components >= 1")
+
+
+class PCADetector(Detector):
+    """PCA reconstruction over all limbs' channels; per-limb reconstruction error."""
+
+    name = "pca"
+    config_class = PCAConfig
+
+    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
+        cfg = self.config
+        xs = []
+        for f in train:
+            x, ok, _ = joint_inputs(f, self.limbs_, self.channels_, cfg.max_hold_ticks)
+            xs.append(x[ok & intact_motion_ticks(f)])
+        x = np.concatenate(xs) if xs else np.zeros((0, 1))
+        if len(x) < 3:
+            raise ValueError("pca needs intact training ticks with every limb present")
+        x = x[subsample(len(x), cfg.max_train_samples, cfg.seed)]
+        self.mean_ = x.mean(axis=0)
+        sd = x.std(axis=0)
+        self.scale_ = np.where(sd > 1e-12, 1.0 / np.where(sd > 1e-12, sd, 1.0), 1.0)
+        z = (x - self.mean_) * self.scale_
+        _, s, vt = np.linalg.svd(z, full_matrices=False)
+        var = s**2 / max(len(z) - 1, 1)
+        frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
+        k = int(min(np.searchsorted(frac, cfg.variance_kept - 1e-12) + 1, cfg.max_components, vt.shape[0]))
+        comps = vt[:k]
+        # sign convention: the largest |loading| of each component is positive (deterministic output)
+        signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
+        self.components_ = comps * signs[:, None]
+        self.explained_variance_ratio_ = (var / var.sum())[:k] if var.sum() > 0 else np.zeros(k)
+
+    def _limb_errors(self, x: np.ndarray) -> np.ndarray:
+        z = (x - self.mean_) * self.scale_
+        r = (z @ self.components_.T) @ self.components_
+        d = (r - z) ** 2
+        return d.reshape(len(x), len(self.limbs_), len(self.channels_)).mean(axis=2)
+
+    def score_trial(self, features: TrialFeatures) -> np.ndarray:
+        f = features
+        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
+        x, ok, sample = joint_inputs(f, self.limbs_, self.channels_, self.config.max_hold_ticks)
+        rows = np.flatnonzero(ok & sample.any(axis=1))
+        if rows.size == 0:
+            return out
+        err = self._limb_errors(x[rows])
+        for j, lb in enumerate(self.limbs_):
+            out[rows, lb.code] = np.where(sample[rows, j], err[:, j], np.nan)
+        return out
+
+    def stream_scorer(self) -> _JointTickStream:
+        return _JointTickStream(self)
+
+    def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        return ({"n_components": int(self.components_.shape[0]),
+                 "explained_variance_ratio": [float(v) for v in self.explained_variance_ratio_]},
+                {"mean": self.mean_, "scale": self.scale_, "components": self.components_})
+
+    def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
+        d = len(self.limbs_) * len(self.channels_)
+        try:
+            k = int(meta["n_components"])
+        except (KeyError, TypeError, ValueError):
+            raise ModelError("bundle.json: pca: n_components missing") from None
+        self.mean_ = get_array(arrays, "mean", (d,), np.float64)
+        self.scale_ = get_array(arrays, "scale", (d,), np.float64)
+        self.components_ = get_array(arrays, "components", (k, d), np.float64)
+        self.explained_variance_ratio_ = np.asarray(meta.get("explained_variance_ratio", [0.0] * k), float)
+
+
+class _JointTickStream:
+    """Per-tick scoring of a joint per-tick model (``pca``) with causal hold."""
+
+    def __init__(self, det):
+        self.det = det
+        self.cols = [lb.code for lb in det.limbs_]
+        self.buf = TickBuffer(1, len(det.limbs_), len(det.channels_), det.config.max_hold_ticks)
+
+    def reset(self) -> None:
+        self.buf.reset()
+
+    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
+        out = np.full(len(ARRAY_ORDER), np.nan)
+        v, ok = self.buf.push(values[self.cols], present[self.cols])
+        sample = present[self.cols] & gate
+        if not (ok.all() and sample.any()):
+            return out
+        err = self.det._limb_errors(v.reshape(1, -1))[0]
+        for j, c in enumerate(self.cols):
+            if sample[j]:
+                out[c] = err[j]
+        return out
+
+
+# ------------------------------------------------------------------------------------------ iforest
+@dataclass(frozen=True)
+class IForestConfig:
+    n_estimators: int = 100
+    max_samples: int = 256
+    max_train_samples: int = 100_000
+    seed: int = 0
+
+
+def _c(n: np.ndarray) -> np.ndarray:
+    """Average path length of an unsuccessful BST search among ``n`` points (scikit-learn's)."""
+    n = np.asarray(n, dtype=np.float64)
+    out = np.zeros_like(n)
+    out[n == 2] = 1.0
+    big = n > 2
+    out[big] = 2.0 * (np.log(n[big] - 1.0) + np.euler_gamma) - 2.0 * (n[big] - 1.0) / n[big]
+    return out
+
+
+class _Forest:
+    """Isolation trees as padded arrays (n_trees, n_nodes); leaves have feature -1."""
+
+    def __init__(self, feature, threshold, left, right, leaf_adj, max_samples):
+        self.feature = feature
+        self.threshold = threshold
+        self.left = left
+        self.right = right
+        self.leaf_adj = leaf_adj
+        self.max_samples = int(max_samples)
+        self.denom = float(_c(np.array([self.max_samples]))[0])
+        self.depth_cap = int(feature.shape[1])
+
+    @classmethod
+    def from_sklearn(cls, iso) -> _Forest:
+        trees = iso.estimators_
+        feats = iso.estimators_features_
+        n_nodes = max(t.tree_.node_count for t in trees)
+        nt = len(trees)
+        feature = np.full((nt, n_nodes), -1, np.int32)
+        threshold = np.zeros((nt, n_nodes), np.float64)
+        left = np.zeros((nt, n_nodes), np.int32)
+        right = np.zeros((nt, n_nodes), np.int32)
+        leaf_adj = np.zeros((nt, n_nodes), np.float64)
+        for i, (t, fmap) in enumerate(zip(trees, feats, strict=True)):
+            tr = t.tree_
+            m = tr.node_count
+            leaf = tr.children_left == -1
+            feature[i, :m] = np.where(leaf, -1, np.asarray(fmap)[np.maximum(tr.feature, 0)])
+            threshold[i, :m] = tr.threshold
+            left[i, :m] = np.where(leaf, 0, tr.children_left)
+            right[i, :m] = np.where(leaf, 0, tr.children_right)
+            leaf_adj[i, :m] = np.where(leaf, _c(tr.n_node_samples), 0.0)
+        return cls(feature, threshold, left, right, leaf_adj, iso.max_samples_)
+
+    def score(self, x: np.ndarray) -> np.ndarray:
+        """(n,) ``2 ** (-E[h(x)] / c(max_samples))`` for samples ``x`` (n, F)."""
+        x = np.asarray(x, dtype=np.float32)  # scikit-learn's trees compare float32 inputs
+        n = x.shape[0]
+        nt = self.feature.shape[0]
+        node = np.zeros((nt, n), np.int32)
+        depth = np.zeros((nt, n), np.float64)
+        rows = np.arange(nt)[:, None]
+        cols = np.broadcast_to(np.arange(n)[None, :], (nt, n))
+        for _ in range(self.depth_cap):
+            f = self.feature[rows, node]
+            inner = f >= 0
+            if not inner.any():
+                break
+            xv = x[cols, np.maximum(f, 0)]
+            go_left = xv <= self.threshold[rows, node]
+            nxt = np.where(go_left, self.left[rows, node], self.right[rows, node])
+            node = np.where(inner, nxt, node)
+            depth += inner
+        depth += self.leaf_adj[rows, node]
+        return 2.0 ** (-depth.mean(axis=0) / self.denom)
+
+
+class IForestDetector(Detector):
+    """Per-limb isolation forests (PyOD ``IForest``), scored in NumPy."""
+
+    name = "iforest"
+    config_class = IForestConfig
+
+    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
+        from pyod.models.iforest import IForest
+
+        cfg = self.config
+        self.forests_: dict = {}
+        for lb in self.limbs_:
+            s = pool_limb(train, lb, self.channels_)
+            x = s.values[s.state == N_IDX]
+            if len(x) < 2:
+                raise ValueError(f"iforest: no intact training samples of {lb.name}")
+            x = x[subsample(len(x), cfg.max_train_samples, cfg.seed)]
+            seed = int(np.random.SeedSequence([cfg.seed, lb.code]).generate_state(1)[0] & 0x7FFFFFFF)
+            clf = IForest(n_estimators=cfg.n_estimators, max_samples=min(cfg.max_samples, len(x)),
+                          random_state=seed, n_jobs=1).fit(x)
+            self.forests_[lb] = _Forest.from_sklearn(clf.detector_)
+
+    def score_trial(self, features: TrialFeatures) -> np.ndarray:
+        f = features
+        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
+        idx = None
+        for lb, forest in self.forests_.items():
+            m = f.limb_mask(lb)
+            if not m.any():
+                continue
+            if idx is None:
+                idx = channel_indices(f.grid, self.channels_, where=f.name)
+            out[m, lb.code] = forest.score(f.grid.values[m, f.grid.limb_index(lb)][:, idx])
+        return out
+
+    def stream_scorer(self) -> _PerLimbStream:
+        return _PerLimbStream({lb.code: fo.score for lb, fo in self.forests_.items()})
+
+    def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        meta, arrays = {}, {}
+        for lb, fo in self.forests_.items():
+            meta[lb.name] = {"max_samples": fo.max_samples, "shape": list(fo.feature.shape)}
+            for k in ("feature", "threshold", "left", "right", "leaf_adj"):
+                arrays[f"{lb.name}.{k}"] = getattr(fo, k)
+        return meta, arrays
+
+    def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
+        self.forests_ = {}
+        for lb in self.limbs_:
+            try:
+                m = meta[lb.name]
+                shape = tuple(int(v) for v in m["shape"])
+                ms = int(m["max_samples"])
+            except (KeyError, TypeError, ValueError):
+                raise ModelError(f"bundle.json: iforest: the {lb.name} forest's metadata is missing") from None
+            parts = {k: get_array(arrays, f"{lb.name}.{k}", shape, dt) for k, dt in
+                     (("feature", np.int32), ("threshold", np.float64), ("left", np.int32),
+                      ("right", np.int32), ("leaf_adj", np.float64))}
+            n_nodes = shape[1]
+            if parts["feature"].max() >= len(self.channels_) or parts["left"].max() >= n_nodes \
+                    or parts["right"].max() >= n_nodes or min(parts["left"].min(), parts["right"].min()) < 0:
+                raise ModelError(f"weights: iforest: the {lb.name} trees index outside their arrays")
+            self.forests_[lb] = _Forest(parts["feature"], parts["threshold"], parts["left"], parts["right"],
+                                        parts["leaf_adj"], ms)
+
+
+class _PerLimbStream:
+    """Per-tick scoring of a per-sample, per-limb model: ``fns[code](x (1, C)) -> (1,)``."""
+
+    def __init__(self, fns: Mapping[int, object]):
+        self.fns = dict(fns)
+
+    def reset(self) -> None:
+        pass
+
+    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
+        out = np.full(len(ARRAY_ORDER), np.nan)
+        if not gate:
+            return out
+        for c, fn in self.fns.items():
+            if present[c]:
+                out[c] = fn(values[c:c + 1])[0]
+        return out
