@@ -380,6 +380,10 @@ class PaperDetector(Detector):
     config_class = PaperConfig
     reconstructs = True
 
+    @classmethod
+    def quick_config(cls, seed: int = 0) -> PaperConfig:
+        return PaperConfig(epochs=8, n_init=4, init_steps=100, seed=seed)
+
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
         n_idx = STATE_INDEX[Condition.N]
         self.models_: dict[Limb, LimbAutoencoder] = {}

@@ -70,6 +70,14 @@ class Detector(ABC):
         self.config = config if config is not None else self.config_class()
         self.threshold_rule = threshold_rule if threshold_rule is not None else ThresholdRule()
 
+    @classmethod
+    def quick_config(cls, seed: int = 0) -> Any:
+        """A small, fast config for tests and smoke runs (subclasses override; default: the default config)."""
+        cfg = cls.config_class()
+        if "seed" in {f.name for f in dataclasses.fields(cfg)}:
+            cfg = dataclasses.replace(cfg, seed=seed)
+        return cfg
+
     # ----------------------------------------------------------------- fitting
     def fit(self, train: Sequence[TrialFeatures], val: Sequence[TrialFeatures] = ()) -> Detector:
         """Fit on the intact samples of ``train``; set each limb's threshold from ``train`` and ``val``."""

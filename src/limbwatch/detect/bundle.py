@@ -91,7 +91,9 @@ def save_bundle(detector: Detector, folder: str | Path, *, data: Mapping | None 
         raise ValueError("the detector is not fitted")
     state, arrays = detector.get_state()
     weights = st_save({k: np.ascontiguousarray(v) for k, v in sorted(arrays.items())},
-                      metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION), "model": detector.name})
+                      # one key: safetensors writes its metadata map in arbitrary order, and the same
+                      # model must give the same bytes
+                      metadata={"limbwatch": f"{FORMAT} {FORMAT_VERSION} {detector.name}"})
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
