@@ -107,14 +107,16 @@ def leg_state(q_a, q_b, dq_a, dq_b, side_sign, geometry: LegGeometry = DEFAULT_G
 
 
 def motor_torques_from_leg_forces(force_r_n, torque_theta_nm, psi_rad, side_sign,
-                                  geometry: LegGeometry = DEFAULT_GEOMETRY):
+                                  geometry: LegGeometry = DEFAULT_GEOMETRY, torque_psi_nm=0.0):
     """Motor torques ``(tau_a, tau_b)`` (N·m, SDK sense) that produce a radial force and a hip torque.
 
     The Jacobian transpose of ``(r, theta)`` with respect to ``(q_a, q_b)``:
-    ``tau = J^T [F_r, tau_theta]``.
+    ``tau = J^T [F_r, tau_theta]``. ``torque_psi_nm`` adds a torque on the spread
+    angle directly (it still acts where the leg is stretched straight and the
+    radial Jacobian vanishes).
     """
     drdpsi = extension_derivative(psi_rad, geometry)
-    radial = -0.5 * drdpsi * force_r_n
+    radial = -0.5 * (drdpsi * force_r_n + torque_psi_nm)
     angular = 0.5 * side_sign * torque_theta_nm
     return radial - angular, radial + angular
 

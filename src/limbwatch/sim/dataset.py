@@ -1,0 +1,268 @@
+"""Simulated datasets: presets, parallel execution (local processes or Ray), manifest and validation.
+
+A dataset is a pure function of ``(preset, seed, clean)``: the trial specs are
+drawn from ``default_rng([seed, index])``, each trial runs in its own PyBullet
+client, and a worker returns the file's bytes, which the driver writes; so the
+files are identical whatever ``jobs`` or executor ran them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from limbwatch.dataset import write_manifest
+from limbwatch.errors import SimulationError
+from limbwatch.fsutil import atomic_write_bytes, atomic_write_text
+from limbwatch.limbs import ARRAY_ORDER, Condition
+from limbwatch.sim.engine import TrialSpec, random_spec, run_trial
+from limbwatch.sim.gaits import Policy
+from limbwatch.sim.serial import render_log
+
+LOST_CONDITIONS = (Condition.LF, Condition.RF, Condition.LB, Condition.RB)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """How many trials of each kind, and how long."""
+
+    name: str
+    counts: tuple[tuple[Condition, int], ...]
+    midrun_per_limb: int
+    gait_s: tuple[float, float]  # range of the gait's duration
+    total_s: tuple[float, float] | None = None  # range of the whole trial (standing fills the rest)
+    stand_s: tuple[float, float] = (2.0, 3.0)  # range of each standing period when total_s is None
+
+    @property
+    def n_trials(self) -> int:
+        return sum(n for _, n in self.counts) + self.midrun_per_limb * len(LOST_CONDITIONS)
+
+
+PRESETS: dict[str, Preset] = {
+    # Small enough for the demo and the tests (< 1 min on 2 cores).
+    "quick": Preset("quick", ((Condition.N, 5), (Condition.LF, 3), (Condition.RF, 3), (Condition.LB, 3),
+                              (Condition.RB, 3)), midrun_per_limb=1, gait_s=(15.0, 15.0), stand_s=(2.0, 3.0)),
+    # The study's dataset: 70 intact, 30 LF, 15 RF, 24 LB, 31 RB, 60-120 s each, plus mid-run faults.
+    "paper": Preset("paper", ((Condition.N, 70), (Condition.LF, 30), (Condition.RF, 15), (Condition.LB, 24),
+                              (Condition.RB, 31)), midrun_per_limb=5, gait_s=(25.0, 40.0), total_s=(60.0, 120.0)),
+    # Two trials, for determinism checks.
+    "tiny": Preset("tiny", ((Condition.N, 1), (Condition.LF, 1)), midrun_per_limb=0, gait_s=(4.0, 4.0),
+                   stand_s=(1.0, 1.5)),
+}
+
+
+def preset_specs(preset: str | Preset, *, seed: int = 0, clean: bool = False) -> list[TrialSpec]:
+    """The trial specs of a preset, in file order."""
+    pr = PRESETS[preset] if isinstance(preset, str) else preset
+    specs: list[TrialSpec] = []
+    index = 0
+    for midrun, groups in ((False, pr.counts), (True, tuple((c, pr.midrun_per_limb) for c in LOST_CONDITIONS))):
+        for cond, n in groups:
+            for k in range(n):
+                rng = np.random.default_rng([seed, index, 99])
+                gait = float(np.round(rng.uniform(*pr.gait_s), 1))
+                if pr.total_s is not None:
+                    total = float(rng.uniform(*pr.total_s))
+                    rest = max(total - gait, 4.0)
+                    share = float(rng.uniform(0.3, 0.7))
+                    stand = (rest * share, rest * share)
+                    spec = random_spec(index, seed, cond, gait_s=gait, stand_s=stand, clean=clean, midrun=midrun,
+                                       policy=Policy.FIXED if k % 2 == 0 else Policy.RAIBERT)
+                    spec = _with_after(spec, rest * (1 - share))
+                else:
+                    spec = random_spec(index, seed, cond, gait_s=gait, stand_s=pr.stand_s, clean=clean,
+                                       midrun=midrun, policy=Policy.FIXED if k % 2 == 0 else Policy.RAIBERT)
+                specs.append(spec)
+                index += 1
+    return specs
+
+
+def _with_after(spec: TrialSpec, after_s: float) -> TrialSpec:
+    import dataclasses
+
+    return dataclasses.replace(spec, stand_before_s=float(np.round(spec.stand_before_s, 2)),
+                               stand_after_s=float(np.round(after_s, 2)))
+
+
+def trial_relpath(spec: TrialSpec) -> str:
+    """``N/trial_000.txt``; a mid-run fault trial lives in its limb's folder (``LF/trial_170.txt``)."""
+    return f"{spec.condition.name}/trial_{spec.index:03d}.txt"
+
+
+def simulate_one(spec: TrialSpec) -> tuple[int, bytes, dict]:
+    """Run one trial: ``(index, file bytes, summary)``. Picklable; what local and Ray workers run."""
+    t0 = time.perf_counter()
+    run = run_trial(spec)
+    data = render_log(run.trial, clean=spec.clean, rng=spec.rng(4), battery_v=spec.battery_v,
+                      garbled_per_min=spec.artefacts.garbled_per_min)
+    summary = run.summary()
+    summary["wall_s"] = round(time.perf_counter() - t0, 3)
+    summary["distance_m"] = round(run.distance_m, 4)
+    summary["sim_s"] = round(run.steps * spec.physics.dt_s, 3)
+    summary["duration_s"] = round(spec.duration_s, 3)
+    return spec.index, data, summary
+
+
+def _run_local(specs: list[TrialSpec], jobs: int):
+    if jobs <= 1:
+        for spec in specs:
+            yield simulate_one(spec)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        # Longest first: better packing of the workers.
+        order = sorted(specs, key=lambda s: -s.gait_s)
+        futures = [ex.submit(simulate_one, s) for s in order]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None):
+    try:
+        import ray
+    except ImportError as exc:  # pragma: no cover - ray is a declared dependency
+        raise SimulationError("the ray executor needs the 'ray' package") from exc
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else max(jobs, 1), include_dashboard=False,
+                 log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(simulate_one)
+        pending = [remote.remote(s) for s in sorted(specs, key=lambda s: -s.gait_s)]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
+                     executor: str = "local", address: str | None = None, progress: bool = False) -> Path:
+    """Simulate a preset into ``out_dir``: trial files, ``manifest.csv``, ``validation.json``; returns ``out_dir``."""
+    if preset not in PRESETS:
+        raise SimulationError(f"unknown preset {preset!r} (choose from {', '.join(sorted(PRESETS))})")
+    if executor not in ("local", "ray"):
+        raise SimulationError(f"unknown executor {executor!r} (choose local or ray)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    specs = preset_specs(preset, seed=seed, clean=clean)
+    by_index = {s.index: s for s in specs}
+    results = _run_local(specs, jobs) if executor == "local" else _run_ray(specs, jobs, address)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), unit="trial", desc=f"simulate {preset}")
+    summaries: dict[int, dict] = {}
+    t0 = time.perf_counter()
+    try:
+        for index, data, summary in results:
+            spec = by_index[index]
+            atomic_write_bytes(out / trial_relpath(spec), data)
+            summaries[index] = summary
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    rows = []
+    for spec in specs:
+        s = summaries[spec.index]
+        rows.append({"file": trial_relpath(spec), "condition": spec.condition.name, "trial": spec.index,
+                     "speed_mps": f"{spec.speed_mps:.2f}", "distance_m": f"{s['distance_m']:.2f}",
+                     "policy": spec.policy.value, "fault_time_ms": spec.fault_time_ms})
+    write_manifest(out / "manifest.csv", rows)
+    report = validation_summary([summaries[s.index] for s in specs])
+    report["preset"] = preset
+    report["seed"] = seed
+    report["clean"] = clean
+    atomic_write_text(out / "validation.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
+    # Timing is not part of the data (it would break byte-identical outputs): a separate file.
+    sim_s = sum(s["sim_s"] for s in summaries.values())
+    cpu_s = sum(s["wall_s"] for s in summaries.values())
+    timing = {"wall_s": round(wall, 2), "jobs": jobs, "executor": executor, "trials": len(specs),
+              "simulated_s": round(sim_s, 1), "worker_s": round(cpu_s, 1),
+              "real_time_factor_per_worker": round(sim_s / cpu_s, 3) if cpu_s else None,
+              "steps_per_s_per_worker": round(sum(s["steps"] for s in summaries.values()) / cpu_s)
+              if cpu_s else None}
+    atomic_write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
+    return out
+
+
+#: The issue's thresholds.
+THRESHOLDS = {"intact_upright_share": 0.95, "intact_speed_tolerance": 0.20, "tripedal_upright_share": 0.80}
+
+
+def _group_stats(items: list[dict]) -> dict:
+    up = [s for s in items if s["upright"]]
+    ratios = [s["speed_mps"] / s["speed_cmd_mps"] for s in up if s["speed_cmd_mps"] > 0]
+    rms = {limb.name: round(float(np.mean([s["rms_current_a"][limb.name] for s in items])), 3)
+           for limb in ARRAY_ORDER}
+    return {
+        "trials": len(items),
+        "upright_share": round(len(up) / len(items), 4) if items else None,
+        "speed_ratio_mean": round(float(np.mean(ratios)), 4) if ratios else None,
+        "speed_ratio_min": round(float(np.min(ratios)), 4) if ratios else None,
+        "speed_ratio_max": round(float(np.max(ratios)), 4) if ratios else None,
+        "speed_within_20pct_share": round(float(np.mean([abs(r - 1) <= 0.2 for r in ratios])), 4)
+        if ratios else None,
+        "speed_mps_mean": round(float(np.mean([s["speed_mps"] for s in up])), 4) if up else None,
+        "hop_frequency_hz_mean": round(float(np.mean([s["hop_frequency_hz"] for s in up])), 3) if up else None,
+        "rms_current_a": rms,
+    }
+
+
+def validation_summary(summaries: Iterable[dict]) -> dict:
+    """Per condition (mid-run fault trials apart): upright share, speed vs command, hop frequency, RMS current."""
+    summaries = list(summaries)
+    groups: dict[str, list[dict]] = {}
+    for s in summaries:
+        key = s["condition"] + ("@midrun" if s["midrun"] else "")
+        groups.setdefault(key, []).append(s)
+    order = [c.name for c in Condition] + [c.name + "@midrun" for c in LOST_CONDITIONS]
+    per = {k: _group_stats(groups[k]) for k in order if k in groups}
+    checks = {}
+    if "N" in per:
+        n = per["N"]
+        checks["intact_upright"] = {"value": n["upright_share"], "min": THRESHOLDS["intact_upright_share"],
+                                    "ok": n["upright_share"] >= THRESHOLDS["intact_upright_share"]}
+        ok = n["speed_ratio_mean"] is not None and abs(n["speed_ratio_mean"] - 1) <= THRESHOLDS[
+            "intact_speed_tolerance"]
+        checks["intact_speed"] = {"value": n["speed_ratio_mean"], "tolerance": THRESHOLDS["intact_speed_tolerance"],
+                                  "ok": bool(ok)}
+    for c in LOST_CONDITIONS:
+        if c.name in per:
+            v = per[c.name]["upright_share"]
+            checks[f"tripedal_upright_{c.name}"] = {"value": v, "min": THRESHOLDS["tripedal_upright_share"],
+                                                   "ok": v >= THRESHOLDS["tripedal_upright_share"]}
+    return {"conditions": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
+            "trials": [{k: v for k, v in s.items() if k not in ("wall_s",)} for s in summaries]}
+
+
+def format_validation(report: dict) -> str:
+    """A short table of the validation summary."""
+    lines = [f"{'condition':<12} {'n':>3} {'upright':>8} {'v/v_cmd':>8} {'hop Hz':>7}  RMS current A (LF LB RF RB)"]
+    for name, g in report["conditions"].items():
+        ratio = "-" if g["speed_ratio_mean"] is None else f"{g['speed_ratio_mean']:.2f}"
+        hop = "-" if g["hop_frequency_hz_mean"] is None else f"{g['hop_frequency_hz_mean']:.2f}"
+        rms = " ".join(f"{g['rms_current_a'][limb.name]:5.1f}" for limb in ARRAY_ORDER)
+        lines.append(f"{name:<12} {g['trials']:>3} {g['upright_share']:>8.2f} {ratio:>8} {hop:>7}  {rms}")
+    for name, c in report["checks"].items():
+        lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
+    return "\n".join(lines)
+
+
+def _fmt_float(x: float) -> str:
+    return "" if x is None or not math.isfinite(x) else f"{x:.2f}"

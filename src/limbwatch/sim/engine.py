@@ -1,0 +1,399 @@
+"""One simulated trial: standing, pronking, standing again, logged at 60 Hz.
+
+:func:`run_trial` runs a :class:`TrialSpec` in its own PyBullet client (DIRECT)
+and returns a :class:`TrialRun`: the :class:`~limbwatch.trial.Trial` of the
+60 Hz records (sensor noise, and timing jitter and dropped ticks unless
+``clean``) plus what the validation needs (upright, speed, hops, currents).
+All randomness comes from ``numpy.random.default_rng([seed, index])``.
+
+Control runs at 1 kHz (the physics step): the gait state machine
+(:mod:`limbwatch.sim.gaits`) sets the legs' set points, a PD servo on the motor
+angles gives torques, the controller turns them into PWM duties with its
+nominal motor model, and the plant's DC motor model (the trial's battery
+voltage and motor strengths, back-EMF, current-torque saturation) gives the
+winding current (logged) and the shaft torque (applied).
+
+Standing is cheap: only the last ``PHYSICAL_STAND_S`` seconds before the gait
+and the first ``PHYSICAL_STAND_S`` after it are integrated; the rest of each
+standing period repeats the robot's settled state (averaged over 0.2 s) with
+fresh sensor noise. A standing robot on direct-drive motors is static up to
+that noise, so this changes nothing a detector can use, at a fraction of the
+cost (see docs/simulator.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from limbwatch.errors import SimulationError
+from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.sim import kinematics as kin
+from limbwatch.sim import motor as mot
+from limbwatch.sim.gaits import GaitInput, GaitParams, Phase, Policy, PronkController, servo_torques
+from limbwatch.sim.robot import SIDE_SIGN, MinitaurRobot, PhysicsConfig
+from limbwatch.trial import LOG_V1_CHANNELS, Trial
+from limbwatch.verdict import Tick
+
+LOG_RATE_HZ = 60.0
+CONTROL_RATE_HZ = 1000.0
+#: Physically integrated standing before and after the gait (s).
+PHYSICAL_STAND_S = 1.0
+#: The initial settling after the robot is dropped onto its feet (s, not logged).
+SETTLE_S = 0.4
+#: Body "up" component below which the robot counts as fallen.
+FALLEN_UP_Z = 0.5
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Noise of the robot's sensors as logged."""
+
+    encoder_rad: float = 4e-4  # white noise on each motor angle
+    encoder_lsb_rad: float = 2 * math.pi / 16384  # 14-bit encoders
+    velocity_mps: float = 0.004  # on the extension rate
+    current_a: float = 0.12  # white noise on each current
+    current_offset_a: float = 0.08  # per-motor offset per trial (sigma)
+    current_lsb_a: float = 0.01
+
+
+@dataclass(frozen=True)
+class SerialArtefacts:
+    """What a serial capture adds (off with ``--clean``)."""
+
+    banner: bool = True
+    truncated_edges: bool = True
+    garbled_per_min: float = 4.0
+    jitter_ms: float = 1.2
+    drop_tick_prob: float = 0.002  # a whole tick lost
+    drop_record_prob: float = 0.001  # one limb's record lost
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything that defines one trial; the file is a pure function of it."""
+
+    index: int
+    seed: int
+    condition: Condition = Condition.N
+    fault_time_s: float | None = None  # gait time (s from the gait start) of a mid-run fault
+    policy: Policy = Policy.FIXED
+    speed_mps: float = 0.4
+    gait_s: float = 15.0
+    stand_before_s: float = 2.0
+    stand_after_s: float = 2.0
+    friction: float = 0.9
+    payload_kg: float = 0.0
+    battery_v: float = 16.0
+    motor_strength: tuple[float, ...] = (1.0,) * 8
+    start_leg_angles_rad: tuple[float, ...] = (0.0,) * 4
+    start_yaw_rad: float = 0.0
+    stand_extension_m: float = 0.17
+    boot_ms: int = 3000  # controller clock at the first logged tick
+    clean: bool = False
+    #: The controller knows the lost limb (tripedal gait); False for mid-run faults.
+    tripedal: bool = True
+    physics: PhysicsConfig = PhysicsConfig()
+    noise: SensorNoise = SensorNoise()
+    artefacts: SerialArtefacts = SerialArtefacts()
+    gait: GaitParams = GaitParams()
+
+    @property
+    def lost_limb(self) -> Limb | None:
+        return self.condition.limb
+
+    @property
+    def is_midrun(self) -> bool:
+        return self.fault_time_s is not None and self.lost_limb is not None
+
+    @property
+    def gait_start_s(self) -> float:
+        """Trial time (s from the first logged tick) at which the gait starts."""
+        return self.stand_before_s
+
+    @property
+    def duration_s(self) -> float:
+        return self.stand_before_s + self.gait_s + self.stand_after_s
+
+    @property
+    def fault_time_ms(self) -> int | None:
+        """The controller time of a mid-run fault (the clock of the log)."""
+        if not self.is_midrun:
+            return None
+        return int(self.boot_ms + round((self.gait_start_s + float(self.fault_time_s)) * 1000.0))
+
+    def rng(self, stream: int = 0) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.index, stream])
+
+
+def random_spec(index: int, seed: int, condition: Condition, *, gait_s: float, stand_s: tuple[float, float],
+                clean: bool, midrun: bool = False, policy: Policy | None = None,
+                speed_range_mps: tuple[float, float] = (0.25, 0.6)) -> TrialSpec:
+    """A trial with what differs between real runs drawn from ``default_rng([seed, index])``."""
+    rng = np.random.default_rng([seed, index])
+    pol = policy if policy is not None else (Policy.FIXED if rng.random() < 0.5 else Policy.RAIBERT)
+    speed = float(np.round(rng.uniform(*speed_range_mps), 2))
+    before = float(np.round(rng.uniform(*stand_s), 2))
+    after = float(np.round(rng.uniform(*stand_s), 2))
+    fault = float(np.round(rng.uniform(0.3, 0.6) * gait_s, 3)) if midrun else None
+    return TrialSpec(
+        index=index, seed=seed, condition=condition, fault_time_s=fault, policy=pol, speed_mps=speed,
+        gait_s=float(gait_s), stand_before_s=before, stand_after_s=after,
+        friction=float(rng.uniform(0.7, 1.1)), payload_kg=float(rng.uniform(0.0, 0.8)),
+        battery_v=float(rng.uniform(15.2, 16.8)),
+        motor_strength=tuple(float(x) for x in rng.uniform(0.97, 1.03, 8)),
+        start_leg_angles_rad=tuple(float(x) for x in rng.uniform(-0.03, 0.03, 4)),
+        start_yaw_rad=float(rng.uniform(-0.1, 0.1)),
+        stand_extension_m=float(rng.uniform(0.165, 0.175)),
+        boot_ms=int(rng.integers(1500, 9000)), clean=clean, tripedal=not midrun,
+    )
+
+
+class TrialControl:
+    """What a per-tick callback may do to the running trial (closed-loop runs)."""
+
+    def __init__(self, controller: PronkController):
+        self._controller = controller
+        self.switches: list[tuple[float, Limb | None]] = []
+        self._time_s = 0.0
+
+    def set_tripedal(self, limb: Limb | None) -> None:
+        """Switch the gait to tripedal pronking without ``limb`` now (``None``: quadrupedal)."""
+        self._controller.set_tripedal(limb)
+        self.switches.append((self._time_s, limb))
+
+    @property
+    def lost_limb_assumed(self) -> Limb | None:
+        return self._controller.lost
+
+
+#: ``on_tick(tick, control)``: called with every 60 Hz record (as logged, before serial artefacts).
+TickCallback = Callable[[Tick, TrialControl], None]
+
+
+@dataclass
+class TrialRun:
+    """The trial's records and what the validation reads from the run."""
+
+    spec: TrialSpec
+    trial: Trial
+    upright: bool
+    distance_m: float
+    forward_speed_mps: float  # mean over the gait after the speed ramp
+    hop_frequency_hz: float
+    rms_current_a: np.ndarray  # (4,) per limb, over the gait, alpha and beta together
+    steps: int
+    fell_at_s: float | None = None
+    switches: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return {
+            "index": self.spec.index, "condition": self.spec.condition.name,
+            "midrun": self.spec.is_midrun, "policy": self.spec.policy.value,
+            "speed_cmd_mps": self.spec.speed_mps, "speed_mps": round(self.forward_speed_mps, 4),
+            "upright": self.upright, "distance_m": round(self.distance_m, 4),
+            "hop_frequency_hz": round(self.hop_frequency_hz, 4),
+            "rms_current_a": {limb.name: round(float(v), 4) for limb, v in zip(ARRAY_ORDER, self.rms_current_a)},
+            "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
+            "steps": self.steps,
+        }
+
+
+class _Sensors:
+    """Turns the true motor state into the logged 60 Hz record of each limb."""
+
+    def __init__(self, spec: TrialSpec):
+        self.n = spec.noise
+        self.rng = spec.rng(1)
+        self.offset = self.rng.normal(0.0, self.n.current_offset_a, 8)
+
+    def record(self, q: np.ndarray, dq: np.ndarray, current: np.ndarray) -> np.ndarray:
+        n, rng = self.n, self.rng
+        qn = q + rng.normal(0.0, n.encoder_rad, 8)
+        qn = np.round(qn / n.encoder_lsb_rad) * n.encoder_lsb_rad
+        r, _, dr, _ = kin.leg_state(qn[0::2], qn[1::2], dq[0::2], dq[1::2], SIDE_SIGN)
+        dr = dr + rng.normal(0.0, n.velocity_mps, 4)
+        cur = current + self.offset + rng.normal(0.0, n.current_a, 8)
+        cur = np.round(cur / n.current_lsb_a) * n.current_lsb_a
+        return np.column_stack([r, dr, cur[0::2], cur[1::2]])
+
+
+def run_trial(spec: TrialSpec, on_tick: TickCallback | None = None) -> TrialRun:
+    """Simulate ``spec`` in a fresh PyBullet client (DIRECT)."""
+    import pybullet as p
+
+    cid = p.connect(p.DIRECT)
+    if cid < 0:
+        raise SimulationError("cannot start a PyBullet client")
+    try:
+        return _run(p, cid, spec, on_tick)
+    finally:
+        p.disconnect(cid)
+
+
+def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None) -> TrialRun:
+    g = spec.gait
+    dt = spec.physics.dt_s
+    robot = MinitaurRobot(cid, friction=spec.friction, payload_kg=spec.payload_kg,
+                          stand_extension_m=spec.stand_extension_m,
+                          start_leg_angles_rad=spec.start_leg_angles_rad, start_yaw_rad=spec.start_yaw_rad,
+                          physics=spec.physics)
+    lost = spec.lost_limb
+    ctl = PronkController(g, spec.policy, spec.speed_mps,
+                          lost=lost if (lost is not None and spec.tripedal and not spec.is_midrun) else None)
+    control = TrialControl(ctl)
+    if lost is not None and not spec.is_midrun:
+        robot.lose_leg(lost)
+    plant = mot.MotorParams(battery_v=spec.battery_v, strength=np.asarray(spec.motor_strength))
+    sensors = _Sensors(spec)
+
+    tick_ms = 1000.0 / LOG_RATE_HZ
+    n_ticks = int(math.floor(spec.duration_s * LOG_RATE_HZ)) + 1
+    tick_t = np.arange(n_ticks) * (tick_ms / 1000.0)  # trial time of each tick (s)
+    values = np.zeros((n_ticks, 4, 4))
+    # The physically integrated window, in trial time.
+    phys_t0 = max(spec.gait_start_s - PHYSICAL_STAND_S, 0.0)
+    phys_t1 = min(spec.gait_start_s + spec.gait_s + PHYSICAL_STAND_S, spec.duration_s)
+    settle_steps = int(round(SETTLE_S / dt))
+    n_steps = int(round((phys_t1 - phys_t0) / dt))
+    gait_start_step = int(round((spec.gait_start_s - phys_t0) / dt))
+    gait_stop_step = gait_start_step + int(round(spec.gait_s / dt))
+    fault_step = None
+    if spec.is_midrun:
+        fault_step = gait_start_step + int(round(float(spec.fault_time_s) / dt))
+    # Which physics step each tick inside the window samples.
+    in_window = (tick_t >= phys_t0 - 1e-9) & (tick_t < phys_t1 - 1e-9)
+    tick_step = np.full(n_ticks, -1, dtype=np.int64)
+    tick_step[in_window] = np.rint((tick_t[in_window] - phys_t0) / dt).astype(np.int64)
+    step_to_tick = {int(s): k for k, s in enumerate(tick_step) if s >= 0}
+
+    zeros8 = np.zeros(8)
+    current = zeros8.copy()
+    up_min = 1.0
+    fell_at = None
+    start_pos = end_pos = None
+    speed_samples = []
+    cur_sq = np.zeros(4)
+    cur_n = 0
+    hops_at_start = 0
+    ramp_steps = int(round(g.speed_ramp_s / dt))
+
+    def step_once(t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        nonlocal current
+        q, dq = robot.motor_state()
+        b = robot.body_state()
+        r, th, dr, _ = kin.leg_state(q[0::2], q[1::2], dq[0::2], dq[1::2], SIDE_SIGN)
+        gi = GaitInput(t_s, r, th, dr, robot.toe_contacts(), b.pitch_rad, b.roll_rad,
+                       float(b.angular_velocity_rad_s[1]), float(b.angular_velocity_rad_s[0]),
+                       b.forward_velocity_mps)
+        cmd = ctl.update(gi)
+        tau = servo_torques(cmd, q, dq, SIDE_SIGN)
+        duty = mot.duty_for_torque(tau, dq)  # the controller's nominal motor model
+        current, torque = mot.motor_step(duty, dq, plant)
+        robot.apply_motor_torques(torque)
+        robot.step()
+        return q, dq, b
+
+    # Settle onto the feet (not logged).
+    t_ctl = 0.0
+    for _ in range(settle_steps):
+        step_once(t_ctl)
+        t_ctl += dt
+    # The physically integrated window.
+    for k in range(n_steps):
+        if k == gait_start_step:
+            ctl.start(t_ctl)
+            start_pos = robot.body_state().position_m.copy()
+            hops_at_start = ctl.hops
+        if k == gait_stop_step:
+            ctl.stop()
+            end_pos = robot.body_state().position_m.copy()
+        if fault_step is not None and k == fault_step:
+            robot.lose_leg(lost)
+        q, dq, b = step_once(t_ctl)
+        t_ctl += dt
+        if k >= gait_start_step:
+            up_min = min(up_min, b.up_z)
+            if fell_at is None and b.up_z < FALLEN_UP_Z:
+                fell_at = (k - gait_start_step) * dt
+        if gait_start_step + ramp_steps <= k < gait_stop_step:
+            speed_samples.append(b.forward_velocity_mps)
+        if gait_start_step <= k < gait_stop_step:
+            cur_sq += current[0::2] ** 2 + current[1::2] ** 2
+            cur_n += 2
+        kt = step_to_tick.get(k)
+        if kt is not None:
+            values[kt] = sensors.record(q, dq, current)
+            if on_tick is not None:
+                control._time_s = float(tick_t[kt])
+                on_tick(Tick(time_ms=spec.boot_ms + float(tick_t[kt]) * 1000.0, values=values[kt].copy(),
+                             present=np.ones(4, dtype=bool), limbs=ARRAY_ORDER), control)
+    if end_pos is None:
+        end_pos = robot.body_state().position_m.copy()
+    hops = ctl.hops - hops_at_start
+
+    # Standing outside the window: the settled state with fresh sensor noise.
+    idx = np.flatnonzero(in_window)
+    rng = spec.rng(2)
+    for sel, ref in ((tick_t < phys_t0 - 1e-9, idx[:12]), (tick_t >= phys_t1 - 1e-9, idx[-12:])):
+        if not sel.any():
+            continue
+        mean = values[ref].mean(axis=0)
+        mean[:, 1] = 0.0
+        m = int(sel.sum())
+        noise = np.stack([
+            rng.normal(0.0, spec.noise.encoder_rad * 0.12, (m, 4)),
+            rng.normal(0.0, spec.noise.velocity_mps, (m, 4)),
+            rng.normal(0.0, spec.noise.current_a, (m, 4)),
+            rng.normal(0.0, spec.noise.current_a, (m, 4)),
+        ], axis=-1)
+        vals = mean[None] + noise
+        vals[..., 2:] = np.round(vals[..., 2:] / spec.noise.current_lsb_a) * spec.noise.current_lsb_a
+        values[sel] = vals
+
+    trial = _to_trial(spec, tick_t, values)
+    dist = float(np.hypot(*(end_pos[:2] - start_pos[:2]))) if start_pos is not None else 0.0
+    speed = float(np.mean(speed_samples)) if speed_samples else 0.0
+    rms = np.sqrt(cur_sq / max(cur_n, 1))
+    return TrialRun(spec=spec, trial=trial, upright=fell_at is None, distance_m=dist, forward_speed_mps=speed,
+                    hop_frequency_hz=hops / spec.gait_s if spec.gait_s else 0.0, rms_current_a=rms,
+                    steps=settle_steps + n_steps, fell_at_s=fell_at, switches=list(control.switches))
+
+
+def _to_trial(spec: TrialSpec, tick_t: np.ndarray, values: np.ndarray) -> Trial:
+    """The records as the robot prints them: controller clock (ms), jitter and drops unless clean."""
+    n_ticks = tick_t.shape[0]
+    t_ms = spec.boot_ms + tick_t * 1000.0
+    present = np.ones((n_ticks, 4), dtype=bool)
+    if spec.clean:
+        times = np.repeat(np.rint(t_ms)[:, None], 4, axis=1)
+    else:
+        a = spec.artefacts
+        rng = spec.rng(3)
+        jitter = np.clip(rng.normal(0.0, a.jitter_ms, (n_ticks, 4)), -4.0, 4.0)
+        times = np.rint(t_ms[:, None] + jitter)
+        times = np.maximum.accumulate(times, axis=0)
+        drop_tick = rng.random(n_ticks) < a.drop_tick_prob
+        drop_rec = rng.random((n_ticks, 4)) < a.drop_record_prob
+        present &= ~(drop_tick[:, None] | drop_rec)
+        present[0] = present[-1] = True
+    return Trial.from_arrays(times, values, limbs=ARRAY_ORDER, channels=LOG_V1_CHANNELS, present=present,
+                             source=f"sim:{spec.seed}:{spec.index}")
+
+
+def simulate_trial(spec: TrialSpec) -> Trial:
+    """The 60 Hz records of one simulated trial (see :func:`run_trial`)."""
+    return run_trial(spec).trial
+
+
+def with_changes(spec: TrialSpec, **changes) -> TrialSpec:
+    """``spec`` with some fields replaced."""
+    return dataclasses.replace(spec, **changes)
+
+
+__all__ = ["TrialSpec", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
+           "simulate_trial", "random_spec", "Phase"]

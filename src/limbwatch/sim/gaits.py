@@ -1,0 +1,308 @@
+"""Standing and fore-aft pronking, as leg set points for a PD servo on the motor angles.
+
+The Minitaur's low-level controller is a PD loop on the motor angles at 1 kHz;
+a gait only moves its set points and gains. Here every leg is commanded in its
+polar coordinates: a target extension ``r`` (hip axis to toe) and a target leg
+angle ``theta`` (body frame, toe forward positive), each with its own stiffness
+and damping. :func:`servo_torques` turns that into the two motors' torques: a PD
+on the motors' common mode (the spread ``psi``, i.e. the extension) and on their
+differential mode (the leg angle); both are linear in the two motor angles, so
+it is a PD on the motor angles with coupled gains, as the robot's SDK does.
+
+Pronking (Kenneally/Koditschek-style, all legs in phase) is a state machine
+shared by the legs:
+
+* ``FLIGHT``: legs at the touchdown extension, swung to the touchdown angle
+  (world frame, so the body's pitch is compensated). The stepping policy picks
+  the angle: ``fixed`` (from the commanded speed, the neutral point) or
+  ``raibert`` (neutral point plus a gain on the speed error).
+* ``COMPRESSION``: from touchdown (two or more toes in contact) the legs are
+  springs at the touchdown extension; the hips sweep the legs back at the
+  commanded speed and level the body's pitch.
+* ``THRUST``: from the bottom of the stance the legs extend toward ``r_max``
+  at full stiffness until they are extended or off the ground.
+
+With a lost limb the controller can run the tripedal pronk
+(:meth:`PronkController.set_tripedal`): the lost leg is ignored for the
+touchdown and lift-off decisions and keeps swinging (unloaded); the leg
+diagonal to it thrusts less, so the three legs' thrust centre stays under the
+body's centre of mass, and the two legs beside the lost one thrust more.
+The switch can be made at any time while running (the hook for closed-loop
+runs).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from limbwatch.limbs import ARRAY_ORDER, Limb
+from limbwatch.sim import kinematics as kin
+
+#: +1 for the front legs, -1 for the back legs; +1 left, -1 right (array order LF, LB, RF, RB).
+FRONT_SIGN = np.array([1.0 if limb in (Limb.LF, Limb.RF) else -1.0 for limb in ARRAY_ORDER])
+LEFT_SIGN = np.array([1.0 if limb in (Limb.LF, Limb.LB) else -1.0 for limb in ARRAY_ORDER])
+
+
+class Policy(enum.Enum):
+    """How the touchdown angle is chosen."""
+
+    FIXED = "fixed"
+    RAIBERT = "raibert"
+
+
+class Phase(enum.IntEnum):
+    STAND = 0
+    FLIGHT = 1
+    COMPRESSION = 2
+    THRUST = 3
+
+
+@dataclass(frozen=True)
+class GaitParams:
+    """Set points and gains of the pronking controller (SI units in the names).
+
+    Stiffnesses are per motor, on the spread (``*_psi``, N·m/rad) and on the
+    leg angle (``*_theta``, N·m/rad); near the standing pose 7 N·m/rad on the
+    spread is about 1000 N/m radially.
+    """
+
+    stand_extension_m: float = 0.17
+    touchdown_extension_m: float = 0.20
+    thrust_target_m: float = 0.24
+    liftoff_extension_m: float = 0.225
+    touchdown_min_flight_s: float = 0.05
+    max_compression_s: float = 0.10
+    max_thrust_s: float = 0.12
+    # Servo gains per phase.
+    kp_psi_stand: float = 20.0
+    kd_psi_stand: float = 0.4
+    kp_theta_stand: float = 10.0
+    kd_theta_stand: float = 0.2
+    kp_psi_flight: float = 12.0
+    kd_psi_flight: float = 0.15
+    kp_theta_flight: float = 8.0
+    kd_theta_flight: float = 0.12
+    kp_psi_compression: float = 10.0
+    kd_psi_compression: float = 0.10
+    kp_psi_thrust: float = 8.0
+    kd_psi_thrust: float = 0.05
+    kp_theta_stance: float = 20.0
+    kd_theta_stance: float = 0.3
+    # Body pitch levelling in stance (hip torque, N·m per rad and per rad/s, per motor pair).
+    kp_pitch_nm: float = 0.0
+    kd_pitch_nm_s: float = 0.0
+    # Roll / pitch levelling by differential thrust (m of extension target per rad).
+    roll_thrust_m_per_rad: float = 0.5
+    pitch_thrust_m_per_rad: float = 0.3
+    roll_rate_thrust_m_s: float = 0.1
+    pitch_rate_thrust_m_s: float = 0.02
+    # Stepping.
+    nominal_stance_s: float = 0.03
+    raibert_gain_s: float = 0.15
+    max_speed_error_mps: float = 0.5
+    max_touchdown_angle_rad: float = 0.40
+    speed_ramp_s: float = 1.5
+    speed_filter_s: float = 0.15
+    # Tripedal adaptation.
+    tripedal_diagonal_share: float = 0.55
+    tripedal_side_share: float = 1.2
+    tripedal_lean_rad: float = 0.35
+
+
+@dataclass
+class LegCommand:
+    """Per-leg servo set points (arrays of 4, legs in array order)."""
+
+    r_m: np.ndarray
+    theta_rad: np.ndarray
+    kp_psi: np.ndarray
+    kd_psi: np.ndarray
+    kp_theta: np.ndarray
+    kd_theta: np.ndarray
+    torque_theta_nm: np.ndarray = field(default_factory=lambda: np.zeros(4))
+
+
+def servo_torques(cmd: LegCommand, q: np.ndarray, dq: np.ndarray, side_sign: np.ndarray,
+                  geometry: kin.LegGeometry = kin.DEFAULT_GEOMETRY, max_common_nm: float = 2.6) -> np.ndarray:
+    """SDK-sense torques (8,) of the PD servo on the motor angles for the leg set points ``cmd``.
+
+    The common mode (extension) is clipped at ``max_common_nm`` so that the
+    differential mode (leg angle) keeps some authority when the legs thrust.
+    """
+    q_a, q_b = q[0::2], q[1::2]
+    dq_a, dq_b = dq[0::2], dq[1::2]
+    theta, psi = kin.leg_from_motor_angles(q_a, q_b, side_sign)
+    dpsi = -0.5 * (dq_a + dq_b)
+    dtheta = side_sign * 0.5 * (dq_b - dq_a)
+    psi_des = kin.spread_from_extension(cmd.r_m, geometry)
+    # Common mode: q_a + q_b = 2 (pi - psi), so a torque tau_c on both motors drives psi by -2 tau_c.
+    tau_c = np.clip(cmd.kp_psi * (psi - psi_des) + cmd.kd_psi * dpsi, -max_common_nm, max_common_nm)
+    # Differential mode: q_b - q_a = 2 s theta.
+    tau_d = side_sign * (cmd.kp_theta * (cmd.theta_rad - theta) - cmd.kd_theta * dtheta + cmd.torque_theta_nm)
+    out = np.empty(8)
+    out[0::2] = tau_c - 0.5 * tau_d
+    out[1::2] = tau_c + 0.5 * tau_d
+    return out
+
+
+@dataclass(frozen=True)
+class GaitInput:
+    """What the controller reads each tick (legs in array order)."""
+
+    t_s: float
+    r_m: np.ndarray
+    theta_rad: np.ndarray
+    dr_mps: np.ndarray
+    contact: np.ndarray  # (4,) bool: toe on the ground
+    pitch_rad: float  # positive = nose down
+    roll_rad: float  # positive = left side up
+    pitch_rate_rad_s: float
+    roll_rate_rad_s: float
+    forward_speed_mps: float
+
+
+class PronkController:
+    """The pronking state machine; one instance per trial."""
+
+    def __init__(self, params: GaitParams, policy: Policy, speed_mps: float, *, lost: Limb | None = None):
+        self.g = params
+        self.policy = policy
+        self.speed_cmd_mps = float(speed_mps)
+        self.phase = Phase.STAND
+        self.phase_t0_s = 0.0
+        self.running = False
+        self.run_t0_s = 0.0
+        self.speed_est_mps = 0.0
+        self.touchdown_angle_rad = 0.0
+        self.stance_theta0 = np.zeros(4)
+        self.hops = 0
+        self.hop_times_s: list[float] = []
+        self.stance_durations_s: list[float] = []
+        self.touchdown_t_s = 0.0
+        self.lost: Limb | None = None
+        self.active = np.ones(4, dtype=bool)
+        self.thrust_share = np.ones(4)
+        self.set_tripedal(lost)
+
+    # -- run-time switches --------------------------------------------------------------------
+    def set_tripedal(self, lost: Limb | None) -> None:
+        """Run the tripedal pronk without ``lost`` from now on (``None``: the quadrupedal pronk)."""
+        g = self.g
+        self.lost = lost
+        self.active = np.ones(4, dtype=bool)
+        share = np.ones(4)
+        if lost is not None:
+            j = ARRAY_ORDER.index(lost)
+            self.active[j] = False
+            diag = int(np.flatnonzero((FRONT_SIGN == -FRONT_SIGN[j]) & (LEFT_SIGN == -LEFT_SIGN[j]))[0])
+            share[:] = g.tripedal_side_share
+            share[j] = 0.0
+            share[diag] = g.tripedal_diagonal_share
+        self.thrust_share = share
+        # Toes toward the lost leg's end of the body: the centre of mass moves into the support triangle.
+        self.lean_rad = np.zeros(4)
+        if lost is not None:
+            self.lean_rad = np.where(self.active, g.tripedal_lean_rad * FRONT_SIGN[ARRAY_ORDER.index(lost)], 0.0)
+
+    def start(self, t_s: float) -> None:
+        """Leave standing: the first thrust comes from the standing crouch."""
+        self.running = True
+        self.run_t0_s = t_s
+        self._enter(Phase.THRUST, t_s)
+
+    def stop(self) -> None:
+        """Stop pronking at the next touchdown and stand."""
+        self.running = False
+
+    # -- the policy ---------------------------------------------------------------------------
+    def commanded_speed(self, t_s: float) -> float:
+        if not self.running:
+            return 0.0
+        return self.speed_cmd_mps * min(1.0, (t_s - self.run_t0_s) / self.g.speed_ramp_s)
+
+    def _touchdown_angle(self, t_s: float) -> float:
+        g = self.g
+        v_cmd = self.commanded_speed(t_s)
+        x = v_cmd * g.nominal_stance_s / 2.0
+        if self.policy is Policy.RAIBERT:
+            err = float(np.clip(self.speed_est_mps - v_cmd, -g.max_speed_error_mps, g.max_speed_error_mps))
+            x += g.raibert_gain_s * err
+        a = math.asin(float(np.clip(x / g.touchdown_extension_m, -0.95, 0.95)))
+        return float(np.clip(a, -g.max_touchdown_angle_rad, g.max_touchdown_angle_rad))
+
+    # -- the control law ----------------------------------------------------------------------
+    def update(self, s: GaitInput) -> LegCommand:
+        g = self.g
+        t = s.t_s
+        dt_phase = t - self.phase_t0_s
+        act = self.active
+        if self.phase in (Phase.FLIGHT, Phase.STAND):
+            a = 0.001 / (g.speed_filter_s + 0.001)
+            self.speed_est_mps += a * (s.forward_speed_mps - self.speed_est_mps)
+        ones = np.ones(4)
+        pitch_fix = -(g.kp_pitch_nm * s.pitch_rad + g.kd_pitch_nm_s * s.pitch_rate_rad_s)
+        phase = self.phase
+
+        if phase is Phase.STAND:
+            return LegCommand(g.stand_extension_m * ones, s.pitch_rad + self.lean_rad, g.kp_psi_stand * ones,
+                              g.kd_psi_stand * ones, g.kp_theta_stand * ones, g.kd_theta_stand * ones)
+
+        if phase is Phase.FLIGHT:
+            td = self._touchdown_angle(t)
+            self.touchdown_angle_rad = td
+            r_set = g.touchdown_extension_m if self.running else g.stand_extension_m
+            n_contact = int((s.contact & act).sum())
+            if dt_phase > g.touchdown_min_flight_s and n_contact >= 2:
+                self.stance_theta0 = s.theta_rad.copy()
+                if self.running:
+                    self.touchdown_t_s = t
+                    self._enter(Phase.COMPRESSION, t)
+                else:
+                    self._enter(Phase.STAND, t)
+                return self.update(s)
+            return LegCommand(r_set * ones, td + s.pitch_rad + self.lean_rad, g.kp_psi_flight * ones,
+                              g.kd_psi_flight * ones, g.kp_theta_flight * ones, g.kd_theta_flight * ones)
+
+        # Stance: the hips sweep the legs back at the commanded speed and level the pitch.
+        v_cmd = self.commanded_speed(t)
+        sweep = v_cmd / g.touchdown_extension_m * dt_phase if phase is Phase.COMPRESSION else 0.0
+        theta_ref = self.stance_theta0 - sweep
+        if phase is Phase.THRUST:
+            theta_ref = self.stance_theta0 - v_cmd / g.touchdown_extension_m * (
+                dt_phase + self._compression_s)
+        level = (-LEFT_SIGN * (g.roll_thrust_m_per_rad * s.roll_rad + g.roll_rate_thrust_m_s * s.roll_rate_rad_s)
+                 + FRONT_SIGN * (g.pitch_thrust_m_per_rad * s.pitch_rad
+                                 + g.pitch_rate_thrust_m_s * s.pitch_rate_rad_s))
+        if phase is Phase.COMPRESSION:
+            r_set = g.touchdown_extension_m * ones
+            cmd = LegCommand(r_set, theta_ref, g.kp_psi_compression * ones, g.kd_psi_compression * ones,
+                             g.kp_theta_stance * ones, g.kd_theta_stance * ones, pitch_fix * ones)
+            bottom = float(np.mean(s.dr_mps[act])) >= 0.0 and dt_phase > 0.01
+            if bottom or dt_phase > g.max_compression_s:
+                self._compression_s = dt_phase
+                self._enter(Phase.THRUST, t)
+            return cmd
+        # THRUST
+        r_top = g.touchdown_extension_m + (g.thrust_target_m - g.touchdown_extension_m) * self.thrust_share
+        r_set = np.where(act, r_top + level, g.touchdown_extension_m)
+        kp = np.where(act, g.kp_psi_thrust, g.kp_psi_flight)
+        cmd = LegCommand(r_set, theta_ref, kp, g.kd_psi_thrust * ones, g.kp_theta_stance * ones,
+                         g.kd_theta_stance * ones, pitch_fix * ones)
+        extended = float(np.mean(s.r_m[act])) >= g.liftoff_extension_m
+        airborne = not bool((s.contact & act).any()) and dt_phase > 0.02
+        if extended or airborne or dt_phase > g.max_thrust_s:
+            self.hops += 1
+            self.hop_times_s.append(t)
+            self.stance_durations_s.append(t - self.touchdown_t_s)
+            self._enter(Phase.FLIGHT, t)
+        return cmd
+
+    _compression_s = 0.0
+
+    def _enter(self, phase: Phase, t_s: float) -> None:
+        self.phase = phase
+        self.phase_t0_s = t_s
