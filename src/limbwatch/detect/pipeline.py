@@ -177,8 +177,8 @@ def select_trials(bundle: Bundle, ds: Dataset, split: str = "test",
 # engineer's module. Contract: ``limbwatch.diagnose.evaluate.diagnosis_report(detector,
 # test_features) -> dict`` (JSON-able: trial accuracy, confusion matrix, false alarms per
 # hour, detection delay) and ``format_diagnosis(report) -> str`` (a text table). The report
-# draws ``report["confusion_matrix"]`` when it is ``{"labels": [...], "matrix": [[...]]}`` or
-# ``{true: {predicted: count}}``. Absent module -> no diagnosis section.
+# draws the trial confusion matrix (see ``report.confusion_from_report`` for the shapes it
+# reads). Absent module -> no diagnosis section.
 # ---------------------------------------------------------------------------------------------
 def diagnosis_section(detector: Detector, test_features: Sequence[TrialFeatures]) -> tuple[dict, str] | None:
     try:

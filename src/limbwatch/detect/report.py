@@ -68,7 +68,8 @@ def plot_reconstruction(actual: np.ndarray, recon: np.ndarray, channels: Sequenc
         ax.set_xlabel("sample (in motion)")
         ax.set_ylabel("scaled value")
         ax.set_title(sub, fontsize=9)
-    axes[1].legend(fontsize=6, loc="upper right", ncol=2)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, bbox_to_anchor=(0.5, -0.12))
     fig.suptitle(title, fontsize=10)
     return _png(fig)
 
@@ -134,16 +135,16 @@ def plot_tradeoff(xs: Sequence[float], tnr: Sequence, tpr: Sequence, chosen_x: f
     return _png(fig)
 
 
-def plot_confusion(labels: Sequence[str], matrix: np.ndarray, title: str) -> bytes:
+def plot_confusion(rows: Sequence[str], columns: Sequence[str], matrix: np.ndarray, title: str) -> bytes:
     plt = _plt()
     m = np.asarray(matrix, dtype=float)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * m.shape[1], 1.0 + 0.7 * m.shape[0]))
+    fig, ax = plt.subplots(figsize=(1.2 + 0.8 * m.shape[1], 1.0 + 0.6 * m.shape[0]))
     ax.imshow(m, cmap="Blues")
-    ax.set_xticks(range(m.shape[1]), labels[:m.shape[1]])
-    ax.set_yticks(range(m.shape[0]), labels[:m.shape[0]])
-    ax.set_xlabel("predicted")
-    ax.set_ylabel("true")
-    top = m.max() if m.size else 1
+    ax.set_xticks(range(m.shape[1]), list(columns)[:m.shape[1]])
+    ax.set_yticks(range(m.shape[0]), list(rows)[:m.shape[0]])
+    ax.set_xlabel("verdict")
+    ax.set_ylabel("true condition")
+    top = m.max() if m.size and m.max() > 0 else 1
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             ax.text(j, i, f"{m[i, j]:g}", ha="center", va="center", color="white" if m[i, j] > top / 2 else "black")
@@ -151,21 +152,35 @@ def plot_confusion(labels: Sequence[str], matrix: np.ndarray, title: str) -> byt
     return _png(fig)
 
 
-def confusion_from_report(report: dict) -> tuple[list[str], np.ndarray] | None:
-    """The diagnosis report's confusion matrix in either documented shape, or None."""
-    cm = report.get("confusion_matrix") if isinstance(report, dict) else None
+def _nested(cm: dict, rows: Sequence[str] | None = None, cols: Sequence[str] | None = None):
+    rows = [str(r) for r in (rows or list(cm))]
+    if cols is None:
+        cols = []
+        for r in cm.values():
+            cols += [k for k in r if k not in cols]
+    cols = [str(c) for c in cols]
+    return rows, cols, np.array([[float(cm.get(r, {}).get(c, 0)) for c in cols] for r in rows])
+
+
+def confusion_from_report(report: dict) -> tuple[list[str], list[str], np.ndarray] | None:
+    """(row labels, column labels, counts) of the diagnosis report's trial confusion matrix, or None.
+
+    Accepted: ``report["trial"] = {"confusion": {true: {verdict: n}}, "rows": [...], "columns": [...]}``,
+    ``report["confusion_matrix"] = {"labels": [...], "matrix": [[...]]}`` or ``{true: {verdict: n}}``.
+    """
+    if not isinstance(report, dict):
+        return None
     try:
+        trial = report.get("trial")
+        if isinstance(trial, dict) and isinstance(trial.get("confusion"), dict):
+            return _nested(trial["confusion"], trial.get("rows"), trial.get("columns"))
+        cm = report.get("confusion_matrix")
         if isinstance(cm, dict) and "matrix" in cm:
-            return [str(v) for v in cm["labels"]], np.asarray(cm["matrix"], dtype=float)
+            labels = [str(v) for v in cm["labels"]]
+            return labels, labels, np.asarray(cm["matrix"], dtype=float)
         if isinstance(cm, dict) and cm and all(isinstance(v, dict) for v in cm.values()):
-            labels = list(cm)
-            for row in cm.values():
-                labels += [k for k in row if k not in labels]
-            return [str(v) for v in labels], np.array([[float(cm.get(a, {}).get(b, 0)) for b in labels]
-                                                       for a in labels])
-        if isinstance(cm, list) and "labels" in report:
-            return [str(v) for v in report["labels"]], np.asarray(cm, dtype=float)
-    except (TypeError, ValueError, KeyError):
+            return _nested(cm)
+    except (TypeError, ValueError, KeyError, AttributeError):
         return None
     return None
 
@@ -318,7 +333,7 @@ def write_report(evals: Sequence, out: str | Path) -> Path:
                 parts.append(f"<pre>{html.escape(ev.diagnosis_text)}</pre>")
             cm = confusion_from_report(res["diagnosis"])
             if cm is not None:
-                png = plot_confusion(cm[0], cm[1], f"Trial confusion matrix, {ev.label}")
+                png = plot_confusion(cm[0], cm[1], cm[2], f"Trial confusion matrix, {ev.label}")
                 atomic_write_bytes(folder / "diagnosis_confusion.png", png)
                 parts.append(_img(png, "Diagnosis: trial confusion matrix (true rows, predicted columns)"))
         for limb in DISPLAY_ORDER:

@@ -1,0 +1,160 @@
+"""End to end through the command line: train, evaluate (--json), report (opened in headless Chromium), export."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from limbwatch.cli import main
+
+EPOCHS = "6"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    # TODO(switch): the simulator's quick preset (conftest `quick_dataset`) once limbwatch.sim.simulate_dataset works.
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+
+    return write_synthetic_dataset(tmp_path_factory.mktemp("detect_cli_data") / "data", seed=0,
+                                   midrun_per_fault=1, duration_s=12.0)
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("detect_cli") / "model"
+    assert main(["train", str(dataset), "--out", str(out), "--seed", "0", "--epochs", EPOCHS]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def evaluation(trained, dataset, tmp_path_factory) -> dict:
+    js = tmp_path_factory.mktemp("detect_eval") / "ev.json"
+    assert main(["evaluate", str(trained), str(dataset), "--json", str(js)]) == 0
+    return json.loads(js.read_text())
+
+
+@pytest.mark.parametrize("cmd", ["train", "evaluate", "report", "export"])
+def test_help(cmd, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([cmd, "--help"])
+    assert exc.value.code == 0
+    assert "usage: limbwatch " + cmd in capsys.readouterr().out
+
+
+def test_evaluate_json_has_the_table_for_every_limb(evaluation):
+    per = evaluation["per_limb"]
+    assert set(per) == {"LF", "RF", "LB", "RB"}
+    for limb, r in per.items():
+        assert {"tnr", "tpr", "roc_auc", "pr_auc", "threshold", "x"} <= set(r)
+        assert 0.0 <= r["tnr"] <= 1.0 and 0.0 <= r["tpr"] <= 1.0
+        assert r["n_intact"] > 0 and r["n_damaged"] > 0
+    assert per["LF"]["study_tnr"] == pytest.approx(0.8439) and per["RF"]["study_tpr"] == pytest.approx(0.9686)
+    assert per["LB"]["study_tnr"] is None
+    assert set(evaluation["cross_table"]) == set(per)
+    assert evaluation["split"]["name"] == "test" and evaluation["split"]["same_dataset_as_training"]
+
+
+def test_roc_auc_above_0_9_on_every_limbs_own_fault(evaluation):
+    for limb, r in evaluation["per_limb"].items():
+        assert r["roc_auc"] > 0.9, f"{limb}: ROC-AUC {r['roc_auc']:.3f}"
+
+
+def test_evaluate_prints_the_study_table_and_compares_models(trained, dataset, tmp_path, capsys):
+    second = tmp_path / "second"
+    assert main(["train", str(dataset), "--out", str(second), "--seed", "1", "--epochs", "2"]) == 0
+    capsys.readouterr()
+    js = tmp_path / "both.json"
+    assert main(["evaluate", str(trained), str(second), str(dataset), "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "(84.39)" in out and "(96.86)" in out and "cross table" in out and "comparison" in out
+    doc = json.loads(js.read_text())
+    assert set(doc["models"]) == {trained.name, "second"}
+    assert set(doc["comparison"]["second"]) == {"LF", "RF", "LB", "RB"}
+
+
+def test_diagnosis_section_when_the_diagnosis_module_is_there(evaluation, trained, dataset, capsys):
+    try:
+        import limbwatch.diagnose.evaluate  # noqa: F401
+    except ModuleNotFoundError:
+        assert "diagnosis" not in evaluation
+        return
+    assert isinstance(evaluation["diagnosis"], dict)
+    assert main(["evaluate", str(trained), str(dataset)]) == 0
+    assert "\ndiagnosis\n" in capsys.readouterr().out
+
+
+def test_bad_model_folder_exits_3(dataset, tmp_path, capsys):
+    (tmp_path / "bundle.json").write_text("{not json")
+    assert main(["evaluate", str(tmp_path), str(dataset)]) == 3
+    assert "bundle.json" in capsys.readouterr().err
+
+
+def test_export_onnx(trained, tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    out = tmp_path / "m.onnx"
+    assert main(["export", str(trained), "--onnx", str(out)]) == 0
+    assert out.stat().st_size > 0 and "max |onnxruntime - numpy|" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------ report + browser
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--hide-scrollbars"]
+CHECK_SCRIPT = """<script>window.addEventListener('load', function () {
+  var r = [];
+  document.querySelectorAll('img').forEach(function (i) { r.push([i.complete, i.naturalWidth, i.naturalHeight]); });
+  var d = document.createElement('pre'); d.id = 'lw-img-check'; d.textContent = JSON.stringify(r);
+  document.body.appendChild(d);
+});</script>"""
+
+
+def _chromium() -> str:
+    exe = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is not installed: CI must install it (.ci/apt-packages.txt)")
+        pytest.skip("chromium is not installed (outside CI: skipped; install Debian's chromium to run it)")
+    return exe
+
+
+def test_report_renders_in_chromium(trained, dataset, tmp_path, artifacts_dir):
+    out = tmp_path / "report"
+    assert main(["report", str(trained), str(dataset), "--out", str(out)]) == 0
+    html = out / "report.html"
+    pngs = sorted((out / trained.name).glob("*.png"))
+    for kind in ("recon_intact", "recon_damaged", "hist_intact", "hist_damaged", "hist_threshold", "loss_epochs"):
+        for limb in ("LF", "RF", "LB", "RB"):
+            assert (out / trained.name / f"{kind}_{limb}.png").is_file(), f"{kind}_{limb}.png"
+    try:
+        import limbwatch.diagnose.evaluate  # noqa: F401
+        assert (out / trained.name / "diagnosis_confusion.png").is_file()
+    except ModuleNotFoundError:
+        pass
+    text = html.read_text()
+    assert "src='http" not in text and 'src="http' not in text  # self-contained
+    exe = _chromium()
+    probe = tmp_path / "probe.html"
+    probe.write_text(text.replace("</body>", CHECK_SCRIPT + "</body>"))
+    profile = tmp_path / "chromium-profile"
+    run = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--virtual-time-budget=10000",
+                          "--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    dom = run.stdout
+    m = re.search(r'<pre id="lw-img-check">([^<]*)</pre>', dom)
+    assert m, "the check script did not run: " + dom[:500]
+    images = json.loads(m.group(1))
+    assert len(images) == len(pngs) >= 24
+    assert all(complete and w > 0 and h > 0 for complete, w, h in images), images
+    for cls in ("study", "cross"):
+        assert f'<table class="{cls}">' in dom
+    assert dom.count("<tr>") >= 2 * 5
+    shot = artifacts_dir / "detect_report.png"
+    subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--window-size=1280,2400",
+                    f"--screenshot={shot}", html.as_uri()], capture_output=True, timeout=120, check=True)
+    assert shot.stat().st_size > 10_000
