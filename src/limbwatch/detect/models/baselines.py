@@ -222,6 +222,10 @@ class IForestDetector(Detector):
     name = "iforest"
     config_class = IForestConfig
 
+    @classmethod
+    def quick_config(cls, seed: int = 0) -> IForestConfig:
+        return IForestConfig(n_estimators=50, max_train_samples=20_000, seed=seed)
+
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
         from pyod.models.iforest import IForest
 

@@ -93,6 +93,10 @@ class Conv1dDetector(Detector):
     config_class = Conv1dConfig
     reconstructs = False
 
+    @classmethod
+    def quick_config(cls, seed: int = 0) -> Conv1dConfig:
+        return Conv1dConfig(epochs=5, max_train_windows=8_000, seed=seed)
+
     # ------------------------------------------------------------------ fit
     def _collect(self, feats: list[TrialFeatures], k: int, seed: int) -> np.ndarray:
         w = self.config.window_ticks

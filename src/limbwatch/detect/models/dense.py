@@ -63,6 +63,10 @@ class Dense16Detector(Detector):
     config_class = Dense16Config
     reconstructs = False
 
+    @classmethod
+    def quick_config(cls, seed: int = 0) -> Dense16Config:
+        return Dense16Config(epochs=6, max_train_samples=20_000, seed=seed)
+
     # ------------------------------------------------------------------ fit
     def _collect(self, feats: list[TrialFeatures]) -> np.ndarray:
         xs = []
