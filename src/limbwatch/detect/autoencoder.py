@@ -32,7 +32,8 @@ class PaperConfig:
     hidden_sizes: tuple[int, ...] = (8, 4, 2)
     final_activation: str = "relu"  # "relu" (as published) or "none"
     epochs: int = 30
-    batch_size: int = 256
+    batch_size: int = 512  # at most; smaller data get ceil(n / min_steps_per_epoch)
+    min_steps_per_epoch: int = 50
     learning_rate: float = 3e-3
     early_stopping_patience_epochs: int = 4  # 0: train all epochs
     init: str = "he"  # "he" (see _init_weights) or "torch_default" (nn.Linear's)
@@ -179,15 +180,19 @@ def _init_weights(sizes: list[int], init: str, seed: int,
     return out
 
 
+def steps_per_epoch(n_max: int, batch_size: int, min_steps: int) -> int:
+    return max(1, min_steps, -(-n_max // batch_size))
+
+
 def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, *, epochs: int,
-                   batch_size: int, learning_rate: float, patience: int, final_relu: bool, seed: int):
+                   batch_size: int, min_steps: int, learning_rate: float, patience: int, final_relu: bool, seed: int):
     """Train ``len(owner)`` independent autoencoders at once, model ``m`` on the data ``owner[m]``.
 
     The models are stacked along a batch axis (``torch.baddbmm``); the loss is the sum
     of their per-model means, so each gets exactly the gradient of its own loss, and
     Adam (element-wise) updates each independently of the others (the shuffles come from
     one seeded generator, so a model's batches depend on the seed, not on the other models). Every data set gets
-    the same number of steps per epoch: ``S = ceil(max n / batch_size)``, its batch
+    the same number of steps per epoch, ``S = max(min_steps, ceil(max n / batch_size))``, its batch
     size ``ceil(n / S)`` (at most ``batch_size``). Returns per model: the weights of
     its best epoch (lowest validation loss, or training loss without validation data),
     per-epoch losses, the best epoch, the epochs run, and the batch size of its data.
@@ -198,7 +203,7 @@ def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, 
     M = len(owner)
     n = [int(x.shape[0]) for x in xs_train]
     C = int(xs_train[0].shape[1])
-    steps = max(1, -(-max(n) // batch_size))
+    steps = steps_per_epoch(max(n), batch_size, min_steps)
     bsz = [max(1, -(-ni // steps)) for ni in n]
     bmax = max(bsz)
     owner_t = torch.tensor(owner, dtype=torch.long)
@@ -336,9 +341,10 @@ def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
         inits = [_init_weights(sizes[0], cfg.init, limb_seed_k(models[d].seed, c), scaled_t[d].mean(axis=0))
                  for d in range(len(models)) for c in range(K)]
         if K > 1 and cfg.init_steps > 0:
-            steps = max(1, -(-max(len(x) for x in sub_t) // cfg.batch_size))
+            steps = steps_per_epoch(max(len(x) for x in sub_t), cfg.batch_size, cfg.min_steps_per_epoch)
             init_epochs = max(1, -(-cfg.init_steps // steps))
             res = _train_batched(sub_t, sub_v, owner, inits, epochs=init_epochs, batch_size=cfg.batch_size,
+                                 min_steps=cfg.min_steps_per_epoch,
                                  learning_rate=cfg.learning_rate, patience=0, final_relu=final_relu,
                                  seed=cfg.seed + 1)
             chosen, cand_losses = [], []
@@ -352,7 +358,8 @@ def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
             cand_losses = [(0, []) for _ in models]
         # 3. training
         res = _train_batched(scaled_t, scaled_v, list(range(len(models))), chosen, epochs=cfg.epochs,
-                             batch_size=cfg.batch_size, learning_rate=cfg.learning_rate,
+                             batch_size=cfg.batch_size, min_steps=cfg.min_steps_per_epoch,
+                             learning_rate=cfg.learning_rate,
                              patience=cfg.early_stopping_patience_epochs, final_relu=final_relu, seed=cfg.seed)
         for model, r, (c, losses) in zip(models, res, cand_losses, strict=True):
             model.weights_ = [(w.astype(np.float32), b.astype(np.float32)) for w, b in r["weights"]]
