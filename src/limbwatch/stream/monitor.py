@@ -1,0 +1,335 @@
+"""The online monitor: lines or ticks in, events out, one tick at a time.
+
+:class:`Monitor` drives a :class:`~limbwatch.verdict.StreamScorer` (the diagnosis)
+and reports two kinds of :class:`Event`:
+
+* a **verdict** event when the verdict changes (the first verdict too): ``time_ms``,
+  ``verdict``, ``confidence``, ``recovery_gait``;
+* a **sensor_fault** event when the *stream* is in trouble, which is not a fault of
+  the robot: ``silent_limb`` / ``limb_resumed`` (a limb sent no record for
+  ``silent_limb_ms`` of controller time / sends again), ``garbled_input`` (a line that
+  is not a record; ``rate`` over the last lines), ``time_backwards``, ``duplicate``,
+  ``late``, ``time_outlier``, ``new_epoch`` (controller reset), ``gap``,
+  ``disconnected`` / ``reconnected`` (the port or file), ``stalled`` (no line for
+  ``stall_timeout_s`` of wall time). Repeats of one kind for one limb are merged: at
+  most one event per ``report_interval_ms`` of controller time, with ``count``.
+
+A silent limb is missing data, never evidence: its ``values`` reach the scorer as
+NaN with ``present`` False (nothing is filled in), and a verdict that names a limb
+missing from the current tick or from more than ``1 - guard_min_presence`` of the
+last ``guard_window_ticks`` ticks is replaced by ``unknown`` (the data is too poor to
+judge), with the reason in ``detail``. (A verdict already made on the limb's own
+records stands if the limb falls silent later; the silence is reported.)
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from limbwatch.limbs import Limb
+from limbwatch.logs import Record, parse_line
+from limbwatch.stream.assembler import AssemblerConfig, Anomaly, TickAssembler
+from limbwatch.stream.clock import Clock, MonotonicClock
+from limbwatch.stream.sources import IDLE, Link
+from limbwatch.verdict import Assessment, Gait, StreamScorer, Tick, Verdict, recovery_gait
+
+#: Lines that are legitimately not records: never a fault.
+_NOT_RECORDS = frozenset({"blank", "comment", "header"})
+_LIMB_PREFIX = re.compile(rb"^[ \t]*([0-3])[ \t]*[,\t ]")
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    assembler: AssemblerConfig = AssemblerConfig()
+    silent_limb_ms: float = 250.0
+    guard_window_ticks: int = 30
+    guard_min_presence: float = 0.8
+    report_interval_ms: float = 1000.0
+    garbled_window_lines: int = 240
+    stall_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.guard_window_ticks < 1 or self.garbled_window_lines < 1:
+            raise ValueError("guard_window_ticks and garbled_window_lines must be >= 1")
+
+
+@dataclass(frozen=True)
+class Event:
+    """A verdict change, a sensor fault of the stream, or (``status``) the link coming up."""
+
+    time_ms: float | None  # controller time (None before any record)
+    wall_s: float  # the monitor's clock when the event was made
+    epoch: int = 0  # controller epochs: +1 at each controller reset
+    verdict: Verdict | None = None
+    confidence: float | None = None
+    sensor_fault: str | None = None
+    limb: Limb | None = None
+    detail: str = ""
+    count: int = 1
+    rate: float | None = None  # garbled_input: share of the recent lines that were not records
+    status: str | None = None  # "connected": informational, not written to the JSONL log
+
+    @property
+    def kind(self) -> str:
+        return "verdict" if self.verdict is not None else "sensor_fault" if self.sensor_fault else "status"
+
+    @property
+    def recovery_gait(self) -> Gait | None:
+        return recovery_gait(self.verdict) if self.verdict is not None else None
+
+    def to_json(self) -> dict:
+        d: dict = {"event": self.kind, "time_ms": self.time_ms, "epoch": self.epoch}
+        if self.verdict is not None:
+            conf = self.confidence
+            d.update(verdict=str(self.verdict),
+                     confidence=None if conf is None or not math.isfinite(conf) else round(float(conf), 6),
+                     recovery_gait=str(self.recovery_gait))
+        if self.sensor_fault is not None:
+            d.update(sensor_fault=self.sensor_fault, limb=self.limb.name if self.limb else None, count=self.count)
+            if self.rate is not None:
+                d["rate"] = round(self.rate, 4)
+        if self.status is not None:
+            d["status"] = self.status
+        if self.detail:
+            d["detail"] = self.detail
+        return d
+
+    def describe(self) -> str:
+        """One line for a person."""
+        t = "      --   " if self.time_ms is None else f"{self.time_ms / 1000:10.3f} s"
+        if self.verdict is not None:
+            c = "" if self.confidence is None or not math.isfinite(self.confidence) else f" ({self.confidence:.2f})"
+            why = f"  [{self.detail}]" if self.detail else ""
+            return f"{t}  verdict {self.verdict}{c} -> gait {self.recovery_gait}{why}"
+        if self.sensor_fault is not None:
+            who = f" {self.limb.name}" if self.limb else ""
+            n = f" x{self.count}" if self.count > 1 else ""
+            return f"{t}  sensor fault: {self.sensor_fault}{who}{n}" + (f": {self.detail}" if self.detail else "")
+        return f"{t}  {self.status}" + (f": {self.detail}" if self.detail else "")
+
+
+@dataclass
+class _Limiter:
+    last_ms: float
+    suppressed: int = 0
+
+
+@dataclass
+class MonitorStats:
+    lines: int = 0
+    records: int = 0
+    ticks: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
+    events: int = 0
+
+
+class Monitor:
+    """Scores a stream tick by tick and reports verdict changes and stream faults.
+
+    ``update_one(tick)`` is the per-tick step (for a caller that has ticks, such as the
+    simulator's closed loop); ``feed(item)`` takes a source's items (lines, link
+    changes, idle) and ``run(source)`` iterates a whole source, yielding every event.
+    """
+
+    def __init__(self, scorer: StreamScorer, *, clock: Clock | None = None,
+                 config: MonitorConfig = MonitorConfig()):
+        self.scorer = scorer
+        self.clock = clock if clock is not None else MonotonicClock()
+        self.config = config
+        self.assembler = TickAssembler(config.assembler)
+        self._limbs = config.assembler.limbs
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream and the diagnosis (the scorer is reset too)."""
+        self.scorer.reset()
+        self.assembler.reset()
+        self.verdict_: Verdict | None = None
+        self.assessment_: Assessment | None = None
+        self.last_events: list[Event] = []
+        self.stats = MonitorStats()
+        L = len(self._limbs)
+        self._last_present_ms = np.full(L, np.nan)
+        self._silent = np.zeros(L, dtype=bool)
+        self._presence: deque[np.ndarray] = deque(maxlen=self.config.guard_window_ticks)
+        self._present_sum = np.zeros(L, dtype=np.int64)
+        self._garbled: deque[bool] = deque(maxlen=self.config.garbled_window_lines)
+        self._garbled_n = 0
+        self._limiters: dict[tuple[str, Limb | None], _Limiter] = {}
+        self._at_edge = True
+        self._last_line_wall: float | None = None
+        self._stalled = False
+        self._epoch_of_silence = 0
+
+    # ------------------------------------------------------------------ ticks
+    def update_one(self, tick: Tick) -> Event | None:
+        """Score one tick. Returns the verdict event if the verdict changed, else a sensor
+        event of this tick if any, else None; ``last_events`` holds all of this tick's events."""
+        events = self._tick_events(tick)
+        self.last_events = events
+        for e in events:
+            if e.verdict is not None:
+                return e
+        return events[0] if events else None
+
+    def _tick_events(self, tick: Tick) -> list[Event]:
+        cfg = self.config
+        self.stats.ticks += 1
+        present = np.asarray(tick.present, dtype=bool)
+        t = float(tick.time_ms)
+        events: list[Event] = []
+        epoch = self.assembler.epoch_
+        if epoch != self._epoch_of_silence:  # a controller reset: silence is measured afresh
+            self._epoch_of_silence = epoch
+            self._last_present_ms[:] = np.nan
+        unseen = np.isnan(self._last_present_ms)
+        self._last_present_ms[unseen] = t  # silence counts from the first tick seen
+        self._last_present_ms[present] = t
+        silent_now = (t - self._last_present_ms) >= cfg.silent_limb_ms
+        wall = self.clock.now()
+        for j in np.flatnonzero(silent_now & ~self._silent):
+            events.append(Event(t, wall, epoch, sensor_fault="silent_limb", limb=self._limbs[j],
+                                detail=f"no record for {cfg.silent_limb_ms:g} ms"))
+        for j in np.flatnonzero(~silent_now & self._silent):
+            events.append(Event(t, wall, epoch, sensor_fault="limb_resumed", limb=self._limbs[j],
+                                detail="records again"))
+        self._silent = silent_now
+        # presence over the guard window
+        if len(self._presence) == self._presence.maxlen:
+            self._present_sum -= self._presence[0]
+        self._presence.append(present.astype(np.int64))
+        self._present_sum += self._presence[-1]
+
+        a = self.scorer.update_one(tick)
+        verdict, detail = a.verdict, ""
+        lb = verdict.limb
+        if lb is not None and lb in self._limbs and verdict is not self.verdict_:
+            # A new claim of a lost limb needs that limb's own records: present now and in
+            # at least guard_min_presence of the last guard_window_ticks ticks.
+            j = self._limbs.index(lb)
+            share = self._present_sum[j] / len(self._presence)
+            if share < cfg.guard_min_presence or not present[j]:
+                verdict = Verdict.UNKNOWN
+                detail = (f"the scorer named {lb.name}, but {lb.name} sent records in only "
+                          f"{share:.0%} of the last {len(self._presence)} ticks: not evidence of a loss")
+        self.assessment_ = a
+        if verdict is not self.verdict_:
+            self.verdict_ = verdict
+            events.append(Event(t, wall, epoch, verdict=verdict, confidence=float(a.confidence), detail=detail))
+        self.stats.events += len(events)
+        return events
+
+    # ------------------------------------------------------------------ lines
+    def feed(self, item: bytes | str | Link | object) -> list[Event]:
+        """One item of a source: a line, a :class:`Link` change, or ``IDLE``."""
+        if isinstance(item, (bytes, str)):
+            return self.feed_line(item)
+        if isinstance(item, Link):
+            return self._link(item)
+        if item is IDLE:
+            return self._idle()
+        raise TypeError(f"not a source item: {item!r}")
+
+    def feed_line(self, raw: bytes | str) -> list[Event]:
+        b = raw.encode("latin-1", "replace") if isinstance(raw, str) else raw
+        self.stats.lines += 1
+        self._last_line_wall = self.clock.now()
+        self._stalled = False
+        at_edge, self._at_edge = self._at_edge, False
+        rec = parse_line(b, at_edge=at_edge)
+        if isinstance(rec, Record):
+            self.stats.records += 1
+            self._count_line(False)
+            out = self.assembler.add(rec)
+            events = [self._anomaly_event(a) for a in out.anomalies]
+            events = [e for e in events if e is not None]
+            for tk in out.ticks:
+                events.extend(self._tick_events(tk))
+            return events
+        reason = rec
+        self.stats.skipped[reason] = self.stats.skipped.get(reason, 0) + 1
+        if reason in _NOT_RECORDS:
+            return []
+        if reason == "truncated" and at_edge:  # the first line after connecting: cut by the connection
+            return []
+        self._count_line(True)
+        m = _LIMB_PREFIX.match(b)
+        limb = Limb.from_code(int(m.group(1))) if m else None
+        rate = self._garbled_n / len(self._garbled)
+        text = b[:60].decode("latin-1")
+        ev = self._limited("garbled_input", limb, self.assembler.stream_time_ms_,
+                           f"{reason}: {text!r}", rate=rate)
+        return [ev] if ev is not None else []
+
+    def _count_line(self, garbled: bool) -> None:
+        if len(self._garbled) == self._garbled.maxlen:
+            self._garbled_n -= self._garbled[0]
+        self._garbled.append(garbled)
+        self._garbled_n += garbled
+
+    def _anomaly_event(self, a: Anomaly) -> Event | None:
+        if a.kind in ("new_epoch", "gap"):
+            if a.kind == "new_epoch":
+                self._limiters.clear()
+            kind = "time_backwards" if a.kind == "new_epoch" else "gap"
+            return self._event(a.time_ms, sensor_fault=kind, limb=None, detail=a.detail)
+        return self._limited(a.kind, a.limb, a.time_ms, a.detail)
+
+    def _limited(self, kind: str, limb: Limb | None, t_ms: float | None, detail: str,
+                 rate: float | None = None) -> Event | None:
+        key = (kind, limb)
+        t = 0.0 if t_ms is None else float(t_ms)
+        lim = self._limiters.get(key)
+        if lim is not None and abs(t - lim.last_ms) < self.config.report_interval_ms:
+            lim.suppressed += 1
+            return None
+        count = 1 + (lim.suppressed if lim is not None else 0)
+        self._limiters[key] = _Limiter(t)
+        return self._event(t_ms, sensor_fault=kind, limb=limb, detail=detail, count=count, rate=rate)
+
+    def _event(self, t_ms: float | None, **kw) -> Event:
+        self.stats.events += 1
+        return Event(t_ms, self.clock.now(), self.assembler.epoch_, **kw)
+
+    def _flush_ticks(self) -> list[Event]:
+        events: list[Event] = []
+        for tk in self.assembler.flush().ticks:
+            events.extend(self._tick_events(tk))
+        return events
+
+    def _link(self, link: Link) -> list[Event]:
+        t = self.assembler.stream_time_ms_
+        self._at_edge = True
+        if link.state == "connected":
+            return [self._event(t, status="connected", detail=link.detail)]
+        events = self._flush_ticks() if link.state == "disconnected" else []
+        events.append(self._event(t, sensor_fault=link.state, limb=None, detail=link.detail))
+        return events
+
+    def _idle(self) -> list[Event]:
+        if self._stalled or self._last_line_wall is None:
+            return []
+        quiet = self.clock.now() - self._last_line_wall
+        if quiet < self.config.stall_timeout_s:
+            return []
+        self._stalled = True
+        events = self._flush_ticks()
+        events.append(self._event(self.assembler.stream_time_ms_, sensor_fault="stalled", limb=None,
+                                  detail=f"no line for {quiet:.1f} s"))
+        return events
+
+    def finish(self) -> list[Event]:
+        """The end of the stream: score the ticks still waiting for records."""
+        return self._flush_ticks()
+
+    def run(self, source: Iterable) -> Iterator[Event]:
+        """Every event of a whole source, in order (then of :meth:`finish`)."""
+        for item in source:
+            yield from self.feed(item)
+        yield from self.finish()
