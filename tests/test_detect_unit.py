@@ -52,10 +52,18 @@ def test_without_fault_labels_x_follows_the_false_alarm_target():
     assert all(v is None for v in c.curve_tpr)
 
 
-def test_unreachable_recall_falls_back_to_x_min():
-    c = choose_threshold(np.array([1.0, 2.0, 3.0]), np.array([2.0]), np.array([0.0, 0.0]),
-                         ThresholdRule(target_recall=0.9))
-    assert not c.reached and c.x == 0.0
+def test_unreachable_recall_falls_back_to_the_best_reachable_minus_slack():
+    rng = np.random.default_rng(2)
+    train = rng.normal(1.0, 0.1, 5000)
+    # 10 % of the faults score low (never flagged at x >= 0): 99 % recall is out of reach, 90 % is the best
+    fault = np.r_[rng.normal(0.5, 0.05, 100), rng.normal(2.0, 0.1, 900)]
+    rule = ThresholdRule(target_recall=0.99, fallback_slack=0.01)
+    c = choose_threshold(train, rng.normal(1.0, 0.1, 2000), fault, rule)
+    assert not c.reached
+    tpr = np.array(c.curve_tpr)
+    assert tpr[c.curve_x.index(c.x)] >= tpr.max() - 0.01
+    assert c.x > 5.0  # not the most sensitive end: the low-scoring faults are given up, not chased
+    assert c.x == max(x for x, t in zip(c.curve_x, tpr) if t >= tpr.max() - 0.01)
 
 
 # ------------------------------------------------------------------------------ fitted paper model

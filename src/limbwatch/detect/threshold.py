@@ -8,7 +8,8 @@ The rule (stated in ``docs/detector.md`` and in every report):
   threshold. Catching faults comes first (the study: "it is more important that
   the anomalous data be correctly identified"); among the ``x`` that catch enough,
   the largest raises the fewest false alarms. If no ``x`` on the grid reaches the
-  target, ``x = x_min`` and the choice says ``reached: false``.
+  target, the target becomes the best recall the grid reaches minus ``fallback_slack``
+  (the largest ``x`` within that of the best) and the choice says ``reached: false``.
 * **Without fault labels** (the study's premise, or a limb with no fault trials in
   validation): ``x`` is the *smallest* value on the grid such that at most
   ``target_false_alarm_rate`` of the intact validation samples score above the
@@ -34,12 +35,15 @@ class ThresholdRule:
     x_max: float = 10.0
     x_step: float = 0.01
     use_fault_labels: bool = True
+    fallback_slack: float = 0.01
 
     def __post_init__(self) -> None:
         if not 0.0 < self.target_recall <= 1.0:
             raise ValueError("target_recall must be in (0, 1]")
         if not 0.0 <= self.target_false_alarm_rate < 1.0:
             raise ValueError("target_false_alarm_rate must be in [0, 1)")
+        if not 0.0 <= self.fallback_slack < 1.0:
+            raise ValueError("fallback_slack must be in [0, 1)")
         if not (self.x_step > 0 and self.x_max >= self.x_min):
             raise ValueError("need x_step > 0 and x_max >= x_min")
 
@@ -111,7 +115,9 @@ def choose_threshold(train_scores: np.ndarray, val_intact: np.ndarray, val_fault
     if rule.use_fault_labels and val_fault.size:
         ok = np.flatnonzero(tpr >= rule.target_recall)
         reached = ok.size > 0
-        i = int(ok[-1]) if reached else 0
+        if not reached:
+            ok = np.flatnonzero(tpr >= np.nanmax(tpr) - rule.fallback_slack)
+        i = int(ok[-1])
         name = "target_recall"
     else:
         ref = val_intact if val_intact.size else train_scores
