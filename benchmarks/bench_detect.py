@@ -56,6 +56,16 @@ def _paper_features():
 
 def run(small: bool = False) -> list[Section]:
     pin_one_core()
+    try:  # OpenBLAS started its threads before the pin: keep NumPy's matmuls on one thread too
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            return _run(small)
+    except ImportError:
+        return _run(small)
+
+
+def _run(small: bool) -> list[Section]:
     from limbwatch.detect.autoencoder import PaperConfig, PaperDetector
 
     sec = Section("Paper detector: training and scoring (one core)")
