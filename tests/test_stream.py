@@ -215,23 +215,24 @@ def test_garbled_lines_are_sensor_faults_with_the_limb_and_change_nothing_else()
     assert m.stats.records == len(clean) - 1 - 4
 
 
-def test_a_silent_limb_is_a_sensor_fault_and_the_scorer_gets_no_made_up_data():
+@pytest.mark.parametrize("silent_limb", [Limb.LB, Limb.RB])  # in the middle / last of a tick's records
+def test_a_silent_limb_is_a_sensor_fault_and_the_scorer_gets_no_made_up_data(silent_limb):
     tr = fault_trial(None)
     lines = lines_of(tr)
-    code = Limb.LB.code
+    code = silent_limb.code
     silent = [ln for i, ln in enumerate(lines)
               if not (200 * 4 <= i < 400 * 4 and ln.startswith(f"{code},"))]  # LB says nothing for 200 ticks
     scorer = AlphaScorer()
     m, events = run_monitor(silent, scorer)
     s = faults(events)
-    assert [(e.sensor_fault, e.limb) for e in s] == [("silent_limb", Limb.LB), ("limb_resumed", Limb.LB)]
+    assert [(e.sensor_fault, e.limb) for e in s] == [("silent_limb", silent_limb), ("limb_resumed", silent_limb)]
     last_lb = max(parse_line(ln).time_ms for ln in silent[1:] if ln.startswith(f"{code},")
                   and parse_line(ln).time_ms < s[0].time_ms)
     assert 250 <= s[0].time_ms - last_lb < 250 + 1000 / 60  # the first tick past silent_limb_ms
     assert [v for _, v in verdicts(events)] == [Verdict.N]
-    j = ARRAY_ORDER.index(Limb.LB)
+    j = ARRAY_ORDER.index(silent_limb)
     absent = [tk for tk in scorer.seen if not tk.present[j]]
-    assert len(absent) >= 195 and all(np.isnan(tk.values[j]).all() for tk in absent)
+    assert 200 <= len(absent) <= 201  # the silence, and at most the tick it came back in and all(np.isnan(tk.values[j]).all() for tk in absent)
     assert all(tk.present[[i for i in range(4) if i != j]].all() for tk in absent)
 
 
@@ -419,3 +420,12 @@ def test_monitor_reports_disconnect_and_reconnect_and_keeps_going():
     assert [e.sensor_fault for e in s] == ["disconnected", "reconnected"]  # the cut line after it: no fault
     assert [v for _, v in verdicts(events)] == [Verdict.N, Verdict.LB]
     assert events[0].status == "connected"
+
+
+def test_a_gap_of_the_whole_stream_is_not_a_silent_limb():
+    lines = lines_of(fault_trial(None))
+    gapped = lines[:1 + 200 * 4] + lines[1 + 240 * 4:]  # 40 ticks (0.67 s) of nothing, all limbs
+    scorer = AlphaScorer()
+    m, events = run_monitor(gapped, scorer)
+    assert faults(events) == []
+    assert all(tk.present.all() for tk in scorer.seen) and len(scorer.seen) == 480 - 40

@@ -7,8 +7,9 @@ The rules, all in controller time (the records' ``time_ms``), never wall time:
 * Ticks leave in time order. A tick leaves when every *expected* limb has a record,
   or when the stream's newest time is more than ``max_wait_ms`` past it (the tick
   then leaves with the missing limbs absent: ``present`` False, values NaN). A limb
-  that sent nothing for ``silent_after_ms`` is no longer expected (waiting for it
-  would only delay every tick); it is expected again as soon as it sends.
+  missing from the ticks of the last ``silent_after_ms`` (counted in ticks, so a gap
+  of the whole stream is not a silence) is no longer expected: waiting for it would
+  only delay every tick. It is expected again as soon as it sends.
 * A record older than its limb's newest record is ``time_backwards`` and dropped; one
   with the same time is a ``duplicate``; one for a tick already gone is ``late``.
 * A jump of more than ``epoch_jump_ms`` (either way) from the stream's time is held
@@ -20,6 +21,7 @@ The rules, all in controller time (the records' ``time_ms``), never wall time:
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_left
 from dataclasses import dataclass, field
 
@@ -111,6 +113,7 @@ class TickAssembler:
         self._newest: dict[Limb, float] = {}
         self._pending: list[_Pending] = []
         self._last_emitted_ms: float | None = None
+        self._absent_run = np.zeros(len(self.config.limbs), dtype=np.int64)  # consecutive ticks without it
 
     # ------------------------------------------------------------------ input
     def add(self, rec: Record) -> AssemblerOutput:
@@ -187,8 +190,9 @@ class TickAssembler:
             if self._last_emitted_ms is not None and t < self._last_emitted_ms + cfg.tolerance_ms:
                 was_silent = not self.expected()[j]
                 self._newest[rec.limb] = t
-                if was_silent:  # a limb coming back mid-tick: its tick left without it, as it should
+                if was_silent:  # a limb coming back mid-tick: its tick left without it; wait for it again
                     self.counts_["late_after_silence"] = self.counts_.get("late_after_silence", 0) + 1
+                    self._absent_run[j] = 0
                 else:
                     self._note(out, Anomaly("late", rec.limb, t,
                                             f"{rec.limb.name}: {t:g} ms arrived after its tick was emitted"))
@@ -217,15 +221,14 @@ class TickAssembler:
         return best
 
     def expected(self) -> np.ndarray:
-        """(L,) bool: the limbs a tick waits for (those heard from within ``silent_after_ms``)."""
+        """(L,) bool: the limbs a tick waits for: not missing from the last ``silent_after_ms`` of
+        ticks, or heard from since the last tick left."""
         cfg = self.config
-        now = self.stream_time_ms_
-        exp = np.ones(len(cfg.limbs), dtype=bool)
-        if now is None:
-            return exp
-        for j, lb in enumerate(cfg.limbs):
-            last = self._newest.get(lb, self._epoch_start_ms)
-            exp[j] = last is not None and now - last < cfg.silent_after_ms
+        exp = self._absent_run * cfg.period_ms < cfg.silent_after_ms
+        if self._last_emitted_ms is not None:
+            for j, lb in enumerate(cfg.limbs):
+                if not exp[j] and self._newest.get(lb, -math.inf) > self._last_emitted_ms:
+                    exp[j] = True
         return exp
 
     def _emit_ready(self, out: AssemblerOutput) -> None:
@@ -244,6 +247,7 @@ class TickAssembler:
 
     def _tick(self, p: _Pending) -> Tick:
         self._last_emitted_ms = p.time_ms
+        self._absent_run = np.where(p.present, 0, self._absent_run + 1)
         self.ticks_out_ += 1
         return Tick(time_ms=p.time_ms, values=p.values, present=p.present, limbs=self.config.limbs)
 

@@ -6,8 +6,8 @@ and reports two kinds of :class:`Event`:
 * a **verdict** event when the verdict changes (the first verdict too): ``time_ms``,
   ``verdict``, ``confidence``, ``recovery_gait``;
 * a **sensor_fault** event when the *stream* is in trouble, which is not a fault of
-  the robot: ``silent_limb`` / ``limb_resumed`` (a limb sent no record for
-  ``silent_limb_ms`` of controller time / sends again), ``garbled_input`` (a line that
+  the robot: ``silent_limb`` / ``limb_resumed`` (a limb is missing from
+  the ticks of ``silent_limb_ms`` of controller time / sends again), ``garbled_input`` (a line that
   is not a record; ``rate`` over the last lines), ``time_backwards``, ``duplicate``,
   ``late``, ``time_outlier``, ``new_epoch`` (controller reset), ``gap``,
   ``disconnected`` / ``reconnected`` (the port or file), ``stalled`` (no line for
@@ -155,7 +155,7 @@ class Monitor:
         self.last_events: list[Event] = []
         self.stats = MonitorStats()
         L = len(self._limbs)
-        self._last_present_ms = np.full(L, np.nan)
+        self._absent_since_ms = np.full(L, np.nan)  # the first tick of the limb's current run of absences
         self._silent = np.zeros(L, dtype=bool)
         self._presence: deque[np.ndarray] = deque(maxlen=self.config.guard_window_ticks)
         self._present_sum = np.zeros(L, dtype=np.int64)
@@ -187,11 +187,14 @@ class Monitor:
         epoch = self.assembler.epoch_
         if epoch != self._epoch_of_silence:  # a controller reset: silence is measured afresh
             self._epoch_of_silence = epoch
-            self._last_present_ms[:] = np.nan
-        unseen = np.isnan(self._last_present_ms)
-        self._last_present_ms[unseen] = t  # silence counts from the first tick seen
-        self._last_present_ms[present] = t
-        silent_now = (t - self._last_present_ms) >= cfg.silent_limb_ms
+            self._absent_since_ms[:] = np.nan
+        # silence: a run of ticks without the limb spanning silent_limb_ms (a gap of the whole
+        # stream has no ticks, so it is no silence of one limb)
+        period = self.assembler.config.period_ms
+        self._absent_since_ms[present] = np.nan
+        starting = ~present & np.isnan(self._absent_since_ms)
+        self._absent_since_ms[starting] = t
+        silent_now = (t - self._absent_since_ms) + period >= cfg.silent_limb_ms  # NaN: False
         wall = self.clock.now()
         for j in np.flatnonzero(silent_now & ~self._silent):
             events.append(Event(t, wall, epoch, sensor_fault="silent_limb", limb=self._limbs[j],
