@@ -36,28 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def build_scorer(model: str | Path) -> StreamScorer:
-    """The streaming scorer for a model folder: the diagnosis when installed, else the interim vote."""
-    model = Path(model)
-    try:
-        import limbwatch.diagnose as dg
-    except ModuleNotFoundError as exc:
-        if exc.name not in ("limbwatch.diagnose",):
-            raise
-        dg = None
-    if dg is not None:
-        for name in ("load_stream_scorer", "load_diagnoser"):
-            fn = getattr(dg, name, None)
-            if fn is not None:
-                return fn(model)
-        diag = getattr(dg, "Diagnoser", None)
-        for name in ("from_bundle", "load"):
-            fn = getattr(diag, name, None)
-            if fn is not None:
-                return fn(model)
-    from limbwatch.detect.bundle import load_bundle
-    from limbwatch.stream.scoring import VoteScorer
+    """The streaming scorer of a model folder: its :class:`~limbwatch.diagnose.Diagnoser`."""
+    from limbwatch.diagnose import load_diagnoser
 
-    return VoteScorer(load_bundle(model).detector)
+    return load_diagnoser(Path(model))
 
 
 def _source(args: argparse.Namespace, clock):
