@@ -279,6 +279,32 @@ def study_table_html(res: dict) -> str:
                    "rule for x", "intact samples", "damaged samples"], rows, "study")
 
 
+def training_table_html(ev) -> str:
+    """Per limb: what training did (from the bundle), and the threshold rule."""
+    det = ev.bundle.detector
+    meta = ev.bundle.meta.get("state", {}).get("model", {})
+    data = ev.bundle.data
+    rows = []
+    for lb in DISPLAY_ORDER:
+        m = meta.get(lb.name) if isinstance(meta, dict) else None
+        if not isinstance(m, dict) or "train_loss" not in m:
+            continue
+        tl, vl = m.get("train_loss") or [None], m.get("val_loss") or [None]
+        rows.append([lb.name, m.get("n_train", "–"), m.get("n_val", "–"), m.get("epochs_run", "–"),
+                     (m.get("best_epoch", -1) + 1) if "best_epoch" in m else "–", m.get("batch_size", "–"),
+                     _num(tl[-1], "{:.3g}"), _num(vl[-1], "{:.3g}"), m.get("seed", "–")])
+    rule = det.threshold_rule
+    head = (f"<h3>Training</h3><p>Model {html.escape(det.name)}; split seed {data.get('split_seed', '–')}; fit "
+            f"{data.get('fit_seconds', '–')} s; threshold rule: largest x with at least "
+            f"{100 * rule.target_recall:g} % of the limb's validation faults flagged, else (no fault labels) the "
+            f"smallest x with at most {100 * rule.target_false_alarm_rate:g} % of intact validation samples "
+            f"flagged (docs/detector.md).</p>")
+    if not rows:
+        return head
+    return head + _table(["limb", "training samples", "validation samples", "epochs run", "best epoch",
+                          "batch size", "last train loss", "last val loss", "seed"], rows, "training")
+
+
 def cross_table_html(res: dict) -> str:
     rows = [[name] + [_pct(row[c.value]) for c in CONDITIONS] for name, row in res["cross_table"].items()]
     return _table(["model of limb"] + [f"{c.value} in effect" for c in CONDITIONS], rows, "cross")
@@ -324,6 +350,7 @@ def write_report(evals: Sequence, out: str | Path) -> Path:
                      + "; ".join(f"{lb.name} {v['tnr']}/{v['tpr']}" for lb, v in STUDY_FIGURES.items())
                      + " (LB, RB not published).</p>")
         parts.append(study_table_html(res))
+        parts.append(training_table_html(ev))
         parts.append("<h3>Cross table</h3><p>Share of samples flagged anomalous (%): model of limb (rows) scored "
                      "while each condition is in effect (columns).</p>")
         parts.append(cross_table_html(res))
