@@ -234,11 +234,15 @@ class TickAssembler:
     def _emit_ready(self, out: AssemblerOutput) -> None:
         if not self._pending:
             return
-        exp = self.expected()
+        exp = None
         now = self.stream_time_ms_
         while self._pending:
             head = self._pending[0]
-            complete = bool(np.all(head.present | ~exp))
+            complete = bool(head.present.all())
+            if not complete:
+                if exp is None:
+                    exp = self.expected()
+                complete = bool(np.all(head.present | ~exp))
             if complete or (now is not None and now - head.time_ms > self.config.wait_ms):
                 self._pending.pop(0)
                 out.ticks.append(self._tick(head))

@@ -1,0 +1,146 @@
+"""The online monitor (issue 6): per-tick latency of ``Monitor.update_one`` and replay throughput, one core.
+
+Latency: each call of ``Monitor.update_one`` on the ticks of a mid-run fault trial
+(stand, pronk, lose a limb, pronk on), timed alone with ``perf_counter_ns``; p50, p99
+and the maximum over all ticks, for the default model and ``paper`` (each with its
+Diagnoser, calibrated on the validation trials) and, for the monitor's own cost, a
+scorer that does nothing. Goal: p99 < 1 ms (beside a 1 kHz control loop).
+Throughput: the whole path from text lines (parse, tick assembly, scoring, events),
+ticks per second on one core. The models are trained here on the synthetic stand-in
+gait (:mod:`limbwatch.detect._synthetic`): latency does not depend on what was learned.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+try:
+    from benchmarks.common import Section, pin_one_core, timeit
+except ImportError:  # run as a script
+    from common import Section, pin_one_core, timeit
+
+from limbwatch.limbs import ARRAY_ORDER, Condition
+from limbwatch.verdict import Assessment, Tick, Verdict
+
+
+class _NullScorer:
+    def reset(self) -> None:
+        pass
+
+    def update_one(self, tick: Tick) -> Assessment:
+        return Assessment(Verdict.N, 1.0, time_ms=tick.time_ms)
+
+
+def _features(small: bool):
+    from limbwatch.dataset import TrialInfo
+    from limbwatch.detect._synthetic import synthetic_trial
+    from limbwatch.detect.features import trial_features
+
+    n_train, n_val, dur = (4, 3, 20.0) if small else (12, 6, 40.0)
+    faults = [Condition.LF, Condition.RF, Condition.LB, Condition.RB]
+
+    def feats(cond, k, fault_s=None):
+        info = TrialInfo(path=Path(f"{cond.value}_{k}.txt"), condition=cond,
+                         fault_time_ms=None if fault_s is None else 1000.0 + 1000.0 * fault_s)
+        return trial_features(synthetic_trial(cond, seed=k, duration_s=dur, fault_time_s=fault_s), info)
+
+    train = [feats(Condition.N, i) for i in range(n_train)] + [feats(c, 500 + i) for i, c in enumerate(faults)]
+    val = ([feats(Condition.N, 1000 + i) for i in range(n_val)] + [feats(c, 1500 + i) for i, c in enumerate(faults)]
+           + [feats(c, 1600 + i, dur / 2) for i, c in enumerate(faults)])
+    return train, val
+
+
+def _scorer(name: str, train, val, small: bool):
+    from limbwatch.detect.registry import get_detector_class
+    from limbwatch.diagnose import Diagnoser
+
+    cls = get_detector_class(name)
+    cfg = cls.config_class(epochs=3) if small and "epochs" in cls.config_class.__dataclass_fields__ else None
+    det = cls(cfg).fit(train, val)
+    return Diagnoser(det).fit(val, train)
+
+
+def _ticks(seconds: float) -> tuple[list[Tick], list[str]]:
+    from limbwatch.detect._synthetic import synthetic_trial
+    from limbwatch.logs import format_log_lines
+
+    tr = synthetic_trial(Condition.RB, seed=777, duration_s=seconds, fault_time_s=seconds / 2)
+    g = tr.grid()
+    ticks = [Tick(float(g.t0_ms + 1000 * g.time_s[k]), g.values[k], g.present[k], tuple(ARRAY_ORDER))
+             for k in range(g.n_ticks)]
+    return ticks, format_log_lines(tr)
+
+
+def _latency(scorer, ticks: list[Tick], repeats: int) -> np.ndarray:
+    from limbwatch.stream import ManualClock, Monitor
+
+    out = []
+    for _ in range(repeats):
+        m = Monitor(scorer, clock=ManualClock())
+        pc = time.perf_counter_ns
+        for tk in ticks:
+            t0 = pc()
+            m.update_one(tk)
+            out.append(pc() - t0)
+    return np.asarray(out, dtype=np.float64) / 1e6  # ms
+
+
+def run(small: bool = False) -> list[Section]:
+    pin_one_core()
+    try:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            return _run(small)
+    except ImportError:
+        return _run(small)
+
+
+def _run(small: bool) -> list[Section]:
+    from limbwatch.diagnose import DEFAULT_MODEL
+    from limbwatch.stream import IterSource, ManualClock, Monitor
+
+    sec = Section("Online monitor: per-tick latency and replay throughput (one core)")
+    train, val = _features(small)
+    seconds = 30.0 if small else 120.0
+    ticks, lines = _ticks(seconds)
+    repeats = 1 if small else 3
+    scorers = {"no-op scorer (the monitor alone)": _NullScorer()}
+    for name in dict.fromkeys([DEFAULT_MODEL, "paper"]):
+        t0 = time.perf_counter()
+        scorers[f"{name} + Diagnoser"] = _scorer(name, train, val, small)
+        sec.notes.append(f"`{name}` trained and calibrated on the synthetic stand-in in "
+                         f"{time.perf_counter() - t0:.1f} s ({'3 epochs, ' if small else ''}"
+                         f"{len(train)} training, {len(val)} validation trials).")
+    rows = []
+    for label, sc in scorers.items():
+        lat = _latency(sc, ticks, repeats)
+        p50, p99, mx = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
+        sec.add(f"update_one p50, {label}", p50 * 1000, "us")
+        sec.add(f"update_one p99, {label}", p99 * 1000, "us", note="goal p99 < 1000 us")
+        holder = {}
+
+        def replay(sc=sc):
+            m = Monitor(sc, clock=ManualClock())
+            holder["events"] = sum(1 for _ in m.run(IterSource(lines)))
+            holder["ticks"] = m.stats.ticks
+
+        t = timeit(replay, repeats=repeats, warmup=0)
+        tps = holder["ticks"] / t.median_s
+        sec.add(f"replay throughput, {label}", tps, "ticks/s", t.spread,
+                f"{tps / 60:.0f}x real time; lines -> parse -> ticks -> scorer -> events")
+        rows.append([label, p50 * 1000, p99 * 1000, mx * 1000, tps, f"{tps / 60:.0f}x"])
+    sec.table(f"Per tick, {len(ticks)} ticks of a mid-run RB fault trial ({seconds:.0f} s at 60 Hz) x {repeats}",
+              ["scorer", "p50 us", "p99 us", "max us", "replay ticks/s", "vs real time"], rows)
+    return [sec]
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--small", action="store_true")
+    run(ap.parse_args().small)
