@@ -47,6 +47,7 @@ PHYSICAL_STAND_S = 1.0
 SETTLE_S = 0.4
 #: Body "up" component below which the robot counts as fallen.
 FALLEN_UP_Z = 0.5
+_DEBUG_STEP = None  # development hook: called after every physics step
 
 
 @dataclass(frozen=True)
@@ -238,13 +239,15 @@ def run_trial(spec: TrialSpec, on_tick: TickCallback | None = None) -> TrialRun:
 def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None) -> TrialRun:
     g = spec.gait
     dt = spec.physics.dt_s
-    robot = MinitaurRobot(cid, friction=spec.friction, payload_kg=spec.payload_kg,
-                          stand_extension_m=spec.stand_extension_m,
-                          start_leg_angles_rad=spec.start_leg_angles_rad, start_yaw_rad=spec.start_yaw_rad,
-                          physics=spec.physics)
     lost = spec.lost_limb
     ctl = PronkController(g, spec.policy, spec.speed_mps,
                           lost=lost if (lost is not None and spec.tripedal and not spec.is_midrun) else None)
+    # A robot that knows it stands on three legs starts from its tripod stance.
+    start_angles = np.asarray(spec.start_leg_angles_rad) + ctl.lean_rad
+    robot = MinitaurRobot(cid, friction=spec.friction, payload_kg=spec.payload_kg,
+                          stand_extension_m=spec.stand_extension_m,
+                          start_leg_angles_rad=tuple(float(a) for a in start_angles),
+                          start_yaw_rad=spec.start_yaw_rad, physics=spec.physics)
     control = TrialControl(ctl)
     if lost is not None and not spec.is_midrun:
         robot.lose_leg(lost)
@@ -316,6 +319,8 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None) -> TrialRun
             robot.lose_leg(lost)
         q, dq, b = step_once(t_ctl)
         t_ctl += dt
+        if _DEBUG_STEP is not None:
+            _DEBUG_STEP(k - gait_start_step, robot, ctl, b, q, dq, current)
         if k >= gait_start_step:
             up_min = min(up_min, b.up_z)
             if fell_at is None and b.up_z < FALLEN_UP_Z:

@@ -45,6 +45,9 @@ from limbwatch.sim import kinematics as kin
 #: +1 for the front legs, -1 for the back legs; +1 left, -1 right (array order LF, LB, RF, RB).
 FRONT_SIGN = np.array([1.0 if limb in (Limb.LF, Limb.RF) else -1.0 for limb in ARRAY_ORDER])
 LEFT_SIGN = np.array([1.0 if limb in (Limb.LF, Limb.LB) else -1.0 for limb in ARRAY_ORDER])
+#: Hip axes (fore-aft) and toes (lateral) relative to the body's centre, m (body frame).
+HIP_X_M = 0.21 * FRONT_SIGN
+TOE_Y_M = 0.11 * LEFT_SIGN
 
 
 class Policy(enum.Enum):
@@ -111,6 +114,33 @@ class GaitParams:
     tripedal_diagonal_share: float = 0.55
     tripedal_side_share: float = 1.2
     tripedal_lean_rad: float = 0.35
+    stand_level_gain: float = 0.3
+    stance_theta_from_target: float = 0.0
+    tripedal_thrust_target_m: float = 0.24
+    # Tripedal stance: force control, the three legs' vertical forces solved for total force, roll and pitch.
+    body_mass_kg: float = 6.0
+    tri_compression_stiffness_n_m: float = 2500.0
+    tri_compression_damping_n_s_m: float = 60.0
+    tri_thrust_force_n: float = 110.0
+    tri_kp_roll_nm: float = 40.0
+    tri_kd_roll_nm_s: float = 2.0
+    tri_kp_pitch_nm: float = 40.0
+    tri_kd_pitch_nm_s: float = 2.0
+    tri_max_leg_force_n: float = 60.0
+    tri_max_extension_m: float = 0.26
+    # The tripod bounce (the tripedal gait used by default: see the module doc).
+    tripod_bounce: bool = True
+    bounce_frequency_hz: float = 3.0
+    bounce_amplitude_m: float = 0.025
+    bounce_efficiency: float = 0.6
+    bounce_max_sweep_rad: float = 0.35
+    kp_theta_bounce: float = 20.0
+    bounce_pitch_comp_front_lost: float = 1.0
+    bounce_pitch_comp_back_lost: float = 0.0
+    bounce_kp_rad_s_per_m: float = 0.5
+    bounce_ki_rad_per_m: float = 0.5
+    kd_theta_bounce: float = 0.3
+    tripedal_diagonal_lean_rad: float = 0.0
 
 
 @dataclass
@@ -124,6 +154,7 @@ class LegCommand:
     kp_theta: np.ndarray
     kd_theta: np.ndarray
     torque_theta_nm: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    force_r_n: np.ndarray = field(default_factory=lambda: np.zeros(4))  # feed-forward radial force
 
 
 def servo_torques(cmd: LegCommand, q: np.ndarray, dq: np.ndarray, side_sign: np.ndarray,
@@ -140,7 +171,8 @@ def servo_torques(cmd: LegCommand, q: np.ndarray, dq: np.ndarray, side_sign: np.
     dtheta = side_sign * 0.5 * (dq_b - dq_a)
     psi_des = kin.spread_from_extension(cmd.r_m, geometry)
     # Common mode: q_a + q_b = 2 (pi - psi), so a torque tau_c on both motors drives psi by -2 tau_c.
-    tau_c = np.clip(cmd.kp_psi * (psi - psi_des) + cmd.kd_psi * dpsi, -max_common_nm, max_common_nm)
+    tau_c = cmd.kp_psi * (psi - psi_des) + cmd.kd_psi * dpsi - 0.5 * kin.extension_derivative(psi, geometry) * cmd.force_r_n
+    tau_c = np.clip(tau_c, -max_common_nm, max_common_nm)
     # Differential mode: q_b - q_a = 2 s theta.
     tau_d = side_sign * (cmd.kp_theta * (cmd.theta_rad - theta) - cmd.kd_theta * dtheta + cmd.torque_theta_nm)
     out = np.empty(8)
@@ -206,7 +238,10 @@ class PronkController:
         # Toes toward the lost leg's end of the body: the centre of mass moves into the support triangle.
         self.lean_rad = np.zeros(4)
         if lost is not None:
-            self.lean_rad = np.where(self.active, g.tripedal_lean_rad * FRONT_SIGN[ARRAY_ORDER.index(lost)], 0.0)
+            j = ARRAY_ORDER.index(lost)
+            neighbours = self.active & (np.arange(4) != diag)
+            self.lean_rad = np.where(neighbours, g.tripedal_lean_rad * FRONT_SIGN[j], 0.0)
+            self.lean_rad[diag] = g.tripedal_diagonal_lean_rad * FRONT_SIGN[j]
 
     def start(self, t_s: float) -> None:
         """Leave standing: the first thrust comes from the standing crouch."""
@@ -245,11 +280,18 @@ class PronkController:
             self.speed_est_mps += a * (s.forward_speed_mps - self.speed_est_mps)
         ones = np.ones(4)
         pitch_fix = -(g.kp_pitch_nm * s.pitch_rad + g.kd_pitch_nm_s * s.pitch_rate_rad_s)
+        level = (-LEFT_SIGN * (g.roll_thrust_m_per_rad * s.roll_rad + g.roll_rate_thrust_m_s * s.roll_rate_rad_s)
+                 + FRONT_SIGN * (g.pitch_thrust_m_per_rad * s.pitch_rad
+                                 + g.pitch_rate_thrust_m_s * s.pitch_rate_rad_s))
         phase = self.phase
 
         if phase is Phase.STAND:
-            return LegCommand(g.stand_extension_m * ones, s.pitch_rad + self.lean_rad, g.kp_psi_stand * ones,
+            r_set = g.stand_extension_m + np.clip(g.stand_level_gain * level, -0.03, 0.03)
+            return LegCommand(r_set, s.pitch_rad + self.lean_rad, g.kp_psi_stand * ones,
                               g.kd_psi_stand * ones, g.kp_theta_stand * ones, g.kd_theta_stand * ones)
+
+        if self.lost is not None and g.tripod_bounce and self.running:
+            return self._tripod_bounce(s, level)
 
         if phase is Phase.FLIGHT:
             td = self._touchdown_angle(t)
@@ -257,7 +299,8 @@ class PronkController:
             r_set = g.touchdown_extension_m if self.running else g.stand_extension_m
             n_contact = int((s.contact & act).sum())
             if dt_phase > g.touchdown_min_flight_s and n_contact >= 2:
-                self.stance_theta0 = s.theta_rad.copy()
+                target = td + s.pitch_rad + self.lean_rad
+                self.stance_theta0 = (1 - g.stance_theta_from_target) * s.theta_rad + g.stance_theta_from_target * target
                 if self.running:
                     self.touchdown_t_s = t
                     self._enter(Phase.COMPRESSION, t)
@@ -274,9 +317,8 @@ class PronkController:
         if phase is Phase.THRUST:
             theta_ref = self.stance_theta0 - v_cmd / g.touchdown_extension_m * (
                 dt_phase + self._compression_s)
-        level = (-LEFT_SIGN * (g.roll_thrust_m_per_rad * s.roll_rad + g.roll_rate_thrust_m_s * s.roll_rate_rad_s)
-                 + FRONT_SIGN * (g.pitch_thrust_m_per_rad * s.pitch_rad
-                                 + g.pitch_rate_thrust_m_s * s.pitch_rate_rad_s))
+        if self.lost is not None:
+            return self._tripedal_stance(s, phase, dt_phase, theta_ref)
         if phase is Phase.COMPRESSION:
             r_set = g.touchdown_extension_m * ones
             cmd = LegCommand(r_set, theta_ref, g.kp_psi_compression * ones, g.kd_psi_compression * ones,
@@ -287,7 +329,8 @@ class PronkController:
                 self._enter(Phase.THRUST, t)
             return cmd
         # THRUST
-        r_top = g.touchdown_extension_m + (g.thrust_target_m - g.touchdown_extension_m) * self.thrust_share
+        top = g.thrust_target_m if self.lost is None else g.tripedal_thrust_target_m
+        r_top = g.touchdown_extension_m + (top - g.touchdown_extension_m) * self.thrust_share
         r_set = np.where(act, r_top + level, g.touchdown_extension_m)
         kp = np.where(act, g.kp_psi_thrust, g.kp_psi_flight)
         cmd = LegCommand(r_set, theta_ref, kp, g.kd_psi_thrust * ones, g.kp_theta_stance * ones,
@@ -302,6 +345,85 @@ class PronkController:
         return cmd
 
     _compression_s = 0.0
+    _bounce_i = 0.0
+
+    def _tripod_bounce(self, s: GaitInput, level: np.ndarray) -> LegCommand:
+        """The three legs bounce in phase on the ground, sweeping back while extended (see the module doc)."""
+        g = self.g
+        ones = np.ones(4)
+        t = s.t_s - self.run_t0_s
+        w = 2 * math.pi * g.bounce_frequency_hz
+        prev = math.sin(w * (t - 0.001))
+        now = math.sin(w * t)
+        if prev < 0.0 <= now:  # one bounce per cycle
+            self.hops += 1
+            self.hop_times_s.append(s.t_s)
+        v = self.commanded_speed(s.t_s)
+        amp = min(v / (2 * g.stand_extension_m * g.bounce_frequency_hz * g.bounce_efficiency), g.bounce_max_sweep_rad)
+        r_set = g.stand_extension_m + g.bounce_amplitude_m * now + np.clip(g.stand_level_gain * level, -0.03, 0.03)
+        # Speed feedback on the sweep amplitude (PI on the filtered forward speed).
+        a = 0.001 / (g.speed_filter_s + 0.001)
+        self.speed_est_mps += a * (s.forward_speed_mps - self.speed_est_mps)
+        err = v - self.speed_est_mps
+        self._bounce_i = float(np.clip(self._bounce_i + g.bounce_ki_rad_per_m * err * 0.001,
+                                       -g.bounce_max_sweep_rad, g.bounce_max_sweep_rad))
+        amp = float(np.clip(amp + g.bounce_kp_rad_s_per_m * err + self._bounce_i,
+                            -g.bounce_max_sweep_rad, g.bounce_max_sweep_rad))
+        front_lost = self.lost in (Limb.LF, Limb.RF)
+        comp = g.bounce_pitch_comp_front_lost if front_lost else g.bounce_pitch_comp_back_lost
+        theta = self.lean_rad + comp * s.pitch_rad + amp * math.cos(w * t)
+        r_set = np.where(self.active, r_set, g.touchdown_extension_m)
+        return LegCommand(r_set, theta, g.kp_psi_stand * ones, g.kd_psi_stand * ones, g.kp_theta_bounce * ones,
+                          g.kd_theta_bounce * ones)
+
+    def _tripedal_stance(self, s: GaitInput, phase: Phase, dt_phase: float, theta_ref: np.ndarray) -> LegCommand:
+        """Stance on three legs: their vertical forces give the total force and the levelling moments."""
+        g = self.g
+        act = self.active
+        ones = np.ones(4)
+        t = s.t_s
+        r_mean = float(np.mean(s.r_m[act]))
+        dr_mean = float(np.mean(s.dr_mps[act]))
+        if phase is Phase.COMPRESSION:
+            total = g.tri_compression_stiffness_n_m * (g.touchdown_extension_m - r_mean) \
+                - g.tri_compression_damping_n_s_m * dr_mean
+            total = max(total, 0.3 * g.body_mass_kg * 9.81)
+        else:
+            total = g.tri_thrust_force_n
+        m_roll = -(g.tri_kp_roll_nm * s.roll_rad + g.tri_kd_roll_nm_s * s.roll_rate_rad_s)
+        m_pitch_sum_xf = g.tri_kp_pitch_nm * s.pitch_rad + g.tri_kd_pitch_nm_s * s.pitch_rate_rad_s
+        x = HIP_X_M + s.r_m * np.sin(s.theta_rad)
+        idx = np.flatnonzero(act)
+        a = np.vstack([np.ones(idx.size), TOE_Y_M[idx], x[idx]])
+        try:
+            f_act = np.linalg.solve(a, np.array([total, m_roll, m_pitch_sum_xf]))
+        except np.linalg.LinAlgError:
+            f_act = np.full(idx.size, total / idx.size)
+        f = np.zeros(4)
+        f[idx] = np.clip(f_act, 0.0, g.tri_max_leg_force_n)
+        force_r = f / np.maximum(np.cos(s.theta_rad - s.pitch_rad), 0.5)
+        zero = np.zeros(4)
+        # Legs past the cap (near the stretched-leg singularity) are pulled back instead.
+        over = s.r_m > g.tri_max_extension_m
+        force_r = np.where(over, 0.0, force_r)
+        kp_psi = np.where(act & ~over, 0.0, g.kp_psi_flight)
+        kd_psi = np.where(act & ~over, 0.02, g.kd_psi_flight)
+        r_hold = np.where(over, g.tri_max_extension_m - 0.01, g.touchdown_extension_m)
+        cmd = LegCommand(r_hold, theta_ref, kp_psi, kd_psi, g.kp_theta_stance * ones,
+                         g.kd_theta_stance * ones, zero, force_r)
+        if phase is Phase.COMPRESSION:
+            if (dr_mean >= 0.0 and dt_phase > 0.01) or dt_phase > g.max_compression_s:
+                self._compression_s = dt_phase
+                self._enter(Phase.THRUST, t)
+            return cmd
+        extended = r_mean >= g.liftoff_extension_m
+        airborne = not bool((s.contact & act).any()) and dt_phase > 0.02
+        if extended or airborne or dt_phase > g.max_thrust_s:
+            self.hops += 1
+            self.hop_times_s.append(t)
+            self.stance_durations_s.append(t - self.touchdown_t_s)
+            self._enter(Phase.FLIGHT, t)
+        return cmd
 
     def _enter(self, phase: Phase, t_s: float) -> None:
         self.phase = phase
