@@ -161,6 +161,8 @@ class TrialControl:
         self._controller = controller
         self.switches: list[tuple[float, Limb | None]] = []
         self._time_s = 0.0
+        #: The body's position (world frame, m) at the current tick (read-only, for closed-loop reports).
+        self.body_position_m: np.ndarray | None = None
 
     def set_tripedal(self, limb: Limb | None) -> None:
         """Switch the gait to tripedal pronking without ``limb`` now (``None``: quadrupedal)."""
@@ -335,6 +337,7 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None) -> TrialRun
             values[kt] = sensors.record(q, dq, current)
             if on_tick is not None:
                 control._time_s = float(tick_t[kt])
+                control.body_position_m = b.position_m.copy()
                 on_tick(Tick(time_ms=spec.boot_ms + float(tick_t[kt]) * 1000.0, values=values[kt].copy(),
                              present=np.ones(4, dtype=bool), limbs=ARRAY_ORDER), control)
     if end_pos is None:
