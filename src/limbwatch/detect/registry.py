@@ -16,6 +16,7 @@ _BUILTIN: dict[str, str] = {
     "conv1d": "limbwatch.detect.models.conv:Conv1dDetector",
     "pca": "limbwatch.detect.models.baselines:PCADetector",
     "iforest": "limbwatch.detect.models.baselines:IForestDetector",
+    "winstats": "limbwatch.detect.models.stats:WinStatsDetector",
 }
 _REGISTERED: dict[str, type] = {}
 

@@ -16,7 +16,7 @@ from limbwatch.diagnose.diagnoser import (
 )
 
 #: The model ``limbwatch train`` should use by default: the best of the comparison (docs/diagnosis.md).
-DEFAULT_MODEL = "conv1d"
+DEFAULT_MODEL = "iforest"
 
 __all__ = ["DEFAULT_MODEL", "DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig", "TrialAssessment", "VerdictTrace",
            "attach_diagnoser", "load_diagnoser"]

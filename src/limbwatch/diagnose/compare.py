@@ -28,7 +28,7 @@ from limbwatch.errors import InputError
 from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import DISPLAY_ORDER
 
-CANDIDATES = ("paper", "dense16", "conv1d", "pca", "iforest")
+CANDIDATES = ("paper", "dense16", "conv1d", "winstats", "pca", "iforest")
 
 
 def _log(msg: str) -> None:

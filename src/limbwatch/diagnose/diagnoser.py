@@ -2,31 +2,40 @@
 
 The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``):
 
-1. **Gate.** Evidence is taken only while the robot is in motion, judged causally:
-   the trailing ``gate_window_s`` RMS of the extension velocity, averaged over the
-   limbs with records, exceeds ``gate_velocity_rms_mps``. At rest nothing changes.
+1. **Gate.** Evidence is taken only while the robot is in steady motion, judged
+   causally (:class:`MotionGate`): the trailing ``gate_window_s`` RMS of the extension
+   velocity exceeds ``gate_velocity_rms_mps`` and ``steady_ratio`` times the trailing
+   ``steady_window_s`` RMS, past the first ``warmup_ticks`` of a bout. At rest, while
+   landing for good and in the first hops, nothing changes.
 2. **Normalise.** Per limb, ``z = (log(score + eps) - mu) / sd`` with ``mu, sd`` of
-   the log-scores of that limb's intact samples (validation data): each limb is
-   judged against its own intact distribution. ``z`` is clipped to ``[-evidence_clip, evidence_clip]``,
-   and to ``[-z_clip, z_clip]`` where it enters the CUSUM.
-3. **Detect (CUSUM).** Per limb ``S = min(max(0, S + z - cusum_k), cap)``; an alarm
-   is raised when ``max(S) > cusum_h`` (``h`` calibrated on the intact training and
-   validation trials: ``h_margin`` times the largest ``S`` seen there, at least
-   ``h_min``). Single noisy samples cannot raise it; a lost limb (z >> k) does in a
-   few samples. The alarm latches until :meth:`Diagnoser.reset` (a limb does not grow back).
-4. **Isolate.** While alarmed, the verdict names the limb from the per-limb evidence
-   ``E`` (EWMA of ``z`` over ``ewma_span_ticks`` gated samples): ``classifier`` = a
-   4-way multinomial logistic regression on ``E`` learned from the validation fault
-   trials (losing one limb also disturbs the other three in a characteristic way);
-   ``argmax`` = the limb with the largest ``E``. ``auto`` keeps the one that names
-   the lost limb more often on the validation fault ticks. A limb named on
-   ``confirm_ticks`` gated ticks in a row is locked in (the robot stopping, or a
-   later lull in the evidence, does not undo a confirmed loss).
-5. **Unknown.** ``unknown`` when the top posterior is below ``unknown_below`` (several
-   limbs look lost), or when the data is too poor: a fitted limb had records at fewer
-   than ``min_present_share`` of the last ``presence_window_ticks`` ticks (a silent
-   limb is missing data, never called lost on that ground), or the trial has no
-   scorable sample.
+   the log-scores of that limb's intact samples (validation trials): each limb is
+   judged against its own intact distribution, so a limb that reconstructs *better*
+   than usual (a lost limb swinging free can) shows as a negative ``z``.
+3. **Evidence.** Per limb, two EWMAs of ``z`` over the gated samples, a fast one
+   (``fast_span_ticks``) and a slow one (``slow_span_ticks``); the feature vector is
+   ``sign(E) log(1 + |E|)`` of the eight.
+4. **Detect, learned (default when the calibration trials have intact and fault
+   trials).** A multinomial logistic regression (balanced classes) on the feature
+   vector, classes N and each lost limb, is learned from the gated ticks of the
+   validation and training trials (the detector saw only the intact ticks of the
+   latter). Per tick, ``llr = log P(some limb lost) - log P(N)`` (clipped to
+   ``llr_clip``); a CUSUM ``L = max(0, L + llr - llr_k)`` raises the alarm when
+   ``L > h``. ``h`` is ``h_margin`` times the largest ``L`` over the intact ticks,
+   computed out of fold (``calibration_folds`` folds of trials: the classifier that
+   scores a trial was fitted without it), and at least ``h_min``. Single noisy samples cannot raise it; a sustained change does.
+   **Fallback (``cusum_z``, no fault labels):** per limb ``S = max(0, S + min(z, z_clip) - cusum_k)``,
+   alarm when ``max(S) > h``.
+5. **Isolate.** While alarmed, the verdict names the limb with the largest posterior
+   among the lost-limb classes of the same classifier: losing one limb disturbs the
+   other three too, and the classifier learns each loss's whole pattern, so the lost
+   limb is named rather than the most disturbed one. (Fallback: the largest slow ``E``.)
+   The alarm latches until :meth:`Diagnoser.reset`; a limb named on ``confirm_ticks``
+   gated ticks in a row is locked in (the robot stopping does not undo a confirmed loss).
+6. **Unknown.** ``unknown`` when the top limb posterior is below ``unknown_below``
+   (several limbs look lost), or when the data is too poor: a used limb had records
+   at fewer than ``min_present_share`` of the last ``presence_window_ticks`` ticks (a
+   silent limb is missing data, never called lost on that ground), or the trial has
+   no scorable sample.
 """
 
 from __future__ import annotations
@@ -56,34 +65,46 @@ FORMAT_VERSION = 1
 TRACE_VERDICTS: tuple[Verdict, ...] = (Verdict.N, Verdict.LF, Verdict.RF, Verdict.LB, Verdict.RB, Verdict.UNKNOWN)
 _CODE = {v: i for i, v in enumerate(TRACE_VERDICTS)}
 _VEL = [c.name for c in LOG_V1_CHANNELS].index("velocity_mps")
+N_FEATURES = 8
+#: The CUSUM references ``fit`` tries for the learned llr (the one with the fewest missed faults, then the
+#: smallest p95 and median delay on the calibration trials, out of fold, wins).
+LLR_K_GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0)
 
 
 @dataclass(frozen=True)
 class DiagnoserConfig:
     gate_window_s: float = 0.25
     gate_velocity_rms_mps: float = 0.1
-    z_clip: float = 12.0  # CUSUM input clip: one wild sample adds at most z_clip - k
-    evidence_clip: float = 60.0  # clip of z in the isolation evidence (wide: the lost limb must stand out)
-    cusum_k: float = 2.5
+    steady_window_s: float = 1.0
+    steady_ratio: float = 0.0  # 0: off (a robot that lost a limb hops unsteadily)
+    rest_ticks: int = 30
+    warmup_ticks: int = 0
+    evidence_clip: float = 60.0  # z is clipped to +-this before the EWMAs
+    fast_span_ticks: int = 5
+    slow_span_ticks: int = 30
+    detection: str = "auto"  # "auto" | "learned" | "cusum_z"
+    llr_k: float | None = None  # CUSUM reference of the learned llr; None: chosen by fit() from LLR_K_GRID
+    llr_clip: float = 10.0  # one tick adds at most this to the learned CUSUM
+    calibration_folds: int = 4  # h from out-of-fold log-likelihood ratios (folds of trials)
+    z_clip: float = 12.0  # cusum_z: one wild sample adds at most z_clip - cusum_k
+    cusum_k: float = 2.5  # cusum_z reference, in intact standard deviations
     cusum_h: float | None = None  # None: calibrated by fit()
     h_margin: float = 1.5
     h_min: float = 8.0
-    ewma_span_ticks: int = 20
-    isolation: str = "auto"  # "auto" | "classifier" | "argmax"
     unknown_below: float = 0.5
     confirm_ticks: int = 15  # a limb named on this many gated ticks in a row is locked in until reset()
     min_present_share: float = 0.5
     presence_window_ticks: int = 60
     use_limbs: tuple[str, ...] | None = None  # restrict the evidence to these limbs (e.g. one model alone)
     classifier_c: float = 1.0
-    max_classifier_ticks: int = 100_000
+    max_classifier_ticks: int = 200_000
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.isolation not in ("auto", "classifier", "argmax"):
-            raise ValueError("isolation must be 'auto', 'classifier' or 'argmax'")
-        if self.ewma_span_ticks < 1 or self.presence_window_ticks < 1:
-            raise ValueError("ewma_span_ticks and presence_window_ticks must be >= 1")
+        if self.detection not in ("auto", "learned", "cusum_z"):
+            raise ValueError("detection must be 'auto', 'learned' or 'cusum_z'")
+        if min(self.fast_span_ticks, self.slow_span_ticks, self.presence_window_ticks, self.confirm_ticks) < 1:
+            raise ValueError("spans, presence_window_ticks and confirm_ticks must be >= 1")
         if not 0 <= self.min_present_share <= 1 or not 0 <= self.unknown_below <= 1:
             raise ValueError("min_present_share and unknown_below must be in [0, 1]")
         if self.use_limbs is not None:
@@ -112,13 +133,13 @@ class DiagnoserConfig:
 
 @dataclass(frozen=True, eq=False)
 class VerdictTrace:
-    """Per tick of a trial: the verdict code (index into :data:`TRACE_VERDICTS`), confidence, gate."""
+    """Per tick of a trial: the verdict code (index into :data:`TRACE_VERDICTS`), confidence, gate, statistic."""
 
     verdict: np.ndarray  # (T,) int8
     confidence: np.ndarray  # (T,) float
     gate: np.ndarray  # (T,) bool
     time_ms: np.ndarray  # (T,)
-    cusum_max: np.ndarray  # (T,) max over limbs of the CUSUM statistic
+    statistic: np.ndarray  # (T,) the detection statistic divided by h (alarm above 1)
 
     def verdict_at(self, t: int) -> Verdict:
         return TRACE_VERDICTS[int(self.verdict[t])]
@@ -138,71 +159,145 @@ class TrialAssessment(Assessment):
     name: str = ""
 
 
-def motion_gate(velocity: np.ndarray, present: np.ndarray, window: int, threshold: float) -> np.ndarray:
-    """Causal motion gate per tick from velocities (T, L) and presence (T, L); see the module doc."""
-    T, L = present.shape
-    v2 = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
-    cnt = present.astype(np.float64)
-    acc = np.zeros((T, L))
-    n = np.zeros((T, L))
-    for k in range(window - 1, -1, -1):  # oldest first, as the streaming ring does
-        if k >= T:
+class MotionGate:
+    """The causal in-motion gate, one tick at a time (the same object serves batch and streaming).
+
+    Per tick, from each limb's extension velocity: ``short`` and ``long`` = the RMS over the
+    last ``gate_window_s`` and ``steady_window_s`` (mean over the limbs with records). Raw
+    motion: ``short > gate_velocity_rms_mps`` and ``short >= steady_ratio * long`` (the
+    second drops within a few ticks when the robot lands for good, while a trailing window
+    alone would still count the settling as motion). A *bout* starts when raw motion
+    follows at least ``rest_ticks`` ticks without; its first ``warmup_ticks`` ticks are
+    not evidence (the first hops after standing). The gate is raw motion past the warm-up.
+    """
+
+    def __init__(self, config: DiagnoserConfig, rate_hz: float = 60.0):
+        self.ws = max(1, int(round(config.gate_window_s * rate_hz)))
+        self.wl = max(self.ws, int(round(config.steady_window_s * rate_hz)))
+        self.thr = config.gate_velocity_rms_mps
+        self.ratio = config.steady_ratio
+        self.rest = config.rest_ticks
+        self.warm = config.warmup_ticks
+        self.reset()
+
+    def reset(self) -> None:
+        self.v2 = np.zeros((self.wl, 4))
+        self.n = np.zeros((self.wl, 4))
+        self.pos = 0
+        self.off_run = self.rest
+        self.since_on = 0
+
+    def _rms(self, k: int) -> float:
+        idx = [(self.pos - 1 - j) % self.wl for j in range(k)]
+        acc = self.v2[idx].sum(axis=0)
+        n = self.n[idx].sum(axis=0)
+        have = n > 0
+        if not have.any():
+            return 0.0
+        return float(np.sqrt(acc[have] / n[have]).mean())
+
+    def step(self, velocity: np.ndarray, present: np.ndarray) -> bool:
+        """One tick: velocities (4,) and presence (4,) in array order; True when the tick is evidence."""
+        self.v2[self.pos] = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
+        self.n[self.pos] = present
+        self.pos = (self.pos + 1) % self.wl
+        short = self._rms(self.ws)
+        raw = short > self.thr and short >= self.ratio * self._rms(self.wl)
+        if not raw:
+            self.off_run += 1
+            return False
+        if self.off_run >= self.rest:
+            self.since_on = 0
+        self.off_run = 0
+        self.since_on += 1
+        return self.since_on > self.warm
+
+
+def motion_gate(velocity: np.ndarray, present: np.ndarray, config: DiagnoserConfig) -> np.ndarray:
+    """The :class:`MotionGate` over a whole trial: velocities (T, 4), presence (T, 4) -> (T,) bool."""
+    g = MotionGate(config)
+    return np.array([g.step(velocity[t], present[t]) for t in range(len(present))], dtype=bool)
+
+
+def _phi(e: np.ndarray) -> np.ndarray:
+    return np.sign(e) * np.log1p(np.abs(e))
+
+
+def _logsumexp(x: np.ndarray, axis=-1) -> np.ndarray:
+    m = np.max(x, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    return (m + np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True))).squeeze(axis)
+
+
+def _ewma_trace(z: np.ndarray, gate: np.ndarray, span: int) -> np.ndarray:
+    """(T, 4) EWMA of ``z`` over the gated finite samples of each limb, held between them (0 before)."""
+    from scipy.signal import lfilter
+
+    a = 2.0 / (span + 1.0)
+    T = len(z)
+    out = np.zeros((T, z.shape[1]))
+    for j in range(z.shape[1]):
+        idx = np.flatnonzero(gate & np.isfinite(z[:, j]))
+        if idx.size == 0:
             continue
-        acc[k:] += v2[:T - k] if k else v2
-        n[k:] += cnt[:T - k] if k else cnt
-    return _gate_from_sums(acc, n, threshold)
-
-
-def _gate_from_sums(acc: np.ndarray, n: np.ndarray, threshold: float) -> np.ndarray:
-    have = n > 0
-    rms = np.sqrt(np.where(have, acc / np.where(have, n, 1.0), 0.0))
-    k = have.sum(axis=-1)
-    mean = np.where(k > 0, rms.sum(axis=-1) / np.maximum(k, 1), 0.0)
-    return (k > 0) & (mean > threshold)
+        e = lfilter([a], [1.0, -(1.0 - a)], z[idx, j])
+        pos = np.searchsorted(idx, np.arange(T), side="right") - 1
+        out[:, j] = np.where(pos >= 0, e[np.maximum(pos, 0)], 0.0)
+    return out
 
 
 class Diagnoser:
     """A verdict from a fitted detector's per-limb scores; batch (:meth:`diagnose_trial`) and streaming.
 
     Implements :class:`limbwatch.verdict.StreamScorer` (``reset``, ``update_one``).
-    ``fit(val, train)`` learns the normalisation, ``h`` and the isolation classifier.
+    ``fit(val, train)`` learns the normalisation, the classifier and ``h``.
     """
 
     def __init__(self, detector: Detector, config: DiagnoserConfig | None = None):
         self.detector = detector
         self.config = config if config is not None else DiagnoserConfig()
-        rate = 60.0
-        self.gate_ticks_ = max(1, int(round(self.config.gate_window_s * rate)))
-        self._set_defaults()
+        self._gate = MotionGate(self.config)
         self._stream = None
+        self._set_defaults()
         self.reset()
 
     # ------------------------------------------------------------------ learned state
     def _set_defaults(self) -> None:
-        """Uncalibrated state: normalise by the detector's own training mean/std of the score."""
-        det = self.detector
-        use = self._used_limbs()
+        """Uncalibrated state: normalise by the detector's own training mean/std; ``cusum_z`` detection."""
         self.mu_ = np.zeros(4)
         self.sd_ = np.ones(4)
         self.eps_ = np.full(4, 1e-12)
         self.active_ = np.zeros(4, dtype=bool)
-        for lb in use:
-            ch = det.thresholds_.get(lb)
+        for lb in self._used_limbs():
+            ch = self.detector.thresholds_.get(lb)
             if ch is None:
                 continue
             m = max(ch.train_mean, 1e-12)
-            cv = ch.train_std / m if m > 0 else 1.0
+            cv = ch.train_std / m
             self.mu_[lb.code] = math.log(m)
             self.sd_[lb.code] = max(math.sqrt(math.log1p(cv * cv)), 1e-3)
             self.eps_[lb.code] = 1e-3 * m
             self.active_[lb.code] = True
+        self.detection_ = "cusum_z"
+        self.llr_k_ = self.config.llr_k if self.config.llr_k is not None else 0.0
         self.h_ = self.config.cusum_h if self.config.cusum_h is not None else 4.0 * self.config.h_min
+        self.classes_: list[Verdict] = []
         self.coef_: np.ndarray | None = None
         self.intercept_: np.ndarray | None = None
-        self.feat_mean_ = np.zeros(4)
-        self.feat_scale_ = np.ones(4)
-        self.isolation_ = "argmax"
+        self.feat_mean_ = np.zeros(N_FEATURES)
+        self.feat_scale_ = np.ones(N_FEATURES)
         self.fit_report_: dict = {"calibrated": False}
+        self._prep()
+
+    def _prep(self) -> None:
+        """Derived constants for the per-tick step."""
+        self._fault_rows = np.array([i for i, v in enumerate(self.classes_) if v is not Verdict.N], dtype=int)
+        self._n_row = next((i for i, v in enumerate(self.classes_) if v is Verdict.N), None)
+        self._fault_codes = np.array([self.classes_[i].limb.code for i in self._fault_rows], dtype=int)
+        thr = np.full(4, np.inf)
+        for lb, c in getattr(self.detector, "thresholds_", {}).items():
+            thr[lb.code] = c.threshold
+        self._thr = thr
 
     def _used_limbs(self) -> tuple[Limb, ...]:
         limbs = tuple(self.detector.limbs_)
@@ -223,7 +318,7 @@ class Diagnoser:
         for j, lb in enumerate(g.limbs):
             vel[:, lb.code] = g.values[:, j, ci]
             pres[:, lb.code] = g.present[:, j]
-        return motion_gate(vel, pres, self.gate_ticks_, self.config.gate_velocity_rms_mps)
+        return motion_gate(vel, pres, self.config)
 
     def trial_scores(self, features: TrialFeatures) -> tuple[np.ndarray, np.ndarray]:
         """(scores (T, 4) at the gated ticks, gate (T,)): the detector scores the gated ticks."""
@@ -248,11 +343,19 @@ class Diagnoser:
             p[:, lb.code] = g.present[:, j]
         return p
 
+    def _logits(self, feats: np.ndarray) -> np.ndarray:
+        """Class logits for feature rows (..., 8)."""
+        x = (feats - self.feat_mean_) * self.feat_scale_
+        return x @ self.coef_.T + self.intercept_
+
     # ------------------------------------------------------------------ the recursion
     def reset(self) -> None:
         """Forget the stream: statistics, alarm, buffers."""
         self.S_ = np.zeros(4)
-        self.E_ = np.zeros(4)
+        self.L_ = 0.0
+        self.Ef_ = np.zeros(4)
+        self.Es_ = np.zeros(4)
+        self.post_ = np.zeros(4)
         self.n_upd_ = np.zeros(4, dtype=np.int64)
         self.alarmed_ = False
         self.alarm_time_ms_: float | None = None
@@ -263,9 +366,7 @@ class Diagnoser:
         self._pres_ring = np.zeros((W, 4), dtype=bool)
         self._pres_pos = 0
         self._pres_n = 0
-        self._gate_v2 = np.zeros((self.gate_ticks_, 4))
-        self._gate_n = np.zeros((self.gate_ticks_, 4))
-        self._gate_pos = 0
+        self._gate.reset()
         self.last_verdict_ = Verdict.N
         self.locked_: Verdict | None = None
         self.locked_conf_ = 0.0
@@ -273,10 +374,10 @@ class Diagnoser:
         self._run_n = 0
         if self._stream is not None:
             self._stream.reset()
-        thr = np.full(4, np.inf)
-        for lb, c in getattr(self.detector, "thresholds_", {}).items():
-            thr[lb.code] = c.threshold
-        self._thr = thr
+
+    def statistic(self) -> float:
+        """The detection statistic over ``h`` (the alarm is raised above 1)."""
+        return (self.L_ if self.detection_ == "learned" else float(self.S_.max())) / self.h_
 
     def _advance(self, scores: np.ndarray, z: np.ndarray, gate: bool, present_share_ok: bool,
                  time_ms: float) -> tuple[Verdict, float]:
@@ -285,25 +386,43 @@ class Diagnoser:
         if gate:
             ok = np.isfinite(z)
             if ok.any():
-                a = 2.0 / (cfg.ewma_span_ticks + 1.0)
                 zz = np.where(ok, z, 0.0)
-                zc = np.clip(zz, -cfg.z_clip, cfg.z_clip)
-                self.S_ = np.where(ok, np.minimum(np.maximum(self.S_ + zc - cfg.cusum_k, 0.0), 10.0 * self.h_),
-                                   self.S_)
-                self.E_ = np.where(ok, self.E_ + a * (zz - self.E_), self.E_)
+                af = 2.0 / (cfg.fast_span_ticks + 1.0)
+                as_ = 2.0 / (cfg.slow_span_ticks + 1.0)
+                self.Ef_ = np.where(ok, self.Ef_ + af * (zz - self.Ef_), self.Ef_)
+                self.Es_ = np.where(ok, self.Es_ + as_ * (zz - self.Es_), self.Es_)
                 self.n_upd_ += ok
                 sc = np.where(ok, scores, 0.0)
                 self.sum_score_ += sc
                 self.n_scored_ += ok
                 self.n_flagged_ += ok & (sc > self._thr)
-                if not self.alarmed_ and float(self.S_.max()) > self.h_:
-                    self.alarmed_ = True
-        if not present_share_ok and not (self.alarmed_ and self.last_verdict_ not in (Verdict.N, Verdict.UNKNOWN)):
+                if self.detection_ == "learned":
+                    lg = self._logits(np.concatenate([_phi(self.Ef_), _phi(self.Es_)]))
+                    fl = lg[self._fault_rows]
+                    llr = float(np.clip(_logsumexp(fl) - lg[self._n_row], -cfg.llr_clip, cfg.llr_clip))
+                    self.L_ = min(max(self.L_ + llr - self.llr_k_, 0.0), 10.0 * self.h_)
+                    p = np.exp(fl - fl.max())
+                    post = np.zeros(4)
+                    post[self._fault_codes] = p / p.sum()
+                    self.post_ = post
+                    if not self.alarmed_ and self.L_ > self.h_:
+                        self.alarmed_ = True
+                else:
+                    zc = np.clip(zz, -cfg.z_clip, cfg.z_clip)
+                    self.S_ = np.where(ok, np.minimum(np.maximum(self.S_ + zc - cfg.cusum_k, 0.0), 10.0 * self.h_),
+                                       self.S_)
+                    act = self.active_
+                    e = np.where(act, self.Es_, -np.inf)
+                    p = np.where(act, np.exp(e - e[act].max()), 0.0) if act.any() else np.zeros(4)
+                    self.post_ = p / p.sum() if p.sum() > 0 else p
+                    if not self.alarmed_ and float(self.S_.max()) > self.h_:
+                        self.alarmed_ = True
+        if not present_share_ok and self.locked_ is None:
             v, conf = Verdict.UNKNOWN, 0.0
         elif self.locked_ is not None:
             v = self.locked_
             if gate:
-                self.locked_conf_ = max(self.locked_conf_, float(self.posteriors()[v.limb.code]))
+                self.locked_conf_ = max(self.locked_conf_, float(self.post_[v.limb.code]))
             conf = self.locked_conf_
         elif self.alarmed_:
             v, conf = self._isolate()
@@ -317,27 +436,18 @@ class Diagnoser:
         elif not self.n_upd_[self.active_].any():
             v, conf = Verdict.N, 0.5
         else:
-            v, conf = Verdict.N, 1.0 - 0.5 * min(float(self.S_.max()) / self.h_, 1.0)
+            v, conf = Verdict.N, 1.0 - 0.5 * min(self.statistic(), 1.0)
         if v is not Verdict.N and self.alarm_time_ms_ is None:
             self.alarm_time_ms_ = time_ms
         self.last_verdict_ = v
         return v, conf
 
     def posteriors(self) -> np.ndarray:
-        """(4,) the isolation posterior over the limbs (array order) from the current evidence."""
-        act = self.active_
-        if self.isolation_ == "classifier" and self.coef_ is not None:
-            x = (self.E_ - self.feat_mean_) * self.feat_scale_
-            logit = self.coef_ @ x + self.intercept_
-        else:
-            logit = self.E_.copy()
-        logit = np.where(act, logit, -np.inf)
-        m = logit[act].max() if act.any() else 0.0
-        p = np.where(act, np.exp(logit - m), 0.0)
-        return p / p.sum() if p.sum() > 0 else p
+        """(4,) the isolation posterior over the limbs (array order) after the last gated tick."""
+        return self.post_.copy()
 
     def _isolate(self) -> tuple[Verdict, float]:
-        p = self.posteriors()
+        p = self.post_
         if not p.any():
             return Verdict.UNKNOWN, 0.0
         j = int(np.argmax(p))
@@ -363,6 +473,7 @@ class Diagnoser:
 
     def _run(self, features: TrialFeatures, scores: np.ndarray, gate: np.ndarray, *,
              rearm: bool = False) -> TrialAssessment:
+        """The per-tick rule over a trial; ``rearm`` restarts detection after each alarm (counts in ``alarms_``)."""
         g = features.grid
         T = g.n_ticks
         z = self.z_of(scores)
@@ -379,20 +490,21 @@ class Diagnoser:
         self.reset()
         verdict = np.zeros(T, dtype=np.int8)
         conf = np.zeros(T)
-        smax = np.zeros(T)
+        stat = np.zeros(T)
         self.alarms_: list[int] = []
         for k in range(T):
             v, cf = self._advance(scores[k], z[k], bool(gate[k]), bool(ok_share[k]), float(time_ms[k]))
             if rearm and self.alarmed_:
                 self.alarms_.append(k)
                 self.S_[:] = 0.0
+                self.L_ = 0.0
                 self.alarmed_ = False
                 self.last_verdict_ = Verdict.N
                 self.locked_, self._run_v, self._run_n = None, None, 0
             verdict[k] = _CODE[v]
             conf[k] = cf
-            smax[k] = self.S_.max()
-        trace = VerdictTrace(verdict, conf, gate, time_ms, smax)
+            stat[k] = self.statistic()
+        trace = VerdictTrace(verdict, conf, gate, time_ms, stat)
         if T == 0 or not np.isfinite(scores[:, need]).any():
             final, fconf = Verdict.UNKNOWN, 0.0  # nothing to judge
         else:
@@ -406,12 +518,12 @@ class Diagnoser:
     # ------------------------------------------------------------------ streaming
     def _stream_scorer(self):
         if self._stream is None:
-            self._stream = stream_scorer_for(self.detector)
             try:
                 self._ch_idx = [[c.name for c in LOG_V1_CHANNELS].index(n) for n in self.detector.channels_]
             except ValueError:
                 raise ModelError(f"the model needs channels {list(self.detector.channels_)}; a stream "
                                  f"carries {[c.name for c in LOG_V1_CHANNELS]}") from None
+            self._stream = stream_scorer_for(self.detector)
         return self._stream
 
     def update_one(self, tick: Tick) -> Assessment:
@@ -428,18 +540,7 @@ class Diagnoser:
                 vals[lb.code] = row[self._ch_idx]
                 pres[lb.code] = bool(np.isfinite(vals[lb.code]).all())
                 vel[lb.code] = row[_VEL] if pres[lb.code] else 0.0
-        # gate ring (same arithmetic as motion_gate)
-        i = self._gate_pos
-        self._gate_v2[i] = np.where(pres, vel * vel, 0.0)
-        self._gate_n[i] = pres
-        self._gate_pos = (i + 1) % self.gate_ticks_
-        order = [(self._gate_pos + k) % self.gate_ticks_ for k in range(self.gate_ticks_)]
-        acc = np.zeros(4)
-        n = np.zeros(4)
-        for r in order:
-            acc += self._gate_v2[r]
-            n += self._gate_n[r]
-        gate = bool(_gate_from_sums(acc[None], n[None], self.config.gate_velocity_rms_mps)[0])
+        gate = self._gate.step(vel, pres)
         # presence
         self._pres_ring[self._pres_pos] = pres
         self._pres_pos = (self._pres_pos + 1) % self.config.presence_window_ticks
@@ -447,107 +548,172 @@ class Diagnoser:
         share = self._pres_ring.sum(axis=0) / self._pres_n
         ok_share = bool((share[self.active_] >= self.config.min_present_share).all()) if self.active_.any() \
             else False
-        s = scorer.score(vals, pres, gate)
+        s = np.asarray(scorer.score(vals, pres, gate), dtype=np.float64)
         s = np.where(self.active_ & gate, s, np.nan)
-        z = self.z_of(s[None])[0]
+        z = self.z_of(s)
         v, conf = self._advance(s, z, gate, ok_share, float(tick.time_ms))
         return Assessment(verdict=v, confidence=conf, per_limb=self.evidence(), time_ms=float(tick.time_ms))
 
     # ------------------------------------------------------------------ fit
+    def _features_trace(self, z: np.ndarray, gate: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        return np.concatenate([_phi(_ewma_trace(z, gate, cfg.fast_span_ticks)),
+                               _phi(_ewma_trace(z, gate, cfg.slow_span_ticks))], axis=1)
+
     def fit(self, val: Sequence[TrialFeatures], train: Sequence[TrialFeatures] = ()) -> Diagnoser:
-        """Calibrate from labelled trials: normalisation and ``h`` from intact ticks, isolation from faults."""
+        """Calibrate from labelled trials (see the module doc): normalisation, classifier, ``h``."""
         cfg = self.config
         n_idx = STATE_INDEX[Condition.N]
-        calib = list(val) + list(train)
-        if not calib:
+        val, train = list(val), list(train)
+        if not val and not train:
             return self
-        runs = []
-        for f in calib:
-            s, gate = self.trial_scores(f)
-            runs.append((f, s, gate))
-        # 1. normalisation: log-scores of intact gated samples, per limb (validation first)
-        src = [r for r, f in zip(runs, calib, strict=True) if f in val] or runs
-        for lb in self._used_limbs():
-            vals = []
-            for f, s, gate in src:
-                m = gate & (f.state == n_idx) & np.isfinite(s[:, lb.code])
-                vals.append(s[m, lb.code])
-            x = np.concatenate(vals) if vals else np.zeros(0)
+        runs = [(f, *self.trial_scores(f)) for f in val + train]
+        is_val = [True] * len(val) + [False] * len(train)
+        used = self._used_limbs()
+        # 1. normalisation from the intact gated samples (validation; all trials if it has none)
+        src = [r for r, v in zip(runs, is_val, strict=True) if v] or runs
+        for lb in used:
+            x = np.concatenate([s[gate & (f.state == n_idx) & np.isfinite(s[:, lb.code]), lb.code]
+                                for f, s, gate in src])
             if x.size < 10:
                 continue
-            med = float(np.median(x))
-            self.eps_[lb.code] = max(1e-3 * med, 1e-12)
+            self.eps_[lb.code] = max(1e-3 * float(np.median(x)), 1e-12)
             lx = np.log(np.maximum(x, 0) + self.eps_[lb.code])
             self.mu_[lb.code] = float(lx.mean())
             self.sd_[lb.code] = max(float(lx.std()), 1e-6)
             self.active_[lb.code] = True
-        # 2. h: CUSUM over the intact ticks (never alarming) of every calibration trial
-        peak = 0.0
-        for f, s, gate in runs:
+        used_codes = {lb.code for lb in used if self.active_[lb.code]}
+        # 2. per-tick feature traces and labels
+        traces = []
+        for (f, s, gate), v in zip(runs, is_val, strict=True):
             z = self.z_of(s)
-            sel = gate & (f.state == n_idx)
-            for lb in self._used_limbs():
-                col = z[sel, lb.code]
-                col = np.clip(col[np.isfinite(col)], -cfg.z_clip, cfg.z_clip)
-                peak = max(peak, _cusum_peak(col.tolist(), cfg.cusum_k))
+            X = self._features_trace(z, gate)
+            lab = np.full(len(z), -1)
+            lab[gate & (f.state == n_idx)] = 0
+            if f.condition is not None and not f.condition.is_intact and f.condition.limb.code in used_codes:
+                lab[gate & f.damaged] = 1 + f.condition.limb.code
+            if f.condition is not None and not f.condition.is_intact and f.condition.limb.code not in used_codes:
+                lab[:] = -1  # a loss this diagnoser cannot name: not a training example
+            traces.append((f, z, gate, X, lab, v))
+        report: dict = {"calibrated": True}
+        # the classifier learns from every calibration trial (the detector never saw their faults; it
+        # saw the training trials' intact ticks, whence the out-of-fold calibration of h below)
+        lab_all = [lab for *_, lab, _ in traces]
+        y_all = np.concatenate(lab_all) if traces else np.zeros(0, int)
+        present = set(y_all[y_all >= 0].tolist())
+        fault_classes = sorted(present - {0})
+        mode = cfg.detection
+        if mode == "auto":
+            mode = "learned" if (0 in present and fault_classes) else "cusum_z"
+        if mode == "learned" and not (0 in present and fault_classes):
+            raise ValueError("learned detection needs intact and fault ticks in the calibration trials")
+        self.detection_ = mode
+        report["detection"] = mode
+        if mode == "learned":
+            X = np.concatenate([X[lab >= 0] for _, _, _, X, lab, _ in traces])
+            y = np.concatenate([lab[lab >= 0] for _, _, _, X, lab, _ in traces])
+            owner = np.concatenate([np.full(int((lab >= 0).sum()), i) for i, (*_, lab, _) in enumerate(traces)])
+            self._fit_classifier(X, y)
+            lg = self._logits(X)
+            classes = np.array([0 if c is Verdict.N else 1 + c.limb.code for c in self.classes_])
+            report["classifier_tick_accuracy"] = float(np.mean(classes[np.argmax(lg, axis=1)] == y))
+            f_m = y > 0
+            if f_m.any():
+                fl = lg[f_m][:, self._fault_rows]
+                report["isolation_tick_accuracy"] = float(np.mean(self._fault_codes[np.argmax(fl, axis=1)] + 1
+                                                                  == y[f_m]))
+            final = (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_)
+            # out-of-fold llr of every trial: h (and k) are set on trials the classifier did not see
+            nf = max(2, min(cfg.calibration_folds, len(traces)))
+            fold = np.random.default_rng(cfg.seed).permutation(len(traces)) % nf
+            oof: list[np.ndarray] = [np.zeros(0)] * len(traces)
+            for q in range(nf):
+                held = np.flatnonzero(fold == q)
+                tr_m = ~np.isin(owner, held)
+                if set(y[tr_m].tolist()) != set(y.tolist()):
+                    self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_ = final
+                    self._prep()
+                else:
+                    self._fit_classifier(X[tr_m], y[tr_m])
+                for i in held:
+                    f, z, gate, Xi, lab, _ = traces[i]
+                    ev = gate & np.isfinite(z[:, sorted(used_codes)]).any(axis=1)
+                    llr = np.full(len(z), np.nan)
+                    if ev.any():
+                        llr[ev] = self._llr(Xi[ev])
+                    oof[i] = llr
+            self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_ = final
+            self._prep()
+            ks = [cfg.llr_k] if cfg.llr_k is not None else list(LLR_K_GRID)
+            best = None
+            for kk in ks:
+                pk = 0.0
+                for (f, *_), llr in zip(traces, oof, strict=True):
+                    sel = np.isfinite(llr) & (f.state == n_idx)
+                    if sel.any():
+                        pk = max(pk, _cusum_peak(llr[sel].tolist(), kk))
+                hh = cfg.cusum_h if cfg.cusum_h is not None else max(cfg.h_min, cfg.h_margin * pk)
+                delays = []
+                for (f, *_), llr in zip(traces, oof, strict=True):
+                    if f.condition is None or f.condition.is_intact or f.condition.limb.code not in used_codes:
+                        continue
+                    delays.append(_cusum_delay(llr, f.damaged, kk, hh))
+                d = np.array(delays, float) if delays else np.zeros(0)
+                fin = d[np.isfinite(d)]
+                key = (int((~np.isfinite(d)).sum()), float(np.quantile(fin, 0.95)) if fin.size else 1e9,
+                       float(np.median(fin)) if fin.size else 1e9)
+                report.setdefault("k_grid", []).append({"k": kk, "h": hh, "intact_peak": pk, "missed": key[0],
+                                                        "p95_delay": key[1], "median_delay": key[2]})
+                if best is None or key < best[0]:
+                    best = (key, kk, pk)
+            _, self.llr_k_, peak = best
+        else:
+            self.classes_, self.coef_, self.intercept_ = [], None, None
+            self._prep()
+            peak = 0.0
+            for f, z, gate, X, lab, v in traces:
+                sel = gate & (f.state == n_idx)
+                for c in used_codes:
+                    col = z[sel, c]
+                    col = np.clip(col[np.isfinite(col)], -cfg.z_clip, cfg.z_clip)
+                    peak = max(peak, _cusum_peak(col.tolist(), cfg.cusum_k))
         self.h_ = cfg.cusum_h if cfg.cusum_h is not None else max(cfg.h_min, cfg.h_margin * peak)
-        # 3. isolation: evidence vectors at the fault ticks of the validation trials
-        feats, labels = [], []
-        for f, s, gate in src:
-            if f.condition is None or f.condition.is_intact:
-                continue
-            tr = self._evidence_trace(f, s, gate)
-            m = gate & f.damaged & np.isfinite(tr).all(axis=1)
-            feats.append(tr[m])
-            labels.append(np.full(int(m.sum()), f.condition.limb.code))
-        X = np.concatenate(feats) if feats else np.zeros((0, 4))
-        y = np.concatenate(labels) if labels else np.zeros(0, int)
-        report = {"calibrated": True, "h": self.h_, "intact_cusum_peak": peak, "n_isolation_ticks": int(len(y))}
-        act_codes = [lb.code for lb in self._used_limbs() if self.active_[lb.code]]
-        argmax_acc = float(np.mean(np.argmax(np.where(self.active_, X, -np.inf), axis=1) == y)) if len(y) else None
-        report["argmax_val_accuracy"] = argmax_acc
-        classes = sorted(set(y.tolist()))
-        self.isolation_ = "argmax"
-        if cfg.isolation != "argmax" and len(act_codes) > 1 and classes == sorted(act_codes):
-            from sklearn.linear_model import LogisticRegression
-
-            idx = np.random.default_rng(cfg.seed).permutation(len(y))[:cfg.max_classifier_ticks]
-            Xs, ys = X[idx], y[idx]
-            self.feat_mean_ = Xs.mean(axis=0)
-            sd = Xs.std(axis=0)
-            self.feat_scale_ = np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 1.0)
-            clf = LogisticRegression(C=cfg.classifier_c, max_iter=1000)
-            clf.fit((Xs - self.feat_mean_) * self.feat_scale_, ys)
-            coef = np.zeros((4, 4))
-            inter = np.full(4, -1e9)
-            for ci, c in enumerate(clf.classes_):
-                coef[int(c)] = clf.coef_[ci] if len(clf.classes_) > 2 else (clf.coef_[0] * (1 if ci else -1) / 2)
-                inter[int(c)] = clf.intercept_[ci] if len(clf.classes_) > 2 else \
-                    (clf.intercept_[0] * (1 if ci else -1) / 2)
-            pred = np.argmax((X - self.feat_mean_) * self.feat_scale_ @ coef.T + inter, axis=1)
-            clf_acc = float(np.mean(pred == y))
-            report["classifier_val_accuracy"] = clf_acc
-            if cfg.isolation == "classifier" or clf_acc > (argmax_acc or 0.0):
-                self.coef_, self.intercept_ = coef, inter
-                self.isolation_ = "classifier"
-        report["isolation"] = self.isolation_
+        report.update({"h": self.h_, "llr_k": self.llr_k_, "intact_peak": peak,
+                       "classes": [c.value for c in self.classes_]})
         self.fit_report_ = report
+        self.reset()
         return self
 
-    def _evidence_trace(self, f: TrialFeatures, s: np.ndarray, gate: np.ndarray) -> np.ndarray:
-        """(T, 4) the EWMA evidence after each tick (NaN for a limb not yet updated)."""
-        z = self.z_of(s)
-        a = 2.0 / (self.config.ewma_span_ticks + 1.0)
-        E = np.zeros(4)
-        n = np.zeros(4, dtype=bool)
-        out = np.full((len(z), 4), np.nan)
-        for t in range(len(z)):
-            if gate[t]:
-                ok = np.isfinite(z[t])
-                E = np.where(ok, E + a * (np.where(ok, z[t], 0.0) - E), E)
-                n |= ok
-            out[t] = np.where(n | ~self.active_, E, np.nan)
-        return out
+    def _fit_classifier(self, X: np.ndarray, y: np.ndarray) -> None:
+        from sklearn.linear_model import LogisticRegression
+
+        cfg = self.config
+        idx = np.sort(np.random.default_rng(cfg.seed).permutation(len(y))[:cfg.max_classifier_ticks])
+        Xs, ys = X[idx], y[idx]
+        self.feat_mean_ = Xs.mean(axis=0)
+        sd = Xs.std(axis=0)
+        self.feat_scale_ = np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 0.0)
+        clf = LogisticRegression(C=cfg.classifier_c, class_weight="balanced", max_iter=2000)
+        clf.fit((Xs - self.feat_mean_) * self.feat_scale_, ys)
+        classes = [int(c) for c in clf.classes_]
+        if len(classes) == 2:
+            coef = np.vstack([np.zeros(N_FEATURES), clf.coef_[0]])
+            inter = np.array([0.0, float(clf.intercept_[0])])
+        else:
+            coef, inter = np.asarray(clf.coef_, float), np.asarray(clf.intercept_, float)
+        self.classes_ = [Verdict.N if c == 0 else Verdict.of(Limb.from_code(c - 1)) for c in classes]
+        self.coef_, self.intercept_ = coef, inter
+        self._prep()
+
+    def _llr(self, feats: np.ndarray) -> np.ndarray:
+        """Per feature row: log P(some limb lost) - log P(N), clipped to +-llr_clip."""
+        lg = self._logits(feats)
+        llr = _logsumexp(lg[..., self._fault_rows]) - lg[..., self._n_row]
+        return np.clip(llr, -self.config.llr_clip, self.config.llr_clip)
+
+    @property
+    def isolation_(self) -> str:
+        return "classifier" if self.detection_ == "learned" else "argmax"
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict:
@@ -556,7 +722,8 @@ class Diagnoser:
             "config": self.config.to_dict(),
             "state": {
                 "mu": self.mu_.tolist(), "sd": self.sd_.tolist(), "eps": self.eps_.tolist(),
-                "active": self.active_.tolist(), "h": self.h_, "isolation": self.isolation_,
+                "active": self.active_.tolist(), "h": self.h_, "llr_k": self.llr_k_, "detection": self.detection_,
+                "classes": [c.value for c in self.classes_],
                 "coef": None if self.coef_ is None else self.coef_.tolist(),
                 "intercept": None if self.intercept_ is None else self.intercept_.tolist(),
                 "feat_mean": self.feat_mean_.tolist(), "feat_scale": self.feat_scale_.tolist(),
@@ -580,17 +747,23 @@ class Diagnoser:
             diag.eps_ = _vec(st["eps"])
             diag.active_ = np.asarray(st["active"], dtype=bool).reshape(4)
             diag.h_ = float(st["h"])
-            diag.isolation_ = str(st["isolation"])
-            diag.coef_ = None if st["coef"] is None else np.asarray(st["coef"], float).reshape(4, 4)
-            diag.intercept_ = None if st["intercept"] is None else _vec(st["intercept"])
-            diag.feat_mean_ = _vec(st["feat_mean"])
-            diag.feat_scale_ = _vec(st["feat_scale"])
+            diag.llr_k_ = float(st["llr_k"])
+            diag.detection_ = str(st["detection"])
+            diag.classes_ = [Verdict.parse(c) for c in st["classes"]]
+            k = len(diag.classes_)
+            diag.coef_ = None if st["coef"] is None else _mat(st["coef"], (k, N_FEATURES))
+            diag.intercept_ = None if st["intercept"] is None else _mat(st["intercept"], (k,))
+            diag.feat_mean_ = _mat(st["feat_mean"], (N_FEATURES,))
+            diag.feat_scale_ = _mat(st["feat_scale"], (N_FEATURES,))
             diag.fit_report_ = dict(st.get("fit_report", {}))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
-        if diag.isolation_ not in ("classifier", "argmax") or not (diag.h_ > 0) \
-                or (diag.isolation_ == "classifier" and diag.coef_ is None):
+        learned_ok = diag.coef_ is not None and Verdict.N in diag.classes_ and len(diag.classes_) >= 2 \
+            and Verdict.UNKNOWN not in diag.classes_
+        if diag.detection_ not in ("learned", "cusum_z") or not (diag.h_ > 0) \
+                or (diag.detection_ == "learned" and not learned_ok):
             raise ModelError(f"{where}: inconsistent diagnoser state")
+        diag._prep()
         diag.reset()
         return diag
 
@@ -599,6 +772,27 @@ class Diagnoser:
         path = Path(folder) / DIAGNOSER_JSON
         atomic_write_text(path, json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n")
         return path
+
+
+def _mat(v, shape) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64).reshape(shape)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("non-finite value")
+    return a
+
+
+def _cusum_delay(llr: np.ndarray, damaged: np.ndarray, k: float, h: float) -> float:
+    """Ticks from the first evidence tick of the fault to the CUSUM alarm (inf when never)."""
+    ev = np.flatnonzero(np.isfinite(llr))
+    onset = ev[damaged[ev]]
+    if onset.size == 0:
+        return float("inf")
+    L = 0.0
+    for t in ev:
+        L = max(L + float(llr[t]) - k, 0.0)
+        if L > h and t >= onset[0]:
+            return float(t - onset[0])
+    return float("inf")
 
 
 def _cusum_peak(z: list[float], k: float) -> float:
@@ -658,4 +852,4 @@ def load_diagnoser(folder: str | Path, detector: Detector | None = None) -> Diag
 
 
 __all__ = ["DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig", "TRACE_VERDICTS", "TrialAssessment",
-           "VerdictTrace", "attach_diagnoser", "load_diagnoser", "motion_gate", "stream_scorer_for"]
+           "MotionGate", "VerdictTrace", "attach_diagnoser", "load_diagnoser", "motion_gate", "stream_scorer_for"]

@@ -2,6 +2,7 @@
 
 * ``dense16`` (:mod:`.dense`): one autoencoder over all sixteen channels at a tick.
 * ``conv1d`` (:mod:`.conv`): a causal windowed 1-D convolutional autoencoder.
+* ``winstats`` (:mod:`.stats`): per-limb trailing-window means and standard deviations, Mahalanobis distance.
 * ``pca`` and ``iforest`` (:mod:`.baselines`): PCA reconstruction and PyOD's IsolationForest.
 
 Each also offers ``stream_scorer()``: an object with ``reset()`` and

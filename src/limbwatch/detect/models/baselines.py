@@ -255,8 +255,8 @@ class IForestDetector(Detector):
             out[m, lb.code] = forest.score(f.grid.values[m, f.grid.limb_index(lb)][:, idx])
         return out
 
-    def stream_scorer(self) -> _PerLimbStream:
-        return _PerLimbStream({lb.code: fo.score for lb, fo in self.forests_.items()})
+    def stream_scorer(self) -> _ForestStream:
+        return _ForestStream(self.forests_)
 
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         meta, arrays = {}, {}
@@ -284,6 +284,58 @@ class IForestDetector(Detector):
                 raise ModelError(f"weights: iforest: the {lb.name} trees index outside their arrays")
             self.forests_[lb] = _Forest(parts["feature"], parts["threshold"], parts["left"], parts["right"],
                                         parts["leaf_adj"], ms)
+
+
+class _ForestStream:
+    """Per-tick scoring of :class:`IForestDetector`: the four limbs' forests traversed in one pass."""
+
+    def __init__(self, forests: Mapping):
+        self.codes = [lb.code for lb in forests]
+        fs = list(forests.values())
+        n_nodes = max(f.feature.shape[1] for f in fs)
+
+        def stack(name, fill):
+            return np.concatenate([np.pad(getattr(f, name), ((0, 0), (0, n_nodes - f.feature.shape[1])),
+                                          constant_values=fill) for f in fs])
+        self.feature = stack("feature", -1)
+        self.threshold = stack("threshold", 0.0)
+        self.left = stack("left", 0)
+        self.right = stack("right", 0)
+        self.leaf_adj = stack("leaf_adj", 0.0)
+        self.owner = np.concatenate([np.full(f.feature.shape[0], i) for i, f in enumerate(fs)])
+        self.n_trees = np.array([f.feature.shape[0] for f in fs])
+        self.denom = np.array([f.denom for f in fs])
+        self.rows = np.arange(self.feature.shape[0])
+
+    def reset(self) -> None:
+        pass
+
+    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
+        out = np.full(len(ARRAY_ORDER), np.nan)
+        if not gate or not present[self.codes].any():
+            return out
+        x = np.asarray(values[self.codes], dtype=np.float32)  # (k, C)
+        x = np.where(np.isfinite(x), x, 0.0).astype(np.float32)
+        node = np.zeros(self.feature.shape[0], np.int64)
+        depth = np.zeros(self.feature.shape[0])
+        xr = x[self.owner]  # (rows, C)
+        for _ in range(self.feature.shape[1]):
+            f = self.feature[self.rows, node]
+            inner = f >= 0
+            if not inner.any():
+                break
+            xv = xr[self.rows, np.maximum(f, 0)]
+            nxt = np.where(xv <= self.threshold[self.rows, node], self.left[self.rows, node],
+                           self.right[self.rows, node])
+            node = np.where(inner, nxt, node)
+            depth += inner
+        depth += self.leaf_adj[self.rows, node]
+        mean = np.bincount(self.owner, weights=depth, minlength=len(self.codes)) / self.n_trees
+        sc = 2.0 ** (-mean / self.denom)
+        for i, c in enumerate(self.codes):
+            if present[c]:
+                out[c] = sc[i]
+        return out
 
 
 class _PerLimbStream:

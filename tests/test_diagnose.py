@@ -1,0 +1,138 @@
+"""The Diagnoser (issue 5): verdicts, batch = streaming, unknown on poor data, persistence, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from limbwatch.detect import registry
+from limbwatch.detect.features import trial_features
+from limbwatch.diagnose import DEFAULT_MODEL, Diagnoser, load_diagnoser
+from limbwatch.diagnose.diagnoser import _CODE
+from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
+from limbwatch.limbs import Condition, Limb
+from limbwatch.trial import Trial
+from limbwatch.verdict import Gait, StreamScorer, Tick, Verdict
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+    from limbwatch.detect.features import dataset_features
+    from limbwatch.splits import split_trials
+
+    root = write_synthetic_dataset(tmp_path_factory.mktemp("diag") / "data", seed=5,
+                                   trials_per_condition={Condition.N: 8, Condition.LF: 4, Condition.RF: 4,
+                                                         Condition.LB: 4, Condition.RB: 4},
+                                   midrun_per_fault=3, duration_s=12.0)
+    ds = load_dataset(root)
+    sp = split_trials(ds.labeled(), seed=0)
+    tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    cls = registry.get_detector_class("pca")
+    det = cls(cls.quick_config(seed=0)).fit(tr, va)
+    return root, tr, va, te, det, Diagnoser(det).fit(va, tr)
+
+
+def _ticks(f):
+    g = f.grid
+    for k in range(g.n_ticks):
+        yield Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs)
+
+
+def test_verdicts_and_alarm_times_on_synthetic_trials(synth):
+    *_, te, det, diag = synth
+    assert diag.detection_ == "learned"
+    assert te, "the split has test trials"
+    for f in te:
+        a = diag.diagnose_trial(f)
+        truth = Verdict.of(f.condition)
+        assert a.verdict is truth, f.name
+        if truth is Verdict.N:
+            assert a.alarm_time_ms is None and a.trace.first_alarm() is None
+        elif f.info.is_midrun:
+            assert a.alarm_time_ms >= f.info.fault_time_ms  # never before the fault
+        assert set(a.per_limb) == set(Limb)
+        assert a.recovery_gait is (Gait.PRONK if truth is Verdict.N else Gait.tripod_without(truth.limb))
+
+
+def test_streaming_equals_batch(synth):
+    *_, te, det, diag = synth
+    assert isinstance(diag, StreamScorer)
+    for f in [x for x in te if x.info.is_midrun][:1] + [x for x in te if x.condition is Condition.N][:1]:
+        batch = diag.diagnose_trial(f)
+        diag.reset()
+        codes = np.array([_CODE[diag.update_one(t).verdict] for t in _ticks(f)])
+        np.testing.assert_array_equal(codes, batch.trace.verdict)
+        diag.reset()
+
+
+def test_a_limb_without_records_is_unknown_not_lost(synth):
+    *_, te, det, diag = synth
+    f = next(x for x in te if x.condition is Condition.N)
+    g = f.grid
+    present = g.present.copy()
+    values = g.values.copy()
+    present[:, 1] = False  # LB never reports
+    values[:, 1] = np.nan
+    trial = Trial.from_arrays(g.t0_ms + 1000.0 * g.time_s, values, present=present)
+    a = diag.diagnose_trial(trial_features(trial, f.info))
+    assert a.verdict is Verdict.UNKNOWN
+    # silent for a while mid-run: unknown meanwhile, never "LB lost"
+    present = g.present.copy()
+    moving = np.flatnonzero(f.motion)
+    present[moving[100]:moving[100] + 120, 1] = False
+    trial = Trial.from_arrays(g.t0_ms + 1000.0 * g.time_s, np.where(present[:, :, None], g.values, np.nan),
+                              present=present)
+    a = diag.diagnose_trial(trial_features(trial, f.info))
+    seen = {a.trace.verdict_at(k) for k in range(g.n_ticks)}
+    assert Verdict.UNKNOWN in seen and Verdict.LB not in seen
+
+
+def test_diagnoser_json_round_trip(synth, tmp_path):
+    from limbwatch.detect.bundle import save_bundle
+
+    *_, te, det, diag = synth
+    save_bundle(det, tmp_path / "m")
+    diag.save(tmp_path / "m")
+    again = load_diagnoser(tmp_path / "m")
+    f = te[0]
+    np.testing.assert_array_equal(again.diagnose_trial(f).trace.verdict, diag.diagnose_trial(f).trace.verdict)
+    assert again.h_ == diag.h_ and again.classes_ == diag.classes_
+
+
+def test_report_measures(synth):
+    *_, va, te, det, diag = synth
+    r = diagnosis_report(det, te, diagnoser=diag)
+    assert r["trial"]["accuracy"] == 1.0 and r["false_alarms"]["count"] == 0
+    assert r["delay"]["detected"] == r["delay"]["n_midrun"] > 0
+    assert 0 <= r["delay"]["median_samples"] <= r["delay"]["p95_samples"]
+    assert sum(sum(row.values()) for row in r["trial"]["confusion"].values()) == len(te)
+    text = format_diagnosis(r)
+    assert "false alarms" in text and "detection delay" in text
+    json.dumps(r)
+
+
+def test_default_model_names_every_quick_trial(quick_dataset, tmp_path, capsys):
+    """Train the default model on quick's split, then `limbwatch diagnose --json` every quick trial."""
+    from limbwatch.cli import main
+    from limbwatch.dataset import load_dataset
+    from limbwatch.diagnose.compare import compare_models
+
+    compare_models(quick_dataset, models=[DEFAULT_MODEL], seed=0, save_dir=tmp_path, log=lambda m: None)
+    ds = load_dataset(quick_dataset)
+    files = [str(i.path) for i in ds.labeled()]
+    capsys.readouterr()
+    assert main(["diagnose", str(tmp_path / DEFAULT_MODEL), *files, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    truth = {str(i.path): i.condition.value for i in ds.labeled()}
+    assert len(out) == len(files)
+    for r in out:
+        assert set(r) == {"file", "verdict", "confidence", "alarm_time_ms", "per_limb", "recovery_gait"}
+        assert set(r["per_limb"]) == {"LF", "RF", "LB", "RB"}
+        assert all(set(v) == {"score", "flagged_share"} for v in r["per_limb"].values())
+        assert r["verdict"] == truth[r["file"]], r
+        assert (r["alarm_time_ms"] is None) == (r["verdict"] == "N")
+        assert r["recovery_gait"] == ("pronk" if r["verdict"] == "N" else f"tripod_no_{r['verdict']}")
