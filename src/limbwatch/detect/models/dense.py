@@ -65,7 +65,7 @@ class Dense16Detector(Detector):
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> Dense16Config:
-        return Dense16Config(epochs=6, max_train_samples=20_000, seed=seed)
+        return Dense16Config(epochs=15, max_train_samples=20_000, seed=seed)
 
     # ------------------------------------------------------------------ fit
     def _collect(self, feats: list[TrialFeatures]) -> np.ndarray:
