@@ -11,9 +11,9 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    the log-scores of that limb's intact samples (validation trials): each limb is
    judged against its own intact distribution, so a limb that reconstructs *better*
    than usual (a lost limb swinging free can) shows as a negative ``z``.
-3. **Evidence.** Per limb, two EWMAs of ``z`` over the gated samples, a fast one
-   (``fast_span_ticks``) and a slow one (``slow_span_ticks``); the feature vector is
-   ``sign(E) log(1 + |E|)`` of the eight.
+3. **Evidence.** Per limb, EWMAs of ``z`` over the gated samples, one per span in
+   ``spans_ticks`` (fast to slow; the last is the isolation fallback's); the feature
+   vector is ``sign(E) log(1 + |E|)`` of the ``4 x len(spans_ticks)``.
 4. **Detect, learned (default when the calibration trials have intact and fault
    trials).** A multinomial logistic regression (balanced classes) on the feature
    vector, classes N and each lost limb, is learned from the gated ticks of the
@@ -65,7 +65,6 @@ FORMAT_VERSION = 1
 TRACE_VERDICTS: tuple[Verdict, ...] = (Verdict.N, Verdict.LF, Verdict.RF, Verdict.LB, Verdict.RB, Verdict.UNKNOWN)
 _CODE = {v: i for i, v in enumerate(TRACE_VERDICTS)}
 _VEL = [c.name for c in LOG_V1_CHANNELS].index("velocity_mps")
-N_FEATURES = 8
 #: The CUSUM references ``fit`` tries for the learned llr (the one with the fewest missed faults, then the
 #: smallest p95 and median delay on the calibration trials, out of fold, wins).
 LLR_K_GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0)
@@ -80,8 +79,7 @@ class DiagnoserConfig:
     rest_ticks: int = 30
     warmup_ticks: int = 0
     evidence_clip: float = 60.0  # z is clipped to +-this before the EWMAs
-    fast_span_ticks: int = 5
-    slow_span_ticks: int = 30
+    spans_ticks: tuple[int, ...] = (5, 30)
     detection: str = "auto"  # "auto" | "learned" | "cusum_z"
     llr_k: float | None = None  # CUSUM reference of the learned llr; None: chosen by fit() from LLR_K_GRID
     llr_clip: float = 10.0  # one tick adds at most this to the learned CUSUM
@@ -103,7 +101,7 @@ class DiagnoserConfig:
     def __post_init__(self) -> None:
         if self.detection not in ("auto", "learned", "cusum_z"):
             raise ValueError("detection must be 'auto', 'learned' or 'cusum_z'")
-        if min(self.fast_span_ticks, self.slow_span_ticks, self.presence_window_ticks, self.confirm_ticks) < 1:
+        if not self.spans_ticks or min(*self.spans_ticks, self.presence_window_ticks, self.confirm_ticks) < 1:
             raise ValueError("spans, presence_window_ticks and confirm_ticks must be >= 1")
         if not 0 <= self.min_present_share <= 1 or not 0 <= self.unknown_below <= 1:
             raise ValueError("min_present_share and unknown_below must be in [0, 1]")
@@ -114,6 +112,7 @@ class DiagnoserConfig:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["use_limbs"] = None if self.use_limbs is None else list(self.use_limbs)
+        d["spans_ticks"] = list(self.spans_ticks)
         return d
 
     @classmethod
@@ -125,6 +124,8 @@ class DiagnoserConfig:
             raise ModelError(f"{DIAGNOSER_JSON}: unknown settings {unknown}")
         if d.get("use_limbs") is not None:
             d["use_limbs"] = tuple(d["use_limbs"])
+        if "spans_ticks" in d:
+            d["spans_ticks"] = tuple(d["spans_ticks"])
         try:
             return cls(**d)
         except (TypeError, ValueError) as exc:
@@ -184,25 +185,32 @@ class MotionGate:
         self.v2 = np.zeros((self.wl, 4))
         self.n = np.zeros((self.wl, 4))
         self.pos = 0
+        self.sums = np.zeros((2, 2, 4))  # [short, long] x [sum v^2, count] x limb
         self.off_run = self.rest
         self.since_on = 0
 
-    def _rms(self, k: int) -> float:
-        idx = [(self.pos - 1 - j) % self.wl for j in range(k)]
-        acc = self.v2[idx].sum(axis=0)
-        n = self.n[idx].sum(axis=0)
-        have = n > 0
+    @staticmethod
+    def _rms(acc: np.ndarray, n: np.ndarray) -> float:
+        have = n > 0.5
         if not have.any():
             return 0.0
-        return float(np.sqrt(acc[have] / n[have]).mean())
+        return float(np.sqrt(np.maximum(acc[have], 0.0) / n[have]).mean())
 
     def step(self, velocity: np.ndarray, present: np.ndarray) -> bool:
         """One tick: velocities (4,) and presence (4,) in array order; True when the tick is evidence."""
-        self.v2[self.pos] = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
-        self.n[self.pos] = present
+        new_v2 = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
+        new_n = present.astype(np.float64)
+        old_s = (self.pos - self.ws) % self.wl  # the tick leaving the short window
+        self.sums[0, 0] += new_v2 - self.v2[old_s]
+        self.sums[0, 1] += new_n - self.n[old_s]
+        self.sums[1, 0] += new_v2 - self.v2[self.pos]  # the tick leaving the long window
+        self.sums[1, 1] += new_n - self.n[self.pos]
+        self.v2[self.pos] = new_v2
+        self.n[self.pos] = new_n
         self.pos = (self.pos + 1) % self.wl
-        short = self._rms(self.ws)
-        raw = short > self.thr and short >= self.ratio * self._rms(self.wl)
+        short = self._rms(self.sums[0, 0], self.sums[0, 1])
+        raw = short > self.thr and (self.ratio <= 0 or short >= self.ratio * self._rms(self.sums[1, 0],
+                                                                                       self.sums[1, 1]))
         if not raw:
             self.off_run += 1
             return False
@@ -284,13 +292,18 @@ class Diagnoser:
         self.classes_: list[Verdict] = []
         self.coef_: np.ndarray | None = None
         self.intercept_: np.ndarray | None = None
-        self.feat_mean_ = np.zeros(N_FEATURES)
-        self.feat_scale_ = np.ones(N_FEATURES)
+        self.feat_mean_ = np.zeros(self.n_features)
+        self.feat_scale_ = np.ones(self.n_features)
         self.fit_report_: dict = {"calibrated": False}
         self._prep()
 
+    @property
+    def n_features(self) -> int:
+        return 4 * len(self.config.spans_ticks)
+
     def _prep(self) -> None:
         """Derived constants for the per-tick step."""
+        self._alpha = np.array([2.0 / (sp + 1.0) for sp in self.config.spans_ticks])[:, None]
         self._fault_rows = np.array([i for i, v in enumerate(self.classes_) if v is not Verdict.N], dtype=int)
         self._n_row = next((i for i, v in enumerate(self.classes_) if v is Verdict.N), None)
         self._fault_codes = np.array([self.classes_[i].limb.code for i in self._fault_rows], dtype=int)
@@ -353,8 +366,7 @@ class Diagnoser:
         """Forget the stream: statistics, alarm, buffers."""
         self.S_ = np.zeros(4)
         self.L_ = 0.0
-        self.Ef_ = np.zeros(4)
-        self.Es_ = np.zeros(4)
+        self.E_ = np.zeros((len(self.config.spans_ticks), 4))
         self.post_ = np.zeros(4)
         self.n_upd_ = np.zeros(4, dtype=np.int64)
         self.alarmed_ = False
@@ -387,17 +399,14 @@ class Diagnoser:
             ok = np.isfinite(z)
             if ok.any():
                 zz = np.where(ok, z, 0.0)
-                af = 2.0 / (cfg.fast_span_ticks + 1.0)
-                as_ = 2.0 / (cfg.slow_span_ticks + 1.0)
-                self.Ef_ = np.where(ok, self.Ef_ + af * (zz - self.Ef_), self.Ef_)
-                self.Es_ = np.where(ok, self.Es_ + as_ * (zz - self.Es_), self.Es_)
+                self.E_ = np.where(ok, self.E_ + self._alpha * (zz - self.E_), self.E_)
                 self.n_upd_ += ok
                 sc = np.where(ok, scores, 0.0)
                 self.sum_score_ += sc
                 self.n_scored_ += ok
                 self.n_flagged_ += ok & (sc > self._thr)
                 if self.detection_ == "learned":
-                    lg = self._logits(np.concatenate([_phi(self.Ef_), _phi(self.Es_)]))
+                    lg = self._logits(_phi(self.E_).reshape(-1))
                     fl = lg[self._fault_rows]
                     llr = float(np.clip(_logsumexp(fl) - lg[self._n_row], -cfg.llr_clip, cfg.llr_clip))
                     self.L_ = min(max(self.L_ + llr - self.llr_k_, 0.0), 10.0 * self.h_)
@@ -412,7 +421,7 @@ class Diagnoser:
                     self.S_ = np.where(ok, np.minimum(np.maximum(self.S_ + zc - cfg.cusum_k, 0.0), 10.0 * self.h_),
                                        self.S_)
                     act = self.active_
-                    e = np.where(act, self.Es_, -np.inf)
+                    e = np.where(act, self.E_[-1], -np.inf)
                     p = np.where(act, np.exp(e - e[act].max()), 0.0) if act.any() else np.zeros(4)
                     self.post_ = p / p.sum() if p.sum() > 0 else p
                     if not self.alarmed_ and float(self.S_.max()) > self.h_:
@@ -557,8 +566,7 @@ class Diagnoser:
     # ------------------------------------------------------------------ fit
     def _features_trace(self, z: np.ndarray, gate: np.ndarray) -> np.ndarray:
         cfg = self.config
-        return np.concatenate([_phi(_ewma_trace(z, gate, cfg.fast_span_ticks)),
-                               _phi(_ewma_trace(z, gate, cfg.slow_span_ticks))], axis=1)
+        return np.concatenate([_phi(_ewma_trace(z, gate, sp)) for sp in cfg.spans_ticks], axis=1)
 
     def fit(self, val: Sequence[TrialFeatures], train: Sequence[TrialFeatures] = ()) -> Diagnoser:
         """Calibrate from labelled trials (see the module doc): normalisation, classifier, ``h``."""
@@ -697,7 +705,7 @@ class Diagnoser:
         clf.fit((Xs - self.feat_mean_) * self.feat_scale_, ys)
         classes = [int(c) for c in clf.classes_]
         if len(classes) == 2:
-            coef = np.vstack([np.zeros(N_FEATURES), clf.coef_[0]])
+            coef = np.vstack([np.zeros(self.n_features), clf.coef_[0]])
             inter = np.array([0.0, float(clf.intercept_[0])])
         else:
             coef, inter = np.asarray(clf.coef_, float), np.asarray(clf.intercept_, float)
@@ -751,10 +759,11 @@ class Diagnoser:
             diag.detection_ = str(st["detection"])
             diag.classes_ = [Verdict.parse(c) for c in st["classes"]]
             k = len(diag.classes_)
-            diag.coef_ = None if st["coef"] is None else _mat(st["coef"], (k, N_FEATURES))
+            nf = diag.n_features
+            diag.coef_ = None if st["coef"] is None else _mat(st["coef"], (k, nf))
             diag.intercept_ = None if st["intercept"] is None else _mat(st["intercept"], (k,))
-            diag.feat_mean_ = _mat(st["feat_mean"], (N_FEATURES,))
-            diag.feat_scale_ = _mat(st["feat_scale"], (N_FEATURES,))
+            diag.feat_mean_ = _mat(st["feat_mean"], (nf,))
+            diag.feat_scale_ = _mat(st["feat_scale"], (nf,))
             diag.fit_report_ = dict(st.get("fit_report", {}))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
