@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="MODEL", help="model folder to write")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
     p.add_argument("--model", default=DEFAULT_MODEL, choices=available(),
-                   help=f"detector to train (default {DEFAULT_MODEL}: the study's per-limb autoencoders)")
+                   help=f"detector to train (default {DEFAULT_MODEL}; paper = the study's per-limb autoencoders)")
     p.add_argument("--epochs", type=int, default=None, metavar="E", help="training epochs (model default if unset)")
     p.set_defaults(func=_run_train)
 
