@@ -747,7 +747,12 @@ class Diagnoser:
             raise ModelError(f"{where}: format version {d.get('format_version')!r}, expected {FORMAT_VERSION}")
         if d.get("model") != detector.name:
             raise ModelError(f"{where}: made for model {d.get('model')!r}, the bundle holds {detector.name!r}")
-        diag = cls(detector, DiagnoserConfig.from_dict(d.get("config", {})))
+        try:
+            config = DiagnoserConfig.from_dict(d.get("config", {}))
+        except ModelError as exc:
+            raise ModelError(f"{where}: {str(exc).removeprefix(DIAGNOSER_JSON + ': ')} (written by another "
+                             f"limbwatch version? refit it)") from None
+        diag = cls(detector, config)
         try:
             st = d["state"]
             diag.mu_ = _vec(st["mu"])
