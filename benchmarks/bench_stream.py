@@ -74,18 +74,27 @@ def _ticks(seconds: float) -> tuple[list[Tick], list[str]]:
     return ticks, format_log_lines(tr)
 
 
-def _latency(scorer, ticks: list[Tick], repeats: int) -> np.ndarray:
+def _latency(scorer, ticks: list[Tick], repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per call, ms: wall time (``perf_counter``) and this thread's CPU time (``thread_time``).
+
+    On a shared machine the wall time's tail is the scheduler's (another process runs
+    for a time slice); the CPU time is what the call itself costs.
+    """
     from limbwatch.stream import ManualClock, Monitor
 
-    out = []
+    wall, cpu = [], []
+    pc, tc = time.perf_counter_ns, time.thread_time_ns
     for _ in range(repeats):
         m = Monitor(scorer, clock=ManualClock())
-        pc = time.perf_counter_ns
         for tk in ticks:
+            c0 = tc()
             t0 = pc()
             m.update_one(tk)
-            out.append(pc() - t0)
-    return np.asarray(out, dtype=np.float64) / 1e6  # ms
+            t1 = pc()
+            c1 = tc()
+            wall.append(t1 - t0)
+            cpu.append(c1 - c0)
+    return np.asarray(wall, dtype=np.float64) / 1e6, np.asarray(cpu, dtype=np.float64) / 1e6
 
 
 def run(small: bool = False) -> list[Section]:
@@ -117,24 +126,34 @@ def _run(small: bool) -> list[Section]:
                          f"{len(train)} training, {len(val)} validation trials).")
     rows = []
     for label, sc in scorers.items():
-        lat = _latency(sc, ticks, repeats)
-        p50, p99, mx = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
-        sec.add(f"update_one p50, {label}", p50 * 1000, "us")
-        sec.add(f"update_one p99, {label}", p99 * 1000, "us", note="goal p99 < 1000 us")
+        wall, cpu = _latency(sc, ticks, repeats)
+        p50, p99, mx = np.percentile(wall, 50), np.percentile(wall, 99), wall.max()
+        c50, c99 = np.percentile(cpu, 50), np.percentile(cpu, 99)
+        sec.add(f"update_one p50, {label}", p50 * 1000, "us", note="wall")
+        sec.add(f"update_one p99, {label}", p99 * 1000, "us", note="wall (includes other processes' time slices); "
+                "goal p99 < 1000 us")
+        sec.add(f"update_one p99 CPU, {label}", c99 * 1000, "us", note="this thread's CPU time per call")
         holder = {}
 
         def replay(sc=sc):
             m = Monitor(sc, clock=ManualClock())
+            c0 = time.process_time()
             holder["events"] = sum(1 for _ in m.run(IterSource(lines)))
+            holder["cpu_s"] = time.process_time() - c0
             holder["ticks"] = m.stats.ticks
 
         t = timeit(replay, repeats=repeats, warmup=0)
         tps = holder["ticks"] / t.median_s
+        tps_cpu = holder["ticks"] / holder["cpu_s"]
         sec.add(f"replay throughput, {label}", tps, "ticks/s", t.spread,
-                f"{tps / 60:.0f}x real time; lines -> parse -> ticks -> scorer -> events")
-        rows.append([label, p50 * 1000, p99 * 1000, mx * 1000, tps, f"{tps / 60:.0f}x"])
-    sec.table(f"Per tick, {len(ticks)} ticks of a mid-run RB fault trial ({seconds:.0f} s at 60 Hz) x {repeats}",
-              ["scorer", "p50 us", "p99 us", "max us", "replay ticks/s", "vs real time"], rows)
+                f"wall, {tps / 60:.0f}x real time; {tps_cpu:,.0f} ticks per CPU-second; "
+                "lines -> parse -> ticks -> scorer -> events")
+        rows.append([label, p50 * 1000, p99 * 1000, mx * 1000, c50 * 1000, c99 * 1000, tps, tps_cpu,
+                     f"{tps / 60:.0f}x"])
+    sec.table(f"Per tick, {len(ticks)} ticks of a mid-run RB fault trial ({seconds:.0f} s at 60 Hz) x {repeats}; "
+              "wall and CPU time per call",
+              ["scorer", "p50 us", "p99 us", "max us", "CPU p50 us", "CPU p99 us", "replay ticks/s",
+               "ticks/CPU-s", "vs real time"], rows)
     return [sec]
 
 
