@@ -47,7 +47,7 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     # Small enough for the demo and the tests (< 1 min on 2 cores).
     "quick": Preset("quick", ((Condition.N, 5), (Condition.LF, 3), (Condition.RF, 3), (Condition.LB, 3),
-                              (Condition.RB, 3)), midrun_per_limb=1, gait_s=(15.0, 15.0), stand_s=(2.0, 3.0)),
+                              (Condition.RB, 3)), midrun_per_limb=1, gait_s=(12.0, 12.0), stand_s=(2.0, 3.0)),
     # The study's dataset: 70 intact, 30 LF, 15 RF, 24 LB, 31 RB, 60-120 s each, plus mid-run faults.
     "paper": Preset("paper", ((Condition.N, 70), (Condition.LF, 30), (Condition.RF, 15), (Condition.LB, 24),
                               (Condition.RB, 31)), midrun_per_limb=5, gait_s=(25.0, 40.0), total_s=(60.0, 120.0)),

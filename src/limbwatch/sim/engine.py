@@ -42,12 +42,11 @@ from limbwatch.verdict import Tick
 LOG_RATE_HZ = 60.0
 CONTROL_RATE_HZ = 1000.0
 #: Physically integrated standing before and after the gait (s).
-PHYSICAL_STAND_S = 1.0
+PHYSICAL_STAND_S = 0.75
 #: The initial settling after the robot is dropped onto its feet (s, not logged).
-SETTLE_S = 0.4
+SETTLE_S = 0.3
 #: Body "up" component below which the robot counts as fallen.
 FALLEN_UP_Z = 0.5
-_DEBUG_STEP = None  # development hook: called after every physics step
 
 
 @dataclass(frozen=True)
@@ -225,20 +224,30 @@ class _Sensors:
         return np.column_stack([r, dr, cur[0::2], cur[1::2]])
 
 
-def run_trial(spec: TrialSpec, on_tick: TickCallback | None = None) -> TrialRun:
-    """Simulate ``spec`` in a fresh PyBullet client (DIRECT)."""
+#: ``on_step(step_from_gait_start, robot, controller, body, q, dq, current)``: after every physics step.
+StepCallback = Callable[..., None]
+
+
+def run_trial(spec: TrialSpec, on_tick: TickCallback | None = None, on_step: StepCallback | None = None) -> TrialRun:
+    """Simulate ``spec`` in a fresh PyBullet client (DIRECT).
+
+    ``on_tick(tick, control)`` receives every 60 Hz record (a
+    :class:`~limbwatch.verdict.Tick`, as the robot prints it, before serial
+    artefacts) and may switch the gait through ``control`` (closed-loop runs);
+    ``on_step`` is called after every 1 kHz physics step (previews, debugging).
+    """
     import pybullet as p
 
     cid = p.connect(p.DIRECT)
     if cid < 0:
         raise SimulationError("cannot start a PyBullet client")
     try:
-        return _run(p, cid, spec, on_tick)
+        return _run(p, cid, spec, on_tick, on_step)
     finally:
         p.disconnect(cid)
 
 
-def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None) -> TrialRun:
+def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: StepCallback | None) -> TrialRun:
     g = spec.gait
     dt = spec.physics.dt_s
     lost = spec.lost_limb
@@ -321,8 +330,8 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None) -> TrialRun
             robot.lose_leg(lost)
         q, dq, b = step_once(t_ctl)
         t_ctl += dt
-        if _DEBUG_STEP is not None:
-            _DEBUG_STEP(k - gait_start_step, robot, ctl, b, q, dq, current)
+        if on_step is not None:
+            on_step(k - gait_start_step, robot, ctl, b, q, dq, current)
         if k >= gait_start_step:
             up_min = min(up_min, b.up_z)
             if fell_at is None and b.up_z < FALLEN_UP_Z:

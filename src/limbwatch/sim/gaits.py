@@ -39,6 +39,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
+def _clip(x, lo, hi):
+    """``np.clip`` without its overhead (the 1 kHz loop calls this often)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _fclip(x, lo, hi) -> float:
+    return float(min(max(float(x), lo), hi))
+
 from limbwatch.limbs import ARRAY_ORDER, Limb
 from limbwatch.sim import kinematics as kin
 
@@ -113,7 +122,7 @@ class GaitParams:
     # Tripedal adaptation.
     tripedal_diagonal_share: float = 0.55
     tripedal_side_share: float = 1.2
-    tripedal_lean_rad: float = 0.35
+    tripedal_lean_rad: float = 0.5
     stand_level_gain: float = 0.3
     stance_theta_from_target: float = 0.0
     tripedal_thrust_target_m: float = 0.24
@@ -135,6 +144,8 @@ class GaitParams:
     bounce_efficiency: float = 0.6
     bounce_max_sweep_rad: float = 0.35
     kp_theta_bounce: float = 20.0
+    bounce_max_motor_nm: float = 3.3
+    bounce_guard_extension_m: float = 0.13
     bounce_pitch_comp_front_lost: float = 1.0
     bounce_pitch_comp_back_lost: float = 0.0
     bounce_kp_rad_s_per_m: float = 0.5
@@ -155,6 +166,8 @@ class LegCommand:
     kd_theta: np.ndarray
     torque_theta_nm: np.ndarray = field(default_factory=lambda: np.zeros(4))
     force_r_n: np.ndarray = field(default_factory=lambda: np.zeros(4))  # feed-forward radial force
+    #: Give the extension priority: the leg-angle torque only gets what the motor has left (N·m per motor).
+    max_motor_nm: np.ndarray | float | None = None
 
 
 def servo_torques(cmd: LegCommand, q: np.ndarray, dq: np.ndarray, side_sign: np.ndarray,
@@ -172,12 +185,16 @@ def servo_torques(cmd: LegCommand, q: np.ndarray, dq: np.ndarray, side_sign: np.
     psi_des = kin.spread_from_extension(cmd.r_m, geometry)
     # Common mode: q_a + q_b = 2 (pi - psi), so a torque tau_c on both motors drives psi by -2 tau_c.
     tau_c = cmd.kp_psi * (psi - psi_des) + cmd.kd_psi * dpsi - 0.5 * kin.extension_derivative(psi, geometry) * cmd.force_r_n
-    tau_c = np.clip(tau_c, -max_common_nm, max_common_nm)
+    tau_c = _clip(tau_c, -max_common_nm, max_common_nm)
     # Differential mode: q_b - q_a = 2 s theta.
     tau_d = side_sign * (cmd.kp_theta * (cmd.theta_rad - theta) - cmd.kd_theta * dtheta + cmd.torque_theta_nm)
+    half = 0.5 * tau_d
+    if cmd.max_motor_nm is not None:
+        room = np.maximum(cmd.max_motor_nm - np.abs(tau_c), 0.0)
+        half = _clip(half, -room, room)
     out = np.empty(8)
-    out[0::2] = tau_c - 0.5 * tau_d
-    out[1::2] = tau_c + 0.5 * tau_d
+    out[0::2] = tau_c - half
+    out[1::2] = tau_c + half
     return out
 
 
@@ -264,10 +281,10 @@ class PronkController:
         v_cmd = self.commanded_speed(t_s)
         x = v_cmd * g.nominal_stance_s / 2.0
         if self.policy is Policy.RAIBERT:
-            err = float(np.clip(self.speed_est_mps - v_cmd, -g.max_speed_error_mps, g.max_speed_error_mps))
+            err = _fclip(self.speed_est_mps - v_cmd, -g.max_speed_error_mps, g.max_speed_error_mps)
             x += g.raibert_gain_s * err
-        a = math.asin(float(np.clip(x / g.touchdown_extension_m, -0.95, 0.95)))
-        return float(np.clip(a, -g.max_touchdown_angle_rad, g.max_touchdown_angle_rad))
+        a = math.asin(_fclip(x / g.touchdown_extension_m, -0.95, 0.95))
+        return _fclip(a, -g.max_touchdown_angle_rad, g.max_touchdown_angle_rad)
 
     # -- the control law ----------------------------------------------------------------------
     def update(self, s: GaitInput) -> LegCommand:
@@ -286,7 +303,7 @@ class PronkController:
         phase = self.phase
 
         if phase is Phase.STAND:
-            r_set = g.stand_extension_m + np.clip(g.stand_level_gain * level, -0.03, 0.03)
+            r_set = g.stand_extension_m + _clip(g.stand_level_gain * level, -0.03, 0.03)
             return LegCommand(r_set, s.pitch_rad + self.lean_rad, g.kp_psi_stand * ones,
                               g.kd_psi_stand * ones, g.kp_theta_stand * ones, g.kd_theta_stand * ones)
 
@@ -360,21 +377,22 @@ class PronkController:
             self.hop_times_s.append(s.t_s)
         v = self.commanded_speed(s.t_s)
         amp = min(v / (2 * g.stand_extension_m * g.bounce_frequency_hz * g.bounce_efficiency), g.bounce_max_sweep_rad)
-        r_set = g.stand_extension_m + g.bounce_amplitude_m * now + np.clip(g.stand_level_gain * level, -0.03, 0.03)
+        r_set = g.stand_extension_m + g.bounce_amplitude_m * now + _clip(g.stand_level_gain * level, -0.03, 0.03)
         # Speed feedback on the sweep amplitude (PI on the filtered forward speed).
         a = 0.001 / (g.speed_filter_s + 0.001)
         self.speed_est_mps += a * (s.forward_speed_mps - self.speed_est_mps)
         err = v - self.speed_est_mps
-        self._bounce_i = float(np.clip(self._bounce_i + g.bounce_ki_rad_per_m * err * 0.001,
-                                       -g.bounce_max_sweep_rad, g.bounce_max_sweep_rad))
-        amp = float(np.clip(amp + g.bounce_kp_rad_s_per_m * err + self._bounce_i,
-                            -g.bounce_max_sweep_rad, g.bounce_max_sweep_rad))
+        self._bounce_i = _fclip(self._bounce_i + g.bounce_ki_rad_per_m * err * 0.001,
+                                       -g.bounce_max_sweep_rad, g.bounce_max_sweep_rad)
+        amp = _fclip(amp + g.bounce_kp_rad_s_per_m * err + self._bounce_i,
+                            -g.bounce_max_sweep_rad, g.bounce_max_sweep_rad)
         front_lost = self.lost in (Limb.LF, Limb.RF)
         comp = g.bounce_pitch_comp_front_lost if front_lost else g.bounce_pitch_comp_back_lost
         theta = self.lean_rad + comp * s.pitch_rad + amp * math.cos(w * t)
         r_set = np.where(self.active, r_set, g.touchdown_extension_m)
         return LegCommand(r_set, theta, g.kp_psi_stand * ones, g.kd_psi_stand * ones, g.kp_theta_bounce * ones,
-                          g.kd_theta_bounce * ones)
+                          g.kd_theta_bounce * ones,
+                          max_motor_nm=np.where(s.r_m < g.bounce_guard_extension_m, g.bounce_max_motor_nm, 1e9))
 
     def _tripedal_stance(self, s: GaitInput, phase: Phase, dt_phase: float, theta_ref: np.ndarray) -> LegCommand:
         """Stance on three legs: their vertical forces give the total force and the levelling moments."""
@@ -400,7 +418,7 @@ class PronkController:
         except np.linalg.LinAlgError:
             f_act = np.full(idx.size, total / idx.size)
         f = np.zeros(4)
-        f[idx] = np.clip(f_act, 0.0, g.tri_max_leg_force_n)
+        f[idx] = _clip(f_act, 0.0, g.tri_max_leg_force_n)
         force_r = f / np.maximum(np.cos(s.theta_rad - s.pitch_rad), 0.5)
         zero = np.zeros(4)
         # Legs past the cap (near the stretched-leg singularity) are pulled back instead.

@@ -29,6 +29,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+
+def _clip(x, lo, hi):
+    """``np.clip`` without its overhead (the 1 kHz loop calls this often)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _fclip(x, lo, hi) -> float:
+    return float(min(max(float(x), lo), hi))
+
 #: Upper link length of ``minitaur_v1.urdf``: hip axis to knee, metres.
 URDF_UPPER_LINK_M = 0.115
 #: Lower link length of ``minitaur_v1.urdf``: knee to toe, metres.
@@ -75,9 +84,9 @@ def extension_derivative(psi_rad, geometry: LegGeometry = DEFAULT_GEOMETRY):
 def spread_from_extension(r_m, geometry: LegGeometry = DEFAULT_GEOMETRY):
     """Inverse of :func:`extension_from_spread` on ``psi`` in [0, pi] (law of cosines)."""
     l1, l2 = geometry.upper_link_m, geometry.lower_link_m
-    r = np.clip(r_m, geometry.min_extension_m + 1e-9, geometry.max_extension_m - 1e-9)
+    r = _clip(r_m, geometry.min_extension_m + 1e-9, geometry.max_extension_m - 1e-9)
     cos_psi = (l1 * l1 + r * r - l2 * l2) / (2.0 * l1 * r)
-    return np.arccos(np.clip(cos_psi, -1.0, 1.0))
+    return np.arccos(_clip(cos_psi, -1.0, 1.0))
 
 
 def leg_from_motor_angles(q_a, q_b, side_sign):

@@ -23,6 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+
+def _clip(x, lo, hi):
+    """``np.clip`` without its overhead (the 1 kHz loop calls this often)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _fclip(x, lo, hi) -> float:
+    return float(min(max(float(x), lo), hi))
+
 #: Current-torque curve of the Minitaur motors (PyBullet's ``motor.py``): amps -> N·m.
 CURRENT_TABLE_A = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
 TORQUE_TABLE_NM = (0.0, 1.0, 1.9, 2.45, 3.0, 3.25, 3.5)
@@ -71,10 +80,10 @@ def current_for_torque(torque_nm, params: MotorParams = NOMINAL_MOTOR):
 
 def winding_current(duty, omega_rad_s, params: MotorParams = NOMINAL_MOTOR):
     """Winding current (A) at PWM duty ``duty`` in [-1, 1] and shaft speed ``omega``."""
-    duty = np.clip(np.asarray(duty, dtype=float), -1.0, 1.0)
+    duty = _clip(np.asarray(duty, dtype=float), -1.0, 1.0)
     v_net = duty * params.battery_v - (params.torque_constant_nm_per_a
                                        + params.viscous_damping_nm_s_per_rad) * np.asarray(omega_rad_s)
-    v_net = np.clip(v_net, -VOLTAGE_CLIPPING_V, VOLTAGE_CLIPPING_V)
+    v_net = _clip(v_net, -VOLTAGE_CLIPPING_V, VOLTAGE_CLIPPING_V)
     return v_net / params.resistance_ohm
 
 
@@ -82,7 +91,7 @@ def duty_for_torque(torque_nm, omega_rad_s, params: MotorParams = NOMINAL_MOTOR)
     """The PWM duty that would produce ``torque_nm`` at speed ``omega`` (back-EMF compensated), clipped."""
     i_des = current_for_torque(torque_nm, params)
     v = i_des * params.resistance_ohm + params.torque_constant_nm_per_a * np.asarray(omega_rad_s)
-    return np.clip(v / params.battery_v, -1.0, 1.0)
+    return _clip(v / params.battery_v, -1.0, 1.0)
 
 
 def motor_step(duty, omega_rad_s, params: MotorParams = NOMINAL_MOTOR):

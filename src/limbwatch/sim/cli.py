@@ -1,0 +1,65 @@
+"""``limbwatch simulate``: write a simulated dataset (and optionally a preview of one trial)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from limbwatch.errors import SimulationError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate Minitaur pronking trials (intact and with a lost limb) as gait logs",
+        description="Simulate a dataset of gait logs on PyBullet's Minitaur: intact fore-aft pronking "
+        "and tripedal gaits with each limb lost (for the whole trial or from a mid-run fault), "
+        "written per the log spec with manifest.csv and validation.json. Same seed, same files.",
+    )
+    p.add_argument("--preset", choices=("quick", "paper", "tiny"), default="quick",
+                   help="quick: 21 short trials (< 1 min on 2 cores); paper: the study's 170 trials "
+                   "of 60-120 s plus 20 mid-run faults; tiny: 2 trials (default quick)")
+    p.add_argument("--out", type=Path, help="dataset folder to write (required unless only --preview)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--jobs", type=int, default=1, help="parallel workers (default 1)")
+    p.add_argument("--clean", action="store_true",
+                   help="no serial artefacts (banner, partial lines, garbled lines, jitter, dropped ticks)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local processes (default) or Ray tasks")
+    p.add_argument("--address", help="Ray cluster address (with --executor ray; default: start a local Ray)")
+    p.add_argument("--preview", type=Path, metavar="TRIAL.gif",
+                   help="render one trial to a GIF (or, without .gif, a folder of PNG frames)")
+    p.add_argument("--preview-trial", type=int, default=0, metavar="N",
+                   help="index of the trial of the preset to preview (default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from limbwatch.sim.dataset import format_validation, preset_specs, simulate_dataset
+
+    if args.out is None and args.preview is None:
+        raise SimulationError("give --out DIR (and/or --preview TRIAL.gif)")
+    if args.jobs < 1:
+        raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
+    if args.preview is not None:
+        from limbwatch.sim.preview import render_preview
+
+        specs = preset_specs(args.preset, seed=args.seed, clean=args.clean)
+        if not 0 <= args.preview_trial < len(specs):
+            raise SimulationError(f"--preview-trial must be 0-{len(specs) - 1} for preset {args.preset}")
+        spec = specs[args.preview_trial]
+        out = render_preview(spec, args.preview)
+        print(f"preview of trial {spec.index} ({spec.condition.name}) written to {out}")
+    if args.out is None:
+        return 0
+    out = simulate_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
+                           executor=args.executor, address=args.address, progress=not args.no_progress)
+    report = json.loads((out / "validation.json").read_text())
+    timing = json.loads((out / "timing.json").read_text())
+    print(format_validation(report))
+    print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
+          f"with {args.jobs} job(s): {timing['real_time_factor_per_worker']:.2f}x real time per worker")
+    print(f"wrote {out}")
+    return 0 if report["ok"] else 4

@@ -1,0 +1,223 @@
+"""The Minitaur simulator: models, determinism, executors, the quick preset's data and validation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from limbwatch.dataset import load_dataset
+from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.logs import parse_line, read_log
+from limbwatch.sim import kinematics as kin
+from limbwatch.sim import motor as mot
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    """Every output file but the timing (which is not data)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != "timing.json"}
+
+
+# -- models (no physics) ----------------------------------------------------------------------
+
+
+def test_kinematics_round_trip_and_jacobian():
+    rng = np.random.default_rng(0)
+    for side in (-1.0, 1.0):
+        theta = rng.uniform(-0.6, 0.6, 50)
+        r = rng.uniform(0.1, 0.3, 50)
+        psi = kin.spread_from_extension(r)
+        assert np.allclose(kin.extension_from_spread(psi), r, atol=1e-9)
+        qa, qb = kin.motor_angles_from_leg(theta, psi, side)
+        th2, psi2 = kin.leg_from_motor_angles(qa, qb, side)
+        assert np.allclose(th2, theta) and np.allclose(psi2, psi)
+        # dr/dpsi against a finite difference
+        h = 1e-6
+        fd = (kin.extension_from_spread(psi + h) - kin.extension_from_spread(psi - h)) / (2 * h)
+        assert np.allclose(kin.extension_derivative(psi), fd, rtol=1e-4, atol=1e-7)
+    # both motors at pi/2 is the leg straight down at sqrt(l2^2 - l1^2)
+    th, psi = kin.leg_from_motor_angles(math.pi / 2, math.pi / 2, 1.0)
+    g = kin.DEFAULT_GEOMETRY
+    assert th == pytest.approx(0.0)
+    assert kin.extension_from_spread(psi) == pytest.approx(math.sqrt(g.lower_link_m ** 2 - g.upper_link_m ** 2))
+
+
+def test_motor_model_is_voltage_limited_and_saturates():
+    p = mot.NOMINAL_MOTOR
+    stall = mot.winding_current(1.0, 0.0)
+    assert stall == pytest.approx(16.0 / 0.186)
+    # back-EMF: no current at the no-load speed, and less current when turning with the torque
+    assert mot.winding_current(1.0, p.no_load_speed_rad_s) == pytest.approx(0.0, abs=1e-9)
+    assert mot.winding_current(1.0, 50.0) < stall
+    # the current-torque curve: k_t * i at low current, saturating at high current
+    assert mot.torque_from_current(5.0) == pytest.approx(0.5, rel=0.05)
+    assert mot.torque_from_current(200.0) == pytest.approx(3.5)
+    assert mot.torque_from_current(-30.0) == pytest.approx(-2.45)
+    # the controller's inverse model reproduces a feasible torque at zero speed
+    duty = mot.duty_for_torque(1.2, 0.0)
+    _, tau = mot.motor_step(duty, 0.0)
+    assert tau == pytest.approx(1.2, rel=1e-6)
+
+
+def test_garbled_lines_never_read_as_records():
+    from limbwatch.sim.serial import _garble
+
+    rng = np.random.default_rng(1)
+    line, nxt = "2,123456,0.1834,-0.0123,12.3400,-3.2100", "3,123457,0.1800,0.0000,1.0000,2.0000"
+    assert not isinstance(parse_line(line), str)
+    for _ in range(300):
+        assert isinstance(parse_line(_garble(line, rng, nxt)), str)
+
+
+# -- physics: determinism, executors, closed-loop hook ----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_local(tmp_path_factory) -> Path:
+    from limbwatch.sim import simulate_dataset
+
+    return simulate_dataset(tmp_path_factory.mktemp("tiny") / "a", preset="tiny", seed=3, jobs=1)
+
+
+def test_same_seed_gives_identical_files(tiny_local, tmp_path):
+    from limbwatch.sim import simulate_dataset
+
+    again = simulate_dataset(tmp_path / "b", preset="tiny", seed=3, jobs=2)
+    a, b = _files(tiny_local), _files(again)
+    assert set(a) == {"N/trial_000.txt", "LF/trial_001.txt", "manifest.csv", "validation.json"}
+    assert a == b
+    other = simulate_dataset(tmp_path / "c", preset="tiny", seed=4, jobs=1)
+    assert _files(other)["N/trial_000.txt"] != a["N/trial_000.txt"]
+
+
+def test_ray_executor_gives_the_same_files(tiny_local, tmp_path):
+    ray = pytest.importorskip("ray")
+    from limbwatch.sim import simulate_dataset
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        out = simulate_dataset(tmp_path / "ray", preset="tiny", seed=3, executor="ray")
+    finally:
+        ray.shutdown()
+    assert _files(out) == _files(tiny_local)
+
+
+def test_closed_loop_hook_sees_every_tick_and_switches_the_gait():
+    import dataclasses
+
+    from limbwatch.sim import TrialSpec, run_trial
+
+    spec = TrialSpec(index=0, seed=0, condition=Condition.RF, fault_time_s=1.0, gait_s=3.0, stand_before_s=1.0,
+                     stand_after_s=0.5, clean=True, tripedal=False)
+    seen = []
+
+    def on_tick(tick, control):
+        seen.append(tick.time_ms)
+        assert tick.values.shape == (4, 4) and tick.limbs == ARRAY_ORDER
+        if control.lost_limb_assumed is None and tick.time_ms >= spec.fault_time_ms + 300:
+            control.set_tripedal(Limb.RF)
+
+    run = run_trial(spec, on_tick=on_tick)
+    assert len(run.switches) == 1 and run.switches[0][1] is Limb.RF
+    # the callback sees the physically simulated ticks, at 60 Hz
+    assert np.allclose(np.diff(seen), 1000 / 60, atol=0.01)
+    assert len(seen) >= int((spec.gait_s + 1.0) * 60)
+    # the mid-run fault time is on the log's clock, inside the trial
+    t = run.trial
+    assert t.t0_ms < spec.fault_time_ms < t.t0_ms + 1000 * t.duration_s
+    assert dataclasses.asdict(spec)["tripedal"] is False
+
+
+# -- the quick preset -------------------------------------------------------------------------
+
+
+def _manifest(root: Path) -> list[dict]:
+    with open(root / "manifest.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_quick_preset_clean_loads_with_zero_skipped_lines(quick_dataset_clean):
+    ds = load_dataset(quick_dataset_clean, cache=False)
+    rows = _manifest(quick_dataset_clean)
+    counts = {c: sum(1 for r in rows if r["condition"] == c.name and not r["fault_time_ms"]) for c in Condition}
+    assert counts[Condition.N] >= 5 and all(counts[c] >= 3 for c in Condition if c is not Condition.N)
+    midrun = [r for r in rows if r["fault_time_ms"]]
+    assert sorted(r["condition"] for r in midrun) == sorted(["LF", "RF", "LB", "RB"])
+    assert {r["policy"] for r in rows} == {"fixed", "raibert"}
+    for info in ds:
+        trial = ds.load(info)
+        assert trial.report.skipped == 0, (info.path, trial.report.skipped_by_reason)
+        assert trial.rate_hz() == pytest.approx(60.0, rel=1e-3)
+        assert trial.limbs == ARRAY_ORDER
+        grid = trial.grid()
+        assert grid.missing == 0
+        assert trial.duration_s >= 12.0
+        if info.fault_time_ms is not None:
+            assert trial.t0_ms < info.fault_time_ms < trial.t0_ms + 1000 * trial.duration_s
+
+
+def test_quick_preset_reports_serial_artefacts(quick_dataset):
+    ds = load_dataset(quick_dataset, cache=False)
+    garbled = gaps = 0
+    for info in ds:
+        trial = ds.load(info)
+        rep = trial.report.skipped_by_reason
+        assert rep["truncated"] == 2, (info.path, rep)  # the partial first and last line
+        assert rep["text"] >= 3  # the boot banner
+        garbled += rep["malformed_number"] + rep["field_count"] + rep["text"] - 3
+        gaps += trial.grid().missing
+    assert garbled > 0 and gaps > 0
+
+
+def test_quick_preset_signals_are_physical(quick_dataset_clean):
+    ds = load_dataset(quick_dataset_clean, cache=False)
+    rows = {r["file"]: r for r in _manifest(quick_dataset_clean)}
+    for info in ds:
+        grid = ds.load(info).grid()
+        pos = grid.values[:, :, 0]
+        cur = grid.values[:, :, 2:]
+        assert np.abs(cur).max() < 16.0 / 0.186 + 1.0  # never beyond the stall current
+        row = rows[info.path.relative_to(quick_dataset_clean).as_posix()]
+        if row["condition"] == "N":
+            # an intact pronk neither folds a leg nor stretches it to the singularity
+            assert 0.10 < pos.min() and pos.max() < 0.30, (info.path, pos.min(), pos.max())
+            assert np.abs(grid.values[:, :, 1]).max() > 0.5  # the legs do move
+        if row["condition"] != "N" and not row["fault_time_ms"]:
+            # the lost limb's motors run nearly unloaded: far less current than the limbs that carry the robot
+            j = ARRAY_ORDER.index(Limb.parse(row["condition"]))
+            rms = np.sqrt(np.mean(cur ** 2, axis=(0, 2)))
+            others = np.delete(rms, j)
+            assert rms[j] < 0.5 * np.median(others), (info.path, rms)
+
+
+def test_quick_preset_meets_the_validation_thresholds(quick_dataset):
+    report = json.loads((quick_dataset / "validation.json").read_text())
+    per = report["conditions"]
+    assert per["N"]["trials"] >= 5
+    assert per["N"]["upright_share"] >= 0.95
+    assert abs(per["N"]["speed_ratio_mean"] - 1.0) <= 0.20
+    assert per["N"]["speed_within_20pct_share"] >= 0.8
+    for c in ("LF", "RF", "LB", "RB"):
+        assert per[c]["upright_share"] >= 0.80, c
+        assert per[c]["speed_mps_mean"] > 0.0, c  # moving forward
+        assert per[c]["hop_frequency_hz_mean"] > 1.0, c
+    assert per["N"]["hop_frequency_hz_mean"] > 1.0
+    assert report["ok"] is True
+    # the summary agrees with its per-trial rows
+    n_rows = [t for t in report["trials"] if t["condition"] == "N" and not t["midrun"]]
+    assert per["N"]["upright_share"] == pytest.approx(np.mean([t["upright"] for t in n_rows]))
+
+
+def test_quick_files_are_written_by_the_log_writer(quick_dataset_clean):
+    """Clean files are exactly what ``write_log`` writes for the trial read back."""
+    from limbwatch.logs import format_log_lines
+
+    path = next(iter(sorted((quick_dataset_clean / "N").glob("*.txt"))))
+    trial = read_log(path)
+    text = "\n".join(format_log_lines(trial)) + "\n"
+    assert text.encode() == path.read_bytes()
