@@ -8,7 +8,8 @@ and reports two kinds of :class:`Event`:
 * a **sensor_fault** event when the *stream* is in trouble, which is not a fault of
   the robot: ``silent_limb`` / ``limb_resumed`` (a limb is missing from
   the ticks of ``silent_limb_ms`` of controller time / sends again), ``garbled_input`` (a line that
-  is not a record; ``rate`` over the last lines), ``time_backwards``, ``duplicate``,
+  is not a record; ``rate`` over the last lines; text before the first record
+  of a connection is a boot banner, not a fault), ``time_backwards``, ``duplicate``,
   ``late``, ``time_outlier``, ``new_epoch`` (controller reset), ``gap``,
   ``disconnected`` / ``reconnected`` (the port or file), ``stalled`` (no line for
   ``stall_timeout_s`` of wall time). Repeats of one kind for one limb are merged: at
@@ -163,6 +164,7 @@ class Monitor:
         self._garbled_n = 0
         self._limiters: dict[tuple[str, Limb | None], _Limiter] = {}
         self._at_edge = True
+        self._records_since_link = False
         self._last_line_wall: float | None = None
         self._stalled = False
         self._epoch_of_silence = 0
@@ -248,6 +250,7 @@ class Monitor:
         rec = parse_line(b, at_edge=at_edge)
         if isinstance(rec, Record):
             self.stats.records += 1
+            self._records_since_link = True
             self._count_line(False)
             out = self.assembler.add(rec)
             events = [self._anomaly_event(a) for a in out.anomalies]
@@ -260,6 +263,8 @@ class Monitor:
         if reason in _NOT_RECORDS:
             return []
         if reason == "truncated" and at_edge:  # the first line after connecting: cut by the connection
+            return []
+        if reason == "text" and not self._records_since_link:  # a boot banner before the records
             return []
         self._count_line(True)
         m = _LIMB_PREFIX.match(b)
@@ -309,6 +314,7 @@ class Monitor:
     def _link(self, link: Link) -> list[Event]:
         t = self.assembler.stream_time_ms_
         self._at_edge = True
+        self._records_since_link = False
         if link.state == "connected":
             return [self._event(t, status="connected", detail=link.detail)]
         events = self._flush_ticks() if link.state == "disconnected" else []
