@@ -262,3 +262,13 @@ def test_evaluating_training_trials_of_another_dataset_is_refused(data, tmp_path
     for split in ("test", "all"):
         with pytest.raises(InputError, match="used to train or validate"):
             select_trials(bundle, load_dataset(other), split)
+
+
+def test_paper_roc_auc_above_0_9_per_limb_on_the_synthetic_gait(paper, data):
+    """Where a lost limb's own signals change (the synthetic gait), its own model finds it."""
+    from limbwatch.detect.evaluate import evaluate_detector
+
+    _, (_, _, test) = data
+    ev = evaluate_detector(paper, test)
+    for limb, r in ev["per_limb"].items():
+        assert r["roc_auc"] > 0.9, f"{limb}: {r['roc_auc']:.3f}"
