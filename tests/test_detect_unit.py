@@ -264,11 +264,14 @@ def test_evaluating_training_trials_of_another_dataset_is_refused(data, tmp_path
             select_trials(bundle, load_dataset(other), split)
 
 
-def test_paper_roc_auc_above_0_9_per_limb_on_the_synthetic_gait(paper, data):
-    """Where a lost limb's own signals change (the synthetic gait), its own model finds it."""
+def test_paper_roc_auc_above_0_9_per_limb_on_the_synthetic_gait(paper, tmp_path):
+    """Where a lost limb's own signals change (the synthetic gait), its own model finds it (fresh trials)."""
     from limbwatch.detect.evaluate import evaluate_detector
 
-    _, (_, _, test) = data
-    ev = evaluate_detector(paper, test)
+    root = write_synthetic_dataset(tmp_path / "fresh", seed=11, duration_s=10.0,
+                                   trials_per_condition={c: 1 for c in SMALL})
+    ds = load_dataset(root)
+    ev = evaluate_detector(paper, dataset_features(ds, ds.labeled()))
+    assert set(ev["per_limb"]) == {"LF", "RF", "LB", "RB"}
     for limb, r in ev["per_limb"].items():
         assert r["roc_auc"] > 0.9, f"{limb}: {r['roc_auc']:.3f}"
