@@ -33,12 +33,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preview-trial", type=int, default=0, metavar="N",
                    help="index of the trial of the preset to preview (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from limbwatch.stream.closed_loop import add_arguments as _closed_loop_arguments  # issue 6
+
+    _closed_loop_arguments(p)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     from limbwatch.sim.dataset import format_validation, preset_specs, simulate_dataset
 
+    if args.closed_loop is not None:  # issue 6: the monitor in the loop (limbwatch.stream.closed_loop)
+        from limbwatch.stream.closed_loop import run_from_args
+
+        return run_from_args(args)
     if args.out is None and args.preview is None:
         raise SimulationError("give --out DIR (and/or --preview TRIAL.gif)")
     if args.jobs < 1:

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from limbwatch.errors import InputError
-from limbwatch.limbs import Limb
+from limbwatch.limbs import DISPLAY_ORDER, Limb
 from limbwatch.stream.clock import ManualClock
 from limbwatch.stream.monitor import Event, Monitor
 from limbwatch.verdict import Gait, StreamScorer, Tick, Verdict, recovery_gait
@@ -66,6 +66,7 @@ class ClosedLoopResult:
     """One trial in one mode."""
 
     trial: int
+    seed: int
     limb: str
     mode: str
     fault_time_ms: float
@@ -128,7 +129,7 @@ def _run_one(spec, scorer: StreamScorer, mode: str) -> ClosedLoopResult:
         dist_after = float(np.hypot(*(end[:2] - state["pos_fault"][:2])))
     delay = None if detected is None else float(detected - fault_ms)
     return ClosedLoopResult(
-        trial=int(spec.index), limb=lost.name, mode=mode, fault_time_ms=fault_ms, detected_ms=detected,
+        trial=int(spec.index), seed=int(spec.seed), limb=lost.name, mode=mode, fault_time_ms=fault_ms, detected_ms=detected,
         delay_ms=delay, delay_samples=None if delay is None else delay / SAMPLE_MS,
         false_alarm_ms=false_alarm,
         wrong_first=(first_after.verdict.value if first_after is not None and first_after.verdict.limb is not lost
@@ -197,14 +198,14 @@ def render_table(results: Sequence[dict]) -> str:
     """Per lost limb: detection delay, upright and distance after the fault, per mode."""
     by = {}
     for r in results:
-        by.setdefault((r["limb"], r["trial"]), {})[r["mode"]] = r
+        by.setdefault((r["limb"], r.get("seed", 0), r["trial"]), {})[r["mode"]] = r
     modes = [m for m in MODES if any(m in v for v in by.values())]
-    head = ["limb", "trial", "delay ms (samples)"]
+    head = ["limb", "seed:trial", "delay ms (samples)"]
     for m in modes:
         head += [f"upright [{m}]", f"m after fault [{m}]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    order = {lb.name: i for i, lb in enumerate(Limb)}
-    for (limb, trial), rs in sorted(by.items(), key=lambda kv: (order[kv[0][0]], kv[0][1])):
+    order = {lb.name: i for i, lb in enumerate(DISPLAY_ORDER)}
+    for (limb, seed, trial), rs in sorted(by.items(), key=lambda kv: (order[kv[0][0]], kv[0][1], kv[0][2])):
         ref = rs.get("switch") or next(iter(rs.values()))
         delay = ("missed" if ref["delay_ms"] is None else
                  f"{ref['delay_ms']:.0f} ({ref['delay_samples']:.1f})")
@@ -212,7 +213,7 @@ def render_table(results: Sequence[dict]) -> str:
             delay += f", first said {ref['wrong_first']}"
         if ref.get("false_alarm_ms") is not None:
             delay += ", false alarm before the fault"
-        row = [limb, str(trial), delay]
+        row = [limb, f"{seed}:{trial}", delay]
         for m in modes:
             r = rs.get(m)
             row += ["-" if r is None else ("yes" if r["upright"] else f"no ({_f(r['fell_at_s'], '{:.1f}')} s)"),
@@ -251,6 +252,8 @@ def add_arguments(p) -> None:
     p.add_argument("--limbs", default=None, metavar="LF,RF,...", help="with --closed-loop: only these lost limbs")
     p.add_argument("--per-limb", type=int, default=None, metavar="K",
                    help="with --closed-loop: at most K trials per lost limb")
+    p.add_argument("--modes", default=",".join(MODES), metavar="M,...",
+                   help=f"with --closed-loop: which of {','.join(MODES)} to run (default all)")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
 
@@ -274,7 +277,15 @@ def run_from_args(args) -> int:
                   f"{_f(r['delay_ms'])} ms, upright {r['upright']}, {_f(r['distance_after_fault_m'], '{:.2f}')} m "
                   "after the fault", file=sys.stderr, flush=True)
 
-    results = run_closed_loop(model, specs, jobs=int(getattr(args, "jobs", 1) or 1), progress=progress)
+    modes = [m.strip() for m in (getattr(args, "modes", None) or ",".join(MODES)).split(",") if m.strip()]
+    bad = [m for m in modes if m not in MODES]
+    if bad:
+        raise InputError(f"--modes: unknown mode(s) {bad}; choose from {list(MODES)}")
+    print(f"closed loop: {len(specs)} mid-run fault trial(s) of preset {getattr(args, 'preset', 'quick')!r}, "
+          f"seed {getattr(args, 'seed', 1)} (use a seed the model was not trained on), modes {modes}",
+          file=sys.stderr, flush=True)
+    results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
+                              progress=progress)
     print(render_table(results))
     print(json.dumps(summary(results)))
     if args.closed_loop_json:
