@@ -176,7 +176,7 @@ def test_monitor_on_a_real_pty_reports_the_loss_and_survives_the_stream_faults(m
 def test_monitor_reads_stdin_and_appends_to_the_jsonl(model: Path, tmp_path: Path):
     trial = synthetic_trial(Condition.RB, seed=99, duration_s=16.0, fault_time_s=FAULT_S, t0_ms=T0_MS)
     capture = tmp_path / "capture.txt"
-    capture.write_text("Minitaur boot v1.2\n" + "\n".join(format_log_lines(trial)) + "\n")
+    capture.write_text("Minitaur boot v1.2\n" + "\n".join(format_log_lines(trial)) + "\n3,17000,0.1")  # cut short
     jsonl = tmp_path / "events.jsonl"
     jsonl.write_text('{"earlier": true}\n')
     with capture.open("rb") as fh:
@@ -187,5 +187,5 @@ def test_monitor_reads_stdin_and_appends_to_the_jsonl(model: Path, tmp_path: Pat
     assert lines[0] == '{"earlier": true}'  # appended, never truncated
     events = [json.loads(ln) for ln in lines[1:]]
     assert [e["verdict"] for e in events if e["event"] == "verdict"][:2] == ["N", "RB"]
-    assert not [e for e in events if e["event"] == "sensor_fault"]  # a boot banner is not a stream fault
-    assert "not records: header 1, text 1" in done.stderr
+    assert not [e for e in events if e["event"] == "sensor_fault"]  # a banner, a cut last line: not faults
+    assert "not records: header 1, text 1, truncated 1" in done.stderr

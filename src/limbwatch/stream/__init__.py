@@ -10,9 +10,17 @@
 from limbwatch.stream.assembler import AssemblerConfig, Anomaly, TickAssembler
 from limbwatch.stream.clock import Clock, ManualClock, MonotonicClock
 from limbwatch.stream.monitor import Event, Monitor, MonitorConfig
-from limbwatch.stream.sources import IDLE, FollowSource, IterSource, Link, SerialSource, StdinSource
+from limbwatch.stream.sources import (
+    IDLE,
+    EdgeLine,
+    FollowSource,
+    IterSource,
+    Link,
+    SerialSource,
+    StdinSource,
+)
 
 __all__ = [
-    "IDLE", "AssemblerConfig", "Anomaly", "Clock", "Event", "FollowSource", "IterSource", "Link", "ManualClock",
-    "Monitor", "MonitorConfig", "MonotonicClock", "SerialSource", "StdinSource", "TickAssembler",
+    "IDLE", "AssemblerConfig", "Anomaly", "Clock", "EdgeLine", "Event", "FollowSource", "IterSource", "Link",
+    "ManualClock", "Monitor", "MonitorConfig", "MonotonicClock", "SerialSource", "StdinSource", "TickAssembler",
 ]

@@ -37,7 +37,7 @@ from limbwatch.limbs import Limb
 from limbwatch.logs import Record, parse_line
 from limbwatch.stream.assembler import AssemblerConfig, Anomaly, TickAssembler
 from limbwatch.stream.clock import Clock, MonotonicClock
-from limbwatch.stream.sources import IDLE, Link
+from limbwatch.stream.sources import IDLE, EdgeLine, Link
 from limbwatch.verdict import Assessment, Gait, StreamScorer, Tick, Verdict, recovery_gait
 
 #: Lines that are legitimately not records: never a fault.
@@ -246,7 +246,7 @@ class Monitor:
         self.stats.lines += 1
         self._last_line_wall = self.clock.now()
         self._stalled = False
-        at_edge, self._at_edge = self._at_edge, False
+        at_edge, self._at_edge = self._at_edge or isinstance(b, EdgeLine), False
         rec = parse_line(b, at_edge=at_edge)
         if isinstance(rec, Record):
             self.stats.records += 1
@@ -262,7 +262,7 @@ class Monitor:
         self.stats.skipped[reason] = self.stats.skipped.get(reason, 0) + 1
         if reason in _NOT_RECORDS:
             return []
-        if reason == "truncated" and at_edge:  # the first line after connecting: cut by the connection
+        if reason == "truncated" and at_edge:  # the first line after connecting, or the last: cut
             return []
         if reason == "text" and not self._records_since_link:  # a boot banner before the records
             return []

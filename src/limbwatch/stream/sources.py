@@ -1,6 +1,7 @@
 """Where the monitor's lines come from: the I/O boundary, passed in.
 
-A source is an iterable of items: a line (``bytes``, without its newline), a
+A source is an iterable of items: a line (``bytes``, without its newline; an
+:class:`EdgeLine` when the end of the input cut it), a
 :class:`Link` (the link came up, went down, came back), or :data:`IDLE` (nothing
 arrived for a poll period: the monitor uses it to check the wall clock). Sources
 never parse: that is the monitor's job, with the batch reader's rules.
@@ -47,6 +48,10 @@ class _Idle:
 
 #: Nothing arrived for a poll period.
 IDLE = _Idle()
+
+
+class EdgeLine(bytes):
+    """A line cut by the end of the input (no newline before end of file): judged as at the capture's edge."""
 
 Item = Union[bytes, Link, _Idle]
 
@@ -108,7 +113,7 @@ class IterSource(_Source):
                 return
             if isinstance(it, str):
                 it = it.encode("latin-1", "replace")
-            if isinstance(it, bytes):
+            if isinstance(it, bytes) and not isinstance(it, EdgeLine):
                 it = it.rstrip(b"\n")
             yield it
 
@@ -138,7 +143,7 @@ class StdinSource(_Source):
             if not chunk:
                 tail = split.drop_partial()
                 if tail:
-                    yield tail  # the last line of a finished input, without its newline
+                    yield EdgeLine(tail)  # the last line of a finished input, without its newline
                 return
             yield from split.feed(chunk)
 
