@@ -9,7 +9,6 @@ files are identical whatever ``jobs`` or executor ran them.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -262,7 +261,3 @@ def format_validation(report: dict) -> str:
     for name, c in report["checks"].items():
         lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
     return "\n".join(lines)
-
-
-def _fmt_float(x: float) -> str:
-    return "" if x is None or not math.isfinite(x) else f"{x:.2f}"

@@ -23,7 +23,6 @@ cost (see docs/simulator.md).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,7 +33,7 @@ from limbwatch.errors import SimulationError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.sim import kinematics as kin
 from limbwatch.sim import motor as mot
-from limbwatch.sim.gaits import GaitInput, GaitParams, Phase, Policy, PronkController, servo_torques
+from limbwatch.sim.gaits import GaitInput, GaitParams, Policy, PronkController, servo_torques
 from limbwatch.sim.robot import SIDE_SIGN, MinitaurRobot, PhysicsConfig
 from limbwatch.trial import LOG_V1_CHANNELS, Trial
 from limbwatch.verdict import Tick
@@ -407,10 +406,5 @@ def simulate_trial(spec: TrialSpec) -> Trial:
     return run_trial(spec).trial
 
 
-def with_changes(spec: TrialSpec, **changes) -> TrialSpec:
-    """``spec`` with some fields replaced."""
-    return dataclasses.replace(spec, **changes)
-
-
 __all__ = ["TrialSpec", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
-           "simulate_trial", "random_spec", "Phase"]
+           "simulate_trial", "random_spec"]

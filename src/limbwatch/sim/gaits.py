@@ -22,13 +22,18 @@ shared by the legs:
 * ``THRUST``: from the bottom of the stance the legs extend toward ``r_max``
   at full stiffness until they are extended or off the ground.
 
-With a lost limb the controller can run the tripedal pronk
-(:meth:`PronkController.set_tripedal`): the lost leg is ignored for the
-touchdown and lift-off decisions and keeps swinging (unloaded); the leg
-diagonal to it thrusts less, so the three legs' thrust centre stays under the
-body's centre of mass, and the two legs beside the lost one thrust more.
-The switch can be made at any time while running (the hook for closed-loop
-runs).
+With a lost limb the controller runs the tripedal gait
+(:meth:`PronkController.set_tripedal`, switchable at any time while running:
+the hook for closed-loop runs). The default is the *tripod bounce*
+(:meth:`PronkController._tripod_bounce`): the three legs bounce in phase on the
+ground (brief flights of all toes), lean toward the lost leg's end so the centre
+of mass sits inside the support triangle, sweep fore-aft with an amplitude that
+follows the speed error, and level roll and pitch by differential extension. The
+lost leg is held at the touchdown extension and swings along, nearly unloaded. A
+true tripedal pronk with a force-controlled stance (the three legs' vertical
+forces solved for total force, roll and pitch moments) is
+:meth:`PronkController._tripedal_stance`, used when ``tripod_bounce`` is off; it
+was not stable enough to ship (see docs/simulator.md).
 """
 
 from __future__ import annotations

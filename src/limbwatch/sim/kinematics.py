@@ -34,10 +34,6 @@ def _clip(x, lo, hi):
     """``np.clip`` without its overhead (the 1 kHz loop calls this often)."""
     return np.minimum(np.maximum(x, lo), hi)
 
-
-def _fclip(x, lo, hi) -> float:
-    return float(min(max(float(x), lo), hi))
-
 #: Upper link length of ``minitaur_v1.urdf``: hip axis to knee, metres.
 URDF_UPPER_LINK_M = 0.115
 #: Lower link length of ``minitaur_v1.urdf``: knee to toe, metres.

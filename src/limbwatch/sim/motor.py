@@ -28,10 +28,6 @@ def _clip(x, lo, hi):
     """``np.clip`` without its overhead (the 1 kHz loop calls this often)."""
     return np.minimum(np.maximum(x, lo), hi)
 
-
-def _fclip(x, lo, hi) -> float:
-    return float(min(max(float(x), lo), hi))
-
 #: Current-torque curve of the Minitaur motors (PyBullet's ``motor.py``): amps -> N·m.
 CURRENT_TABLE_A = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
 TORQUE_TABLE_NM = (0.0, 1.0, 1.9, 2.45, 3.0, 3.25, 3.5)
