@@ -189,3 +189,25 @@ def test_monitor_reads_stdin_and_appends_to_the_jsonl(model: Path, tmp_path: Pat
     assert [e["verdict"] for e in events if e["event"] == "verdict"][:2] == ["N", "RB"]
     assert not [e for e in events if e["event"] == "sensor_fault"]  # a banner, a cut last line: not faults
     assert "not records: header 1, text 1, truncated 1" in done.stderr
+
+
+def test_monitor_follows_a_capture_being_written(model: Path, tmp_path: Path):
+    trial = synthetic_trial(Condition.LB, seed=7, duration_s=16.0, fault_time_s=FAULT_S, t0_ms=T0_MS)
+    lines = format_log_lines(trial)
+    capture = tmp_path / "capture.txt"
+    capture.write_text("\n".join(lines[:2000]) + "\n" + lines[2000][:10])  # the terminal is mid-line
+    proc = Proc([sys.executable, "-m", "limbwatch.cli", "monitor", str(model), "--follow", str(capture),
+                 "--exit-idle", "2"])
+    try:
+        proc.wait_for("verdict N")
+        with capture.open("a") as fh:  # the serial terminal writes on
+            fh.write(lines[2000][10:] + "\n" + "\n".join(lines[2001:]) + "\n")
+        proc.wait_for("verdict LB")
+        assert proc.p.wait(timeout=30) == 0  # stops after 2 s without new bytes
+    finally:
+        proc.p.kill()
+    proc.pump(0.5)
+    faults = [ln.split("sensor fault: ")[1] for ln in proc.lines["out"] if "sensor fault" in ln]
+    # the writer stopped: nothing came for 1 s (once at the end; once more if this test was slow to append)
+    assert {f.split(":")[0] for f in faults} == {"stalled"} and len(faults) <= 2
+    assert "sensor fault" in proc.lines["out"][-1]
