@@ -429,3 +429,23 @@ def test_a_gap_of_the_whole_stream_is_not_a_silent_limb():
     m, events = run_monitor(gapped, scorer)
     assert faults(events) == []
     assert all(tk.present.all() for tk in scorer.seen) and len(scorer.seen) == 480 - 40
+
+
+def test_gait_switcher_switches_to_the_tripod_of_a_verdict_that_holds():
+    from limbwatch.stream.closed_loop import GaitSwitcher
+
+    class Control:
+        def __init__(self):
+            self.calls = []
+
+        def set_tripedal(self, limb):
+            self.calls.append(limb)
+
+    seq = [Verdict.N] * 3 + [Verdict.LB] * 2 + [Verdict.UNKNOWN] + [Verdict.LF] * 6 + [Verdict.N, Verdict.RB]
+    for hold_ms, want in ((0.0, [Limb.LB, Limb.LF, Limb.RB]), (50.0, [Limb.LF])):
+        c = Control()
+        sw = GaitSwitcher(c, hold_ms=hold_ms)
+        for k, v in enumerate(seq):
+            sw.observe(v, 1000.0 + k * 1000 / 60)
+        assert c.calls == want  # pronk (N) and stand (unknown) never undo a switch
+        assert sw.gait is Gait.tripod_without(want[-1])

@@ -37,28 +37,37 @@ SAMPLE_MS = 1000.0 / 60.0
 
 
 class GaitSwitcher:
-    """The controller interface: a verdict in, a gait change out.
+    """The controller interface: verdicts in, gait changes out.
 
-    A tripod gait switches the controller to the tripedal pronk without that limb
-    (again if a later verdict names another limb). ``pronk`` and ``stand`` change
-    nothing once switched: a lost leg does not grow back, and the simulated controller
-    has no stand command mid-gait; both are recorded.
+    :meth:`observe` takes the verdict at every tick. A verdict whose recovery gait is a
+    tripod switches the controller to the tripedal pronk without that limb once it has
+    held for ``hold_ms`` of controller time (0: at once); again if a later verdict names
+    another limb. ``pronk`` and ``stand`` change nothing once switched: a lost leg does not
+    grow back, and the simulated controller has no stand command mid-gait.
     """
 
-    def __init__(self, control):
+    def __init__(self, control, *, hold_ms: float = 0.0):
         self.control = control
+        self.hold_ms = float(hold_ms)
         self.gait = Gait.PRONK
-        self.log: list[tuple[float, Gait, bool]] = []  # (time_ms, requested gait, applied)
+        self._candidate: Gait | None = None
+        self._since_ms = 0.0
+        self.log: list[tuple[float, Gait]] = []  # (time_ms, gait switched to)
 
-    def apply(self, verdict: Verdict, time_ms: float) -> bool:
-        gait = recovery_gait(verdict)
-        limb = gait.missing_limb
-        applied = limb is not None and gait is not self.gait
-        if applied:
-            self.control.set_tripedal(limb)
-            self.gait = gait
-        self.log.append((time_ms, gait, applied))
-        return applied
+    def observe(self, verdict: Verdict | None, time_ms: float) -> bool:
+        """The verdict now; True when the gait was switched at this tick."""
+        gait = recovery_gait(verdict) if verdict is not None else None
+        if gait is None or gait.missing_limb is None:
+            self._candidate = None
+            return False
+        if gait is not self._candidate:
+            self._candidate, self._since_ms = gait, float(time_ms)
+        if gait is self.gait or time_ms - self._since_ms < self.hold_ms:
+            return False
+        self.control.set_tripedal(gait.missing_limb)
+        self.gait = gait
+        self.log.append((float(time_ms), gait))
+        return True
 
 
 @dataclass
@@ -75,8 +84,10 @@ class ClosedLoopResult:
     delay_samples: float | None
     false_alarm_ms: float | None  # first verdict other than N before the fault
     wrong_first: str | None  # the first non-N verdict after the fault, if it is not the lost limb
-    switched_ms: float | None  # when the gait was switched (oracle: at the fault)
+    switched_ms: float | None  # when the gait was first switched (oracle: at the fault)
     switched_to: str | None
+    switches: int  # how many times the gait was switched
+    hold_ms: float  # the switch waited for the verdict to hold this long
     upright: bool
     fell_at_s: float | None
     distance_after_fault_m: float | None
@@ -87,7 +98,7 @@ class ClosedLoopResult:
         return asdict(self)
 
 
-def _run_one(spec, scorer: StreamScorer, mode: str) -> ClosedLoopResult:
+def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float = 0.0) -> ClosedLoopResult:
     from limbwatch.sim import run_trial
 
     if mode not in MODES:
@@ -99,7 +110,7 @@ def _run_one(spec, scorer: StreamScorer, mode: str) -> ClosedLoopResult:
 
     def on_tick(tick: Tick, control) -> None:
         if state["switcher"] is None:
-            state["switcher"] = GaitSwitcher(control)
+            state["switcher"] = GaitSwitcher(control, hold_ms=hold_ms if mode == "switch" else 0.0)
         pos = getattr(control, "body_position_m", None)
         if pos is not None:
             state["pos_last"] = np.array(pos, dtype=float)
@@ -107,12 +118,11 @@ def _run_one(spec, scorer: StreamScorer, mode: str) -> ClosedLoopResult:
                 state["pos_fault"] = state["pos_last"].copy()
         if mode == "oracle" and not state["oracle_done"] and tick.time_ms >= fault_ms:
             state["oracle_done"] = True
-            state["switcher"].apply(Verdict.of(lost), tick.time_ms)
+            state["switcher"].observe(Verdict.of(lost), tick.time_ms)
         monitor.update_one(tick)
-        for ev in monitor.last_events:
-            state["events"].append(ev)
-            if mode == "switch" and ev.verdict is not None:
-                state["switcher"].apply(ev.verdict, float(tick.time_ms))
+        state["events"].extend(monitor.last_events)
+        if mode == "switch":
+            state["switcher"].observe(monitor.verdict_, float(tick.time_ms))
 
     run = run_trial(spec, on_tick=on_tick)
     events: list[Event] = state["events"]
@@ -121,7 +131,7 @@ def _run_one(spec, scorer: StreamScorer, mode: str) -> ClosedLoopResult:
     false_alarm = next((e.time_ms for e in verdicts if e.time_ms < fault_ms and e.verdict is not Verdict.N), None)
     first_after = next((e for e in verdicts if e.time_ms >= fault_ms and e.verdict is not Verdict.N), None)
     sw = state["switcher"]
-    applied = [(t, g) for t, g, ok in (sw.log if sw else []) if ok]
+    applied = list(sw.log) if sw else []
     dist_after = None
     if state["pos_fault"] is not None:
         end = getattr(run, "end_position_m", None)
@@ -135,18 +145,19 @@ def _run_one(spec, scorer: StreamScorer, mode: str) -> ClosedLoopResult:
         wrong_first=(first_after.verdict.value if first_after is not None and first_after.verdict.limb is not lost
                      else None),
         switched_ms=applied[0][0] if applied else None, switched_to=applied[0][1].value if applied else None,
+        switches=len(applied), hold_ms=float(hold_ms) if mode == "switch" else 0.0,
         upright=bool(run.upright), fell_at_s=run.fell_at_s, distance_after_fault_m=dist_after,
         distance_gait_m=float(run.distance_m), events=[e.to_json() for e in events])
 
 
 def _worker(args) -> list[dict]:
-    model, spec, modes = args
+    model, spec, modes, hold_ms = args
     from limbwatch.diagnose import load_diagnoser
 
     out = []
     for mode in modes:
         scorer = load_diagnoser(Path(model))
-        out.append(_run_one(spec, scorer, mode).to_dict())
+        out.append(_run_one(spec, scorer, mode, hold_ms=hold_ms).to_dict())
     return out
 
 
@@ -170,10 +181,10 @@ def closed_loop_specs(preset: str = "quick", *, seed: int = 1, limbs: Iterable[L
 
 
 def run_closed_loop(model: str | Path, specs: Sequence, *, modes: Sequence[str] = MODES, jobs: int = 1,
-                    progress=None) -> list[dict]:
+                    hold_ms: float = 0.0, progress=None) -> list[dict]:
     """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order."""
     model = Path(model)
-    tasks = [(str(model), s, tuple(modes)) for s in specs]
+    tasks = [(str(model), s, tuple(modes), float(hold_ms)) for s in specs]
     results: list[dict] = []
     if jobs <= 1:
         for t in tasks:
@@ -200,7 +211,7 @@ def render_table(results: Sequence[dict]) -> str:
     for r in results:
         by.setdefault((r["limb"], r.get("seed", 0), r["trial"]), {})[r["mode"]] = r
     modes = [m for m in MODES if any(m in v for v in by.values())]
-    head = ["limb", "seed:trial", "delay ms (samples)"]
+    head = ["limb", "seed:trial", "delay ms (samples)", "switches"]
     for m in modes:
         head += [f"upright [{m}]", f"m after fault [{m}]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -213,7 +224,8 @@ def render_table(results: Sequence[dict]) -> str:
             delay += f", first said {ref['wrong_first']}"
         if ref.get("false_alarm_ms") is not None:
             delay += ", false alarm before the fault"
-        row = [limb, f"{seed}:{trial}", delay]
+        sw = rs.get("switch")
+        row = [limb, f"{seed}:{trial}", delay, "-" if sw is None else str(sw.get("switches", "-"))]
         for m in modes:
             r = rs.get(m)
             row += ["-" if r is None else ("yes" if r["upright"] else f"no ({_f(r['fell_at_s'], '{:.1f}')} s)"),
@@ -254,6 +266,8 @@ def add_arguments(p) -> None:
                    help="with --closed-loop: at most K trials per lost limb")
     p.add_argument("--modes", default=",".join(MODES), metavar="M,...",
                    help=f"with --closed-loop: which of {','.join(MODES)} to run (default all)")
+    p.add_argument("--switch-hold-ms", type=float, default=0.0, metavar="MS",
+                   help="with --closed-loop: switch once the lost-limb verdict has held for MS ms (default 0)")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
 
@@ -285,7 +299,7 @@ def run_from_args(args) -> int:
           f"seed {getattr(args, 'seed', 1)} (use a seed the model was not trained on), modes {modes}",
           file=sys.stderr, flush=True)
     results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
-                              progress=progress)
+                              hold_ms=float(getattr(args, "switch_hold_ms", 0.0) or 0.0), progress=progress)
     print(render_table(results))
     print(json.dumps(summary(results)))
     if args.closed_loop_json:
