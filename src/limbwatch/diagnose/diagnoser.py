@@ -95,7 +95,7 @@ class DiagnoserConfig:
     presence_window_ticks: int = 60
     use_limbs: tuple[str, ...] | None = None  # restrict the evidence to these limbs (e.g. one model alone)
     classifier_c: float = 1.0
-    max_classifier_ticks: int = 200_000
+    max_classifier_ticks: int = 40_000
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -185,32 +185,14 @@ class MotionGate:
         self.v2 = np.zeros((self.wl, 4))
         self.n = np.zeros((self.wl, 4))
         self.pos = 0
-        self.sums = np.zeros((2, 2, 4))  # [short, long] x [sum v^2, count] x limb
         self.off_run = self.rest
         self.since_on = 0
 
-    @staticmethod
-    def _rms(acc: np.ndarray, n: np.ndarray) -> float:
-        have = n > 0.5
-        if not have.any():
-            return 0.0
-        return float(np.sqrt(np.maximum(acc[have], 0.0) / n[have]).mean())
+    def _raw(self, short: np.ndarray, long: np.ndarray) -> np.ndarray:
+        """Raw motion from the windowed RMS values (short, long), any leading shape."""
+        return (short > self.thr) & ((self.ratio <= 0) | (short >= self.ratio * long))
 
-    def step(self, velocity: np.ndarray, present: np.ndarray) -> bool:
-        """One tick: velocities (4,) and presence (4,) in array order; True when the tick is evidence."""
-        new_v2 = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
-        new_n = present.astype(np.float64)
-        old_s = (self.pos - self.ws) % self.wl  # the tick leaving the short window
-        self.sums[0, 0] += new_v2 - self.v2[old_s]
-        self.sums[0, 1] += new_n - self.n[old_s]
-        self.sums[1, 0] += new_v2 - self.v2[self.pos]  # the tick leaving the long window
-        self.sums[1, 1] += new_n - self.n[self.pos]
-        self.v2[self.pos] = new_v2
-        self.n[self.pos] = new_n
-        self.pos = (self.pos + 1) % self.wl
-        short = self._rms(self.sums[0, 0], self.sums[0, 1])
-        raw = short > self.thr and (self.ratio <= 0 or short >= self.ratio * self._rms(self.sums[1, 0],
-                                                                                       self.sums[1, 1]))
+    def _bout(self, raw: bool) -> bool:
         if not raw:
             self.off_run += 1
             return False
@@ -220,11 +202,49 @@ class MotionGate:
         self.since_on += 1
         return self.since_on > self.warm
 
+    def step(self, velocity: np.ndarray, present: np.ndarray) -> bool:
+        """One tick: velocities (4,) and presence (4,) in array order; True when the tick is evidence."""
+        self.v2[self.pos] = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
+        self.n[self.pos] = present
+        self.pos = (self.pos + 1) % self.wl
+        order = np.r_[self.pos:self.wl, 0:self.pos]  # oldest first
+        v2, n = self.v2[order], self.n[order]
+        short = _windowed_rms(v2[-self.ws:].sum(axis=0), n[-self.ws:].sum(axis=0))
+        long = _windowed_rms(v2.sum(axis=0), n.sum(axis=0)) if self.ratio > 0 else 0.0
+        return self._bout(bool(self._raw(np.asarray(short), np.asarray(long))))
+
+    def run(self, velocity: np.ndarray, present: np.ndarray) -> np.ndarray:
+        """The gate over a whole trial, velocities (T, 4) and presence (T, 4): what :meth:`step` gives tick by tick."""
+        T = len(present)
+        v2 = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
+        n = present.astype(np.float64)
+
+        def window_sums(w):
+            acc, cnt = np.zeros((T, 4)), np.zeros((T, 4))
+            for k in range(w - 1, -1, -1):  # oldest first, as the ring is summed
+                if k < T:
+                    acc[k:] += v2[:T - k]
+                    cnt[k:] += n[:T - k]
+            return acc, cnt
+
+        short = _windowed_rms(*window_sums(self.ws))
+        long = _windowed_rms(*window_sums(self.wl)) if self.ratio > 0 else np.zeros(T)
+        raw = self._raw(short, long)
+        self.reset()
+        return np.array([self._bout(bool(r)) for r in raw], dtype=bool)
+
+
+def _windowed_rms(acc: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Mean over the limbs with records of sqrt(sum v^2 / count); (..., 4) -> (...)."""
+    have = n > 0.5
+    rms = np.sqrt(np.where(have, np.maximum(acc, 0.0) / np.where(have, n, 1.0), 0.0))
+    k = have.sum(axis=-1)
+    return np.where(k > 0, rms.sum(axis=-1) / np.maximum(k, 1), 0.0)
+
 
 def motion_gate(velocity: np.ndarray, present: np.ndarray, config: DiagnoserConfig) -> np.ndarray:
     """The :class:`MotionGate` over a whole trial: velocities (T, 4), presence (T, 4) -> (T,) bool."""
-    g = MotionGate(config)
-    return np.array([g.step(velocity[t], present[t]) for t in range(len(present))], dtype=bool)
+    return MotionGate(config).run(velocity, present)
 
 
 def _phi(e: np.ndarray) -> np.ndarray:
@@ -701,8 +721,11 @@ class Diagnoser:
         self.feat_mean_ = Xs.mean(axis=0)
         sd = Xs.std(axis=0)
         self.feat_scale_ = np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 0.0)
-        clf = LogisticRegression(C=cfg.classifier_c, class_weight="balanced", max_iter=2000)
-        clf.fit((Xs - self.feat_mean_) * self.feat_scale_, ys)
+        clf = LogisticRegression(C=cfg.classifier_c, class_weight="balanced", max_iter=500)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):  # tiny problem: BLAS threads only contend
+            clf.fit((Xs - self.feat_mean_) * self.feat_scale_, ys)
         classes = [int(c) for c in clf.classes_]
         if len(classes) == 2:
             coef = np.vstack([np.zeros(self.n_features), clf.coef_[0]])
