@@ -94,11 +94,18 @@ class DiagnoserConfig:
     min_present_share: float = 0.5
     presence_window_ticks: int = 60
     use_limbs: tuple[str, ...] | None = None  # restrict the evidence to these limbs (e.g. one model alone)
-    classifier_c: float = 1.0
+    classifier: str = "auto"  # "linear" (multinomial logistic regression) | "mlp" (one hidden ReLU layer)
+    # | "auto": the one with fewer missed faults, better isolation, shorter delays, out of fold
+    classifier_c: float = 1.0  # linear: inverse regularisation
+    mlp_hidden: int = 16
+    mlp_alpha: float = 1e-3
+    mlp_epochs: int = 60
     max_classifier_ticks: int = 40_000
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.classifier not in ("auto", "mlp", "linear"):
+            raise ValueError("classifier must be 'auto', 'mlp' or 'linear'")
         if self.detection not in ("auto", "learned", "cusum_z"):
             raise ValueError("detection must be 'auto', 'learned' or 'cusum_z'")
         if not self.spans_ticks or min(*self.spans_ticks, self.presence_window_ticks, self.confirm_ticks) < 1:
@@ -311,6 +318,8 @@ class Diagnoser:
         self.h_ = self.config.cusum_h if self.config.cusum_h is not None else 4.0 * self.config.h_min
         self.classes_: list[Verdict] = []
         self.coef_: np.ndarray | None = None
+        self.hidden_: tuple[np.ndarray, np.ndarray] | None = None
+        self.classifier_: str | None = None
         self.intercept_: np.ndarray | None = None
         self.feat_mean_ = np.zeros(self.n_features)
         self.feat_scale_ = np.ones(self.n_features)
@@ -377,8 +386,10 @@ class Diagnoser:
         return p
 
     def _logits(self, feats: np.ndarray) -> np.ndarray:
-        """Class logits for feature rows (..., 8)."""
+        """Class logits for feature rows (..., n_features)."""
         x = (feats - self.feat_mean_) * self.feat_scale_
+        if self.hidden_ is not None:
+            x = np.maximum(x @ self.hidden_[0].T + self.hidden_[1], 0.0)
         return x @ self.coef_.T + self.intercept_
 
     # ------------------------------------------------------------------ the recursion
@@ -641,60 +652,17 @@ class Diagnoser:
             X = np.concatenate([X[lab >= 0] for _, _, _, X, lab, _ in traces])
             y = np.concatenate([lab[lab >= 0] for _, _, _, X, lab, _ in traces])
             owner = np.concatenate([np.full(int((lab >= 0).sum()), i) for i, (*_, lab, _) in enumerate(traces)])
-            self._fit_classifier(X, y)
-            lg = self._logits(X)
-            classes = np.array([0 if c is Verdict.N else 1 + c.limb.code for c in self.classes_])
-            report["classifier_tick_accuracy"] = float(np.mean(classes[np.argmax(lg, axis=1)] == y))
-            f_m = y > 0
-            if f_m.any():
-                fl = lg[f_m][:, self._fault_rows]
-                report["isolation_tick_accuracy"] = float(np.mean(self._fault_codes[np.argmax(fl, axis=1)] + 1
-                                                                  == y[f_m]))
-            final = (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_)
-            # out-of-fold llr of every trial: h (and k) are set on trials the classifier did not see
-            nf = max(2, min(cfg.calibration_folds, len(traces)))
-            fold = np.random.default_rng(cfg.seed).permutation(len(traces)) % nf
-            oof: list[np.ndarray] = [np.zeros(0)] * len(traces)
-            for q in range(nf):
-                held = np.flatnonzero(fold == q)
-                tr_m = ~np.isin(owner, held)
-                if set(y[tr_m].tolist()) != set(y.tolist()):
-                    self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_ = final
-                    self._prep()
-                else:
-                    self._fit_classifier(X[tr_m], y[tr_m])
-                for i in held:
-                    f, z, gate, Xi, lab, _ = traces[i]
-                    ev = gate & np.isfinite(z[:, sorted(used_codes)]).any(axis=1)
-                    llr = np.full(len(z), np.nan)
-                    if ev.any():
-                        llr[ev] = self._llr(Xi[ev])
-                    oof[i] = llr
-            self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_ = final
+            kinds = [cfg.classifier] if cfg.classifier != "auto" else ["linear", "mlp"]
+            results = [self._calibrate_kind(kind, traces, X, y, owner, used_codes) for kind in kinds]
+            best = min(results, key=lambda r: r["key"])
+            report["classifier_choice"] = [{k: v for k, v in r.items() if k not in ("state", "key")}
+                                           for r in results]
+            (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_,
+             self.hidden_) = best["state"]
+            self.classifier_ = best["kind"]
             self._prep()
-            ks = [cfg.llr_k] if cfg.llr_k is not None else list(LLR_K_GRID)
-            best = None
-            for kk in ks:
-                pk = 0.0
-                for (f, *_), llr in zip(traces, oof, strict=True):
-                    sel = np.isfinite(llr) & (f.state == n_idx)
-                    if sel.any():
-                        pk = max(pk, _cusum_peak(llr[sel].tolist(), kk))
-                hh = cfg.cusum_h if cfg.cusum_h is not None else max(cfg.h_min, cfg.h_margin * pk)
-                delays = []
-                for (f, *_), llr in zip(traces, oof, strict=True):
-                    if f.condition is None or f.condition.is_intact or f.condition.limb.code not in used_codes:
-                        continue
-                    delays.append(_cusum_delay(llr, f.damaged, kk, hh))
-                d = np.array(delays, float) if delays else np.zeros(0)
-                fin = d[np.isfinite(d)]
-                key = (int((~np.isfinite(d)).sum()), float(np.quantile(fin, 0.95)) if fin.size else 1e9,
-                       float(np.median(fin)) if fin.size else 1e9)
-                report.setdefault("k_grid", []).append({"k": kk, "h": hh, "intact_peak": pk, "missed": key[0],
-                                                        "p95_delay": key[1], "median_delay": key[2]})
-                if best is None or key < best[0]:
-                    best = (key, kk, pk)
-            _, self.llr_k_, peak = best
+            self.llr_k_, peak = best["k"], best["intact_peak"]
+            report["classifier"] = best["kind"]
         else:
             self.classes_, self.coef_, self.intercept_ = [], None, None
             self._prep()
@@ -712,7 +680,71 @@ class Diagnoser:
         self.reset()
         return self
 
-    def _fit_classifier(self, X: np.ndarray, y: np.ndarray) -> None:
+    def _calibrate_kind(self, kind: str, traces: list, X: np.ndarray, y: np.ndarray, owner: np.ndarray,
+                        used_codes: set[int]) -> dict:
+        """Fit a classifier of ``kind`` and choose ``k`` by out-of-fold delays; score it for the choice of kind."""
+        cfg = self.config
+        n_idx = STATE_INDEX[Condition.N]
+        self._fit_classifier(X, y, kind)
+        final = (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_, self.hidden_)
+        # out-of-fold llr and isolation: h, k and the kind are set on trials the classifier did not see
+        nf = max(2, min(cfg.calibration_folds, len(traces)))
+        fold = np.random.default_rng(cfg.seed).permutation(len(traces)) % nf
+        oof: list[np.ndarray] = [np.zeros(0)] * len(traces)
+        iso_right = iso_n = 0
+        for q in range(nf):
+            held = np.flatnonzero(fold == q)
+            tr_m = ~np.isin(owner, held)
+            if set(y[tr_m].tolist()) != set(y.tolist()):
+                (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_,
+                 self.hidden_) = final
+                self._prep()
+            else:
+                self._fit_classifier(X[tr_m], y[tr_m], kind)
+            for i in held:
+                f, z, gate, Xi, lab, _ = traces[i]
+                ev = gate & np.isfinite(z[:, sorted(used_codes)]).any(axis=1)
+                llr = np.full(len(z), np.nan)
+                if ev.any():
+                    llr[ev] = self._llr(Xi[ev])
+                oof[i] = llr
+                fm = lab > 0
+                if fm.any():
+                    fl = self._logits(Xi[fm])[:, self._fault_rows]
+                    iso_right += int(np.sum(self._fault_codes[np.argmax(fl, axis=1)] + 1 == lab[fm]))
+                    iso_n += int(fm.sum())
+        (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_, self.hidden_) = final
+        self._prep()
+        ks = [cfg.llr_k] if cfg.llr_k is not None else list(LLR_K_GRID)
+        best = None
+        grid = []
+        for kk in ks:
+            pk = 0.0
+            for (f, *_), llr in zip(traces, oof, strict=True):
+                sel = np.isfinite(llr) & (f.state == n_idx)
+                if sel.any():
+                    pk = max(pk, _cusum_peak(llr[sel].tolist(), kk))
+            hh = cfg.cusum_h if cfg.cusum_h is not None else max(cfg.h_min, cfg.h_margin * pk)
+            delays = []
+            for (f, *_), llr in zip(traces, oof, strict=True):
+                if f.condition is None or f.condition.is_intact or f.condition.limb.code not in used_codes:
+                    continue
+                delays.append(_cusum_delay(llr, f.damaged, kk, hh))
+            d = np.array(delays, float) if delays else np.zeros(0)
+            fin = d[np.isfinite(d)]
+            key = (int((~np.isfinite(d)).sum()), float(np.quantile(fin, 0.95)) if fin.size else 1e9,
+                   float(np.median(fin)) if fin.size else 1e9)
+            grid.append({"k": kk, "h": hh, "intact_peak": pk, "missed": key[0], "p95_delay": key[1],
+                         "median_delay": key[2]})
+            if best is None or key < best[0]:
+                best = (key, kk, pk)
+        iso = iso_right / iso_n if iso_n else 0.0
+        key, kk, pk = best
+        # the kind: fewest missed faults, then the better out-of-fold isolation (to 1 %), then the delays
+        return {"kind": kind, "state": final, "k": kk, "intact_peak": pk, "k_grid": grid,
+                "oof_isolation_tick_accuracy": iso, "key": (key[0], round(1.0 - iso, 2), key[1], key[2])}
+
+    def _fit_classifier(self, X: np.ndarray, y: np.ndarray, kind: str) -> None:
         from sklearn.linear_model import LogisticRegression
 
         cfg = self.config
@@ -721,17 +753,37 @@ class Diagnoser:
         self.feat_mean_ = Xs.mean(axis=0)
         sd = Xs.std(axis=0)
         self.feat_scale_ = np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 0.0)
-        clf = LogisticRegression(C=cfg.classifier_c, class_weight="balanced", max_iter=500)
         from threadpoolctl import threadpool_limits
 
+        xs = (Xs - self.feat_mean_) * self.feat_scale_
+        self.hidden_ = None
         with threadpool_limits(1):  # tiny problem: BLAS threads only contend
-            clf.fit((Xs - self.feat_mean_) * self.feat_scale_, ys)
+            if kind == "mlp":
+                from sklearn.neural_network import MLPClassifier
+
+                vals, counts = np.unique(ys, return_counts=True)
+                w = {int(v): len(ys) / (len(vals) * c) for v, c in zip(vals, counts, strict=True)}
+                clf = MLPClassifier(hidden_layer_sizes=(cfg.mlp_hidden,), alpha=cfg.mlp_alpha, max_iter=cfg.mlp_epochs,
+                                    batch_size=256, random_state=cfg.seed, tol=1e-4, n_iter_no_change=8)
+                import warnings
+
+                from sklearn.exceptions import ConvergenceWarning
+
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", ConvergenceWarning)
+                    clf.fit(xs, ys, sample_weight=np.array([w[int(v)] for v in ys]))
+                self.hidden_ = (np.asarray(clf.coefs_[0], float).T.copy(), np.asarray(clf.intercepts_[0], float))
+                out_w, out_b = np.asarray(clf.coefs_[1], float).T, np.asarray(clf.intercepts_[1], float)
+            else:
+                clf = LogisticRegression(C=cfg.classifier_c, class_weight="balanced", max_iter=500)
+                clf.fit(xs, ys)
+                out_w, out_b = np.asarray(clf.coef_, float), np.asarray(clf.intercept_, float)
         classes = [int(c) for c in clf.classes_]
         if len(classes) == 2:
-            coef = np.vstack([np.zeros(self.n_features), clf.coef_[0]])
-            inter = np.array([0.0, float(clf.intercept_[0])])
+            coef = np.vstack([np.zeros(out_w.shape[1]), out_w[0]])
+            inter = np.array([0.0, float(out_b[0])])
         else:
-            coef, inter = np.asarray(clf.coef_, float), np.asarray(clf.intercept_, float)
+            coef, inter = out_w, out_b
         self.classes_ = [Verdict.N if c == 0 else Verdict.of(Limb.from_code(c - 1)) for c in classes]
         self.coef_, self.intercept_ = coef, inter
         self._prep()
@@ -756,6 +808,8 @@ class Diagnoser:
                 "active": self.active_.tolist(), "h": self.h_, "llr_k": self.llr_k_, "detection": self.detection_,
                 "classes": [c.value for c in self.classes_],
                 "coef": None if self.coef_ is None else self.coef_.tolist(),
+                "hidden_w": None if self.hidden_ is None else self.hidden_[0].tolist(),
+                "hidden_b": None if self.hidden_ is None else self.hidden_[1].tolist(),
                 "intercept": None if self.intercept_ is None else self.intercept_.tolist(),
                 "feat_mean": self.feat_mean_.tolist(), "feat_scale": self.feat_scale_.tolist(),
                 "fit_report": self.fit_report_,
@@ -788,11 +842,16 @@ class Diagnoser:
             diag.classes_ = [Verdict.parse(c) for c in st["classes"]]
             k = len(diag.classes_)
             nf = diag.n_features
-            diag.coef_ = None if st["coef"] is None else _mat(st["coef"], (k, nf))
+            if st.get("hidden_w") is not None:
+                hw = np.asarray(st["hidden_w"], float)
+                diag.hidden_ = (_mat(hw, (hw.shape[0], nf)), _mat(st["hidden_b"], (hw.shape[0],)))
+            width = nf if diag.hidden_ is None else diag.hidden_[0].shape[0]
+            diag.coef_ = None if st["coef"] is None else _mat(st["coef"], (k, width))
             diag.intercept_ = None if st["intercept"] is None else _mat(st["intercept"], (k,))
             diag.feat_mean_ = _mat(st["feat_mean"], (nf,))
             diag.feat_scale_ = _mat(st["feat_scale"], (nf,))
             diag.fit_report_ = dict(st.get("fit_report", {}))
+            diag.classifier_ = diag.fit_report_.get("classifier")
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
         learned_ok = diag.coef_ is not None and Verdict.N in diag.classes_ and len(diag.classes_) >= 2 \
