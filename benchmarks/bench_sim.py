@@ -59,7 +59,7 @@ def run(small: bool = False) -> list[Section]:
         for it in (10, 20, 30, 50):
             spec = dataclasses.replace(base, physics=PhysicsConfig(solver_iterations=it))
             steps_s, rtf = _rate(spec)
-            rows.append([it, round(steps_s), round(rtf, 2)])
+            rows.append([str(it), round(steps_s), round(rtf, 2)])
         sec.table("Solver iterations (intact pronk)", ["numSolverIterations", "steps/s", "real-time factor"], rows)
     rate = sum(rates.values()) / len(rates)
     paper_steps = _preset_steps("paper")
