@@ -82,7 +82,7 @@ def _run(small: bool) -> list[Section]:
     det = holder["det"]
     epochs = {lb.name: det.models_[lb].epochs_run_ for lb in det.limbs_}
     sec.add("train all four limb models", t.median_s, "s", t.spread,
-            f"{what}; {n_samples:,} limb-samples; epochs run {epochs}; batch {det.models_[det.limbs_[0]].batch_size_}; "
+            f"{what}; {n_samples:,} limb-samples in the training trials; epochs run {epochs}; batch {det.models_[det.limbs_[0]].batch_size_}; "
             "study: < 2 min; goal < 30 s")
 
     # ---- scoring throughput: the same raw samples through NumPy, onnxruntime and torch
