@@ -113,7 +113,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             doc = evals[0].result
         else:
             doc = {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)}
-        atomic_write_text(Path(args.json), json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        from limbwatch.detect.bundle import _jsonable  # NaN -> null: JSON has no NaN
+
+        atomic_write_text(Path(args.json), json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
     return 0
 
 
