@@ -179,3 +179,15 @@ def test_dataset_pack_round_trip_and_invalidation(tmp_path):
     assert ds3.cache.misses == 1
     assert third[0].n_records == read_log(changed).n_records != first[0].n_records
     assert len(list((cache_dir / "packs").glob("*.parquet"))) == 2
+
+
+def test_atomic_write_gives_the_mode_of_a_plain_open(tmp_path):
+    import os
+
+    from limbwatch.fsutil import atomic_write_text
+
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    atomic = tmp_path / "atomic.txt"
+    atomic_write_text(atomic, "x")
+    assert os.stat(atomic).st_mode & 0o777 == os.stat(plain).st_mode & 0o777
