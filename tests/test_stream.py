@@ -345,7 +345,7 @@ def test_follow_source_survives_truncation_rotation_and_removal(tmp_path: Path):
     items = [it for it in src if it is not IDLE]
     got = [it.decode() if isinstance(it, bytes) else (it.state, it.detail.split(": ")[-1]) for it in items]
     assert got == [
-        ("connected", str(path)), lines[0], lines[1], lines[2],
+        ("waiting", "no such file yet"), ("connected", str(path)), lines[0], lines[1], lines[2],
         ("reconnected", "truncated"), lines[3], lines[4],
         ("reconnected", "rotated"), lines[5],
         ("disconnected", "removed"),

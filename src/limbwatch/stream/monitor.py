@@ -315,8 +315,8 @@ class Monitor:
         t = self.assembler.stream_time_ms_
         self._at_edge = True
         self._records_since_link = False
-        if link.state == "connected":
-            return [self._event(t, status="connected", detail=link.detail)]
+        if link.state in ("connected", "waiting"):
+            return [self._event(t, status=link.state, detail=link.detail)]
         events = self._flush_ticks() if link.state == "disconnected" else []
         events.append(self._event(t, sensor_fault=link.state, limb=None, detail=link.detail))
         return events

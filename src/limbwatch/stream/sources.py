@@ -33,7 +33,8 @@ MAX_LINE_BYTES = 4096
 
 @dataclass(frozen=True)
 class Link:
-    """The state of the link changed: ``connected`` (first time), ``disconnected``, ``reconnected``."""
+    """The state of the link changed: ``connected`` (first time), ``disconnected``, ``reconnected``;
+    ``waiting`` (informational: a followed file does not exist yet)."""
 
     state: str
     detail: str = ""
@@ -190,6 +191,9 @@ class FollowSource(_Source):
                         if opened_once and not gone:
                             gone = True
                             yield Link("disconnected", f"{self.path}: removed")
+                        elif not opened_once and not gone:
+                            gone = True
+                            yield Link("waiting", f"{self.path}: no such file yet")
                         yield IDLE
                         if self._idle_over(last_data):
                             return
@@ -200,6 +204,7 @@ class FollowSource(_Source):
                     st = os.fstat(fh.fileno())
                     ident = (st.st_dev, st.st_ino)
                     if not opened_once:
+                        gone = False
                         if not self.from_start:
                             fh.seek(0, os.SEEK_END)
                         yield Link("connected", str(self.path))
