@@ -254,7 +254,7 @@ class SerialSource(_Source):
     When the port cannot be opened or disappears, the source waits and retries with
     exponential backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``) on the
     clock passed in, and yields ``disconnected`` once per outage and ``reconnected``
-    when the port is back. The bytes of a line cut by the outage are dropped.
+    when the port is back (``waiting`` if it is not there at the start). The bytes of a line cut by the outage are dropped.
     ``max_attempts``: give up (raise :class:`InputError`) after that many failed opens
     in a row (``None``: never).
     """
@@ -297,7 +297,7 @@ class SerialSource(_Source):
                                      path=self.port) from None
                 if not down_reported:
                     down_reported = True
-                    yield Link("disconnected", f"{self.port}: {exc}")
+                    yield Link("disconnected" if connected_once else "waiting", f"{self.port}: {exc}")
                 yield IDLE
                 self.clock.sleep(min(self.backoff_max_s, self.backoff_initial_s * 2 ** (failures - 1)))
                 continue
