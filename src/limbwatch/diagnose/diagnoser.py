@@ -652,6 +652,17 @@ class Diagnoser:
             X = np.concatenate([X[lab >= 0] for _, _, _, X, lab, _ in traces])
             y = np.concatenate([lab[lab >= 0] for _, _, _, X, lab, _ in traces])
             owner = np.concatenate([np.full(int((lab >= 0).sum()), i) for i, (*_, lab, _) in enumerate(traces)])
+            midrun = np.array([bool(t[0].info is not None and t[0].info.is_midrun) for t in traces])
+            # balance the classes, and within a lost limb the mid-run faults against the whole-trial ones
+            # (few trials, but the case that matters online: the transition from four limbs to three)
+            grp = y * 2 + (midrun[owner] & (y > 0))
+            self._weights = np.zeros(len(y))
+            classes_present = np.unique(y)
+            for c in classes_present:
+                gs = np.unique(grp[y == c])
+                for g_ in gs:
+                    m = grp == g_
+                    self._weights[m] = len(y) / (len(classes_present) * len(gs) * m.sum())
             kinds = [cfg.classifier] if cfg.classifier != "auto" else ["linear", "mlp"]
             results = [self._calibrate_kind(kind, traces, X, y, owner, used_codes) for kind in kinds]
             best = min(results, key=lambda r: r["key"])
@@ -685,7 +696,7 @@ class Diagnoser:
         """Fit a classifier of ``kind`` and choose ``k`` by out-of-fold delays; score it for the choice of kind."""
         cfg = self.config
         n_idx = STATE_INDEX[Condition.N]
-        self._fit_classifier(X, y, kind)
+        self._fit_classifier(X, y, kind, self._weights)
         final = (self.classes_, self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_, self.hidden_)
         # out-of-fold llr and isolation: h, k and the kind are set on trials the classifier did not see
         nf = max(2, min(cfg.calibration_folds, len(traces)))
@@ -700,7 +711,7 @@ class Diagnoser:
                  self.hidden_) = final
                 self._prep()
             else:
-                self._fit_classifier(X[tr_m], y[tr_m], kind)
+                self._fit_classifier(X[tr_m], y[tr_m], kind, self._weights[tr_m])
             for i in held:
                 f, z, gate, Xi, lab, _ = traces[i]
                 ev = gate & np.isfinite(z[:, sorted(used_codes)]).any(axis=1)
@@ -744,12 +755,18 @@ class Diagnoser:
         return {"kind": kind, "state": final, "k": kk, "intact_peak": pk, "k_grid": grid,
                 "oof_isolation_tick_accuracy": iso, "key": (key[0], round(1.0 - iso, 2), key[1], key[2])}
 
-    def _fit_classifier(self, X: np.ndarray, y: np.ndarray, kind: str) -> None:
+    def _fit_classifier(self, X: np.ndarray, y: np.ndarray, kind: str, weights: np.ndarray | None = None) -> None:
         from sklearn.linear_model import LogisticRegression
 
         cfg = self.config
         idx = np.sort(np.random.default_rng(cfg.seed).permutation(len(y))[:cfg.max_classifier_ticks])
         Xs, ys = X[idx], y[idx]
+        if weights is None:
+            vals, counts = np.unique(ys, return_counts=True)
+            cw = {int(v): len(ys) / (len(vals) * c) for v, c in zip(vals, counts, strict=True)}
+            ws = np.array([cw[int(v)] for v in ys])
+        else:
+            ws = weights[idx] * (len(idx) / max(weights[idx].sum(), 1e-12))
         self.feat_mean_ = Xs.mean(axis=0)
         sd = Xs.std(axis=0)
         self.feat_scale_ = np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 0.0)
@@ -761,8 +778,6 @@ class Diagnoser:
             if kind == "mlp":
                 from sklearn.neural_network import MLPClassifier
 
-                vals, counts = np.unique(ys, return_counts=True)
-                w = {int(v): len(ys) / (len(vals) * c) for v, c in zip(vals, counts, strict=True)}
                 clf = MLPClassifier(hidden_layer_sizes=(cfg.mlp_hidden,), alpha=cfg.mlp_alpha, max_iter=cfg.mlp_epochs,
                                     batch_size=256, random_state=cfg.seed, tol=1e-4, n_iter_no_change=8)
                 import warnings
@@ -771,12 +786,12 @@ class Diagnoser:
 
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", ConvergenceWarning)
-                    clf.fit(xs, ys, sample_weight=np.array([w[int(v)] for v in ys]))
+                    clf.fit(xs, ys, sample_weight=ws)
                 self.hidden_ = (np.asarray(clf.coefs_[0], float).T.copy(), np.asarray(clf.intercepts_[0], float))
                 out_w, out_b = np.asarray(clf.coefs_[1], float).T, np.asarray(clf.intercepts_[1], float)
             else:
-                clf = LogisticRegression(C=cfg.classifier_c, class_weight="balanced", max_iter=500)
-                clf.fit(xs, ys)
+                clf = LogisticRegression(C=cfg.classifier_c, max_iter=500)
+                clf.fit(xs, ys, sample_weight=ws)
                 out_w, out_b = np.asarray(clf.coef_, float), np.asarray(clf.intercept_, float)
         classes = [int(c) for c in clf.classes_]
         if len(classes) == 2:
