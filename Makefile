@@ -18,8 +18,17 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
+# The main job on the embedded default: the shipped sample log, then the quick simulated
+# dataset (seed 0), the default model trained on it, its evaluation, diagnoses and report.
+# Re-running reuses what is already in $(DEMO_DIR)/ (`make clean` removes it).
 demo: $(STAMP)
 	$(BIN)/limbwatch inspect src/limbwatch/data/sample_trial.txt
+	test -f $(DEMO_DIR)/quick/manifest.csv || $(BIN)/limbwatch simulate --preset quick --seed 0 --jobs 2 --out $(DEMO_DIR)/quick
+	test -f $(DEMO_DIR)/model/bundle.json || $(BIN)/limbwatch train $(DEMO_DIR)/quick --out $(DEMO_DIR)/model --seed 0
+	$(BIN)/limbwatch evaluate $(DEMO_DIR)/model $(DEMO_DIR)/quick
+	$(BIN)/limbwatch diagnose $(DEMO_DIR)/model src/limbwatch/data/sample_trial.txt $(DEMO_DIR)/quick/*/*.txt
+	$(BIN)/limbwatch report $(DEMO_DIR)/model $(DEMO_DIR)/quick --out $(DEMO_DIR)/report
+	@echo "report: $(DEMO_DIR)/report/report.html"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -7,11 +7,10 @@ import json
 import sys
 from pathlib import Path
 
+from limbwatch.diagnose import DEFAULT_MODEL  # chosen by the comparison (docs/diagnosis.md)
 from limbwatch.errors import InputError
 from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import DISPLAY_ORDER
-
-DEFAULT_MODEL = "paper"
 
 
 def _models_and_data(paths: list[str], parser_name: str) -> tuple[list[str], str]:
@@ -33,7 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="MODEL", help="model folder to write")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
     p.add_argument("--model", default=DEFAULT_MODEL, choices=available(),
-                   help=f"detector to train (default {DEFAULT_MODEL}; paper = the study's per-limb autoencoders)")
+                   help=f"detector to train (default {DEFAULT_MODEL}, chosen by `limbwatch compare`; "
+                        "paper = the study's per-limb autoencoders)")
     p.add_argument("--epochs", type=int, default=None, metavar="E", help="training epochs (model default if unset)")
     p.set_defaults(func=_run_train)
 

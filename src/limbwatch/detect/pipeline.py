@@ -121,6 +121,13 @@ def train_model(data: str | Path, out: str | Path, *, model: str = "paper", seed
     }
     save_bundle(det, out, data=meta)
     log(f"train: fitted {model!r} in {t_fit:.1f} s; model written to {out}")
+    # The Diagnoser (evidence over time -> verdict) is calibrated on the same split and saved
+    # beside the weights, so `diagnose` and `monitor` on this folder judge as `evaluate` does.
+    from limbwatch.diagnose.diagnoser import attach_diagnoser
+
+    t0 = time.perf_counter()
+    attach_diagnoser(out, det, val_f, train_f)
+    log(f"train: calibrated the Diagnoser in {time.perf_counter() - t0:.1f} s")
     return load_bundle(out)
 
 
