@@ -25,7 +25,8 @@ def dataset(quick_dataset) -> Path:
 @pytest.fixture(scope="module")
 def trained(dataset, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("detect_cli") / "model"
-    assert main(["train", str(dataset), "--out", str(out), "--seed", "0", "--epochs", EPOCHS]) == 0
+    assert main(["train", str(dataset), "--out", str(out), "--seed", "0", "--model", "paper",
+                 "--epochs", EPOCHS]) == 0
     return out
 
 
@@ -69,7 +70,7 @@ def test_roc_auc_above_0_9_on_every_limbs_own_fault(evaluation):
 
 def test_evaluate_prints_the_study_table_and_compares_models(trained, dataset, tmp_path, capsys):
     second = tmp_path / "second"
-    assert main(["train", str(dataset), "--out", str(second), "--seed", "1", "--epochs", "2"]) == 0
+    assert main(["train", str(dataset), "--out", str(second), "--seed", "1"]) == 0  # the default model
     capsys.readouterr()
     js = tmp_path / "both.json"
     assert main(["evaluate", str(trained), str(second), str(dataset), "--json", str(js)]) == 0

@@ -39,7 +39,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("pty_model")
     data = write_synthetic_dataset(root / "data", seed=1, duration_s=12.0, trials_per_condition={
         Condition.N: 6, Condition.LF: 3, Condition.RF: 3, Condition.LB: 3, Condition.RB: 3})
-    assert main(["train", str(data), "--out", str(root / "model"), "--epochs", "5"]) == 0
+    assert main(["train", str(data), "--out", str(root / "model"), "--model", "paper", "--epochs", "5"]) == 0
     return root / "model"
 
 

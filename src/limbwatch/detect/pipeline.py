@@ -187,14 +187,19 @@ def select_trials(bundle: Bundle, ds: Dataset, split: str = "test",
 # draws the trial confusion matrix (see ``report.confusion_from_report`` for the shapes it
 # reads). Absent module -> no diagnosis section.
 # ---------------------------------------------------------------------------------------------
-def diagnosis_section(detector: Detector, test_features: Sequence[TrialFeatures]) -> tuple[dict, str] | None:
+def diagnosis_section(detector: Detector, test_features: Sequence[TrialFeatures],
+                      folder: Path | None = None) -> tuple[dict, str] | None:
+    """The diagnosis of ``test_features``, by the Diagnoser saved in the model ``folder``
+    (``diagnoser.json``, calibrated by ``train``), or uncalibrated defaults without one."""
     try:
+        from limbwatch.diagnose.diagnoser import load_diagnoser
         from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
     except ModuleNotFoundError as exc:
         if exc.name is not None and "limbwatch.diagnose.evaluate".startswith(exc.name):
             return None
         raise
-    report = diagnosis_report(detector, list(test_features))
+    diagnoser = load_diagnoser(folder, detector) if folder is not None else None
+    report = diagnosis_report(detector, list(test_features), diagnoser=diagnoser)
     return report, format_diagnosis(report)
 
 
@@ -246,7 +251,7 @@ def evaluate_models(model_paths: Sequence[str | Path], data: str | Path, *, spli
         res["data"] = str(data)
         res["training"] = {"epochs": _epochs(bundle), "split_seed": bundle.data.get("split_seed"),
                            "fingerprint": bundle.data.get("fingerprint")}
-        diag = diagnosis_section(det, feats)
+        diag = diagnosis_section(det, feats, bundle.path)
         text = None
         if diag is not None:
             res["diagnosis"], text = diag
