@@ -77,12 +77,14 @@ def _candidates(small: bool) -> list[tuple[str, object, str]]:
     return out
 
 
-def _diagnosis(det, test) -> dict:
-    try:
-        from limbwatch.diagnose.evaluate import diagnosis_report
-    except ImportError:
-        return {}
-    return diagnosis_report(det, test)
+def _diagnosis(det, train, val, test) -> tuple[dict, float]:
+    """The diagnosis report on ``test`` by a Diagnoser calibrated as ``limbwatch train`` does."""
+    from limbwatch.diagnose import Diagnoser
+    from limbwatch.diagnose.evaluate import diagnosis_report
+
+    t = time.perf_counter()
+    diagnoser = Diagnoser(det).fit(val, train)
+    return diagnosis_report(det, test, diagnoser=diagnoser), time.perf_counter() - t
 
 
 def _get(d: dict, *path, default=None):
@@ -139,14 +141,16 @@ def run(small: bool = False) -> list[Section]:
         row += [_num(float(np.mean(aucs)) if aucs else None), f"{fit_s:.1f}",
                 f"{n_test_samples / score_s:,.0f}" if score_s > 0 else "-", ""]
         per_sample_rows.append(row)
-        dg = _diagnosis(det, test)
+        dg, calib_s = _diagnosis(det, train, val, test)
+        wa = [v for k, v in (dg.get("window_auc") or {}).items() if k != "any" and v is not None]
         diag_rows.append([
             label,
-            _num(_get(dg, "window", "roc_auc")), _num(_get(dg, "window", "pr_auc")),
-            _pct(_get(dg, "trial", "accuracy")),
-            _num(_get(dg, "false_alarms_per_hour"), "{:.1f}"),
+            _num(_get(dg, "window_auc", "any")), _num(float(np.mean(wa)) if wa else None),
+            f"{_get(dg, 'trial', 'correct')}/{_get(dg, 'trial', 'n')}", _pct(_get(dg, "trial", "accuracy")),
+            f"{_get(dg, 'false_alarms', 'count')} in {_num(_get(dg, 'false_alarms', 'intact_motion_hours'), '{:.2f}')} h",
             _num(_get(dg, "delay", "median_samples"), "{:.0f}"), _num(_get(dg, "delay", "p95_samples"), "{:.0f}"),
-            _num(_get(dg, "delay", "detected_share"), "{:.2f}"),
+            f"{_get(dg, 'delay', 'detected')}/{_get(dg, 'delay', 'n_midrun')}",
+            f"{calib_s:.1f}",
         ])
         sec.add(f"{label}: fit", fit_s, "s")
         sec.add(f"{label}: scoring", n_test_samples / score_s if score_s > 0 else float("nan"), "samples/s")
@@ -154,10 +158,12 @@ def run(small: bool = False) -> list[Section]:
     header += ["mean sample ROC-AUC", "fit s", "scoring samples/s", ""]
     sec.table("Per sample, per limb, at each method's threshold (the study's measure):", header[:-1],
               [r[:-1] for r in per_sample_rows])
-    sec.table("Diagnosis over time (window-level AUCs, trial-level 5-way accuracy, false alarms per hour "
-              "of intact pronking, detection delay on mid-run fault trials in 60 Hz samples):",
-              ["method", "window ROC-AUC", "window PR-AUC", "trial accuracy %", "false alarms / h",
-               "delay median", "delay p95", "faults detected"], diag_rows)
+    sec.table("Diagnosis over time, every method's scores through the same Diagnoser calibrated on its "
+              "validation and training trials (window-level ROC-AUC, trial-level 5-way accuracy, false alarms "
+              "on intact motion, detection delay on mid-run fault trials in 60 Hz samples):",
+              ["method", "window ROC-AUC (any limb)", "window ROC-AUC (mean per limb)", "trials right",
+               "trial accuracy %", "false alarms (intact motion)", "delay median", "delay p95", "faults detected",
+               "Diagnoser calibration s"], diag_rows)
     return [sec]
 
 
