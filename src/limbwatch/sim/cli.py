@@ -10,6 +10,8 @@ from limbwatch.errors import SimulationError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from limbwatch.sim.dataset import PRESETS
+
     p = sub.add_parser(
         "simulate",
         help="simulate Minitaur pronking trials (intact and with a lost limb) as gait logs",
@@ -17,9 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and tripedal gaits with each limb lost (for the whole trial or from a mid-run fault), "
         "written per the log spec with manifest.csv and validation.json. Same seed, same files.",
     )
-    p.add_argument("--preset", choices=("quick", "paper", "tiny"), default="quick",
+    p.add_argument("--preset", choices=tuple(PRESETS), default="quick",
                    help="quick: 21 short trials (< 1 min on 2 cores); paper: the study's 170 trials "
-                   "of 60-120 s plus 20 mid-run faults; tiny: 2 trials (default quick)")
+                   "of 60-120 s plus 20 mid-run faults; intact-hour: 120 intact trials, over an hour of "
+                   "pronking, to measure false alarms per hour; tiny: 2 trials (default quick)")
     p.add_argument("--out", type=Path, help="dataset folder to write (required unless only --preview)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="parallel workers (default 1)")
