@@ -75,7 +75,9 @@ class DiagnoserConfig:
     gate_window_s: float = 0.25
     gate_velocity_rms_mps: float = 0.1
     steady_window_s: float = 1.0
-    steady_ratio: float = 0.0  # 0: off (a robot that lost a limb hops unsteadily)
+    # The 0.25 s RMS must stay >= 0.6 x the 1 s RMS: no evidence while the robot lands to stand
+    # (where the unsteady signals raised false alarms; docs/diagnosis.md). 0: off.
+    steady_ratio: float = 0.6
     rest_ticks: int = 30
     warmup_ticks: int = 0
     evidence_clip: float = 60.0  # z is clipped to +-this before the EWMAs
