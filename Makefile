@@ -28,7 +28,6 @@ demo: $(STAMP)
 	$(BIN)/limbwatch evaluate $(DEMO_DIR)/model $(DEMO_DIR)/quick
 	$(BIN)/limbwatch diagnose $(DEMO_DIR)/model src/limbwatch/data/sample_trial.txt $(DEMO_DIR)/quick/*/*.txt
 	$(BIN)/limbwatch report $(DEMO_DIR)/model $(DEMO_DIR)/quick --out $(DEMO_DIR)/report
-	@echo "report: $(DEMO_DIR)/report/report.html"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
