@@ -21,7 +21,7 @@ import numpy as np
 
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures, channel_indices
 from limbwatch.errors import ModelError
-from limbwatch.limbs import Condition, Limb
+from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 
 N_IDX = STATE_INDEX[Condition.N]
 
@@ -242,3 +242,31 @@ class TickBuffer:
         i = self.pos
         return (np.concatenate([self.vals[i:], self.vals[:i]]),
                 np.concatenate([self.avail[i:], self.avail[:i]]))
+
+
+class JointTickStream:
+    """Per-tick scoring of a joint per-tick model (``pca``, ``dense16``: ``det._limb_errors`` over all
+    limbs' channels of one tick) with causal hold; the same numbers as ``score_trial``."""
+
+    def __init__(self, det):
+        self.det = det
+        self.cols = [lb.code for lb in det.limbs_]
+        self.buf = TickBuffer(1, len(det.limbs_), len(det.channels_), det.config.max_hold_ticks)
+
+    def reset(self) -> None:
+        self.buf.reset()
+
+    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
+        out = np.full(len(ARRAY_ORDER), np.nan)
+        v, ok = self.buf.push(values[self.cols], present[self.cols])
+        sample = present[self.cols] & gate
+        if not (ok.all() and sample.any()):
+            return out
+        err = self.det._limb_errors(v.reshape(1, -1))[0]
+        for j, c in enumerate(self.cols):
+            if sample[j]:
+                out[c] = err[j]
+        return out
+
+
+# ------------------------------------------------------------------------------------------ iforest

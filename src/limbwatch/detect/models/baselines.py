@@ -22,8 +22,8 @@ import numpy as np
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import TrialFeatures, channel_indices, pool_limb
 from limbwatch.detect.models._common import (
+    JointTickStream,
     N_IDX,
-    TickBuffer,
     get_array,
     intact_motion_ticks,
     joint_inputs,
@@ -95,8 +95,8 @@ class PCADetector(Detector):
             out[rows, lb.code] = np.where(sample[rows, j], err[:, j], np.nan)
         return out
 
-    def stream_scorer(self) -> _JointTickStream:
-        return _JointTickStream(self)
+    def stream_scorer(self) -> JointTickStream:
+        return JointTickStream(self)
 
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         return ({"n_components": int(self.components_.shape[0]),
@@ -115,31 +115,6 @@ class PCADetector(Detector):
         self.explained_variance_ratio_ = np.asarray(meta.get("explained_variance_ratio", [0.0] * k), float)
 
 
-class _JointTickStream:
-    """Per-tick scoring of a joint per-tick model (``pca``) with causal hold."""
-
-    def __init__(self, det):
-        self.det = det
-        self.cols = [lb.code for lb in det.limbs_]
-        self.buf = TickBuffer(1, len(det.limbs_), len(det.channels_), det.config.max_hold_ticks)
-
-    def reset(self) -> None:
-        self.buf.reset()
-
-    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
-        out = np.full(len(ARRAY_ORDER), np.nan)
-        v, ok = self.buf.push(values[self.cols], present[self.cols])
-        sample = present[self.cols] & gate
-        if not (ok.all() and sample.any()):
-            return out
-        err = self.det._limb_errors(v.reshape(1, -1))[0]
-        for j, c in enumerate(self.cols):
-            if sample[j]:
-                out[c] = err[j]
-        return out
-
-
-# ------------------------------------------------------------------------------------------ iforest
 @dataclass(frozen=True)
 class IForestConfig:
     n_estimators: int = 100

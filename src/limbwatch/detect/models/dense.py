@@ -20,8 +20,8 @@ import numpy as np
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import (
+    JointTickStream,
     MinMax,
-    TickBuffer,
     dense_forward,
     get_array,
     intact_motion_ticks,
@@ -132,8 +132,8 @@ class Dense16Detector(Detector):
             out[rows, lb.code] = col
         return out
 
-    def stream_scorer(self) -> _DenseStream:
-        return _DenseStream(self)
+    def stream_scorer(self) -> JointTickStream:
+        return JointTickStream(self)
 
     def training_history(self) -> dict:
         return {"all": {"train": list(self.train_loss_), "val": list(self.val_loss_)}}
@@ -157,27 +157,3 @@ class Dense16Detector(Detector):
         self.train_loss_ = [float(v) for v in meta.get("train_loss", [])]
         self.val_loss_ = [float(v) for v in meta.get("val_loss", [])]
         self.best_epoch_ = int(meta.get("best_epoch", -1))
-
-
-class _DenseStream:
-    """Per-tick scoring of :class:`Dense16Detector` (same numbers as ``score_trial``)."""
-
-    def __init__(self, det: Dense16Detector):
-        self.det = det
-        self.cols = [lb.code for lb in det.limbs_]
-        self.buf = TickBuffer(1, len(det.limbs_), len(det.channels_), det.config.max_hold_ticks)
-
-    def reset(self) -> None:
-        self.buf.reset()
-
-    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
-        out = np.full(len(ARRAY_ORDER), np.nan)
-        v, ok = self.buf.push(values[self.cols], present[self.cols])
-        sample = present[self.cols] & gate
-        if not (ok.all() and sample.any()):
-            return out
-        err = self.det._limb_errors(v.reshape(1, -1))[0]
-        for j, c in enumerate(self.cols):
-            if sample[j]:
-                out[c] = err[j]
-        return out
