@@ -270,3 +270,17 @@ class JointTickStream:
 
 
 # ------------------------------------------------------------------------------------------ iforest
+
+
+def joint_score_trial(det, features: TrialFeatures) -> np.ndarray:
+    """``score_trial`` of a joint per-tick model: ``det._limb_errors`` on every tick where all limbs'
+    channels are known (with causal hold), kept for the limbs that have a sample there."""
+    out = np.full((features.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
+    x, ok, sample = joint_inputs(features, det.limbs_, det.channels_, det.config.max_hold_ticks)
+    rows = np.flatnonzero(ok & sample.any(axis=1))
+    if rows.size == 0:
+        return out
+    err = det._limb_errors(x[rows])
+    for j, lb in enumerate(det.limbs_):
+        out[rows, lb.code] = np.where(sample[rows, j], err[:, j], np.nan)
+    return out

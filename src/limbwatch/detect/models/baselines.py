@@ -23,6 +23,7 @@ from limbwatch.detect.base import Detector
 from limbwatch.detect.features import TrialFeatures, channel_indices, pool_limb
 from limbwatch.detect.models._common import (
     JointTickStream,
+    joint_score_trial,
     N_IDX,
     get_array,
     intact_motion_ticks,
@@ -84,16 +85,7 @@ class PCADetector(Detector):
         return d.reshape(len(x), len(self.limbs_), len(self.channels_)).mean(axis=2)
 
     def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        x, ok, sample = joint_inputs(f, self.limbs_, self.channels_, self.config.max_hold_ticks)
-        rows = np.flatnonzero(ok & sample.any(axis=1))
-        if rows.size == 0:
-            return out
-        err = self._limb_errors(x[rows])
-        for j, lb in enumerate(self.limbs_):
-            out[rows, lb.code] = np.where(sample[rows, j], err[:, j], np.nan)
-        return out
+        return joint_score_trial(self, features)
 
     def stream_scorer(self) -> JointTickStream:
         return JointTickStream(self)

@@ -21,6 +21,7 @@ from limbwatch.detect.base import Detector
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import (
     JointTickStream,
+    joint_score_trial,
     MinMax,
     dense_forward,
     get_array,
@@ -30,7 +31,6 @@ from limbwatch.detect.models._common import (
     subsample,
     train_module,
 )
-from limbwatch.limbs import ARRAY_ORDER
 
 
 @dataclass(frozen=True)
@@ -120,17 +120,7 @@ class Dense16Detector(Detector):
         return d.reshape(len(x), len(self.limbs_), C).mean(axis=2, dtype=np.float32).astype(np.float64)
 
     def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        x, ok, sample = joint_inputs(f, self.limbs_, self.channels_, self.config.max_hold_ticks)
-        rows = np.flatnonzero(ok & sample.any(axis=1))
-        if rows.size == 0:
-            return out
-        err = self._limb_errors(x[rows])
-        for j, lb in enumerate(self.limbs_):
-            col = np.where(sample[rows, j], err[:, j], np.nan)
-            out[rows, lb.code] = col
-        return out
+        return joint_score_trial(self, features)
 
     def stream_scorer(self) -> JointTickStream:
         return JointTickStream(self)
