@@ -386,6 +386,8 @@ class PaperDetector(Detector):
     name = "paper"
     config_class = PaperConfig
     reconstructs = True
+    score_name = "reconstruction loss"
+    score_unit = "MSE of the limb's MinMax-scaled channels"
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> PaperConfig:

@@ -65,6 +65,16 @@ class Detector(ABC):
     config_class: ClassVar[type]
     #: True when the model can reconstruct its input (the report then draws actual vs reconstructed).
     reconstructs: ClassVar[bool] = False
+    #: What ``score_trial`` measures (a noun phrase for axis labels and captions) and in what unit.
+    score_name: ClassVar[str] = "anomaly score"
+    score_unit: ClassVar[str] = "higher = more anomalous"
+    #: True when each limb has a model of its own (the study's); False for one model over all limbs.
+    per_limb_models: ClassVar[bool] = True
+
+    @classmethod
+    def score_label(cls) -> str:
+        """The axis label of a score: ``score_name (score_unit)``."""
+        return f"{cls.score_name} ({cls.score_unit})" if cls.score_unit else cls.score_name
 
     def __init__(self, config: Any = None, threshold_rule: ThresholdRule | None = None):
         self.config = config if config is not None else self.config_class()

@@ -2,16 +2,20 @@
 
 Per model and limb (test split):
 
-* ``recon_intact_<L>.png`` / ``recon_damaged_<L>.png``: actual (blue) vs reconstructed
+* ``recon_intact_<L>.png`` / ``recon_damaged_<L>.png`` (models that reconstruct): actual (blue) vs reconstructed
   (red) scaled signals of one intact trial and one trial with ``L`` lost; (a) the whole
   trial's samples, (b) a zoomed window of about two seconds (as the study's figures);
-* ``hist_intact_<L>.png`` / ``hist_damaged_<L>.png``: reconstruction loss histograms;
+* ``hist_intact_<L>.png`` / ``hist_damaged_<L>.png``: histograms of the detector's score (its
+  ``score_name``: a reconstruction loss for an autoencoder, an isolation score for ``iforest``, ...);
 * ``hist_threshold_<L>.png``: both with the threshold drawn;
-* ``loss_epochs_<L>.png``: train and validation loss per epoch;
-* ``tradeoff_<L>.png``: validation TNR and TPR against x, with the chosen x.
+* ``loss_epochs_<L>.png``: train and validation loss per epoch (``loss_epochs.png`` for one model over all limbs);
+* ``tradeoff_<L>.png``: validation TNR and TPR against x, with the chosen x;
+* ``timeline_<trial>.png``: with the diagnosis, a few test trials per condition, each on one
+  time axis (limb signals, evidence, alarm statistic, verdict; :mod:`limbwatch.diagnose.timeline`).
 
-The plotting functions are pure (arrays in, PNG bytes out). Loss axes are logarithmic:
-the errors span orders of magnitude.
+The plotting functions are pure (arrays in, PNG bytes out). Score axes are logarithmic:
+the scores span orders of magnitude; on a narrow range the ticks are a few round values
+(:func:`log_ticks`), so their labels do not overlap.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from __future__ import annotations
 import base64
 import html
 import io
+import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -85,9 +91,101 @@ def _log_bins(*arrays: np.ndarray, n: int = 60) -> np.ndarray:
     return np.geomspace(lo, hi, n)
 
 
-def plot_histogram(groups: Sequence[tuple[np.ndarray, str, str]], title: str,
-                   threshold: float | None = None) -> bytes:
-    """Histograms of reconstruction losses (log x), each group ``(scores, label, colour)``; optional threshold."""
+def log_ticks(lo: float, hi: float, max_ticks: int = 5) -> list[float] | None:
+    """Readable major ticks for a log axis spanning ``[lo, hi]``, or None to keep one tick per decade.
+
+    Over less than about two decades matplotlib labels the minor ticks too (``2x10^-1``,
+    ``3x10^-1``, ...), and on a narrow range those labels run into each other. This picks
+    at most ``max_ticks`` round values inside the range: 1, 2, 5 x 10^k when that gives at
+    least three, else the coarsest finer steps that give two or more (round linear steps on
+    a range under a tenth of a decade).
+    """
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo <= 0 or hi <= lo:
+        return None
+    if math.log10(hi / lo) >= 2.0:
+        return None
+    e0, e1 = math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1
+    sets = ((1, 2, 5), (1, 2, 3, 5), (1, 1.5, 2, 3, 4, 5, 6, 7, 8, 9))
+    found = []
+    for mantissas in sets:
+        cand = sorted({float(f"{m * 10.0 ** e:.6g}") for e in range(e0, e1 + 1) for m in mantissas})
+        found.append([v for v in cand if lo <= v <= hi])
+    cand = next((c for c in found if len(c) >= 3), None) or next((c for c in found if len(c) >= 2), None)
+    if cand is None:  # a very narrow range (under a tenth of a decade): round linear steps
+        from matplotlib.ticker import MaxNLocator
+
+        cand = [float(v) for v in MaxNLocator(nbins=max(2, max_ticks - 2), steps=[1, 2, 5, 10]).tick_values(lo, hi)
+                if lo <= v <= hi]
+    if len(cand) <= max_ticks:
+        return cand
+    # evenly in log space: the candidate nearest each of max_ticks targets
+    logs = np.log10(cand)
+    targets = np.linspace(logs[0], logs[-1], max_ticks)
+    picked = sorted({int(np.argmin(np.abs(logs - t))) for t in targets})
+    return [cand[i] for i in picked]
+
+
+def tick_labels(ticks: Sequence[float]) -> list[str]:
+    """Labels of ``ticks``: plain numbers between 0.001 and 10^4, else ``m×10^e``; as few digits as keep
+    them distinct."""
+    for digits in range(2, 9):
+        out = []
+        for v in ticks:
+            if v == 0 or 1e-3 <= abs(v) < 1e4:
+                out.append(f"{v:.{digits}g}")
+                continue
+            m, e = f"{v:.{digits - 1}e}".split("e")
+            m = m.rstrip("0").rstrip(".")
+            out.append(f"{m}\u00d710$^{{{int(e)}}}$" if m != "1" else f"10$^{{{int(e)}}}$")
+        if len(set(out)) == len(out):
+            return out
+    return out
+
+
+def readable_log_axis(axis) -> None:
+    """Give a log-scaled matplotlib axis (``ax.xaxis``/``ax.yaxis``) a few round, labelled ticks
+    (:func:`log_ticks`) and no minor labels. Call :func:`drop_overlapping_labels` once the figure is laid out."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
+
+    lo, hi = sorted(axis.get_view_interval())
+    ticks = log_ticks(lo, hi)
+    if ticks is None:
+        axis.set_major_locator(LogLocator(base=10, numticks=8))
+    else:
+        labels = dict(zip(ticks, tick_labels(ticks), strict=True))
+        axis.set_major_locator(FixedLocator(ticks))
+        axis.set_major_formatter(FuncFormatter(lambda v, _pos: labels.get(v, f"{v:.3g}")))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def drop_overlapping_labels(fig, axis) -> None:
+    """Blank every other major tick label of ``axis`` until no two labels overlap (drawn at the figure's size)."""
+    from matplotlib.ticker import FixedFormatter, FixedLocator
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ticks = [float(v) for v in axis.get_majorticklocs()]
+    texts = [t.get_text() for t in axis.get_majorticklabels()]
+    if len(texts) != len(ticks):
+        return
+    keep = [i for i, s in enumerate(texts) if s.strip()]
+    step = 1
+    while len(keep) > 1:
+        shown = keep[::step]
+        boxes = [axis.get_majorticklabels()[i].get_window_extent(renderer) for i in shown]
+        if not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:])):
+            break
+        step *= 2
+    if step == 1:
+        return
+    shown = set(keep[::step])
+    axis.set_major_locator(FixedLocator(ticks))
+    axis.set_major_formatter(FixedFormatter([s if i in shown else "" for i, s in enumerate(texts)]))
+
+
+def histogram_figure(groups: Sequence[tuple[np.ndarray, str, str]], title: str, threshold: float | None = None,
+                     xlabel: str = "score"):
+    """The matplotlib figure of :func:`plot_histogram` (for tests that inspect it)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     bins = _log_bins(*(g[0] for g in groups))
@@ -97,11 +195,22 @@ def plot_histogram(groups: Sequence[tuple[np.ndarray, str, str]], title: str,
     if threshold is not None:
         ax.axvline(threshold, color="k", ls="--", lw=1.2, label=f"threshold {threshold:.3g}")
     ax.set_xscale("log")
-    ax.set_xlabel("reconstruction loss (MSE, scaled units)")
+    readable_log_axis(ax.xaxis)
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("samples")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
-    return _png(fig)
+    drop_overlapping_labels(fig, ax.xaxis)
+    return fig
+
+
+def plot_histogram(groups: Sequence[tuple[np.ndarray, str, str]], title: str,
+                   threshold: float | None = None, xlabel: str = "score") -> bytes:
+    """Histograms of scores (log x), each group ``(scores, label, colour)``; optional threshold.
+
+    ``xlabel`` says what the score is (the detector's :meth:`~limbwatch.detect.base.Detector.score_label`).
+    """
+    return _png(histogram_figure(groups, title, threshold, xlabel))
 
 
 def plot_loss_epochs(train: Sequence[float], val: Sequence[float], title: str) -> bytes:
@@ -118,7 +227,8 @@ def plot_loss_epochs(train: Sequence[float], val: Sequence[float], title: str) -
     return _png(fig)
 
 
-def plot_tradeoff(xs: Sequence[float], tnr: Sequence, tpr: Sequence, chosen_x: float, title: str) -> bytes:
+def plot_tradeoff(xs: Sequence[float], tnr: Sequence, tpr: Sequence, chosen_x: float, title: str,
+                  score_name: str = "score") -> bytes:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     f = np.array([np.nan if v is None else v for v in tnr], float)
@@ -127,7 +237,7 @@ def plot_tradeoff(xs: Sequence[float], tnr: Sequence, tpr: Sequence, chosen_x: f
     if np.isfinite(t).any():
         ax.plot(xs, 100 * t, color=RED, label="damaged flagged anomalous (TPR)")
     ax.axvline(chosen_x, color="k", ls="--", lw=1, label=f"chosen x = {chosen_x:.2f}")
-    ax.set_xlabel("x (threshold = mean + x * std of training losses)")
+    ax.set_xlabel(f"x (threshold = mean + x * std of the training samples' {score_name})")
     ax.set_ylabel("% of validation samples")
     ax.set_ylim(-2, 102)
     ax.set_title(title, fontsize=10)
@@ -202,13 +312,27 @@ def _pick_trial(features: Sequence[TrialFeatures], limb: Limb, damaged: bool) ->
     return best
 
 
+def _whose(det, L: str) -> str:
+    """``LF model`` for the study's per-limb models, ``LF of the <name> model`` for one model over all limbs."""
+    return f"{L} model" if getattr(det, "per_limb_models", True) else f"{L} of the {det.name} model"
+
+
 def limb_figures(ev, limb: Limb) -> dict[str, tuple[str, bytes]]:
-    """{file name: (caption, PNG)} for one limb of one evaluation."""
+    """{file name: (caption, PNG)} for one limb of one evaluation.
+
+    The axis labels and captions say what the detector's score is (``score_name``,
+    ``score_unit``); the actual-vs-reconstructed figures only exist for a model that
+    reconstructs its input (``reconstructs`` and ``reconstruct_trial``).
+    """
     det = ev.bundle.detector
     out: dict[str, tuple[str, bytes]] = {}
     if limb not in det.thresholds_:
         return out
     L = limb.name
+    who = _whose(det, L)
+    name = getattr(det, "score_name", "anomaly score")
+    Name = name[:1].upper() + name[1:]
+    xlabel = det.score_label() if hasattr(det, "score_label") else name
     choice = det.thresholds_[limb]
     if getattr(det, "reconstructs", False) and hasattr(det, "reconstruct_trial"):
         for damaged, tag in ((False, "intact"), (True, "damaged")):
@@ -220,28 +344,40 @@ def limb_figures(ev, limb: Limb) -> dict[str, tuple[str, bytes]]:
             if keep.sum() < 2:
                 continue
             what = "intact robot" if not damaged else f"{L} limb missing"
-            cap = f"Actual (blue) vs reconstructed (red) input, {L} model, {what}: trial {f.name}"
+            cap = f"Actual (blue) vs reconstructed (red) input, {who}, {what}: trial {f.name}"
             out[f"recon_{tag}_{L}.png"] = (cap, plot_reconstruction(xs[keep], rec[keep], det.channels_, cap,
                                                                     f.grid.rate_hz))
     scores, state = ev.pooled[limb]
     intact = scores[state == STATE_INDEX[Condition.N]]
     damaged = scores[state == STATE_INDEX[Condition.of(limb)]]
-    cap = f"Reconstruction loss, {L} model, intact samples (test)"
-    out[f"hist_intact_{L}.png"] = (cap, plot_histogram([(intact, "intact", BLUE)], cap))
+    cap = f"{Name}, {who}, intact samples (test)"
+    out[f"hist_intact_{L}.png"] = (cap, plot_histogram([(intact, "intact", BLUE)], cap, xlabel=xlabel))
     if damaged.size:
-        cap = f"Reconstruction loss, {L} model, {L} limb missing (test)"
-        out[f"hist_damaged_{L}.png"] = (cap, plot_histogram([(damaged, f"{L} missing", RED)], cap))
-    cap = f"Reconstruction loss, {L} model, intact and {L} missing, with the threshold (x = {choice.x:.2f})"
+        cap = f"{Name}, {who}, {L} limb missing (test)"
+        out[f"hist_damaged_{L}.png"] = (cap, plot_histogram([(damaged, f"{L} missing", RED)], cap, xlabel=xlabel))
+    cap = f"{Name}, {who}, intact and {L} missing, with the threshold (x = {choice.x:.2f})"
     groups = [(intact, "intact", BLUE)] + ([(damaged, f"{L} missing", RED)] if damaged.size else [])
-    out[f"hist_threshold_{L}.png"] = (cap, plot_histogram(groups, cap, choice.threshold))
+    out[f"hist_threshold_{L}.png"] = (cap, plot_histogram(groups, cap, choice.threshold, xlabel=xlabel))
     hist = det.training_history().get(limb)
     if hist and hist.get("train"):
-        cap = f"Training and validation loss vs epoch, {L} model"
+        cap = f"Training and validation loss vs epoch, {who}"
         out[f"loss_epochs_{L}.png"] = (cap, plot_loss_epochs(hist["train"], hist.get("val", []), cap))
     if choice.curve_x:
-        cap = f"Threshold trade-off on the validation split, {L} model (rule: {choice.rule})"
+        cap = f"Threshold trade-off on the validation split, {who} (rule: {choice.rule})"
         out[f"tradeoff_{L}.png"] = (cap, plot_tradeoff(choice.curve_x, choice.curve_tnr, choice.curve_tpr,
-                                                       choice.x, cap))
+                                                       choice.x, cap, score_name=name))
+    return out
+
+
+def model_figures(ev) -> dict[str, tuple[str, bytes]]:
+    """{file name: (caption, PNG)} of the figures of a whole model (not of one limb): the training loss of a
+    model over all limbs."""
+    det = ev.bundle.detector
+    out: dict[str, tuple[str, bytes]] = {}
+    hist = det.training_history().get("all")
+    if hist and hist.get("train"):
+        cap = f"Training and validation loss vs epoch, the {det.name} model (all limbs)"
+        out["loss_epochs.png"] = (cap, plot_loss_epochs(hist["train"], hist.get("val", []), cap))
     return out
 
 
@@ -316,8 +452,44 @@ def _img(b: bytes, caption: str) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
-def write_report(evals: Sequence, out: str | Path) -> Path:
-    """Write every figure (PNG, DIR/<model label>/) and DIR/report.html (self-contained). Returns the HTML path."""
+def _file_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem if name.endswith(".txt") else name).strip("_") or "trial"
+
+
+def timeline_section(ev, folder: Path, per_condition: int = 2) -> list[str]:
+    """HTML parts: the timeline of a few trials per condition (``timeline_<trial>.png`` in ``folder``), judged
+    by the Diagnoser saved with the model (``diagnoser.json``; uncalibrated defaults without one)."""
+    from limbwatch.diagnose.diagnoser import load_diagnoser
+    from limbwatch.diagnose.timeline import pick_timeline_trials, plot_timeline, trial_timeline
+
+    picked = pick_timeline_trials(ev.features, per_condition)
+    if not picked:
+        return []
+    diagnoser = load_diagnoser(ev.bundle.path, ev.bundle.detector)
+    parts = ["<h3>Timelines</h3><p>Per trial, on one time axis: each limb's extension and hip motor currents, "
+             "each limb's evidence (the slow EWMA of its normalised log-score, in standard deviations of its "
+             "intact scores; grey: ticks that are not evidence), the alarm statistic against its threshold, "
+             "and the verdict over time; the dashed red line is the fault time (mid-run faults), the dotted "
+             f"black one the first alarm. Up to {per_condition} test trials per condition.</p>"]
+    taken: set[str] = set()
+    for f in picked:
+        a, data = trial_timeline(diagnoser, f)
+        base = name = f"timeline_{_file_name(f.name)}"
+        k = 2
+        while name in taken:
+            name, k = f"{base}-{k}", k + 1
+        taken.add(name)
+        png = plot_timeline(data)
+        atomic_write_bytes(folder / f"{name}.png", png)
+        parts.append(_img(png, data.title))
+    return parts
+
+
+def write_report(evals: Sequence, out: str | Path, *, timelines_per_condition: int = 2) -> Path:
+    """Write every figure (PNG, DIR/<model label>/) and DIR/report.html (self-contained). Returns the HTML path.
+
+    With the diagnosis, the report shows the timeline of up to ``timelines_per_condition`` test trials per
+    condition (:mod:`limbwatch.diagnose.timeline`)."""
     from limbwatch.detect.pipeline import comparison_json
 
     out = Path(out)
@@ -363,6 +535,10 @@ def write_report(evals: Sequence, out: str | Path) -> Path:
                 png = plot_confusion(cm[0], cm[1], cm[2], f"Trial confusion matrix, {ev.label}")
                 atomic_write_bytes(folder / "diagnosis_confusion.png", png)
                 parts.append(_img(png, "Diagnosis: trial confusion matrix (true rows, predicted columns)"))
+            parts.extend(timeline_section(ev, folder, timelines_per_condition))
+        for name, (cap, png) in model_figures(ev).items():
+            atomic_write_bytes(folder / name, png)
+            parts.append(_img(png, cap))
         for limb in DISPLAY_ORDER:
             figs = limb_figures(ev, limb)
             if not figs:

@@ -22,6 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", metavar="MODEL", help="model folder (bundle.json + weights.safetensors)")
     p.add_argument("files", nargs="+", metavar="FILE", help="gait log files")
     p.add_argument("--json", action="store_true", help="print a JSON array, one object per file")
+    p.add_argument("--plot", metavar="OUT", type=Path,
+                   help="draw each trial's timeline (limb signals, each limb's evidence, the alarm statistic "
+                   "against its threshold, the verdict over time, the fault time when the file's manifest.csv "
+                   "gives one) as PNG: with one FILE, OUT ending in .png is that image; otherwise OUT is a "
+                   "folder (created) that gets one <file name>.png per FILE")
     p.set_defaults(func=_run_diagnose)
     from limbwatch.diagnose import compare
 
@@ -32,31 +37,92 @@ def _num(v: float) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def diagnose_file(diagnoser, path: Path) -> dict:
-    """The ``--json`` object of one file."""
+def info_for_file(path: Path):
+    """A lone file's label: the row of a ``manifest.csv`` in its folder or the one above (a dataset with
+    condition sub-folders), else the condition its folder's name stands for, else unlabelled."""
+    from limbwatch.dataset import MANIFEST, TrialInfo, condition_of_folder, read_manifest
+
+    resolved = path.resolve()
+    for folder in (resolved.parent, resolved.parent.parent):
+        manifest = folder / MANIFEST
+        if not manifest.is_file():
+            continue
+        try:
+            for info in read_manifest(manifest):
+                if info.path == resolved:
+                    return info
+        except LimbwatchError:  # a broken manifest only costs the label
+            pass
+    return TrialInfo(path=resolved, condition=condition_of_folder(resolved.parent.name))
+
+
+def diagnose_file(diagnoser, path: Path, plot: Path | None = None) -> dict:
+    """The ``--json`` object of one file; with ``plot``, its timeline is written there (PNG, atomic)."""
     from limbwatch.detect.features import trial_features
     from limbwatch.logs import read_log
 
     trial = read_log(path)
-    a = diagnoser.diagnose_trial(trial_features(trial, name=str(path)))
+    if plot is None:
+        a = diagnoser.diagnose_trial(trial_features(trial, name=str(path)))
+    else:
+        from limbwatch.diagnose.timeline import plot_timeline, trial_timeline
+        from limbwatch.fsutil import atomic_write_bytes
+
+        a, data = trial_timeline(diagnoser, trial_features(trial, info_for_file(path), name=path.name))
+        try:
+            atomic_write_bytes(plot, plot_timeline(data))
+        except OSError as exc:
+            raise LimbwatchError(f"{plot}: cannot write the timeline ({exc.strerror or exc})") from None
     per_limb = {}
     for lb in DISPLAY_ORDER:
         ev = a.per_limb.get(lb)
         per_limb[lb.name] = {"score": None if ev is None else _num(ev.score),
                              "flagged_share": None if ev is None else _num(ev.flagged_share)}
-    return {"file": str(path), "verdict": a.verdict.value, "confidence": round(float(a.confidence), 4),
-            "alarm_time_ms": _num(a.alarm_time_ms) if a.alarm_time_ms is not None else None,
-            "per_limb": per_limb, "recovery_gait": a.recovery_gait.value}
+    out = {"file": str(path), "verdict": a.verdict.value, "confidence": round(float(a.confidence), 4),
+           "alarm_time_ms": _num(a.alarm_time_ms) if a.alarm_time_ms is not None else None,
+           "per_limb": per_limb, "recovery_gait": a.recovery_gait.value}
+    if plot is not None:
+        out["plot"] = str(plot)
+    return out
+
+
+def plot_paths(files: list[str], out: Path) -> list[Path]:
+    """Where ``--plot OUT`` puts each file's timeline (see ``--help``); a usage error (exit 2) when it cannot."""
+    from limbwatch.errors import InputError
+
+    if out.suffix.lower() == ".png":
+        if len(files) != 1:
+            raise InputError(f"--plot {out}: a .png path takes one FILE ({len(files)} given); give a folder "
+                             f"for several")
+        if out.is_dir():
+            raise InputError(f"--plot {out}: is a folder")
+        return [out]
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--plot {out}: exists and is not a folder (a single FILE's image must end in .png)")
+    names: dict[str, int] = {}
+    paths = []
+    for f in files:
+        stem = Path(f).stem or "trial"
+        k = names.get(stem, 0)
+        names[stem] = k + 1
+        paths.append(out / (f"{stem}.png" if k == 0 else f"{stem}-{k + 1}.png"))
+    return paths
 
 
 def _run_diagnose(args: argparse.Namespace) -> int:
     from limbwatch.diagnose.diagnoser import load_diagnoser
 
+    plots = plot_paths(args.files, args.plot) if args.plot is not None else [None] * len(args.files)
     diagnoser = load_diagnoser(Path(args.model))
-    out, failed = [], 0
-    for f in args.files:
+    if args.plot is not None and args.plot.suffix.lower() != ".png":
         try:
-            out.append(diagnose_file(diagnoser, Path(f)))
+            args.plot.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise LimbwatchError(f"--plot {args.plot}: cannot create the folder ({exc.strerror or exc})") from None
+    out, failed = [], 0
+    for f, plot in zip(args.files, plots, strict=True):
+        try:
+            out.append(diagnose_file(diagnoser, Path(f), plot))
         except LimbwatchError as exc:  # one bad file does not stop the others
             failed += 1
             out.append({"file": str(f), "error": str(exc)})
@@ -72,4 +138,6 @@ def _run_diagnose(args: argparse.Namespace) -> int:
                               else f"{k}     -" for k, v in r["per_limb"].items())
             print(f"{r['file']}: {r['verdict']} (confidence {r['confidence']:.2f}; alarm {alarm}; "
                   f"gait {r['recovery_gait']})  flagged: {limbs}")
+            if "plot" in r:
+                print(f"  timeline: {r['plot']}")
     return 2 if failed else 0

@@ -150,6 +150,11 @@ class VerdictTrace:
     gate: np.ndarray  # (T,) bool
     time_ms: np.ndarray  # (T,)
     statistic: np.ndarray  # (T,) the detection statistic divided by h (alarm above 1)
+    #: (T, 4) per limb (array order) the slow EWMA of the normalised log-score ``z`` after the tick: the
+    #: evidence the isolation and the fallback use (NaN for a limb the diagnoser does not use).
+    evidence: np.ndarray | None = None
+    #: (T, 4) the isolation posterior over the limbs after the tick (0 before any gated tick).
+    posterior: np.ndarray | None = None
 
     def verdict_at(self, t: int) -> Verdict:
         return TRACE_VERDICTS[int(self.verdict[t])]
@@ -533,6 +538,8 @@ class Diagnoser:
         verdict = np.zeros(T, dtype=np.int8)
         conf = np.zeros(T)
         stat = np.zeros(T)
+        evid = np.full((T, 4), np.nan)
+        post = np.zeros((T, 4))
         self.alarms_: list[int] = []
         for k in range(T):
             v, cf = self._advance(scores[k], z[k], bool(gate[k]), bool(ok_share[k]), float(time_ms[k]))
@@ -546,7 +553,10 @@ class Diagnoser:
             verdict[k] = _CODE[v]
             conf[k] = cf
             stat[k] = self.statistic()
-        trace = VerdictTrace(verdict, conf, gate, time_ms, stat)
+            evid[k] = self.E_[-1]
+            post[k] = self.post_
+        evid[:, ~self.active_] = np.nan
+        trace = VerdictTrace(verdict, conf, gate, time_ms, stat, evid, post)
         if T == 0 or not np.isfinite(scores[:, need]).any():
             final, fconf = Verdict.UNKNOWN, 0.0  # nothing to judge
         else:

@@ -53,6 +53,9 @@ class PCADetector(Detector):
 
     name = "pca"
     config_class = PCAConfig
+    score_name = "PCA reconstruction error"
+    score_unit = "MSE of the limb's standardised channels"
+    per_limb_models = False
 
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
         cfg = self.config
@@ -188,6 +191,8 @@ class IForestDetector(Detector):
 
     name = "iforest"
     config_class = IForestConfig
+    score_name = "isolation score"
+    score_unit = "2^(-mean path length / c), 0 to 1"
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> IForestConfig:

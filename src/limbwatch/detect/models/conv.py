@@ -92,6 +92,9 @@ class Conv1dDetector(Detector):
     name = "conv1d"
     config_class = Conv1dConfig
     reconstructs = False
+    score_name = "window reconstruction loss"
+    score_unit = "MSE of the limb's MinMax-scaled channels, latest ticks of the window"
+    per_limb_models = False
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> Conv1dConfig:

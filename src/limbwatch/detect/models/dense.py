@@ -62,6 +62,9 @@ class Dense16Detector(Detector):
     name = "dense16"
     config_class = Dense16Config
     reconstructs = False
+    score_name = "reconstruction loss"
+    score_unit = "MSE of the limb's MinMax-scaled channels, one model over 16"
+    per_limb_models = False
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> Dense16Config:

@@ -73,6 +73,8 @@ class WinStatsDetector(Detector):
 
     name = "winstats"
     config_class = WinStatsConfig
+    score_name = "window-statistics distance"
+    score_unit = "squared Mahalanobis distance per feature"
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> WinStatsConfig:
