@@ -121,19 +121,23 @@ def _chromium() -> str:
     return exe
 
 
-def test_report_renders_in_chromium(trained, dataset, tmp_path, artifacts_dir):
-    out = tmp_path / "report"
+@pytest.fixture(scope="module")
+def report_dir(trained, dataset, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("detect_report") / "report"
     assert main(["report", str(trained), str(dataset), "--out", str(out)]) == 0
+    return out
+
+
+def test_report_renders_in_chromium(trained, report_dir, tmp_path, artifacts_dir):
+    out = report_dir
     html = out / "report.html"
     pngs = sorted((out / trained.name).glob("*.png"))
     for kind in ("recon_intact", "recon_damaged", "hist_intact", "hist_damaged", "hist_threshold", "loss_epochs"):
         for limb in ("LF", "RF", "LB", "RB"):
             assert (out / trained.name / f"{kind}_{limb}.png").is_file(), f"{kind}_{limb}.png"
-    try:
-        import limbwatch.diagnose.evaluate  # noqa: F401
-        assert (out / trained.name / "diagnosis_confusion.png").is_file()
-    except ModuleNotFoundError:
-        pass
+    assert (out / trained.name / "diagnosis_confusion.png").is_file()
+    timelines = sorted((out / trained.name).glob("timeline_*.png"))
+    assert len(timelines) >= 5, "a timeline for at least one trial of each condition"
     text = html.read_text()
     assert "src='http" not in text and 'src="http' not in text  # self-contained
     exe = _chromium()
@@ -156,3 +160,35 @@ def test_report_renders_in_chromium(trained, dataset, tmp_path, artifacts_dir):
     subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--window-size=1280,2400",
                     f"--screenshot={shot}", html.as_uri()], capture_output=True, timeout=120, check=True)
     assert shot.stat().st_size > 10_000
+
+
+def test_timeline_screenshot_in_chromium_is_not_blank(trained, report_dir, tmp_path, artifacts_dir):
+    """A timeline from the report, shown by headless Chromium: the screenshot holds a picture (many
+    colours, the four limb colours), not a blank or broken page."""
+    import numpy as np
+    from PIL import Image
+
+    folder = report_dir / trained.name
+    html = (report_dir / "report.html").read_text()
+    assert "<h3>Timelines</h3>" in html
+    timelines = sorted(folder.glob("timeline_*.png"))
+    assert timelines
+    page = tmp_path / "timeline.html"
+    page.write_text("<!doctype html><html><body style='margin:0;background:#fff'>"
+                    f"<img src='{timelines[-1].as_uri()}' style='display:block'></body></html>")
+    exe = _chromium()
+    shot = artifacts_dir / "timeline.png"
+    shot.unlink(missing_ok=True)
+    with Image.open(timelines[-1]) as im:
+        w, h = im.size
+    run = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--allow-file-access-from-files",
+                          f"--window-size={w},{h}", "--virtual-time-budget=5000", f"--screenshot={shot}",
+                          page.as_uri()], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and shot.is_file(), run.stderr[-2000:]
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    assert img.std() > 20, "the screenshot is (nearly) one colour"
+    colours = len(np.unique(img.reshape(-1, 3), axis=0))
+    assert colours > 200, f"only {colours} distinct colours"
+    # the limb colours of the timeline are on screen (LF blue, RF orange, LB green, RB purple)
+    for rgb in ((0x1f, 0x77, 0xb4), (0xff, 0x7f, 0x0e), (0x2c, 0xa0, 0x2c), (0x94, 0x67, 0xbd)):
+        assert (np.abs(img - rgb).sum(axis=2) < 40).sum() > 200, f"limb colour {rgb} missing"

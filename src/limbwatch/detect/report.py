@@ -386,7 +386,8 @@ CSS = """body{font-family:sans-serif;max-width:1250px;margin:1em auto;padding:0 
 table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}
 th{background:#eee}td.l,th.l{text-align:left}figure{display:inline-block;margin:.4em;vertical-align:top}
 figcaption{font-size:.8em;max-width:640px}img{max-width:100%;border:1px solid #ddd}pre{background:#f6f6f6;
-padding:.5em;overflow-x:auto}"""
+padding:.5em;overflow-x:auto}figure.wide{display:block;max-width:1100px}figure.wide img{width:100%}
+figure.wide figcaption{max-width:none}"""
 
 
 def _pct(v) -> str:
@@ -446,9 +447,9 @@ def cross_table_html(res: dict) -> str:
     return _table(["model of limb"] + [f"{c.value} in effect" for c in CONDITIONS], rows, "cross")
 
 
-def _img(b: bytes, caption: str) -> str:
+def _img(b: bytes, caption: str, cls: str = "") -> str:
     data = base64.b64encode(b).decode("ascii")
-    return (f"<figure><img alt='{html.escape(caption)}' src='data:image/png;base64,{data}'>"
+    return (f"<figure{f' class={cls}' if cls else ''}><img alt='{html.escape(caption)}' src='data:image/png;base64,{data}'>"
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
@@ -474,14 +475,15 @@ def timeline_section(ev, folder: Path, per_condition: int = 2) -> list[str]:
     taken: set[str] = set()
     for f in picked:
         a, data = trial_timeline(diagnoser, f)
-        base = name = f"timeline_{_file_name(f.name)}"
+        label = f.name if f.info is None else f"{Path(f.info.path).parent.name}_{Path(f.info.path).stem}"
+        base = name = f"timeline_{_file_name(label)}"
         k = 2
         while name in taken:
             name, k = f"{base}-{k}", k + 1
         taken.add(name)
         png = plot_timeline(data)
         atomic_write_bytes(folder / f"{name}.png", png)
-        parts.append(_img(png, data.title))
+        parts.append(_img(png, data.title, "wide"))
     return parts
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -105,7 +106,7 @@ def timeline_figure(data: TimelineData):
 
     def shade(ax):
         for a, b in not_gate:
-            ax.axvspan(edges[a], edges[b], color="#eeeeee", lw=0, zorder=0)
+            ax.axvspan(edges[a], edges[b], color="#e2e2e2", lw=0, zorder=0)
 
     def marks(ax):
         if data.fault_time_s is not None:
@@ -183,7 +184,7 @@ def timeline_figure(data: TimelineData):
         handles.append(plt.Line2D([], [], color=FAULT_COLOUR, lw=1.6, ls="--", label="fault"))
     if data.alarm_time_s is not None:
         handles.append(plt.Line2D([], [], color="k", lw=1.2, ls=":", label="first alarm"))
-    handles.append(Patch(color="#eeeeee", label="not evidence (rest, landing)"))
+    handles.append(Patch(color="#e2e2e2", label="not evidence (rest, landing)"))
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -1.9), ncol=len(handles), fontsize=8,
               frameon=False)
     ax.set_xlabel("time since the start of the trial (s)", fontsize=9)
@@ -218,6 +219,16 @@ def _limb_columns(features: TrialFeatures, channel: str, limbs: Sequence[str]) -
     return out
 
 
+def trial_label(features: TrialFeatures) -> str:
+    """``LF/trial_017.txt (trial 17)``: the file (and its folder) and the manifest's trial id, when known."""
+    info = features.info
+    if info is None:
+        return features.name
+    path = Path(info.path)
+    label = f"{path.parent.name}/{path.name}" if path.parent.name else path.name
+    return f"{label} (trial {info.trial_id})" if info.trial_id else label
+
+
 def _fmt_s(v: float | None) -> str:
     return "-" if v is None else f"{v:.2f} s"
 
@@ -241,7 +252,7 @@ def trial_timeline(diagnoser, features: TrialFeatures, *, title: str | None = No
         truth = "unlabelled" if cond is None else ("intact (N)" if cond.is_intact else
                                                    f"{cond.value} lost " + (f"at {fault_s:.2f} s" if fault_s
                                                                             is not None else "from the start"))
-        title = (f"{features.name}: {truth}; verdict {a.verdict.value} (confidence {a.confidence:.2f}), "
+        title = (f"{trial_label(features)}: {truth}; verdict {a.verdict.value} (confidence {a.confidence:.2f}), "
                  f"first alarm {_fmt_s(alarm_s)}")
     evidence = tr.evidence if tr.evidence is not None else np.full((g.n_ticks, 4), np.nan)
     data = TimelineData(
