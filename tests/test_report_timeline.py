@@ -224,11 +224,11 @@ def test_report_of_iforest_has_timelines_and_no_reconstruction(synth, tmp_path):
     from limbwatch.detect.pipeline import evaluate_models
 
     evals = evaluate_models([synth.model], synth.root, log=lambda m: None)
-    html = report.write_report(evals, tmp_path / "rep").read_text()
+    html = report.write_report(evals, tmp_path / "rep", timelines_per_condition=1).read_text()
     folder = tmp_path / "rep" / synth.model.name
     timelines = sorted(folder.glob("timeline_*.png"))
     conds = {f.condition.value for f in evals[0].features}
-    assert len(conds) <= len(timelines) <= 2 * len(conds)
+    assert len(timelines) == len(conds)
     assert "<h3>Timelines</h3>" in html and html.count("src='data:image/png") == len(list(folder.glob("*.png")))
     assert not list(folder.glob("recon_*.png"))
     assert "Isolation score" in html and "econstruction loss" not in html
