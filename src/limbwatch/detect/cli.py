@@ -53,9 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "report", help="the study's figures for every limb (PNG) and one self-contained report.html",
         description="Write, per model and limb: actual vs reconstructed signals for an intact and a damaged test "
-        "trial (full and zoomed), reconstruction-loss histograms (intact, damaged, both with the threshold), "
-        "train and validation loss per epoch, the threshold trade-off curve; and DIR/report.html with the tables "
-        "and every figure inline.")
+        "trial (full and zoomed; models that reconstruct their input), histograms of the model's score (intact, "
+        "damaged, both with the threshold; the axis says what the score is), train and validation loss per "
+        "epoch, the threshold trade-off curve; with the diagnosis, the timeline of a few test trials per "
+        "condition (signals, evidence, alarm statistic, verdict); and DIR/report.html with the tables and every "
+        "figure inline.")
     p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--split", choices=("test", "all"), default="test", help="as for evaluate (default test)")
