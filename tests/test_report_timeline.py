@@ -232,3 +232,20 @@ def test_report_of_iforest_has_timelines_and_no_reconstruction(synth, tmp_path):
     assert "<h3>Timelines</h3>" in html and html.count("src='data:image/png") == len(list(folder.glob("*.png")))
     assert not list(folder.glob("recon_*.png"))
     assert "Isolation score" in html and "econstruction loss" not in html
+
+
+def test_a_lone_file_takes_its_fault_time_from_the_manifest_of_its_dataset(tmp_path):
+    """Condition sub-folders (the simulator's layout): the manifest is one folder up."""
+    from limbwatch.dataset import write_manifest
+    from limbwatch.detect._synthetic import synthetic_trial
+    from limbwatch.diagnose.cli import info_for_file
+    from limbwatch.logs import write_log
+
+    (tmp_path / "LF").mkdir()
+    write_log(synthetic_trial(Condition.LF, seed=1, duration_s=4.0, fault_time_s=2.0), tmp_path / "LF" / "a.txt")
+    write_log(synthetic_trial(Condition.LF, seed=2, duration_s=4.0), tmp_path / "LF" / "b.txt")
+    write_manifest(tmp_path / "manifest.csv", [{"file": "LF/a.txt", "condition": "LF", "fault_time_ms": 3000.0}])
+    a = info_for_file(tmp_path / "LF" / "a.txt")
+    assert a.condition is Condition.LF and a.fault_time_ms == 3000.0
+    b = info_for_file(tmp_path / "LF" / "b.txt")  # not in the manifest: labelled by its folder, no fault time
+    assert b.condition is Condition.LF and b.fault_time_ms is None
