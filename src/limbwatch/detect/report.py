@@ -97,25 +97,34 @@ def log_ticks(lo: float, hi: float, max_ticks: int = 5) -> list[float] | None:
     Over less than about two decades matplotlib labels the minor ticks too (``2x10^-1``,
     ``3x10^-1``, ...), and on a narrow range those labels run into each other. This picks
     at most ``max_ticks`` round values inside the range: 1, 2, 5 x 10^k when that gives at
-    least three, else the coarsest finer steps that give two or more (round linear steps on
-    a range under a tenth of a decade).
+    least three, else round linear steps (1, 2, 2.5 or 5 x 10^k apart).
     """
     if not (np.isfinite(lo) and np.isfinite(hi)) or lo <= 0 or hi <= lo:
         return None
     if math.log10(hi / lo) >= 2.0:
         return None
-    e0, e1 = math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1
-    sets = ((1, 2, 5), (1, 2, 3, 5), (1, 1.5, 2, 3, 4, 5, 6, 7, 8, 9))
-    found = []
-    for mantissas in sets:
-        cand = sorted({float(f"{m * 10.0 ** e:.6g}") for e in range(e0, e1 + 1) for m in mantissas})
-        found.append([v for v in cand if lo <= v <= hi])
-    cand = next((c for c in found if len(c) >= 3), None) or next((c for c in found if len(c) >= 2), None)
-    if cand is None:  # a very narrow range (under a tenth of a decade): round linear steps
-        from matplotlib.ticker import MaxNLocator
+    from matplotlib.ticker import MaxNLocator
 
-        cand = [float(v) for v in MaxNLocator(nbins=max(2, max_ticks - 2), steps=[1, 2, 5, 10]).tick_values(lo, hi)
-                if lo <= v <= hi]
+    e0, e1 = math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1
+
+    def logs(mantissas):
+        cand = sorted({float(f"{m * 10.0 ** e:.6g}") for e in range(e0, e1 + 1) for m in mantissas})
+        return [v for v in cand if lo <= v <= hi]
+
+    def linear():
+        lin: list[float] = []
+        for nb in range(3, max_ticks + 1):
+            lin = [float(f"{v:.10g}") for v in MaxNLocator(nbins=nb, steps=[1, 2, 2.5, 5, 10]).tick_values(lo, hi)
+                   if lo <= v <= hi]
+            if len(lin) >= 3:
+                break
+        return lin
+
+    cand = logs((1, 2, 5))
+    if len(cand) < 3:  # under about a decade the axis is nearly linear: round linear steps
+        cand = linear()
+    if len(cand) < 2:
+        cand = next((c for c in (logs((1, 2, 3, 5)), logs((1, 1.5, 2, 3, 4, 5, 6, 7, 8, 9))) if len(c) >= 2), cand)
     if len(cand) <= max_ticks:
         return cand
     # evenly in log space: the candidate nearest each of max_ticks targets
@@ -126,12 +135,14 @@ def log_ticks(lo: float, hi: float, max_ticks: int = 5) -> list[float] | None:
 
 
 def tick_labels(ticks: Sequence[float]) -> list[str]:
-    """Labels of ``ticks``: plain numbers between 0.001 and 10^4, else ``m×10^e``; as few digits as keep
-    them distinct."""
+    """Labels of ``ticks``: plain numbers when all lie between 0.001 and 10^4, else all ``m×10^e``; as few
+    digits as keep them distinct."""
+    plain = all(v == 0 or 1e-3 <= abs(v) < 1e4 for v in ticks)
+    out: list[str] = []
     for digits in range(2, 9):
         out = []
         for v in ticks:
-            if v == 0 or 1e-3 <= abs(v) < 1e4:
+            if plain:
                 out.append(f"{v:.{digits}g}")
                 continue
             m, e = f"{v:.{digits - 1}e}".split("e")
