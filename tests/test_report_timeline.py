@@ -249,3 +249,17 @@ def test_a_lone_file_takes_its_fault_time_from_the_manifest_of_its_dataset(tmp_p
     assert a.condition is Condition.LF and a.fault_time_ms == 3000.0
     b = info_for_file(tmp_path / "LF" / "b.txt")  # not in the manifest: labelled by its folder, no fault time
     assert b.condition is Condition.LF and b.fault_time_ms is None
+
+
+def test_plot_paths_one_png_or_a_folder_with_one_image_per_file(tmp_path):
+    from limbwatch.diagnose.cli import plot_paths
+    from limbwatch.errors import InputError
+
+    assert plot_paths(["a/x.txt"], tmp_path / "t.png") == [tmp_path / "t.png"]
+    assert plot_paths(["a/x.txt", "b/x.txt", "c/y.log"], tmp_path / "d") == [
+        tmp_path / "d" / "x.png", tmp_path / "d" / "x-2.png", tmp_path / "d" / "y.png"]
+    with pytest.raises(InputError, match="takes one FILE"):
+        plot_paths(["x.txt", "y.txt"], tmp_path / "t.png")
+    (tmp_path / "f").write_text("")
+    with pytest.raises(InputError, match="not a folder"):
+        plot_paths(["x.txt", "y.txt"], tmp_path / "f")
