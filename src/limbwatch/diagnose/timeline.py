@@ -19,7 +19,7 @@ trial and gathers those arrays.
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -271,7 +271,7 @@ def trial_timeline(diagnoser, features: TrialFeatures, *, title: str | None = No
 def pick_timeline_trials(features: Sequence[TrialFeatures], per_condition: int = 2) -> list[TrialFeatures]:
     """A few trials per condition (in the order of ``features``), at most ``per_condition`` each: a mid-run
     fault (its fault time is on the timeline) and a whole-trial one in turn."""
-    by: Mapping[str, list[TrialFeatures]] = {}
+    by: dict[str, list[TrialFeatures]] = {}
     for f in features:
         key = "unlabelled" if f.condition is None else f.condition.value
         by.setdefault(key, []).append(f)
