@@ -23,11 +23,14 @@ from limbwatch.trial import Grid, Trial
 
 @dataclass(frozen=True)
 class MotionRule:
+    """``velocity_rms_mps`` / ``velocity_channel``: ``None`` takes the data's own (``Grid.motion``, from the
+    robot profile: the Minitaur's extension velocity above 0.1 m/s)."""
+
     window_s: float = 0.5
-    velocity_rms_mps: float = 0.1
+    velocity_rms_mps: float | None = None
     min_rest_s: float = 0.5
     min_bout_s: float = 1.0
-    velocity_channel: str = "velocity_mps"
+    velocity_channel: str | None = None
 
 
 def _runs(mask: np.ndarray, value: bool) -> list[tuple[int, int]]:
@@ -38,7 +41,7 @@ def _runs(mask: np.ndarray, value: bool) -> list[tuple[int, int]]:
 def motion_energy(grid: Grid, rule: MotionRule = MotionRule()) -> np.ndarray:
     """The limb-averaged windowed RMS of the velocity channel, per tick (m/s)."""
     g = grid.filled("hold") if grid.missing else grid
-    v = g.values[:, :, g.channel_index(rule.velocity_channel)]
+    v = g.values[:, :, g.channel_index(rule.velocity_channel or g.motion.channel)]
     if v.shape[0] == 0:
         return np.zeros(0)
     w = max(1, int(round(rule.window_s * g.rate_hz)))
@@ -55,7 +58,8 @@ def in_motion(trial: Trial | Grid, rule: MotionRule = MotionRule()) -> np.ndarra
     grid = trial.grid() if isinstance(trial, Trial) else trial
     if grid.n_ticks == 0:
         return np.zeros(0, dtype=bool)
-    moving = motion_energy(grid, rule) > rule.velocity_rms_mps
+    thr = rule.velocity_rms_mps if rule.velocity_rms_mps is not None else grid.motion.rms_threshold
+    moving = motion_energy(grid, rule) > thr
     rate = grid.rate_hz
     for s, e in _runs(moving, False):
         if 0 < s and e < moving.size and (e - s) < rule.min_rest_s * rate:

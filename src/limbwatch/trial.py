@@ -32,6 +32,22 @@ LOG_V1_CHANNELS: tuple[Channel, ...] = (
     Channel("current_beta_A", "A", "current of the second hip motor"),
 )
 
+@dataclass(frozen=True)
+class MotionSpec:
+    """Which channel tells that the robot is in motion, and from what windowed RMS (in its unit).
+
+    The motion rule (:mod:`limbwatch.motion`) and the Diagnoser's gate read it from the data, so a
+    robot whose velocity channel has another name or unit (a Unitree calf's ``dq`` in rad/s) is
+    judged on its own channel. A robot profile (:mod:`limbwatch.profiles`) says it.
+    """
+
+    channel: str = "velocity_mps"
+    rms_threshold: float = 0.1
+
+
+#: The Minitaur's: the leg extension velocity, 0.1 m/s RMS (gait log format v1).
+MINITAUR_MOTION = MotionSpec()
+
 #: Reasons a line is skipped, in the order the report lists them.
 SKIP_REASONS: tuple[str, ...] = (
     "text",  # banner or other text: no record at all
@@ -127,6 +143,7 @@ class Grid:
     t0_ms: float
     filled_count: int = 0
     duplicates: int = 0  # records dropped because another record of that limb fell on the same tick
+    motion: MotionSpec = MINITAUR_MOTION
 
     @property
     def n_ticks(self) -> int:
@@ -199,6 +216,7 @@ class Trial:
     channels: tuple[Channel, ...] = LOG_V1_CHANNELS
     source: str | None = None
     report: ParseReport = field(default_factory=ParseReport)
+    motion: MotionSpec = MINITAUR_MOTION
 
     @property
     def limbs(self) -> tuple[Limb, ...]:
@@ -266,7 +284,7 @@ class Trial:
                 values[0, j] = self.records[limb].values[0]
                 present[0, j] = True
             return Grid(np.zeros(n_ticks), values, present, limbs, self.channels,
-                        rate if np.isfinite(rate) else 0.0, t0)
+                        rate if np.isfinite(rate) else 0.0, t0, motion=self.motion)
         dt_ms = 1000.0 / rate
         ticks = {limb: np.rint((self.records[limb].time_ms - t0) / dt_ms).astype(np.int64) for limb in limbs}
         n_ticks = int(max(int(k[-1]) for k in ticks.values())) + 1
@@ -281,7 +299,8 @@ class Trial:
             values[k[first], j, :] = self.records[limb].values[first]
             present[k[first], j] = True
         time_s = np.arange(n_ticks) * (dt_ms / 1000.0)
-        return Grid(time_s, values, present, limbs, self.channels, rate, t0, duplicates=duplicates)
+        return Grid(time_s, values, present, limbs, self.channels, rate, t0, duplicates=duplicates,
+                    motion=self.motion)
 
     @classmethod
     def from_arrays(
@@ -293,6 +312,7 @@ class Trial:
         channels: Sequence[Channel] = LOG_V1_CHANNELS,
         present: np.ndarray | None = None,
         source: str | None = None,
+        motion: MotionSpec = MINITAUR_MOTION,
     ) -> Trial:
         """A trial from gridded arrays: ``time_ms`` (T,) or (T, L), ``values`` (T, L, C).
 
@@ -311,4 +331,4 @@ class Trial:
             for j, limb in enumerate(limbs)
         }
         report = ParseReport(source=source, records_kept=int(mask.sum()))
-        return cls(records=records, channels=tuple(channels), source=source, report=report)
+        return cls(records=records, channels=tuple(channels), source=source, report=report, motion=motion)

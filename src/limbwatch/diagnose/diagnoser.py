@@ -54,7 +54,7 @@ from limbwatch.detect.features import STATE_INDEX, TrialFeatures
 from limbwatch.errors import ModelError
 from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
-from limbwatch.trial import LOG_V1_CHANNELS
+from limbwatch.trial import LOG_V1_CHANNELS, MINITAUR_MOTION, Channel, MotionSpec
 from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
 
 DIAGNOSER_JSON = "diagnoser.json"
@@ -64,7 +64,6 @@ FORMAT_VERSION = 1
 #: Per-tick verdict codes of a trace: index into this tuple.
 TRACE_VERDICTS: tuple[Verdict, ...] = (Verdict.N, Verdict.LF, Verdict.RF, Verdict.LB, Verdict.RB, Verdict.UNKNOWN)
 _CODE = {v: i for i, v in enumerate(TRACE_VERDICTS)}
-_VEL = [c.name for c in LOG_V1_CHANNELS].index("velocity_mps")
 #: The CUSUM references ``fit`` tries for the learned llr (the one with the fewest missed faults, then the
 #: smallest p95 and median delay on the calibration trials, out of fold, wins).
 LLR_K_GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0)
@@ -73,7 +72,9 @@ LLR_K_GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0)
 @dataclass(frozen=True)
 class DiagnoserConfig:
     gate_window_s: float = 0.25
-    gate_velocity_rms_mps: float = 0.1
+    # None: the data's own motion threshold (Grid.motion, from the robot profile; the Minitaur's 0.1 m/s
+    # of extension velocity). The gate's channel is always the data's motion channel.
+    gate_velocity_rms_mps: float | None = None
     steady_window_s: float = 1.0
     # The 0.25 s RMS must stay >= 0.6 x the 1 s RMS: no evidence while the robot lands to stand
     # (where the unsteady signals raised false alarms; docs/diagnosis.md). 0: off.
@@ -181,10 +182,11 @@ class MotionGate:
     not evidence (the first hops after standing). The gate is raw motion past the warm-up.
     """
 
-    def __init__(self, config: DiagnoserConfig, rate_hz: float = 60.0):
+    def __init__(self, config: DiagnoserConfig, rate_hz: float = 60.0, motion: MotionSpec = MINITAUR_MOTION):
         self.ws = max(1, int(round(config.gate_window_s * rate_hz)))
         self.wl = max(self.ws, int(round(config.steady_window_s * rate_hz)))
-        self.thr = config.gate_velocity_rms_mps
+        self.thr = config.gate_velocity_rms_mps if config.gate_velocity_rms_mps is not None \
+            else motion.rms_threshold
         self.ratio = config.steady_ratio
         self.rest = config.rest_ticks
         self.warm = config.warmup_ticks
@@ -251,9 +253,10 @@ def _windowed_rms(acc: np.ndarray, n: np.ndarray) -> np.ndarray:
     return np.where(k > 0, rms.sum(axis=-1) / np.maximum(k, 1), 0.0)
 
 
-def motion_gate(velocity: np.ndarray, present: np.ndarray, config: DiagnoserConfig) -> np.ndarray:
+def motion_gate(velocity: np.ndarray, present: np.ndarray, config: DiagnoserConfig,
+                motion: MotionSpec = MINITAUR_MOTION) -> np.ndarray:
     """The :class:`MotionGate` over a whole trial: velocities (T, 4), presence (T, 4) -> (T,) bool."""
-    return MotionGate(config).run(velocity, present)
+    return MotionGate(config, motion=motion).run(velocity, present)
 
 
 def _phi(e: np.ndarray) -> np.ndarray:
@@ -295,6 +298,8 @@ class Diagnoser:
         self.config = config if config is not None else DiagnoserConfig()
         self._gate = MotionGate(self.config)
         self._stream = None
+        self._stream_channels: tuple[str, ...] = tuple(c.name for c in LOG_V1_CHANNELS)
+        self._stream_motion = MINITAUR_MOTION
         self._set_defaults()
         self.reset()
 
@@ -356,13 +361,15 @@ class Diagnoser:
         vel = np.full((g.n_ticks, 4), np.nan)
         pres = np.zeros((g.n_ticks, 4), dtype=bool)
         try:
-            ci = g.channel_index("velocity_mps")
+            ci = g.channel_index(g.motion.channel)
         except KeyError:
             return np.zeros(g.n_ticks, dtype=bool)
         for j, lb in enumerate(g.limbs):
             vel[:, lb.code] = g.values[:, j, ci]
             pres[:, lb.code] = g.present[:, j]
-        return motion_gate(vel, pres, self.config)
+        # the gate's windows are in seconds: at the grid's rate (15 and 60 ticks at the Minitaur's 60 Hz)
+        rate = g.rate_hz if np.isfinite(g.rate_hz) and g.rate_hz > 0 else 60.0
+        return MotionGate(self.config, rate, g.motion).run(vel, pres)
 
     def trial_scores(self, features: TrialFeatures) -> tuple[np.ndarray, np.ndarray]:
         """(scores (T, 4) at the gated ticks, gate (T,)): the detector scores the gated ticks."""
@@ -558,13 +565,25 @@ class Diagnoser:
         return a
 
     # ------------------------------------------------------------------ streaming
+    def set_stream_layout(self, channels: Sequence[Channel | str], motion: MotionSpec = MINITAUR_MOTION,
+                          rate_hz: float = 60.0) -> None:
+        """The channels of the ticks :meth:`update_one` will get, in order, and the data's motion channel
+        (default: gait log format v1, the Minitaur's). A robot profile's stream sets its own."""
+        self._stream_channels = tuple(c.name if isinstance(c, Channel) else str(c) for c in channels)
+        self._stream_motion = motion
+        self._gate = MotionGate(self.config, rate_hz, motion)
+        self._stream = None
+        self.reset()
+
     def _stream_scorer(self):
         if self._stream is None:
+            have = list(self._stream_channels)
             try:
-                self._ch_idx = [[c.name for c in LOG_V1_CHANNELS].index(n) for n in self.detector.channels_]
+                self._ch_idx = [have.index(n) for n in self.detector.channels_]
+                self._vel_idx = have.index(self._stream_motion.channel)
             except ValueError:
-                raise ModelError(f"the model needs channels {list(self.detector.channels_)}; a stream "
-                                 f"carries {[c.name for c in LOG_V1_CHANNELS]}") from None
+                raise ModelError(f"the model needs channels {list(self.detector.channels_)} and the motion "
+                                 f"channel {self._stream_motion.channel!r}; the stream carries {have}") from None
             self._stream = stream_scorer_for(self.detector)
         return self._stream
 
@@ -581,7 +600,7 @@ class Diagnoser:
                 row = tv[j]
                 vals[lb.code] = row[self._ch_idx]
                 pres[lb.code] = bool(np.isfinite(vals[lb.code]).all())
-                vel[lb.code] = row[_VEL] if pres[lb.code] else 0.0
+                vel[lb.code] = row[self._vel_idx] if pres[lb.code] else 0.0
         gate = self._gate.step(vel, pres)
         # presence
         self._pres_ring[self._pres_pos] = pres
