@@ -16,7 +16,11 @@ from limbwatch.trial import Trial
 
 MANIFEST = "manifest.csv"
 MANIFEST_COLUMNS = ("file", "condition", "trial", "speed_mps", "distance_m", "policy", "fault_time_ms")
-LOG_SUFFIXES = (".txt", ".log", ".csv", ".tsv", ".dat")
+LOG_SUFFIXES = (".txt", ".log", ".csv", ".tsv", ".dat", ".mcap", ".db3", ".bag")
+
+
+def _is_bag_dir(p: Path) -> bool:
+    return p.is_dir() and (p / "metadata.yaml").is_file()
 
 
 @dataclass(frozen=True)
@@ -69,9 +73,15 @@ class Dataset:
         return [i for i in self.infos if i.is_labeled]
 
     def load(self, info: TrialInfo) -> Trial:
-        """The records of one trial (parsed once, then from memory or the Parquet cache)."""
+        """The records of one trial (parsed once, then from memory or the Parquet cache).
+
+        Bags and joint CSVs (:func:`limbwatch.readers.read_any`) bypass the Parquet cache: it holds text logs."""
         if info.path not in self._memo:
-            if self.cache is not None:
+            from limbwatch.readers import is_joint_log, read_any
+
+            if is_joint_log(info.path):
+                self._memo[info.path] = read_any(info.path)
+            elif self.cache is not None:
                 self._memo[info.path] = self.cache.read(info.path)  # type: ignore[attr-defined]
             else:
                 from limbwatch.logs import read_log
@@ -82,7 +92,9 @@ class Dataset:
     def load_all(self, infos: Iterable[TrialInfo] | None = None) -> list[Trial]:
         """The records of many trials at once (one pack read from the cache when it has them)."""
         todo = list(self.infos if infos is None else infos)
-        missing = [i for i in todo if i.path not in self._memo]
+        from limbwatch.readers import is_joint_log
+
+        missing = [i for i in todo if i.path not in self._memo and not is_joint_log(i.path)]
         if missing and self.cache is not None:
             for info, trial in zip(missing, self.cache.read_many([i.path for i in missing]), strict=True):  # type: ignore[attr-defined]
                 self._memo[info.path] = trial
@@ -144,7 +156,7 @@ def read_manifest(path: str | Path) -> list[TrialInfo]:
             raise DatasetError(f"row {row}: duplicate row for {fname!r} (first at row {seen[fpath]})",
                                path=path, line=row)
         seen[fpath] = row
-        if not fpath.is_file():
+        if not (fpath.is_file() or _is_bag_dir(fpath)):
             raise DatasetError(f"row {row}: file {fname!r} does not exist", path=path, line=row)
         cond_text = get["condition"]
         if cond_text == "":
@@ -173,13 +185,21 @@ def condition_of_folder(name: str) -> Condition | None:
 
 
 def discover_logs(folder: Path) -> list[Path]:
-    """The trial files below ``folder`` (sorted), without a manifest or hidden files."""
+    """The trial files below ``folder`` (sorted), without a manifest or hidden files.
+
+    A rosbag2 folder (with ``metadata.yaml``) is one trial; the files inside it are not."""
     out = []
+    bag_dirs: list[Path] = []
     for p in sorted(folder.rglob("*")):
         rel = p.relative_to(folder)
         if any(part.startswith(".") for part in rel.parts):
             continue
-        if p.is_file() and p.suffix.lower() in LOG_SUFFIXES and p.name != MANIFEST:
+        if any(b in p.parents for b in bag_dirs):
+            continue
+        if _is_bag_dir(p):
+            bag_dirs.append(p)
+            out.append(p.resolve())
+        elif p.is_file() and p.suffix.lower() in LOG_SUFFIXES and p.name != MANIFEST:
             out.append(p.resolve())
     return out
 

@@ -9,6 +9,7 @@ from limbwatch.dataset import MANIFEST, TrialInfo, condition_of_folder, load_dat
 from limbwatch.errors import LimbwatchError
 from limbwatch.logs import read_log
 from limbwatch.motion import in_motion
+from limbwatch.readers import is_joint_log, read_any
 from limbwatch.trial import Trial
 
 
@@ -50,7 +51,7 @@ def inspect_paths(paths: list[Path], *, cache: bool = True) -> list[dict]:
     tc = TrialCache() if cache else None
     rows: list[dict] = []
     for p in paths:
-        if p.is_dir():
+        if p.is_dir() and not is_joint_log(p):
             try:
                 infos = list(load_dataset(p, cache=False).infos)
             except LimbwatchError as exc:  # a malformed manifest, an empty folder
@@ -60,7 +61,10 @@ def inspect_paths(paths: list[Path], *, cache: bool = True) -> list[dict]:
             infos = [_infos_for_file(p)]
         for info in infos:
             try:
-                trial = tc.read(info.path) if tc is not None else read_log(info.path)
+                if is_joint_log(info.path):  # bags and joint CSVs bypass the Parquet cache
+                    trial = read_any(info.path)
+                else:
+                    trial = tc.read(info.path) if tc is not None else read_log(info.path)
                 rows.append(summarize(trial, info))
             except LimbwatchError as exc:
                 rows.append({"file": str(info.path), "error": str(exc)})

@@ -160,7 +160,13 @@ def limbs_with_samples(features: Sequence[TrialFeatures]) -> tuple[Limb, ...]:
 
 
 def file_sha256(path: str | Path) -> str:
+    """The content hash of a log file; of a rosbag2 folder, over its files' names and bytes (sorted)."""
     h = hashlib.sha256()
+    p = Path(path)
+    if p.is_dir():
+        for f in sorted(x for x in p.rglob("*") if x.is_file()):
+            h.update(f.relative_to(p).as_posix().encode() + b"\0" + file_sha256(f).encode() + b"\n")
+        return h.hexdigest()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)

@@ -35,9 +35,9 @@ def _num(v: float) -> float | None:
 def diagnose_file(diagnoser, path: Path) -> dict:
     """The ``--json`` object of one file."""
     from limbwatch.detect.features import trial_features
-    from limbwatch.logs import read_log
+    from limbwatch.readers import read_any
 
-    trial = read_log(path)
+    trial = read_any(path)
     a = diagnoser.diagnose_trial(trial_features(trial, name=str(path)))
     per_limb = {}
     for lb in DISPLAY_ORDER:

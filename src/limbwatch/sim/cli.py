@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preview-trial", type=int, default=0, metavar="N",
                    help="index of the trial of the preset to preview (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--format", choices=("text", "rosbag2"), default="text", dest="out_format",
+                   help="text: serial gait logs (default); rosbag2: one rosbag2 bag (MCAP storage) per trial "
+                   "with a sensor_msgs/msg/JointState topic /joint_states holding the same records")
     from limbwatch.stream.closed_loop import add_arguments as _closed_loop_arguments  # issue 6
 
     _closed_loop_arguments(p)
@@ -71,7 +74,7 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     out = simulate_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
                            executor=args.executor, address=args.address, progress=not args.no_progress,
-                           lost_leg=args.lost_leg)
+                           lost_leg=args.lost_leg, fmt=args.out_format)
     report = json.loads((out / "validation.json").read_text())
     timing = json.loads((out / "timing.json").read_text())
     print(format_validation(report))

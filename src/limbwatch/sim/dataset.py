@@ -98,9 +98,27 @@ def _with_after(spec: TrialSpec, after_s: float) -> TrialSpec:
                                stand_after_s=float(np.round(after_s, 2)))
 
 
-def trial_relpath(spec: TrialSpec) -> str:
-    """``N/trial_000.txt``; a mid-run fault trial lives in its limb's folder (``LF/trial_170.txt``)."""
-    return f"{spec.condition.name}/trial_{spec.index:03d}.txt"
+#: Output formats: the serial text log, or rosbag2 (MCAP storage) with a JointState topic.
+FORMATS = ("text", "rosbag2")
+
+
+def trial_relpath(spec: TrialSpec, fmt: str = "text") -> str:
+    """``N/trial_000.txt``; a mid-run fault trial lives in its limb's folder (``LF/trial_170.txt``).
+    As rosbag2, the bag folder ``N/trial_000``."""
+    stem = f"{spec.condition.name}/trial_{spec.index:03d}"
+    return stem if fmt == "rosbag2" else stem + ".txt"
+
+
+def _write_trial(path: Path, data: bytes, fmt: str) -> None:
+    """The text log's bytes, or (rosbag2) the records the text log holds, exactly, as JointState
+    messages (the Minitaur profile; :func:`limbwatch.bags.write_joint_bag`)."""
+    if fmt == "rosbag2":
+        from limbwatch.bags import write_joint_bag
+        from limbwatch.logs import parse_log_bytes
+
+        write_joint_bag(parse_log_bytes(data, source=str(path)), path, profile="minitaur", storage="mcap")
+    else:
+        atomic_write_bytes(path, data)
 
 
 def simulate_one(spec: TrialSpec) -> tuple[int, bytes, dict]:
@@ -157,8 +175,12 @@ def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None):
 
 def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
                      executor: str = "local", address: str | None = None, progress: bool = False,
-                     lost_leg: StumpPose | str = StumpPose.STOW) -> Path:
-    """Simulate a preset into ``out_dir``: trial files, ``manifest.csv``, ``validation.json``; returns ``out_dir``."""
+                     lost_leg: StumpPose | str = StumpPose.STOW, fmt: str = "text") -> Path:
+    """Simulate a preset into ``out_dir``: trial files, ``manifest.csv``, ``validation.json``; returns ``out_dir``.
+
+    ``fmt``: ``text`` (serial logs) or ``rosbag2`` (one MCAP-storage bag folder per trial)."""
+    if fmt not in FORMATS:
+        raise SimulationError(f"unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
     if preset not in PRESETS:
         raise SimulationError(f"unknown preset {preset!r} (choose from {', '.join(sorted(PRESETS))})")
     if executor not in ("local", "ray"):
@@ -178,7 +200,7 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
     try:
         for index, data, summary in results:
             spec = by_index[index]
-            atomic_write_bytes(out / trial_relpath(spec), data)
+            _write_trial(out / trial_relpath(spec, fmt), data, fmt)
             summaries[index] = summary
             if bar is not None:
                 bar.update(1)
@@ -189,7 +211,7 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
     rows = []
     for spec in specs:
         s = summaries[spec.index]
-        rows.append({"file": trial_relpath(spec), "condition": spec.condition.name, "trial": spec.index,
+        rows.append({"file": trial_relpath(spec, fmt), "condition": spec.condition.name, "trial": spec.index,
                      "speed_mps": f"{spec.speed_mps:.2f}", "distance_m": f"{s['distance_m']:.2f}",
                      "policy": spec.policy.value, "fault_time_ms": spec.fault_time_ms})
     write_manifest(out / "manifest.csv", rows)

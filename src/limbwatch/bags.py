@@ -1,0 +1,324 @@
+"""Joint logs from ROS: ``sensor_msgs/msg/JointState`` in rosbag2 (sqlite3 or MCAP storage) and ROS 1 bags.
+
+Read through ``rosbags`` (pure Python, no ROS install) and mapped by a robot profile
+(:mod:`limbwatch.profiles`) onto the limbs: per message, a limb whose joints are all
+named gives one record at ``header.stamp`` (the bag's receive time when the stamp is
+zero), its channels taken from the fields the profile names. The records then go
+through :meth:`Trial.grid` like a text log's, so gaps are counted the same way.
+
+What is not a record is counted in the trial's :class:`~limbwatch.trial.ParseReport`
+(the message number stands where a text log has its line): ``missing_joint`` (some
+of a limb's joints are named, not all), ``missing_field`` (a field the profile reads
+is empty or short), ``non_finite``, ``time_backwards``, ``malformed_message`` (the
+message does not deserialize) and ``truncated`` (the bag ends inside a record: what
+came before is kept). A bag with no JointState topic, a topic of another type, a
+joint of the profile that no message names, or a bag that cannot be opened is an
+:class:`~limbwatch.errors.InputError` naming the file.
+
+:func:`write_joint_bag` writes a trial back (what ``limbwatch simulate --format rosbag2``
+and the tests use): one JointState per controller time, every field of every joint
+(NaN where the profile reads nothing from it).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from limbwatch.errors import InputError
+from limbwatch.profiles import Profile, load_profile, shipped_profiles
+from limbwatch.trial import LimbRecords, ParseReport, Trial
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+BAG_SUFFIXES = (".mcap", ".db3", ".bag")
+#: Reasons a bag message (or part of it) is not a record, beside the text log's.
+BAG_SKIP_REASONS = ("missing_joint", "missing_field", "non_finite", "time_backwards", "malformed_message",
+                    "truncated")
+STORAGES = ("mcap", "sqlite3", "ros1")
+_FIELD = {"position": 0, "velocity": 1, "effort": 2}
+
+
+def is_bag(path: str | Path) -> bool:
+    """A rosbag2 folder (with ``metadata.yaml``), or an ``.mcap``, ``.db3`` or ROS 1 ``.bag`` file."""
+    p = Path(path)
+    if p.is_dir():
+        return (p / "metadata.yaml").is_file()
+    return p.suffix.lower() in BAG_SUFFIXES
+
+
+def _open_reader(path: Path):
+    from rosbags.highlevel import AnyReader
+
+    try:
+        reader = AnyReader([path])
+        reader.open()
+    except FileNotFoundError:
+        raise InputError("no such bag", path=path) from None
+    except Exception as exc:  # rosbags' ReaderError, AnyReaderError, sqlite3/zstd/yaml errors of a damaged bag
+        raise InputError(f"cannot read the bag (truncated or damaged?): {exc}", path=path) from None
+    return reader
+
+
+def _joint_state_connections(reader, path: Path, topic: str | None):
+    conns = list(reader.connections)
+    if topic is not None:
+        mine = [c for c in conns if c.topic == topic]
+        if not mine:
+            have = sorted({c.topic for c in conns})
+            raise InputError(f"no topic {topic!r} in the bag (it has {', '.join(have) or 'none'})", path=path)
+        bad = [c for c in mine if c.msgtype != JOINT_STATE]
+        if bad:
+            raise InputError(f"topic {topic!r} carries {bad[0].msgtype}, not {JOINT_STATE}", path=path)
+        return mine
+    js = sorted({c.topic for c in conns if c.msgtype == JOINT_STATE})
+    if not js:
+        have = ", ".join(f"{c.topic} ({c.msgtype})" for c in conns) or "none"
+        raise InputError(f"no {JOINT_STATE} topic in the bag (topics: {have})", path=path)
+    if len(js) > 1:
+        raise InputError(f"several {JOINT_STATE} topics ({', '.join(js)}): choose one with --topic", path=path)
+    return [c for c in conns if c.topic == js[0]]
+
+
+def detect_profile(joint_names: Sequence[str], *, where: str | Path | None = None) -> Profile:
+    """The shipped profile that ``joint_names`` (the first message's) fit: all of the profile's joints are
+    named, or all the names are the profile's (a message may carry some limbs only)."""
+    names = set(joint_names)
+    fits = []
+    for n in shipped_profiles():
+        joints = set(load_profile(n).joint_names())
+        if names and (joints <= names or names <= joints):
+            fits.append(n)
+    if len(fits) == 1:
+        return load_profile(fits[0])
+    shown = ", ".join(sorted(names)[:8]) + (" ..." if len(names) > 8 else "")
+    if not fits:
+        raise InputError(f"the joints ({shown}) match no shipped profile ({', '.join(shipped_profiles())}): "
+                         "give --profile FILE.toml (README: Your robot's logs)", path=where)
+    raise InputError(f"the joints fit several profiles ({', '.join(fits)}): give --profile", path=where)
+
+
+def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None) -> Trial:
+    """One bag's JointState topic as a :class:`Trial` (``profile`` None: detected from the joint names)."""
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        conns = _joint_state_connections(reader, path, topic)
+        return _read_messages(reader, conns, path, profile)
+    finally:
+        try:
+            reader.close()
+        except Exception:  # a damaged bag may fail to close too; what was read stands
+            pass
+
+
+def _read_messages(reader, conns, path: Path, profile) -> Trial:
+    prof = None if profile is None else load_profile(profile)
+    report = ParseReport(source=str(path))
+    report.skipped_by_reason.update({r: 0 for r in BAG_SKIP_REASONS if r not in report.skipped_by_reason})
+    index_cache: dict[tuple[str, ...], list] = {}
+    times: list[list[float]] = []
+    vals: list[list[np.ndarray]] = []
+    nums: list[list[int]] = []
+    last_t: list[float] = []
+    seen: set[str] = set()
+    n = 0
+    it = reader.messages(connections=conns)
+    while True:
+        try:
+            conn, stamp_ns, raw = next(it)
+        except StopIteration:
+            break
+        except Exception:  # the bag ends inside a record (a truncated chunk or page): keep what came before
+            report.skip("truncated", n + 1)
+            break
+        n += 1
+        try:
+            msg = reader.deserialize(raw, conn.msgtype)
+            names = tuple(msg.name)
+        except Exception:
+            report.skip("malformed_message", n)
+            continue
+        if prof is None:
+            prof = detect_profile(names, where=path)
+        if not times:
+            L = len(prof.limbs)
+            times, vals, nums, last_t = [[] for _ in range(L)], [[] for _ in range(L)], [[] for _ in range(L)], \
+                [-np.inf] * L
+        layout = index_cache.get(names)
+        if layout is None:
+            pos = {nm: i for i, nm in enumerate(names)}
+            layout = []
+            for m in prof.limbs:
+                jidx = {role: pos.get(j, -1) for role, j in m.joints}
+                layout.append((np.array([jidx[s.role] for s in prof.sources]),
+                               np.array([_FIELD[s.field] for s in prof.sources]),
+                               [j for _, j in m.joints if j in pos]))
+            index_cache[names] = layout
+            seen.update(names)
+        st = msg.header.stamp
+        t_ms = float(st.sec) * 1000.0 + float(st.nanosec) / 1e6
+        if t_ms == 0.0:
+            t_ms = stamp_ns / 1e6
+        fields = (np.asarray(msg.position, dtype=np.float64), np.asarray(msg.velocity, dtype=np.float64),
+                  np.asarray(msg.effort, dtype=np.float64))
+        for j, (jidx, fidx, named) in enumerate(layout):
+            if not named:
+                continue  # the limb is not in this message: a gap, as a missing line of a text log
+            if (jidx < 0).any():
+                report.skip("missing_joint", n)
+                continue
+            row = np.empty(len(jidx))
+            ok = True
+            for c in range(len(jidx)):
+                arr = fields[fidx[c]]
+                if jidx[c] >= arr.shape[0]:
+                    ok = False
+                    break
+                row[c] = arr[jidx[c]]
+            if not ok:
+                report.skip("missing_field", n)
+                continue
+            if not np.isfinite(row).all():
+                report.skip("non_finite", n)
+                continue
+            if t_ms < last_t[j]:
+                report.skip("time_backwards", n)
+                continue
+            last_t[j] = t_ms
+            times[j].append(t_ms)
+            vals[j].append(row)
+            nums[j].append(n)
+    report.lines_read = n
+    if prof is None:
+        raise InputError("no JointState message could be read" if n else "the JointState topic has no messages",
+                         path=path)
+    missing = [(m.name, role, j) for m in prof.limbs for role, j in m.joints if j not in seen]
+    if missing:
+        lname, role, j = missing[0]
+        raise InputError(f"joint {j!r} (limb {lname}, {role}) of profile {prof.name!r} is in no JointState "
+                         f"message ({len(missing)} joint(s) missing; the messages name "
+                         f"{', '.join(sorted(seen)[:8])}{' ...' if len(seen) > 8 else ''})", path=path)
+    records = {}
+    for j, m in enumerate(prof.limbs):
+        if times[j]:
+            records[m.limb] = LimbRecords(np.asarray(times[j]), np.vstack(vals[j]), np.asarray(nums[j], np.int64))
+    report.records_kept = sum(len(r) for r in records.values())
+    if not records:
+        raise InputError(f"no valid records in {n} JointState message(s)", path=path)
+    return Trial(records=records, channels=prof.channels, source=str(path), report=report, motion=prof.motion)
+
+
+def list_joint_state_topics(path: str | Path) -> list[str]:
+    """The JointState topics of a bag (for messages and the CLI's help)."""
+    reader = _open_reader(Path(path))
+    try:
+        return sorted({c.topic for c in reader.connections if c.msgtype == JOINT_STATE})
+    finally:
+        reader.close()
+
+
+# ---------------------------------------------------------------------------------------------- writing
+def joint_state_messages(trial: Trial, profile: Profile):
+    """``(time_ms, names, position, velocity, effort)`` per controller time of ``trial``, in time order."""
+    by_time: dict[float, list[tuple[int, int]]] = {}
+    limb_pos = {m.limb: i for i, m in enumerate(profile.limbs)}
+    for limb in trial.limbs:
+        if limb not in limb_pos:
+            continue
+        rec = trial.records[limb]
+        for k, t in enumerate(rec.time_ms.tolist()):
+            by_time.setdefault(t, []).append((limb_pos[limb], k))
+    ch_names = [c.name for c in trial.channels]
+    idx = [ch_names.index(s.channel.name) for s in profile.sources]
+    for t in sorted(by_time):
+        names: list[str] = []
+        fields = np.full((3, 0), np.nan)
+        cols = []
+        for li, k in sorted(by_time[t]):
+            m = profile.limbs[li]
+            row = trial.records[m.limb].values[k]
+            block = np.full((3, len(m.joints)), np.nan)
+            roles = [r for r, _ in m.joints]
+            for s, ci in zip(profile.sources, idx, strict=True):
+                block[_FIELD[s.field], roles.index(s.role)] = row[ci]
+            names.extend(j for _, j in m.joints)
+            cols.append(block)
+        fields = np.concatenate(cols, axis=1) if cols else fields
+        yield t, names, fields[0].copy(), fields[1].copy(), fields[2].copy()
+
+
+def _stamp(t_ms: float) -> tuple[int, int, int]:
+    ns = int(round(t_ms * 1e6))
+    return ns // 1_000_000_000, ns % 1_000_000_000, ns
+
+
+def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | None = None,
+                    storage: str = "mcap", topic: str = "/joint_states", frame_id: str = "base") -> Path:
+    """Write ``trial`` as a bag of JointState messages, atomically: rosbag2 with ``mcap`` or ``sqlite3``
+    storage (a folder with ``metadata.yaml``), or a ROS 1 ``.bag`` file (``ros1``)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    prof = load_profile(profile)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        if storage == "ros1":
+            from rosbags.rosbag1 import Writer as Writer1
+
+            ts = get_typestore(Stores.ROS1_NOETIC)
+            target = tmpdir / path.name
+            with Writer1(target) as w:
+                conn = w.add_connection(topic, JOINT_STATE, typestore=ts)
+                for seq, (t, names, pos, vel, eff) in enumerate(joint_state_messages(trial, prof)):
+                    sec, nsec, ns = _stamp(t)
+                    msg = _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id, seq=seq)
+                    w.write(conn, ns, ts.serialize_ros1(msg, JOINT_STATE))
+        else:
+            from rosbags.rosbag2 import StoragePlugin
+            from rosbags.rosbag2 import Writer as Writer2
+
+            ts = get_typestore(Stores.ROS2_HUMBLE)
+            target = tmpdir / path.name
+            plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+            with Writer2(target, version=9, storage_plugin=plugin) as w:
+                conn = w.add_connection(topic, JOINT_STATE, typestore=ts)
+                for t, names, pos, vel, eff in joint_state_messages(trial, prof):
+                    sec, nsec, ns = _stamp(t)
+                    msg = _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id)
+                    w.write(conn, ns, ts.serialize_cdr(msg, JOINT_STATE))
+        _replace(target, path)
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+    return path
+
+
+def _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id, seq=None):
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    Header = ts.types["std_msgs/msg/Header"]
+    JointState = ts.types[JOINT_STATE]
+    stamp = Time(sec=int(sec), nanosec=int(nsec))
+    header = Header(seq=int(seq), stamp=stamp, frame_id=frame_id) if seq is not None else \
+        Header(stamp=stamp, frame_id=frame_id)
+    return JointState(header=header, name=list(names), position=pos, velocity=vel, effort=eff)
+
+
+def _replace(src: Path, dst: Path) -> None:
+    """Move a finished bag (file or folder) onto ``dst``; an old ``dst`` is removed only after."""
+    old = None
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.old.{os.getpid()}")
+        os.replace(dst, old)
+    os.replace(src, dst)
+    if old is not None:
+        if old.is_dir():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            old.unlink(missing_ok=True)
