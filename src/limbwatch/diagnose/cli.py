@@ -22,6 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", metavar="MODEL", help="model folder (bundle.json + weights.safetensors)")
     p.add_argument("files", nargs="+", metavar="FILE", help="gait log files")
     p.add_argument("--json", action="store_true", help="print a JSON array, one object per file")
+    p.add_argument("--diagnostics-mcap", metavar="OUT", default=None,
+                   help="also write diagnostic_msgs/msg/DiagnosticArray messages on /diagnostics into the MCAP "
+                   "file OUT (one status for the robot and one per limb, every second of log time and at each "
+                   "verdict change; opens in Foxglove)")
     p.set_defaults(func=_run_diagnose)
     from limbwatch.diagnose import compare
 
@@ -32,13 +36,18 @@ def _num(v: float) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def diagnose_file(diagnoser, path: Path) -> dict:
-    """The ``--json`` object of one file."""
+def diagnose_file(diagnoser, path: Path, diagnostics=None) -> dict:
+    """The ``--json`` object of one file (and its DiagnosticArray messages into ``diagnostics``, if given)."""
     from limbwatch.detect.features import trial_features
     from limbwatch.readers import read_any
 
     trial = read_any(path)
-    a = diagnoser.diagnose_trial(trial_features(trial, name=str(path)))
+    features = trial_features(trial, name=str(path))
+    a = diagnoser.diagnose_trial(features)
+    if diagnostics is not None:
+        from limbwatch.diagnostics import write_trial_diagnostics
+
+        write_trial_diagnostics(diagnostics, diagnoser, features, a, hardware_id=str(path))
     per_limb = {}
     for lb in DISPLAY_ORDER:
         ev = a.per_limb.get(lb)
@@ -54,12 +63,24 @@ def _run_diagnose(args: argparse.Namespace) -> int:
 
     diagnoser = load_diagnoser(Path(args.model))
     out, failed = [], 0
-    for f in args.files:
-        try:
-            out.append(diagnose_file(diagnoser, Path(f)))
-        except LimbwatchError as exc:  # one bad file does not stop the others
-            failed += 1
-            out.append({"file": str(f), "error": str(exc)})
+    diag_out = None
+    if getattr(args, "diagnostics_mcap", None):
+        from limbwatch.diagnostics import DiagnosticsMcap
+
+        diag_out = DiagnosticsMcap(args.diagnostics_mcap)
+    try:
+        for f in args.files:
+            try:
+                out.append(diagnose_file(diagnoser, Path(f), diag_out))
+            except LimbwatchError as exc:  # one bad file does not stop the others
+                failed += 1
+                out.append({"file": str(f), "error": str(exc)})
+    except BaseException:
+        if diag_out is not None:
+            diag_out.abort()
+        raise
+    if diag_out is not None:
+        diag_out.close()
     if args.json:
         print(json.dumps(out, indent=2))
     else:
