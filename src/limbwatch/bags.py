@@ -116,21 +116,88 @@ def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: s
             pass
 
 
+class JointMapper:
+    """Maps JointState messages onto a profile's limbs: per message, a record per limb (or a skip reason).
+
+    Shared by the bag reader and the streaming sources, so that a replay, a followed MCAP file and a
+    batch read keep the same records.
+    """
+
+    def __init__(self, profile: Profile):
+        self.profile = profile
+        self._layouts: dict[tuple[str, ...], list] = {}
+        self.seen: set[str] = set()
+        self.last_t = [-np.inf] * len(profile.limbs)
+
+    def _layout(self, names: tuple[str, ...]) -> list:
+        layout = self._layouts.get(names)
+        if layout is None:
+            pos = {nm: i for i, nm in enumerate(names)}
+            layout = []
+            for m in self.profile.limbs:
+                jidx = {role: pos.get(j, -1) for role, j in m.joints}
+                layout.append((np.array([jidx[s.role] for s in self.profile.sources]),
+                               np.array([_FIELD[s.field] for s in self.profile.sources]),
+                               any(j in pos for _, j in m.joints)))
+            self._layouts[names] = layout
+            self.seen.update(names)
+        return layout
+
+    def map(self, names: Sequence[str], t_ms: float, position, velocity, effort) -> list[tuple[int, object]]:
+        """``(limb index, values (C,) or the skip reason)`` for each limb the message names."""
+        layout = self._layout(tuple(names))
+        fields = (np.asarray(position, dtype=np.float64), np.asarray(velocity, dtype=np.float64),
+                  np.asarray(effort, dtype=np.float64))
+        out: list[tuple[int, object]] = []
+        for j, (jidx, fidx, named) in enumerate(layout):
+            if not named:
+                continue  # the limb is not in this message: a gap, as a missing line of a text log
+            if (jidx < 0).any():
+                out.append((j, "missing_joint"))
+                continue
+            row = np.empty(len(jidx))
+            ok = True
+            for c in range(len(jidx)):
+                arr = fields[fidx[c]]
+                if jidx[c] >= arr.shape[0]:
+                    ok = False
+                    break
+                row[c] = arr[jidx[c]]
+            if not ok:
+                out.append((j, "missing_field"))
+            elif not np.isfinite(row).all():
+                out.append((j, "non_finite"))
+            elif t_ms < self.last_t[j]:
+                out.append((j, "time_backwards"))
+            else:
+                self.last_t[j] = t_ms
+                out.append((j, row))
+        return out
+
+    def missing_joints(self) -> list[tuple[str, str, str]]:
+        return [(m.name, role, j) for m in self.profile.limbs for role, j in m.joints if j not in self.seen]
+
+
+def stamp_ms(msg, receive_ns: int) -> float:
+    """``header.stamp`` in ms; the receive time when the stamp is zero (a driver that does not stamp)."""
+    st = msg.header.stamp
+    t = float(st.sec) * 1000.0 + float(st.nanosec) / 1e6
+    return t if t != 0.0 else receive_ns / 1e6
+
+
 def _read_messages(reader, conns, path: Path, profile) -> Trial:
     prof = None if profile is None else load_profile(profile)
     report = ParseReport(source=str(path))
     report.skipped_by_reason.update({r: 0 for r in BAG_SKIP_REASONS if r not in report.skipped_by_reason})
-    index_cache: dict[tuple[str, ...], list] = {}
+    mapper = None
     times: list[list[float]] = []
     vals: list[list[np.ndarray]] = []
     nums: list[list[int]] = []
-    last_t: list[float] = []
-    seen: set[str] = set()
     n = 0
     it = reader.messages(connections=conns)
     while True:
         try:
-            conn, stamp_ns, raw = next(it)
+            conn, receive_ns, raw = next(it)
         except StopIteration:
             break
         except Exception:  # the bag ends inside a record (a truncated chunk or page): keep what came before
@@ -143,63 +210,26 @@ def _read_messages(reader, conns, path: Path, profile) -> Trial:
         except Exception:
             report.skip("malformed_message", n)
             continue
-        if prof is None:
-            prof = detect_profile(names, where=path)
-        if not times:
+        if mapper is None:
+            prof = prof if prof is not None else detect_profile(names, where=path)
+            mapper = JointMapper(prof)
             L = len(prof.limbs)
-            times, vals, nums, last_t = [[] for _ in range(L)], [[] for _ in range(L)], [[] for _ in range(L)], \
-                [-np.inf] * L
-        layout = index_cache.get(names)
-        if layout is None:
-            pos = {nm: i for i, nm in enumerate(names)}
-            layout = []
-            for m in prof.limbs:
-                jidx = {role: pos.get(j, -1) for role, j in m.joints}
-                layout.append((np.array([jidx[s.role] for s in prof.sources]),
-                               np.array([_FIELD[s.field] for s in prof.sources]),
-                               [j for _, j in m.joints if j in pos]))
-            index_cache[names] = layout
-            seen.update(names)
-        st = msg.header.stamp
-        t_ms = float(st.sec) * 1000.0 + float(st.nanosec) / 1e6
-        if t_ms == 0.0:
-            t_ms = stamp_ns / 1e6
-        fields = (np.asarray(msg.position, dtype=np.float64), np.asarray(msg.velocity, dtype=np.float64),
-                  np.asarray(msg.effort, dtype=np.float64))
-        for j, (jidx, fidx, named) in enumerate(layout):
-            if not named:
-                continue  # the limb is not in this message: a gap, as a missing line of a text log
-            if (jidx < 0).any():
-                report.skip("missing_joint", n)
-                continue
-            row = np.empty(len(jidx))
-            ok = True
-            for c in range(len(jidx)):
-                arr = fields[fidx[c]]
-                if jidx[c] >= arr.shape[0]:
-                    ok = False
-                    break
-                row[c] = arr[jidx[c]]
-            if not ok:
-                report.skip("missing_field", n)
-                continue
-            if not np.isfinite(row).all():
-                report.skip("non_finite", n)
-                continue
-            if t_ms < last_t[j]:
-                report.skip("time_backwards", n)
-                continue
-            last_t[j] = t_ms
-            times[j].append(t_ms)
-            vals[j].append(row)
-            nums[j].append(n)
+            times, vals, nums = [[] for _ in range(L)], [[] for _ in range(L)], [[] for _ in range(L)]
+        for j, got in mapper.map(names, stamp_ms(msg, receive_ns), msg.position, msg.velocity, msg.effort):
+            if isinstance(got, str):
+                report.skip(got, n)
+            else:
+                times[j].append(stamp_ms(msg, receive_ns))
+                vals[j].append(got)
+                nums[j].append(n)
     report.lines_read = n
-    if prof is None:
+    if mapper is None:
         raise InputError("no JointState message could be read" if n else "the JointState topic has no messages",
                          path=path)
-    missing = [(m.name, role, j) for m in prof.limbs for role, j in m.joints if j not in seen]
+    missing = mapper.missing_joints()
     if missing:
         lname, role, j = missing[0]
+        seen = mapper.seen
         raise InputError(f"joint {j!r} (limb {lname}, {role}) of profile {prof.name!r} is in no JointState "
                          f"message ({len(missing)} joint(s) missing; the messages name "
                          f"{', '.join(sorted(seen)[:8])}{' ...' if len(seen) > 8 else ''})", path=path)

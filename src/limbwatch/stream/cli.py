@@ -32,6 +32,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --follow: stop after S seconds without new bytes (default: never)")
     p.add_argument("--jsonl", metavar="OUT", help="append one JSON object per event to OUT (flushed per event)")
     p.add_argument("--rate-hz", type=float, default=60.0, help="nominal tick rate of the capture (default 60)")
+    p.add_argument("--bag", metavar="FILE",
+                   help="replay a recorded joint log: a rosbag2 folder, .mcap, .db3 or ROS 1 .bag (JointState), "
+                   "or a joint CSV; --follow FILE.mcap follows an MCAP file still being written")
+    p.add_argument("--diagnostics-mcap", metavar="OUT", default=None,
+                   help="also write diagnostic_msgs/msg/DiagnosticArray messages on /diagnostics into the MCAP file "
+                   "OUT (at each event and every second of log time; renamed into place when the monitor ends)")
     p.set_defaults(func=_run)
 
 
@@ -45,9 +51,13 @@ def build_scorer(model: str | Path) -> StreamScorer:
 def _source(args: argparse.Namespace, clock):
     from limbwatch.stream.sources import FollowSource, SerialSource, StdinSource
 
-    chosen = [x for x in (args.port, args.follow, args.input) if x is not None]
+    chosen = [x for x in (args.port, args.follow, args.input, getattr(args, "bag", None)) if x is not None]
     if len(chosen) != 1:
-        raise InputError("give exactly one input: --port DEV, --follow FILE, or - (stdin)")
+        raise InputError("give exactly one input: --port DEV, --follow FILE, --bag FILE, or - (stdin)")
+    if getattr(args, "bag", None) is not None or (args.follow is not None and args.follow.endswith(".mcap")):
+        from limbwatch.stream.joints import joint_source  # issue 12: joint logs (bags, MCAP)
+
+        return joint_source(args, clock)
     if args.input is not None:
         if args.input != "-":
             raise InputError(f"unexpected argument {args.input!r}: use --follow FILE for a file, - for stdin")
@@ -73,6 +83,9 @@ def _run(args: argparse.Namespace) -> int:
     source = _source(args, clock)
     scorer = build_scorer(args.model)
     monitor = Monitor(scorer, clock=clock, config=MonitorConfig(assembler=AssemblerConfig(rate_hz=args.rate_hz)))
+    from limbwatch.stream.joints import adapt_monitor  # issue 12: joint sources, --diagnostics-mcap
+
+    monitor, diag = adapt_monitor(monitor, source, scorer, args)
     out = None
     if args.jsonl:
         try:
@@ -86,11 +99,15 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"limbwatch monitor: {ev.status}: {ev.detail}", file=sys.stderr, flush=True)
                 continue
             print(ev.describe(), flush=True)
+            if diag is not None:
+                diag.event(ev)
             if out is not None:
                 out.write(json.dumps(ev.to_json(), allow_nan=False) + "\n")
                 out.flush()
                 os.fsync(out.fileno())
     finally:
+        if diag is not None:  # what was seen until the end (or Ctrl-C) is a valid file
+            diag.close()
         if out is not None:
             out.close()
         s = monitor.stats
