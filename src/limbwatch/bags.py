@@ -240,7 +240,8 @@ def _read_messages(reader, conns, path: Path, profile) -> Trial:
     report.records_kept = sum(len(r) for r in records.values())
     if not records:
         raise InputError(f"no valid records in {n} JointState message(s)", path=path)
-    return Trial(records=records, channels=prof.channels, source=str(path), report=report, motion=prof.motion)
+    return Trial(records=records, channels=prof.channels, source=str(path), report=report, motion=prof.motion,
+                 limb_names={m.limb: m.name for m in prof.limbs})
 
 
 def list_joint_state_topics(path: str | Path) -> list[str]:

@@ -45,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
         "name the limb, and pick the recovery gait.",
     )
     parser.add_argument("--version", action="version", version=f"limbwatch {__version__}")
+    parser.add_argument("--profile", metavar="NAME|FILE.toml", default=None,
+                        help="robot profile for joint logs (bags, MCAP, joint CSV): minitaur, unitree-go1, "
+                        "ghost-vision60 or your own TOML file (default: a profile.toml beside the log or its "
+                        "folder, else the shipped profile the joint names fit)")
+    parser.add_argument("--topic", metavar="TOPIC", default=None,
+                        help="JointState topic of a bag (default: its only sensor_msgs/msg/JointState topic)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _add_inspect(sub)
@@ -63,6 +69,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        from limbwatch.readers import set_defaults
+
+        set_defaults(profile=args.profile, topic=args.topic)
         return int(args.func(args) or 0)
     except LimbwatchError as exc:
         print(f"limbwatch: error: {exc}", file=sys.stderr)
@@ -72,6 +81,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    finally:
+        from limbwatch.readers import set_defaults
+
+        set_defaults()  # the options hold for this command only
 
 
 if __name__ == "__main__":  # pragma: no cover

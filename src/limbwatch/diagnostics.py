@@ -137,11 +137,12 @@ class DiagnosticsMcap:
         self.count = 0
         self._closed = False
 
-    def write(self, snap: Snapshot, *, hardware_id: str | None = None) -> None:
+    def write(self, snap: Snapshot, *, hardware_id: str | None = None,
+              limb_names: Mapping[Limb, str] | None = None) -> None:
         ns = max(0, int(round(snap.time_ms * 1e6)))
         msg = {"header": {"stamp": {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}, "frame_id": ""},
                "status": statuses(snap, hardware_id=self.hardware_id if hardware_id is None else hardware_id,
-                                  limb_names=self.limb_names)}
+                                  limb_names=self.limb_names if limb_names is None else limb_names)}
         self._writer.write_message(TOPIC, self._schema, msg, log_time=ns, publish_time=ns, sequence=self.count)
         self.count += 1
 
@@ -232,11 +233,12 @@ def trial_snapshots(diagnoser, features, assessment, *, every_ms: float = 1000.0
     return out
 
 
-def write_trial_diagnostics(out: DiagnosticsMcap, diagnoser, features, assessment, *, hardware_id: str = "") -> int:
+def write_trial_diagnostics(out: DiagnosticsMcap, diagnoser, features, assessment, *, hardware_id: str = "",
+                            limb_names: Mapping[Limb, str] | None = None) -> int:
     """Append a diagnosed trial's snapshots to ``out``; the number of messages written."""
     snaps = trial_snapshots(diagnoser, features, assessment)
     for s in snaps:
-        out.write(s, hardware_id=hardware_id)
+        out.write(s, hardware_id=hardware_id, limb_names=limb_names)
     return len(snaps)
 
 

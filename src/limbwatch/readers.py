@@ -175,7 +175,8 @@ def read_joint_csv(path: str | Path, *, profile: str | Path | Profile | None = N
     report.records_kept = sum(len(r) for r in records.values())
     if not records:
         raise ParseError(f"no valid records in {n_lines} line(s)", path=p, reason="empty")
-    return Trial(records=records, channels=prof.channels, source=str(p), report=report, motion=prof.motion)
+    return Trial(records=records, channels=prof.channels, source=str(p), report=report, motion=prof.motion,
+                 limb_names={m.limb: m.name for m in prof.limbs})
 
 
 def write_joint_csv(trial: Trial, path: str | Path, *, profile: str | Path | Profile | None = None) -> None:

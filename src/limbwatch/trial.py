@@ -217,6 +217,7 @@ class Trial:
     source: str | None = None
     report: ParseReport = field(default_factory=ParseReport)
     motion: MotionSpec = MINITAUR_MOTION
+    limb_names: Mapping[Limb, str] | None = None  # the robot's own names (a profile's ``FR``), when not LF/RF/LB/RB
 
     @property
     def limbs(self) -> tuple[Limb, ...]:

@@ -47,7 +47,8 @@ def diagnose_file(diagnoser, path: Path, diagnostics=None) -> dict:
     if diagnostics is not None:
         from limbwatch.diagnostics import write_trial_diagnostics
 
-        write_trial_diagnostics(diagnostics, diagnoser, features, a, hardware_id=str(path))
+        write_trial_diagnostics(diagnostics, diagnoser, features, a, hardware_id=str(path),
+                                limb_names=trial.limb_names)
     per_limb = {}
     for lb in DISPLAY_ORDER:
         ev = a.per_limb.get(lb)

@@ -344,10 +344,10 @@ class _SnapshotScorer:
 class MonitorDiagnostics:
     """``monitor --diagnostics-mcap OUT``: snapshots at each event and every second of log time."""
 
-    def __init__(self, path, monitor, scorer, hardware_id: str = ""):
+    def __init__(self, path, monitor, scorer, hardware_id: str = "", limb_names=None):
         from limbwatch.diagnostics import DiagnosticsMcap
 
-        self.out = DiagnosticsMcap(path, hardware_id=hardware_id)
+        self.out = DiagnosticsMcap(path, hardware_id=hardware_id, limb_names=limb_names)
         self.monitor = monitor
         self.scorer = scorer
         self.last = None
@@ -392,6 +392,11 @@ def adapt_monitor(monitor: Monitor, source, scorer, args):
     diag = None
     if getattr(args, "diagnostics_mcap", None):
         name = getattr(args, "bag", None) or args.follow or args.port or "stdin"
-        diag = MonitorDiagnostics(args.diagnostics_mcap, monitor, scorer, hardware_id=str(name))
+        names = None
+        if isinstance(source, BagReplaySource):
+            names = source.trial.limb_names
+        elif isinstance(getattr(source, "profile", None), Profile):
+            names = {m.limb: m.name for m in source.profile.limbs}
+        diag = MonitorDiagnostics(args.diagnostics_mcap, monitor, scorer, hardware_id=str(name), limb_names=names)
         monitor.scorer = _SnapshotScorer(scorer, diag)
     return monitor, diag

@@ -1,0 +1,449 @@
+"""Issue 12: robot profiles, ROS bags / MCAP / joint CSV in, DiagnosticArray MCAP out.
+
+Bags are written with rosbags' own writers (rosbag2 with MCAP and sqlite3 storage, ROS 1),
+MCAP files with the mcap library; nothing is mocked.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from limbwatch.bags import JOINT_STATE, read_bag, write_joint_bag
+from limbwatch.cli import main
+from limbwatch.dataset import discover_logs, load_dataset, write_manifest
+from limbwatch.diagnostics import SCHEMA_NAME, TOPIC, read_diagnostics
+from limbwatch.errors import InputError
+from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.logs import parse_log_bytes, read_log
+from limbwatch.profiles import ProfileError, load_profile, parse_profile, shipped_profiles
+from limbwatch.readers import read_any, read_joint_csv, write_joint_csv
+from limbwatch.trial import Trial
+
+SAMPLE = Path(__file__).resolve().parent.parent / "src" / "limbwatch" / "data" / "sample_trial.txt"
+VALUE_KEYS = {"score", "threshold", "confidence", "verdict", "recovery_gait"}
+
+
+def _same_records(a: Trial, b: Trial) -> None:
+    assert a.limbs == b.limbs
+    assert [c.name for c in a.channels] == [c.name for c in b.channels]
+    for lb in a.limbs:
+        np.testing.assert_array_equal(a.records[lb].time_ms, b.records[lb].time_ms)
+        np.testing.assert_array_equal(a.records[lb].values, b.records[lb].values)
+
+
+@pytest.fixture(scope="module")
+def sample() -> Trial:
+    return read_log(SAMPLE)
+
+
+# ------------------------------------------------------------------------------------------- profiles
+def test_shipped_profiles_load_and_describe_their_channels():
+    assert {"minitaur", "unitree-go1", "ghost-vision60"} <= set(shipped_profiles())
+    m = load_profile("minitaur")
+    assert [c.name for c in m.channels] == ["position_m", "velocity_mps", "current_alpha_A", "current_beta_A"]
+    assert (m.motion.channel, m.motion.rms_threshold, m.rate_hz) == ("velocity_mps", 0.1, 60.0)
+    u = load_profile("unitree-go1")
+    assert len(u.channels) == 9 and u.channels[0].name == "hip_q" and u.channels[0].unit == "rad"
+    assert {m.name: m.limb for m in u.limbs} == {"FR": Limb.RF, "FL": Limb.LF, "RR": Limb.RB, "RL": Limb.LB}
+    assert len(u.joint_names()) == 12 and u.csv_columns(Limb.RF)[:2] == ("FR_hip_q", "FR_hip_dq")
+    assert len(load_profile("ghost-vision60").joint_names()) == 12
+
+
+def _profile_text(**edits) -> str:
+    base = {
+        "head": 'name = "bot"\nrate_hz = 100\n[motion]\nchannel = "knee_dq"\nrms_threshold = 1.0\n'
+                '[joints.knee]\nchannels = [{ name = "dq", source = "velocity", unit = "rad/s" }]\n',
+        "LF": '[limbs.A]\nlimb = "LF"\njoints = { knee = "a_knee" }\n',
+        "RF": '[limbs.B]\nlimb = "RF"\njoints = { knee = "b_knee" }\n',
+    }
+    base.update(edits)
+    return "".join(base.values())
+
+
+@pytest.mark.parametrize("edit, key, words", [
+    ({"RF": '[limbs.B]\nlimb = "RF"\njoints = { elbow = "b_elbow" }\n'}, "limbs.B.joints.elbow", "unknown joint"),
+    ({"RF": '[limbs.B]\nlimb = "RF"\njoints = {}\n'}, "limbs.B.joints", "at least one joint"),
+    ({"RF": '[limbs.B]\nlimb = "RF"\njoints = { knee = "a_knee" }\n'}, "limbs.B.joints.knee", "already in limb"),
+    ({"RF": '[limbs.B]\nlimb = "RF"\nfoot = 1\njoints = { knee = "b_knee" }\n'}, "limbs.B.foot", "unknown key"),
+    ({"RF": '[limbs.B]\nlimb = "XX"\njoints = { knee = "b_knee" }\n'}, "limbs.B.limb", "unknown limb"),
+])
+def test_a_bad_profile_is_refused_naming_the_file_and_the_key(tmp_path, edit, key, words):
+    path = tmp_path / "bot.toml"
+    path.write_text(_profile_text(**edit))
+    with pytest.raises(ProfileError) as e:
+        load_profile(str(path))
+    assert str(path) in str(e.value) and key in str(e.value) and words in str(e.value)
+    assert e.value.key == key
+
+
+def test_a_bad_profile_is_named_in_the_cli(tmp_path, capsys):
+    path = tmp_path / "bot.toml"
+    path.write_text(_profile_text(RF='[limbs.B]\nlimb = "RF"\njoints = {}\n'))
+    bag = write_joint_bag(read_log(SAMPLE), tmp_path / "bag")
+    assert main(["--profile", str(path), "inspect", "--json", str(bag)]) == 1  # every file failed
+    row = json.loads(capsys.readouterr().out)[0]
+    assert "limbs.B.joints" in row["error"] and str(path) in row["error"]
+
+
+# ------------------------------------------------------------------------------------------- bags
+@pytest.mark.parametrize("storage, name", [("mcap", "bag_mcap"), ("sqlite3", "bag_sqlite"), ("ros1", "b.bag")])
+def test_a_bag_holds_the_text_logs_records_exactly(tmp_path, sample, storage, name):
+    out = write_joint_bag(sample, tmp_path / name, storage=storage)
+    if storage != "ros1":
+        assert (out / "metadata.yaml").is_file()
+    trial = read_any(out)
+    _same_records(sample, trial)
+    assert trial.report.lines_read > 0 and trial.report.skipped == 0
+    g0, g1 = sample.grid(), trial.grid()
+    assert (g1.missing, g1.gap_runs(), g1.duplicates) == (g0.missing, g0.gap_runs(), g0.duplicates)
+    assert g0.missing > 0  # the sample has dropped records: the gaps are counted the same way
+
+
+def _joint_state_schema() -> tuple[str, str]:
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    return JOINT_STATE, ts.generate_msgdef(JOINT_STATE, ros_version=2)[0]
+
+
+def _write_mcap(path: Path, messages, *, topic="/joint_states", chunk_size=1 << 20) -> bytes:
+    """A ROS 2 MCAP file written with mcap_ros2's writer; ``messages``: (t_ms, names, pos, vel, eff)."""
+    from mcap_ros2.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=chunk_size)
+    schema = w.register_msgdef(*_joint_state_schema())
+    for t, names, pos, vel, eff in messages:
+        ns = int(round(t * 1e6))
+        w.write_message(topic, schema, {"header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9},
+                                                   "frame_id": ""},
+                                        "name": list(names), "position": list(pos), "velocity": list(vel),
+                                        "effort": list(eff)}, log_time=ns, publish_time=ns)
+    w.finish()
+    data = buf.getvalue()
+    if path is not None:
+        path.write_bytes(data)
+    return data
+
+
+def test_a_plain_mcap_file_from_the_mcap_library_reads_like_the_bag(tmp_path, sample):
+    from limbwatch.bags import joint_state_messages
+
+    prof = load_profile("minitaur")
+    _write_mcap(tmp_path / "cap.mcap", joint_state_messages(sample, prof))
+    _same_records(sample, read_any(tmp_path / "cap.mcap"))
+
+
+def _two_limb_messages(n=40, *, drop=()):
+    """Messages of the minitaur profile, every limb, 60 Hz; ``drop``: (k, joint) left out of message k."""
+    prof = load_profile("minitaur")
+    out = []
+    for k in range(n):
+        names, pos, vel, eff = [], [], [], []
+        for m in prof.limbs:
+            for role, j in m.joints:
+                if (k, j) in drop:
+                    continue
+                names.append(j)
+                pos.append(0.15 + 0.001 * k if role == "extension" else float("nan"))
+                vel.append(0.01 if role == "extension" else float("nan"))
+                eff.append(1.0 + m.limb.code if role != "extension" else float("nan"))
+        out.append((1000.0 + k * 1000.0 / 60, names, pos, vel, eff))
+    return out
+
+
+def test_skips_and_gaps_in_a_bag_are_counted_not_raised(tmp_path):
+    msgs = _two_limb_messages(drop={(5, "LF_motor_beta"), (9, "RB_extension"), (9, "RB_motor_alpha"),
+                                    (9, "RB_motor_beta")})
+    msgs[12][2][0] = float("nan")  # LF's extension at message 13 is not finite
+    _write_mcap(tmp_path / "s.mcap", msgs)
+    t = read_any(tmp_path / "s.mcap")
+    r = t.report
+    assert r.skipped_by_reason["missing_joint"] == 1 and r.examples["missing_joint"] == [6]
+    assert r.skipped_by_reason["non_finite"] == 1 and r.examples["non_finite"] == [13]
+    assert len(t.records[Limb.LF]) == 38 and len(t.records[Limb.RB]) == 39  # RB absent from message 10: a gap
+    g = t.grid()
+    assert g.missing == 3 and sorted((lb.name, s, n) for lb, s, n in g.gap_runs()) == \
+        [("LF", 5, 1), ("LF", 12, 1), ("RB", 9, 1)]
+
+
+def test_bad_bags_are_clear_input_errors(tmp_path, sample):
+    # a joint of the profile no message names
+    msgs = [(t, n[:-1], p[:-1], v[:-1], e[:-1]) for t, n, p, v, e in _two_limb_messages()]
+    _write_mcap(tmp_path / "m.mcap", msgs)
+    with pytest.raises(InputError, match=r"joint 'RB_motor_beta' .* is in no JointState message") as e:
+        read_bag(tmp_path / "m.mcap", profile="minitaur")
+    assert str(tmp_path / "m.mcap") in str(e.value)
+    # a topic of another type, and a bag without any JointState topic
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(tmp_path / "imu", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/imu", "std_msgs/msg/Float64", typestore=ts)
+        w.write(c, 1, ts.serialize_cdr(ts.types["std_msgs/msg/Float64"](data=1.0), "std_msgs/msg/Float64"))
+    with pytest.raises(InputError, match=r"no sensor_msgs/msg/JointState topic .*/imu"):
+        read_any(tmp_path / "imu")
+    with pytest.raises(InputError, match=r"topic '/imu' carries std_msgs/msg/Float64"):
+        read_any(tmp_path / "imu", topic="/imu")
+    with pytest.raises(InputError, match=r"no topic '/js'"):
+        read_any(tmp_path / "imu", topic="/js")
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
+def test_a_truncated_bag_is_an_input_error_or_a_counted_skip(tmp_path, sample, storage, capsys):
+    out = write_joint_bag(sample, tmp_path / ("b.bag" if storage == "ros1" else "b"), storage=storage)
+    data_file = out if storage == "ros1" else next(p for p in out.iterdir() if p.suffix in (".mcap", ".db3"))
+    raw = data_file.read_bytes()
+    data_file.write_bytes(raw[: len(raw) // 2])
+    try:
+        t = read_any(out)
+    except InputError as exc:
+        assert str(out) in str(exc)
+    else:  # what came before the cut is kept, and the cut is counted
+        assert t.report.skipped_by_reason.get("truncated", 0) == 1
+        assert 0 < t.n_records < sample.n_records
+    assert main(["inspect", "--json", str(out)]) in (0, 1)  # an error row or a summary, never a traceback
+    row = json.loads(capsys.readouterr().out)[0]
+    assert ("error" in row) or row["records"] > 0
+
+
+# ------------------------------------------------------------------------------------------- CSV
+def test_joint_csv_round_trip_and_a_missing_column(tmp_path, sample):
+    write_joint_csv(sample, tmp_path / "j.csv", profile="minitaur")
+    head = (tmp_path / "j.csv").read_text().splitlines()[0].split(",")
+    assert head[:3] == ["time_ms", "LF_position_m", "LF_velocity_mps"]
+    t = read_any(tmp_path / "j.csv")
+    _same_records(sample, t)
+    assert t.grid().missing == sample.grid().missing
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_ms,FL_hip_q\n1,0.1\n")
+    with pytest.raises(InputError, match=r"bad.csv:1: no column 'FL_hip_dq' \(profile 'unitree-go1', limb FL\)"):
+        read_joint_csv(bad, profile="unitree-go1")
+
+
+# ------------------------------------------------------------------------------------------- datasets
+def test_a_dataset_of_bags_is_found_and_loaded(tmp_path, sample):
+    write_joint_bag(sample, tmp_path / "N" / "t0")
+    write_joint_bag(sample, tmp_path / "LF" / "t1.bag", storage="ros1")
+    write_joint_csv(sample, tmp_path / "RB" / "t2.csv")
+    found = discover_logs(tmp_path)
+    assert [p.relative_to(tmp_path).as_posix() for p in found] == ["LF/t1.bag", "N/t0", "RB/t2.csv"]
+    ds = load_dataset(tmp_path)
+    assert [i.condition for i in ds.infos] == [Condition.LF, Condition.N, Condition.RB]
+    for t in ds.load_all():
+        _same_records(sample, t)
+
+
+def test_simulate_writes_the_text_logs_records_as_a_bag(tmp_path):
+    """What `simulate --format rosbag2` writes for a trial: the records its text log holds, exactly."""
+    from limbwatch.sim.dataset import _write_trial
+
+    data = SAMPLE.read_bytes()  # a simulated capture, with its serial artefacts
+    _write_trial(tmp_path / "N" / "trial_000", data, "rosbag2")
+    _same_records(parse_log_bytes(data), read_any(tmp_path / "N" / "trial_000"))
+
+
+# ------------------------------------------------------------------------------------------- the pipeline
+@pytest.fixture(scope="module")
+def quick_pair(quick_dataset, tmp_path_factory):
+    """The quick dataset as text logs and as rosbag2 bags (what --format rosbag2 writes), and a default model."""
+    from limbwatch.detect.pipeline import train_model
+    from limbwatch.diagnose import DEFAULT_MODEL
+
+    root = tmp_path_factory.mktemp("quickbags")
+    bags = root / "bags"
+    rows = []
+    for info in load_dataset(quick_dataset).infos:
+        rel = info.path.relative_to(quick_dataset).with_suffix("")
+        write_joint_bag(parse_log_bytes(info.path.read_bytes()), bags / rel)
+        rows.append({"file": rel.as_posix(), "condition": info.condition.value,
+                     "fault_time_ms": info.fault_time_ms})
+    write_manifest(bags / "manifest.csv", rows)
+    model = root / "model"
+    train_model(quick_dataset, model, model=DEFAULT_MODEL, seed=0, log=lambda m: None)
+    return quick_dataset, bags, model
+
+
+def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_path, capsys):
+    text, bags, model = quick_pair
+    tfiles = sorted(str(p) for p in text.glob("*/*.txt"))
+    bfiles = sorted(str(p) for p in bags.glob("*/trial_*"))
+    assert [Path(f).stem for f in tfiles] == [Path(f).name for f in bfiles]
+    capsys.readouterr()
+    assert main(["diagnose", str(model), *tfiles, "--json"]) == 0
+    t_out = json.loads(capsys.readouterr().out)
+    out = tmp_path / "D.mcap"
+    assert main(["diagnose", str(model), *bfiles, "--json", "--diagnostics-mcap", str(out)]) == 0
+    b_out = json.loads(capsys.readouterr().out)
+    for a, b in zip(t_out, b_out, strict=True):
+        assert {k: v for k, v in a.items() if k != "file"} == {k: v for k, v in b.items() if k != "file"}
+    truth = {Path(i.path).name: i.condition.value for i in load_dataset(bags).infos}
+    assert sum(r["verdict"] == truth[Path(r["file"]).name] for r in b_out) >= len(b_out) - 1
+    # the DiagnosticArray file: read back with mcap and its ROS 2 decoder
+    msgs = read_diagnostics(out)
+    assert not list(tmp_path.glob(".D.mcap.*"))  # written through a temporary file, renamed
+    assert {m[0] for m in msgs} == {TOPIC} and {m[1] for m in msgs} == {SCHEMA_NAME}
+    by_file: dict[str, list] = {}
+    for _topic, _schema, log_ns, msg in msgs:
+        assert len(msg.status) == 5 and msg.status[0].name == "limbwatch: robot"
+        for st in msg.status:
+            assert {v.key for v in st.values} == VALUE_KEYS and st.level in (0, 1, 2, 3)
+        stamp_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        assert stamp_ns == log_ns
+        by_file.setdefault(msg.status[0].hardware_id, []).append((stamp_ns, msg))
+    assert set(by_file) == set(bfiles)
+    levels = {"N": 0, "unknown": 1}
+    for r in b_out:
+        seq = sorted(by_file[r["file"]], key=lambda x: x[0])
+        last = seq[-1][1]
+        vals = {v.key: v.value for v in last.status[0].values}
+        assert vals["verdict"] == r["verdict"] and vals["recovery_gait"] == r["recovery_gait"]
+        assert last.status[0].level == levels.get(r["verdict"], 2)
+        lost = [s for s in last.status[1:] if s.level == 2]
+        assert [s.name.split()[1] for s in lost] == ([r["verdict"]] if r["verdict"] not in levels else [])
+        # stamped with the log's time: the controller clock of the trial
+        trial = read_any(r["file"])
+        assert seq[0][0] / 1e6 == pytest.approx(trial.t0_ms) and seq[-1][0] / 1e6 <= trial.t0_ms + \
+            1000 * trial.duration_s + 1
+
+
+def test_monitor_replays_a_bag_as_it_follows_the_text_log(quick_pair, tmp_path, capsys):
+    text, bags, model = quick_pair
+    name = "LF/trial_006"
+    assert main(["monitor", str(model), "--bag", str(bags / name), "--jsonl", str(tmp_path / "b.jsonl"),
+                 "--diagnostics-mcap", str(tmp_path / "M.mcap")]) == 0
+    assert main(["monitor", str(model), "--follow", str(text / f"{name}.txt"), "--exit-idle", "0.3",
+                 "--jsonl", str(tmp_path / "t.jsonl")]) == 0
+    def verdicts(p):
+        return [json.loads(x) for x in p.read_text().splitlines() if '"verdict"' in x]
+    vb, vt = verdicts(tmp_path / "b.jsonl"), verdicts(tmp_path / "t.jsonl")
+    assert vb == vt and vb[-1]["verdict"] == "LF"
+    msgs = read_diagnostics(tmp_path / "M.mcap")
+    assert msgs and {m[1] for m in msgs} == {SCHEMA_NAME}
+    assert {v.key: v.value for v in msgs[-1][3].status[0].values}["verdict"] == "LF"
+
+
+def test_monitor_follows_an_mcap_file_while_it_is_written(quick_pair, tmp_path):
+    """McapFollowSource on a file that grows mid-record: the records come out once complete, in order."""
+    from limbwatch.bags import joint_state_messages
+    from limbwatch.logs import Record
+    from limbwatch.stream.clock import ManualClock
+    from limbwatch.stream.joints import McapFollowSource
+    from limbwatch.stream.sources import IDLE, Link
+
+    text, _bags, _model = quick_pair
+    trial = read_log(text / "N" / "trial_000.txt")
+    data = _write_mcap(None, joint_state_messages(trial, load_profile("minitaur")), chunk_size=4096)
+    path = tmp_path / "live.mcap"
+    cut = len(data) // 2 + 3  # inside a record
+    path.write_bytes(data[:cut])
+    clock = ManualClock()
+    src = McapFollowSource(path, profile="minitaur", clock=clock, poll_s=0.05, stop_after_idle_s=5.0)
+    got, links, appended = [], [], False
+    for item in src:
+        if isinstance(item, Record):
+            got.append(item)
+        elif isinstance(item, Link):
+            links.append(item.state)
+        elif item is IDLE and not appended:
+            n_half = len(got)
+            with open(path, "ab") as fh:
+                fh.write(data[cut:])
+            appended = True
+    assert links == ["connected"] and 0 < n_half < trial.n_records
+    assert len(got) == trial.n_records  # the writer's footer ends the source
+    for lb in ARRAY_ORDER:
+        mine = [r for r in got if r.limb is lb]
+        np.testing.assert_array_equal([r.time_ms for r in mine], trial.records[lb].time_ms)
+        np.testing.assert_array_equal(np.array([r.values for r in mine]), trial.records[lb].values)
+
+
+# ------------------------------------------------------------------------------------------- 12 joints
+def _unitree_trial(cond: Condition, seed: int, fault_s: float | None = None) -> Trial:
+    """The synthetic pronking gait, carried by a 12-joint leg: hip (abduction), thigh and calf, q/dq/tau."""
+    from limbwatch.detect._synthetic import synthetic_trial
+
+    base = synthetic_trial(cond, seed=seed, duration_s=12.0, rate_hz=100.0, fault_time_s=fault_s)
+    rng = np.random.default_rng(seed + 7)
+    prof = load_profile("unitree-go1")
+    records = {}
+    for lb, rec in base.records.items():
+        pos, vel, ia, ib = (rec.values[:, c] for c in range(4))
+        n = len(rec)
+        cols = [0.02 * rng.standard_normal(n), 0.05 * rng.standard_normal(n), 0.5 + 0.1 * ia,
+                0.8 + 4.0 * (pos - 0.17), 4.0 * vel, 0.3 * ia,
+                -1.6 - 6.0 * (pos - 0.17), -6.0 * vel, 0.4 * ib]
+        records[lb] = type(rec)(rec.time_ms.copy(), np.column_stack(cols))
+    return Trial(records=records, channels=prof.channels, motion=prof.motion)
+
+
+@pytest.fixture(scope="module")
+def unitree_bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("go1")
+    rows = []
+    k = 0
+    for cond, count in ((Condition.N, 8), (Condition.LF, 4), (Condition.RF, 4), (Condition.LB, 4), (Condition.RB, 4)):
+        for i in range(count):
+            name = f"{cond.value}/go1_{i:02d}"
+            write_joint_bag(_unitree_trial(cond, seed=1000 + k), root / name, profile="unitree-go1")
+            rows.append({"file": name, "condition": cond.value})
+            k += 1
+    write_manifest(root / "manifest.csv", rows)
+    return root
+
+
+def test_a_12_joint_robot_trains_and_diagnoses_with_the_default_model(unitree_bags, tmp_path, capsys):
+    from limbwatch.detect.bundle import load_bundle
+
+    assert main(["train", str(unitree_bags), "--out", str(tmp_path / "m")]) == 0
+    det = load_bundle(tmp_path / "m").detector
+    assert len(det.channels_) == 9 and det.channels_[0] == "hip_q"
+    test = [r["file"] for r in json.loads((tmp_path / "m" / "bundle.json").read_text())["data"]["parts"]["test"]]
+    files = [str(unitree_bags / f) for f in test]
+    capsys.readouterr()
+    out = tmp_path / "go1.mcap"
+    assert main(["diagnose", str(tmp_path / "m"), *files, "--json", "--diagnostics-mcap", str(out)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    # the same bar as the Minitaur synthetic data (test_diagnose): every held-out trial named right
+    assert [r["verdict"] for r in res] == [Path(f).parent.name for f in files]
+    names = {s.name for *_, m in read_diagnostics(out) for s in m.status}
+    assert "limbwatch: FR leg (right-front)" in names  # the robot's own limb names
+    # replayed as a stream, the monitor ends on the batch verdict
+    lost = next(f for f in files if Path(f).parent.name != "N")
+    assert main(["monitor", str(tmp_path / "m"), "--bag", lost, "--jsonl", str(tmp_path / "e.jsonl")]) == 0
+    ev = [json.loads(x) for x in (tmp_path / "e.jsonl").read_text().splitlines() if '"verdict"' in x]
+    assert ev[-1]["verdict"] == Path(lost).parent.name
+
+
+@pytest.mark.parametrize("model", ["iforest", "pca", "winstats", "dense16", "conv1d", "paper"])
+def test_every_model_scores_nine_channels_per_limb(unitree_bags, model):
+    """Batch and streaming scores of every detector on the 12-joint robot (nothing assumes four channels)."""
+    from limbwatch.detect import registry
+    from limbwatch.detect.features import dataset_features
+    from limbwatch.diagnose import Diagnoser
+    from limbwatch.splits import split_trials
+    from limbwatch.verdict import Tick
+
+    ds = load_dataset(unitree_bags)
+    sp = split_trials(ds.labeled(), seed=0)
+    tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    cls = registry.get_detector_class(model)
+    det = cls(cls.quick_config(seed=0)).fit(tr[:6], va[:3])
+    assert len(det.channels_) == 9
+    f = te[0]
+    s = np.asarray(det.score_trial(f))
+    assert s.shape == (f.grid.n_ticks, 4) and np.isfinite(s[f.motion]).any()
+    diag = Diagnoser(det)
+    a = diag.diagnose_trial(f)
+    diag.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
+    g = f.grid
+    for k in range(g.n_ticks):
+        last = diag.update_one(Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs))
+    assert last.verdict is a.verdict
