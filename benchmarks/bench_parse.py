@@ -75,7 +75,33 @@ def run(small: bool = False) -> list[Section]:
                 f"{tp.median_s / tf.median_s:.1f}x parse")
         sec.add("cached read, dataset (pack)", mb / td.median_s, "MB/s", td.spread)
         sec.add("cached dataset read speed-up", tp.median_s / td.median_s, "x", "", "goal >= 10x")
-    return [sec]
+    return [sec, _joint_logs(small)]
+
+
+def _joint_logs(small: bool) -> Section:
+    """JointState messages per second through each reader (issue 12): the same records as the text log."""
+    from limbwatch.bags import joint_state_messages, write_joint_bag
+    from limbwatch.profiles import load_profile
+    from limbwatch.readers import read_any, write_joint_csv
+
+    sec = Section("Joint log readers (one core; JointState messages per second)")
+    seconds = 60.0 if small else 300.0
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        _make_capture(root / "t.txt", seconds, 0)
+        trial = read_log(root / "t.txt")
+        n_msgs = sum(1 for _ in joint_state_messages(trial, load_profile("minitaur")))
+        sec.add("log", f"{seconds:.0f} s at 60 Hz: {trial.n_records} records in {n_msgs} JointState messages")
+        paths = {"rosbag2, MCAP storage": write_joint_bag(trial, root / "b_mcap", storage="mcap"),
+                 "rosbag2, sqlite3 storage": write_joint_bag(trial, root / "b_sqlite", storage="sqlite3"),
+                 "ROS 1 bag": write_joint_bag(trial, root / "b.bag", storage="ros1")}
+        for name, p in paths.items():
+            t = timeit(lambda p=p: read_any(p), repeats=3)
+            sec.add(name, n_msgs / t.median_s, "msg/s", t.spread)
+        write_joint_csv(trial, root / "j.csv")
+        t = timeit(lambda: read_any(root / "j.csv"), repeats=3)
+        sec.add("joint CSV (rows)", n_msgs / t.median_s, "rows/s", t.spread)
+    return sec
 
 
 if __name__ == "__main__":

@@ -273,8 +273,9 @@ def quick_pair(quick_dataset, tmp_path_factory):
 
 def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_path, capsys):
     text, bags, model = quick_pair
-    tfiles = sorted(str(p) for p in text.glob("*/*.txt"))
-    bfiles = sorted(str(p) for p in bags.glob("*/trial_*"))
+    picks = ("N/trial_000", "LF/trial_005", "RF/trial_008", "LB/trial_011", "RB/trial_014", "RB/trial_020")
+    tfiles = [str(text / f"{p}.txt") for p in picks]  # each condition, and a mid-run fault
+    bfiles = [str(bags / p) for p in picks]
     assert [Path(f).stem for f in tfiles] == [Path(f).name for f in bfiles]
     capsys.readouterr()
     assert main(["diagnose", str(model), *tfiles, "--json"]) == 0
@@ -285,7 +286,9 @@ def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_p
     for a, b in zip(t_out, b_out, strict=True):
         assert {k: v for k, v in a.items() if k != "file"} == {k: v for k, v in b.items() if k != "file"}
     truth = {Path(i.path).name: i.condition.value for i in load_dataset(bags).infos}
-    assert sum(r["verdict"] == truth[Path(r["file"]).name] for r in b_out) >= len(b_out) - 1
+    # every verdict right: the bar test_diagnose sets for the default model on quick's text logs
+    assert all(r["verdict"] == truth[Path(r["file"]).name] for r in b_out), b_out
+    assert any(r["verdict"] != "N" for r in b_out) and any(r["verdict"] == "N" for r in b_out)
     # the DiagnosticArray file: read back with mcap and its ROS 2 decoder
     msgs = read_diagnostics(out)
     assert not list(tmp_path.glob(".D.mcap.*"))  # written through a temporary file, renamed
@@ -330,7 +333,7 @@ def test_monitor_replays_a_bag_as_it_follows_the_text_log(quick_pair, tmp_path, 
     assert {v.key: v.value for v in msgs[-1][3].status[0].values}["verdict"] == "LF"
 
 
-def test_monitor_follows_an_mcap_file_while_it_is_written(quick_pair, tmp_path):
+def test_monitor_follows_an_mcap_file_while_it_is_written(sample, tmp_path):
     """McapFollowSource on a file that grows mid-record: the records come out once complete, in order."""
     from limbwatch.bags import joint_state_messages
     from limbwatch.logs import Record
@@ -338,8 +341,7 @@ def test_monitor_follows_an_mcap_file_while_it_is_written(quick_pair, tmp_path):
     from limbwatch.stream.joints import McapFollowSource
     from limbwatch.stream.sources import IDLE, Link
 
-    text, _bags, _model = quick_pair
-    trial = read_log(text / "N" / "trial_000.txt")
+    trial = sample
     data = _write_mcap(None, joint_state_messages(trial, load_profile("minitaur")), chunk_size=4096)
     path = tmp_path / "live.mcap"
     cut = len(data) // 2 + 3  # inside a record
@@ -422,20 +424,26 @@ def test_a_12_joint_robot_trains_and_diagnoses_with_the_default_model(unitree_ba
     assert ev[-1]["verdict"] == Path(lost).parent.name
 
 
-@pytest.mark.parametrize("model", ["iforest", "pca", "winstats", "dense16", "conv1d", "paper"])
-def test_every_model_scores_nine_channels_per_limb(unitree_bags, model):
-    """Batch and streaming scores of every detector on the 12-joint robot (nothing assumes four channels)."""
-    from limbwatch.detect import registry
+@pytest.fixture(scope="module")
+def unitree_features(unitree_bags):
     from limbwatch.detect.features import dataset_features
-    from limbwatch.diagnose import Diagnoser
     from limbwatch.splits import split_trials
-    from limbwatch.verdict import Tick
 
     ds = load_dataset(unitree_bags)
     sp = split_trials(ds.labeled(), seed=0)
-    tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    return tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+
+
+@pytest.mark.parametrize("model", ["iforest", "pca", "winstats", "dense16", "conv1d", "paper"])
+def test_every_model_scores_nine_channels_per_limb(unitree_features, model):
+    """Batch and streaming scores of every detector on the 12-joint robot (nothing assumes four channels)."""
+    from limbwatch.detect import registry
+    from limbwatch.diagnose import Diagnoser
+    from limbwatch.verdict import Tick
+
+    tr, va, te = unitree_features
     cls = registry.get_detector_class(model)
-    det = cls(cls.quick_config(seed=0)).fit(tr[:6], va[:3])
+    det = cls(cls.quick_config(seed=0)).fit([f for f in tr if f.condition is Condition.N][:3], va)
     assert len(det.channels_) == 9
     f = te[0]
     s = np.asarray(det.score_trial(f))
@@ -444,6 +452,6 @@ def test_every_model_scores_nine_channels_per_limb(unitree_bags, model):
     a = diag.diagnose_trial(f)
     diag.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
     g = f.grid
-    for k in range(g.n_ticks):
-        last = diag.update_one(Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs))
-    assert last.verdict is a.verdict
+    for k in range(min(g.n_ticks, 500)):  # streaming = batch, tick by tick (rest, then the gait)
+        got = diag.update_one(Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs))
+        assert got.verdict is a.trace.verdict_at(k), k

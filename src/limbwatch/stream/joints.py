@@ -108,8 +108,8 @@ def _until_footer(records, finished: list) -> Iterator:
                 finished.append(rec)
                 return
             yield rec
-    except EndOfFile:  # the reader looks for the closing magic after the footer
-        finished.append(None)
+    except EndOfFile:  # the end of the complete records read so far
+        return
 
 
 def _complete_records(buf: bytes, start: int) -> int:
