@@ -455,3 +455,21 @@ def test_every_model_scores_nine_channels_per_limb(unitree_features, model):
     for k in range(min(g.n_ticks, 500)):  # streaming = batch, tick by tick (rest, then the gait)
         got = diag.update_one(Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs))
         assert got.verdict is a.trace.verdict_at(k), k
+
+
+def test_a_profile_toml_beside_the_logs_is_used(tmp_path):
+    """A user's own robot: two legs' worth of names of their own, found as profile.toml in the dataset folder."""
+    (tmp_path / "profile.toml").write_text(_profile_text())
+    prof = load_profile(str(tmp_path / "profile.toml"))
+    n = 120
+    t = 1000.0 + 10.0 * np.arange(n)
+    vals = np.sin(np.arange(n) / 5.0)[:, None, None] * np.ones((1, 2, 1))
+    trial = Trial.from_arrays(t, vals, limbs=(Limb.LF, Limb.RF), channels=prof.channels, motion=prof.motion)
+    write_joint_bag(trial, tmp_path / "N" / "run1", profile=prof)
+    got = read_any(tmp_path / "N" / "run1")
+    assert [c.name for c in got.channels] == ["knee_dq"] and got.motion == prof.motion
+    assert got.limb_names == {Limb.LF: "A", Limb.RF: "B"}
+    _same_records(trial, got)
+    with pytest.raises(InputError, match="match no shipped profile"):  # without it: no profile fits
+        (tmp_path / "profile.toml").unlink()
+        read_any(tmp_path / "N" / "run1")
