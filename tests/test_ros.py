@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,7 @@ from limbwatch.diagnostics import SCHEMA_NAME, TOPIC, read_diagnostics
 from limbwatch.errors import InputError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.logs import parse_log_bytes, read_log
-from limbwatch.profiles import ProfileError, load_profile, parse_profile, shipped_profiles
+from limbwatch.profiles import ProfileError, load_profile, shipped_profiles
 from limbwatch.readers import read_any, read_joint_csv, write_joint_csv
 from limbwatch.trial import Trial
 

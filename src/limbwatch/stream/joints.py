@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from limbwatch.bags import JOINT_STATE, JointMapper, detect_profile, read_bag, stamp_ms
+from limbwatch.bags import JOINT_STATE, JointMapper, detect_profile, stamp_ms
 from limbwatch.errors import InputError
 from limbwatch.logs import Record
 from limbwatch.profiles import Profile, load_profile
@@ -268,7 +268,7 @@ def layout_of(source) -> tuple:
     return source.channels, source.motion, rate
 
 
-__all__ = ["BagReplaySource", "JointMonitor", "McapFollowSource", "Skipped", "layout_of", "read_bag"]
+__all__ = ["BagReplaySource", "JointMonitor", "McapFollowSource", "Skipped", "layout_of"]
 
 
 # ---------------------------------------------------------------------------------------------- CLI glue
