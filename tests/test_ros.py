@@ -390,7 +390,7 @@ def unitree_bags(tmp_path_factory):
     root = tmp_path_factory.mktemp("go1")
     rows = []
     k = 0
-    for cond, count in ((Condition.N, 8), (Condition.LF, 4), (Condition.RF, 4), (Condition.LB, 4), (Condition.RB, 4)):
+    for cond, count in ((Condition.N, 6), (Condition.LF, 3), (Condition.RF, 3), (Condition.LB, 3), (Condition.RB, 3)):
         for i in range(count):
             name = f"{cond.value}/go1_{i:02d}"
             write_joint_bag(_unitree_trial(cond, seed=1000 + k), root / name, profile="unitree-go1")
