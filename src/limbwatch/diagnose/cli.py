@@ -27,6 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "against its threshold, the verdict over time, the fault time when the file's manifest.csv "
                    "gives one) as PNG: with one FILE, OUT ending in .png is that image; otherwise OUT is a "
                    "folder (created) that gets one <file name>.png per FILE")
+    p.add_argument("--diagnostics-mcap", metavar="OUT", default=None,
+                   help="also write diagnostic_msgs/msg/DiagnosticArray messages on /diagnostics into the MCAP "
+                   "file OUT (one status for the robot and one per limb, every second of log time and at each "
+                   "verdict change; opens in Foxglove)")
     p.set_defaults(func=_run_diagnose)
     from limbwatch.diagnose import compare
 
@@ -56,23 +60,31 @@ def info_for_file(path: Path):
     return TrialInfo(path=resolved, condition=condition_of_folder(resolved.parent.name))
 
 
-def diagnose_file(diagnoser, path: Path, plot: Path | None = None) -> dict:
-    """The ``--json`` object of one file; with ``plot``, its timeline is written there (PNG, atomic)."""
+def diagnose_file(diagnoser, path: Path, plot: Path | None = None, diagnostics=None) -> dict:
+    """The ``--json`` object of one file; with ``plot``, its timeline is written there (PNG, atomic); with
+    ``diagnostics``, its DiagnosticArray messages go there."""
     from limbwatch.detect.features import trial_features
-    from limbwatch.logs import read_log
+    from limbwatch.readers import read_any
 
-    trial = read_log(path)
+    trial = read_any(path)
+    features = trial_features(trial, info_for_file(path) if plot is not None else None,
+                              name=path.name if plot is not None else str(path))
     if plot is None:
-        a = diagnoser.diagnose_trial(trial_features(trial, name=str(path)))
+        a = diagnoser.diagnose_trial(features)
     else:
         from limbwatch.diagnose.timeline import plot_timeline, trial_timeline
         from limbwatch.fsutil import atomic_write_bytes
 
-        a, data = trial_timeline(diagnoser, trial_features(trial, info_for_file(path), name=path.name))
+        a, data = trial_timeline(diagnoser, features)
         try:
             atomic_write_bytes(plot, plot_timeline(data))
         except OSError as exc:
             raise LimbwatchError(f"{plot}: cannot write the timeline ({exc.strerror or exc})") from None
+    if diagnostics is not None:
+        from limbwatch.diagnostics import write_trial_diagnostics
+
+        write_trial_diagnostics(diagnostics, diagnoser, features, a, hardware_id=str(path),
+                                limb_names=trial.limb_names)
     per_limb = {}
     for lb in DISPLAY_ORDER:
         ev = a.per_limb.get(lb)
@@ -120,12 +132,24 @@ def _run_diagnose(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise LimbwatchError(f"--plot {args.plot}: cannot create the folder ({exc.strerror or exc})") from None
     out, failed = [], 0
-    for f, plot in zip(args.files, plots, strict=True):
-        try:
-            out.append(diagnose_file(diagnoser, Path(f), plot))
-        except LimbwatchError as exc:  # one bad file does not stop the others
-            failed += 1
-            out.append({"file": str(f), "error": str(exc)})
+    diag_out = None
+    if getattr(args, "diagnostics_mcap", None):
+        from limbwatch.diagnostics import DiagnosticsMcap
+
+        diag_out = DiagnosticsMcap(args.diagnostics_mcap)
+    try:
+        for f, plot in zip(args.files, plots, strict=True):
+            try:
+                out.append(diagnose_file(diagnoser, Path(f), plot, diag_out))
+            except LimbwatchError as exc:  # one bad file does not stop the others
+                failed += 1
+                out.append({"file": str(f), "error": str(exc)})
+    except BaseException:
+        if diag_out is not None:
+            diag_out.abort()
+        raise
+    if diag_out is not None:
+        diag_out.close()
     if args.json:
         print(json.dumps(out, indent=2))
     else:
