@@ -203,7 +203,7 @@ def test_not_a_bundle(tmp_path):
 
 def test_bundle_records_what_the_brief_asks(bundle_dir, paper):
     meta = json.loads((bundle_dir / BUNDLE_JSON).read_text())
-    assert meta["format_version"] == 1 and meta["model"] == "paper"
+    assert meta["format_version"] == 2 and meta["model"] == "paper"
     assert meta["config"]["epochs"] == paper.config.epochs and meta["config"]["batch_size"] == paper.config.batch_size
     assert meta["threshold_rule"]["target_recall"] == paper.threshold_rule.target_recall
     assert meta["files"][WEIGHTS]["sha256"] == file_sha256(bundle_dir / WEIGHTS)

@@ -103,6 +103,96 @@ def test_diagnoser_json_round_trip(synth, tmp_path):
     assert again.h_ == diag.h_ and again.classes_ == diag.classes_
 
 
+@pytest.fixture()
+def saved_model(synth, tmp_path):
+    """The synthetic pca model and its calibrated Diagnoser written to one bundle folder."""
+    from limbwatch.detect.bundle import save_bundle
+
+    *_, det, diag = synth
+    folder = save_bundle(det, tmp_path / "m")
+    diag.save(folder)
+    return folder
+
+
+def test_diagnoser_json_is_listed_with_its_hash(saved_model):
+    import hashlib
+
+    from limbwatch.detect.bundle import read_bundle_json
+
+    listed = read_bundle_json(saved_model)["files"]["diagnoser.json"]
+    raw = (saved_model / "diagnoser.json").read_bytes()
+    assert listed == {"sha256": hashlib.sha256(raw).hexdigest(), "bytes": len(raw)}
+
+
+def test_tampered_diagnoser_json_is_a_model_error(saved_model):
+    """The issue's attack: h multiplied by 1000 (the model would never alarm) must not load."""
+    from limbwatch.errors import ModelError
+
+    path = saved_model / "diagnoser.json"
+    d = json.loads(path.read_text())
+    d["state"]["h"] *= 1000
+    path.write_text(json.dumps(d, indent=1, sort_keys=True) + "\n")
+    with pytest.raises(ModelError, match=r"diagnoser\.json.*sha256 mismatch"):
+        load_diagnoser(saved_model)
+
+
+def test_missing_diagnoser_json_is_a_model_error_and_uncalibrated_only_on_request(saved_model, synth):
+    from limbwatch.diagnose.diagnoser import is_calibrated
+    from limbwatch.errors import ModelError
+
+    (saved_model / "diagnoser.json").unlink()
+    with pytest.raises(ModelError, match=r"diagnoser\.json: missing"):
+        load_diagnoser(saved_model)
+    unc = load_diagnoser(saved_model, uncalibrated=True)
+    assert not is_calibrated(unc) and unc.detection_ == "cusum_z"
+    assert is_calibrated(synth[-1])
+
+
+def test_bundle_without_a_diagnoser_is_refused_unless_uncalibrated(synth, tmp_path):
+    from limbwatch.detect.bundle import save_bundle
+    from limbwatch.errors import ModelError
+
+    folder = save_bundle(synth[-2], tmp_path / "bare")
+    with pytest.raises(ModelError, match=r"bare/diagnoser\.json: missing.*--uncalibrated"):
+        load_diagnoser(folder)
+    assert load_diagnoser(folder, uncalibrated=True).fit_report_ == {"calibrated": False}
+
+
+def test_foreign_diagnoser_json_is_a_model_error(synth, saved_model, tmp_path):
+    """A diagnoser.json copied from another model folder, or dropped into a bundle that lists none."""
+    from limbwatch.detect.bundle import save_bundle
+    from limbwatch.errors import ModelError
+
+    *_, tr, va, te, det, diag = synth
+    other_cls = registry.get_detector_class("pca")
+    other = other_cls(other_cls.quick_config(seed=0)).fit(tr[: len(tr) // 2], va)  # another model
+    ofolder = save_bundle(other, tmp_path / "other")
+    Diagnoser(other).fit(va, tr).save(ofolder)
+    assert (ofolder / "diagnoser.json").read_bytes() != (saved_model / "diagnoser.json").read_bytes()
+    (saved_model / "diagnoser.json").write_bytes((ofolder / "diagnoser.json").read_bytes())
+    with pytest.raises(ModelError, match=r"m/diagnoser\.json.*sha256 mismatch"):
+        load_diagnoser(saved_model)
+    bare = save_bundle(det, tmp_path / "bare")
+    (bare / "diagnoser.json").write_bytes((ofolder / "diagnoser.json").read_bytes())
+    with pytest.raises(ModelError, match=r"bare/diagnoser\.json: not listed"):
+        load_diagnoser(bare)
+
+
+def test_cli_uncalibrated_is_said_and_otherwise_exit_3(saved_model, synth, capsys):
+    from limbwatch.cli import main
+
+    root = synth[0]
+    log = str(next(root.glob("LF_*.txt")))
+    (saved_model / "diagnoser.json").unlink()
+    assert main(["diagnose", str(saved_model), log, "--json"]) == 3
+    assert "diagnoser.json: missing" in capsys.readouterr().err
+    assert main(["diagnose", str(saved_model), log, "--json", "--uncalibrated"]) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out)[0]["calibrated"] is False and "--uncalibrated" in cap.err
+    assert main(["diagnose", str(saved_model), log, "--uncalibrated"]) == 0
+    assert "uncalibrated" in capsys.readouterr().out
+
+
 def test_report_measures(synth):
     *_, va, te, det, diag = synth
     r = diagnosis_report(det, te, diagnoser=diag)
@@ -130,7 +220,9 @@ def test_default_model_names_every_quick_trial(quick_dataset, tmp_path, capsys):
     truth = {str(i.path): i.condition.value for i in ds.labeled()}
     assert len(out) == len(files)
     for r in out:
-        assert set(r) == {"file", "verdict", "confidence", "alarm_time_ms", "per_limb", "recovery_gait"}
+        assert set(r) == {"file", "verdict", "confidence", "calibrated", "alarm_time_ms", "per_limb",
+                          "recovery_gait"}
+        assert r["calibrated"] is True
         assert set(r["per_limb"]) == {"LF", "RF", "LB", "RB"}
         assert all(set(v) == {"score", "flagged_share"} for v in r["per_limb"].values())
         assert r["verdict"] == truth[r["file"]], r

@@ -8,7 +8,16 @@ the training files' content hashes and the split seed, plus the content hash of
 every file of the training and validation parts) and the sha256 and size of each
 weight file. ``content_sha256`` is the sha256 of the rest of ``bundle.json`` in
 canonical form, so an edited or damaged ``bundle.json`` is caught too (a check
-against accidents, not a signature).
+against accidents and hand edits of one file, not a signature: whoever rewrites
+``bundle.json`` and every hash in it consistently makes a different model).
+
+Files added beside the weights after training (the Diagnoser's ``diagnoser.json``)
+are listed in ``files`` the same way, by :func:`attach_file`, and read back through
+:func:`read_listed_file`: a listed file that is missing, truncated or altered, and a
+file of that name that ``bundle.json`` does not list (copied in from another model),
+are each a :class:`~limbwatch.errors.ModelError` naming the file. Format version 2
+(this one) is the first to list ``diagnoser.json``; version 1 bundles are refused
+(retrain).
 
 Arrays go to safetensors (no pickle anywhere; ``torch.load`` is never used). Loading
 checks every one of these and raises :class:`~limbwatch.errors.ModelError` naming the
@@ -35,7 +44,7 @@ from limbwatch.errors import InputError, ModelError
 from limbwatch.fsutil import atomic_write_bytes, atomic_write_text
 
 FORMAT = "limbwatch-detector-bundle"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: bundle.json lists diagnoser.json with its hash
 BUNDLE_JSON = "bundle.json"
 WEIGHTS = "weights.safetensors"
 
@@ -140,6 +149,57 @@ def read_bundle_json(folder: str | Path) -> dict:
     if _sha256(_canonical(meta)) != claimed:
         raise ModelError(f"{path}: content hash mismatch: the file was edited or damaged since it was written")
     return meta
+
+
+def _seal(meta: dict) -> dict:
+    meta = json.loads(_canonical(_jsonable({k: v for k, v in meta.items() if k != "content_sha256"})))
+    meta["content_sha256"] = _sha256(_canonical(meta))
+    return meta
+
+
+def attach_file(folder: str | Path, name: str, content: bytes) -> Path:
+    """Write ``content`` as ``folder/name`` and list it (sha256, bytes) in ``bundle.json``.
+
+    The file is written first and ``bundle.json`` last (both atomically), so an interrupted
+    write leaves a bundle whose listing does not match the file: refused on load, never
+    silently used."""
+    folder = Path(folder)
+    if name in (BUNDLE_JSON, WEIGHTS) or Path(name).name != name:
+        raise ValueError(f"cannot attach {name!r}")
+    meta = read_bundle_json(folder)
+    path = folder / name
+    atomic_write_bytes(path, content)
+    files = dict(meta.get("files", {}))
+    files[name] = {"sha256": _sha256(content), "bytes": len(content)}
+    meta["files"] = files
+    atomic_write_text(folder / BUNDLE_JSON, json.dumps(_seal(meta), indent=1, sort_keys=True) + "\n")
+    return path
+
+
+def read_listed_file(folder: str | Path, name: str, meta: Mapping | None = None) -> bytes | None:
+    """The bytes of ``folder/name`` checked against ``bundle.json``'s listing.
+
+    None when ``bundle.json`` does not list ``name`` and no such file is there; a
+    :class:`ModelError` naming the file when it is listed but missing, of another size or
+    hash, or present but not listed (not written with this bundle)."""
+    folder = Path(folder)
+    meta = read_bundle_json(folder) if meta is None else meta
+    files = meta.get("files")
+    files = files if isinstance(files, Mapping) else {}
+    path = folder / name
+    expect = files.get(name)
+    if expect is None:
+        if path.exists():
+            raise ModelError(f"{path}: not listed in {folder / BUNDLE_JSON}: it was not written with this model "
+                             f"(copied in from another one?); retrain, or remove it")
+        return None
+    if not path.is_file():
+        raise ModelError(f"{path}: missing ({folder / BUNDLE_JSON} lists it): deleted or not copied with the model")
+    raw = path.read_bytes()
+    if not isinstance(expect, Mapping) or len(raw) != expect.get("bytes") or _sha256(raw) != expect.get("sha256"):
+        raise ModelError(f"{path}: sha256 mismatch with {folder / BUNDLE_JSON}: altered, damaged or replaced "
+                         f"since the model was written")
+    return raw
 
 
 def load_bundle(folder: str | Path) -> Bundle:

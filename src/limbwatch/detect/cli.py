@@ -48,6 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", metavar="OUT", help="also write the results as JSON (keys per_limb.LF.tnr ...)")
     p.add_argument("--split", choices=("test", "all"), default="test",
                    help="test: the model's held-out test trials (default); all: every labelled trial")
+    p.add_argument("--uncalibrated", action="store_true",
+                   help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
     p.set_defaults(func=_run_evaluate)
 
     p = sub.add_parser(
@@ -59,6 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--split", choices=("test", "all"), default="test", help="as for evaluate (default test)")
+    p.add_argument("--uncalibrated", action="store_true",
+                   help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
     p.set_defaults(func=_run_report)
 
     p = sub.add_parser(
@@ -94,7 +98,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from limbwatch.detect.pipeline import comparison_json, comparison_table, evaluate_models
 
     models, data = _models_and_data(args.paths, "evaluate")
-    evals = evaluate_models(models, data, split=args.split)
+    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
     for k, e in enumerate(evals):
         if len(evals) > 1:
             print(f"== {e.label} ({e.result['model_path']})")
@@ -124,7 +128,7 @@ def _run_report(args: argparse.Namespace) -> int:
     from limbwatch.detect.report import write_report
 
     models, data = _models_and_data(args.paths, "report")
-    evals = evaluate_models(models, data, split=args.split)
+    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
     html = write_report(evals, args.out)
     print(f"report: {html}")
     return 0

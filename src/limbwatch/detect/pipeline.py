@@ -188,9 +188,10 @@ def select_trials(bundle: Bundle, ds: Dataset, split: str = "test",
 # reads). Absent module -> no diagnosis section.
 # ---------------------------------------------------------------------------------------------
 def diagnosis_section(detector: Detector, test_features: Sequence[TrialFeatures],
-                      folder: Path | None = None) -> tuple[dict, str] | None:
+                      folder: Path | None = None, *, uncalibrated: bool = False) -> tuple[dict, str] | None:
     """The diagnosis of ``test_features``, by the Diagnoser saved in the model ``folder``
-    (``diagnoser.json``, calibrated by ``train``), or uncalibrated defaults without one."""
+    (``diagnoser.json``, calibrated by ``train``; a bundle without one is a ModelError), or by the
+    uncalibrated defaults with ``uncalibrated=True`` (or no folder); the report's ``calibrated`` says which."""
     try:
         from limbwatch.diagnose.diagnoser import load_diagnoser
         from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
@@ -198,9 +199,15 @@ def diagnosis_section(detector: Detector, test_features: Sequence[TrialFeatures]
         if exc.name is not None and "limbwatch.diagnose.evaluate".startswith(exc.name):
             return None
         raise
-    diagnoser = load_diagnoser(folder, detector) if folder is not None else None
+    diagnoser = load_diagnoser(folder, detector, uncalibrated=uncalibrated) if folder is not None else None
     report = diagnosis_report(detector, list(test_features), diagnoser=diagnoser)
-    return report, format_diagnosis(report)
+    report["calibrated"] = folder is not None and not uncalibrated
+    text = format_diagnosis(report)
+    if not report["calibrated"]:
+        from limbwatch.diagnose.cli import UNCALIBRATED_NOTE
+
+        text = UNCALIBRATED_NOTE + "\n" + text
+    return report, text
 
 
 @dataclass
@@ -225,7 +232,7 @@ def model_label(path: Path, taken: set[str]) -> str:
 
 
 def evaluate_models(model_paths: Sequence[str | Path], data: str | Path, *, split: str = "test",
-                    log: Callable[[str], None] = _log) -> list[Evaluation]:
+                    log: Callable[[str], None] = _log, uncalibrated: bool = False) -> list[Evaluation]:
     """Evaluate each bundle on its selection of DATA; with the diagnosis section when available."""
     data = Path(data)
     ds = load_dataset(data)
@@ -251,7 +258,7 @@ def evaluate_models(model_paths: Sequence[str | Path], data: str | Path, *, spli
         res["data"] = str(data)
         res["training"] = {"epochs": _epochs(bundle), "split_seed": bundle.data.get("split_seed"),
                            "fingerprint": bundle.data.get("fingerprint")}
-        diag = diagnosis_section(det, feats, bundle.path)
+        diag = diagnosis_section(det, feats, bundle.path, uncalibrated=uncalibrated)
         text = None
         if diag is not None:
             res["diagnosis"], text = diag

@@ -12,6 +12,7 @@ from limbwatch.diagnose.diagnoser import (
     TrialAssessment,
     VerdictTrace,
     attach_diagnoser,
+    is_calibrated,
     load_diagnoser,
 )
 
@@ -19,4 +20,4 @@ from limbwatch.diagnose.diagnoser import (
 DEFAULT_MODEL = "iforest"
 
 __all__ = ["DEFAULT_MODEL", "DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig", "TrialAssessment", "VerdictTrace",
-           "attach_diagnoser", "load_diagnoser"]
+           "attach_diagnoser", "is_calibrated", "load_diagnoser"]

@@ -32,14 +32,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --follow: stop after S seconds without new bytes (default: never)")
     p.add_argument("--jsonl", metavar="OUT", help="append one JSON object per event to OUT (flushed per event)")
     p.add_argument("--rate-hz", type=float, default=60.0, help="nominal tick rate of the capture (default 60)")
+    p.add_argument("--uncalibrated", action="store_true",
+                   help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
     p.set_defaults(func=_run)
 
 
-def build_scorer(model: str | Path) -> StreamScorer:
-    """The streaming scorer of a model folder: its :class:`~limbwatch.diagnose.Diagnoser`."""
+def build_scorer(model: str | Path, *, uncalibrated: bool = False) -> StreamScorer:
+    """The streaming scorer of a model folder: its :class:`~limbwatch.diagnose.Diagnoser`
+    (``uncalibrated=True``: the uncalibrated defaults instead of its diagnoser.json)."""
     from limbwatch.diagnose import load_diagnoser
 
-    return load_diagnoser(Path(model))
+    return load_diagnoser(Path(model), uncalibrated=uncalibrated)
 
 
 def _source(args: argparse.Namespace, clock):
@@ -71,7 +74,12 @@ def _run(args: argparse.Namespace) -> int:
         raise ModelError(f"{args.model}: no such model folder")
     clock = MonotonicClock()
     source = _source(args, clock)
-    scorer = build_scorer(args.model)
+    scorer = build_scorer(args.model, uncalibrated=args.uncalibrated)
+    if args.uncalibrated:
+        from limbwatch.diagnose.cli import UNCALIBRATED_NOTE
+
+        print(UNCALIBRATED_NOTE, flush=True)
+        print(f"limbwatch monitor: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
     monitor = Monitor(scorer, clock=clock, config=MonitorConfig(assembler=AssemblerConfig(rate_hz=args.rate_hz)))
     out = None
     if args.jsonl:

@@ -151,12 +151,12 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float = 0.0) -> 
 
 
 def _worker(args) -> list[dict]:
-    model, spec, modes, hold_ms = args
+    model, spec, modes, hold_ms, uncalibrated = args
     from limbwatch.diagnose import load_diagnoser
 
     out = []
     for mode in modes:
-        scorer = load_diagnoser(Path(model))
+        scorer = load_diagnoser(Path(model), uncalibrated=uncalibrated)
         out.append(_run_one(spec, scorer, mode, hold_ms=hold_ms).to_dict())
     return out
 
@@ -181,10 +181,14 @@ def closed_loop_specs(preset: str = "quick", *, seed: int = 1, limbs: Iterable[L
 
 
 def run_closed_loop(model: str | Path, specs: Sequence, *, modes: Sequence[str] = MODES, jobs: int = 1,
-                    hold_ms: float = 0.0, progress=None) -> list[dict]:
-    """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order."""
+                    hold_ms: float = 0.0, progress=None, uncalibrated: bool = False) -> list[dict]:
+    """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order.
+    The model's Diagnoser is loaded (and checked) once here first, so a bad model fails before any run."""
+    from limbwatch.diagnose import load_diagnoser
+
     model = Path(model)
-    tasks = [(str(model), s, tuple(modes), float(hold_ms)) for s in specs]
+    load_diagnoser(model, uncalibrated=uncalibrated)
+    tasks = [(str(model), s, tuple(modes), float(hold_ms), bool(uncalibrated)) for s in specs]
     results: list[dict] = []
     if jobs <= 1:
         for t in tasks:
@@ -270,6 +274,9 @@ def add_arguments(p) -> None:
                    help="with --closed-loop: switch once the lost-limb verdict has held for MS ms (default 0)")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
+    p.add_argument("--uncalibrated", action="store_true",
+                   help="with --closed-loop: use the uncalibrated default Diagnoser instead of the model's "
+                        "diagnoser.json (said in the output)")
 
 
 def run_from_args(args) -> int:
@@ -298,8 +305,16 @@ def run_from_args(args) -> int:
     print(f"closed loop: {len(specs)} mid-run fault trial(s) of preset {getattr(args, 'preset', 'quick')!r}, "
           f"seed {getattr(args, 'seed', 1)} (use a seed the model was not trained on), modes {modes}",
           file=sys.stderr, flush=True)
+    uncalibrated = bool(getattr(args, "uncalibrated", False))
+    if uncalibrated:
+        from limbwatch.diagnose.cli import UNCALIBRATED_NOTE
+
+        print(f"closed loop: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
     results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
-                              hold_ms=float(getattr(args, "switch_hold_ms", 0.0) or 0.0), progress=progress)
+                              hold_ms=float(getattr(args, "switch_hold_ms", 0.0) or 0.0), progress=progress,
+                              uncalibrated=uncalibrated)
+    if uncalibrated:
+        print(UNCALIBRATED_NOTE)
     print(render_table(results))
     print(json.dumps(summary(results)))
     if args.closed_loop_json:
