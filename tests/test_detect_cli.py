@@ -94,7 +94,7 @@ def test_bad_model_folder_exits_3(dataset, tmp_path, capsys):
 
 
 def test_export_onnx(trained, tmp_path, capsys):
-    pytest.importorskip("onnxruntime")
+    import onnxruntime  # noqa: F401 - a declared dependency: CI fails, never skips, without it
     out = tmp_path / "m.onnx"
     assert main(["export", str(trained), "--onnx", str(out)]) == 0
     assert out.stat().st_size > 0 and "max |onnxruntime - numpy|" in capsys.readouterr().out

@@ -221,7 +221,7 @@ def test_refuses_to_overwrite_a_folder_that_is_not_a_bundle(paper, tmp_path):
 
 # ------------------------------------------------------------------------------ ONNX
 def test_onnx_matches_numpy(paper, data, tmp_path):
-    pytest.importorskip("onnxruntime")
+    import onnxruntime  # noqa: F401 - a declared dependency: CI fails, never skips, without it
     from limbwatch.detect.export import export_onnx, onnx_scores
 
     out = tmp_path / "m.onnx"

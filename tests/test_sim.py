@@ -96,7 +96,7 @@ def test_same_seed_gives_identical_files(tiny_local, tmp_path):
 
 
 def test_ray_executor_gives_the_same_files(tiny_local, tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray  # a declared dependency (the ray extra): CI fails, never skips, without it
     from limbwatch.sim import simulate_dataset
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -232,7 +232,8 @@ def test_a_silent_limb_is_a_sensor_fault_and_the_scorer_gets_no_made_up_data(sil
     assert [v for _, v in verdicts(events)] == [Verdict.N]
     j = ARRAY_ORDER.index(silent_limb)
     absent = [tk for tk in scorer.seen if not tk.present[j]]
-    assert 200 <= len(absent) <= 201  # the silence, and at most the tick it came back in and all(np.isnan(tk.values[j]).all() for tk in absent)
+    assert 200 <= len(absent) <= 201  # the silence, and at most the tick it came back in
+    assert all(np.isnan(tk.values[j]).all() for tk in absent)  # no made-up (held or interpolated) values
     assert all(tk.present[[i for i in range(4) if i != j]].all() for tk in absent)
 
 
