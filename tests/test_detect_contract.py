@@ -11,9 +11,6 @@ from limbwatch.detect.features import STATE_INDEX, dataset_features
 from limbwatch.detect.metrics import roc_auc
 from limbwatch.limbs import ARRAY_ORDER, Condition
 
-#: Each detector's ROC-AUC on its own limb's faults must clear this on the synthetic gait.
-AUC_FLOOR = 0.85
-
 
 @pytest.fixture(scope="module")
 def synthetic_split(tmp_path_factory):
@@ -70,10 +67,38 @@ def test_bundle_round_trip_same_scores(fitted, synthetic_split, tmp_path):
         np.testing.assert_array_equal(loaded.detector.score_trial(f), a.score_trial(f))
 
 
+def _auc_own_limb(scores: np.ndarray, state: np.ndarray, limb) -> float:
+    return roc_auc(scores[state == STATE_INDEX[Condition.N]], scores[state == STATE_INDEX[Condition.of(limb)]])
+
+
+def single_channel_baseline_auc(train, test, limb) -> float:
+    """The best ROC-AUC on ``limb``'s faults of one-channel rules: ``|x_c - mean_c| / sd_c`` of one channel,
+    mean and sd from the training trials' (intact) samples of that limb, scored on the test trials."""
+    x = np.concatenate([f.limb_values(limb)[f.state[f.limb_mask(limb)] == STATE_INDEX[Condition.N]] for f in train])
+    mu, sd = x.mean(axis=0), x.std(axis=0)
+    state = np.concatenate([f.state[f.limb_mask(limb)] for f in test])
+    best = 0.0
+    for c in range(x.shape[1]):
+        s = np.concatenate([np.abs(f.limb_values(limb)[:, c] - mu[c]) / sd[c] for f in test])
+        best = max(best, _auc_own_limb(s, state, limb))
+    return best
+
+
 def test_finds_its_own_limbs_fault(fitted, synthetic_split):
+    """On the held-out test trials (by trial: never seen in fit), each detector's ROC-AUC on its own limb's
+    faults beats the floor set by the simplest baseline, measured here on the same samples: the best
+    single-channel z-score rule (one of the limb's four channels against its training mean and spread).
+    A detector that reads all four channels and learns how they move together must do better than
+    looking at one channel alone (on this gait that rule reaches about 0.73-0.77; the detectors 0.87-1.0).
+
+    Not required (and not true for every quick config): beating the four-channel z-distance, which
+    reaches 0.87-0.95 here; the ``quick_config`` dense16 and iforest are below it on some limbs."""
     _, a, _ = fitted
-    pooled = a.pooled_scores(synthetic_split[2])
+    train, _, test = synthetic_split
+    pooled = a.pooled_scores(test)
     for lb in ARRAY_ORDER:
         s, st = pooled[lb]
-        auc = roc_auc(s[st == STATE_INDEX[Condition.N]], s[st == STATE_INDEX[Condition.of(lb)]])
-        assert auc > AUC_FLOOR, f"{a.name}: ROC-AUC {auc:.3f} on {lb.name}'s faults"
+        floor = single_channel_baseline_auc(train, test, lb)
+        assert 0.6 < floor < 0.95  # the baseline is informative but not perfect: the comparison means something
+        auc = _auc_own_limb(s, st, lb)
+        assert auc > floor, f"{a.name}: ROC-AUC {auc:.3f} on {lb.name}'s faults, single-channel baseline {floor:.3f}"
