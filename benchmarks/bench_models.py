@@ -29,10 +29,10 @@ from limbwatch.limbs import DISPLAY_ORDER
 from limbwatch.splits import split_trials
 
 try:
-    from benchmarks.common import Section
+    from benchmarks.common import Section, pin_one_core
     from benchmarks.peers import peer_specs
 except ImportError:  # run as a script
-    from common import Section
+    from common import Section, pin_one_core
     from peers import peer_specs
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -101,7 +101,8 @@ def _get(d: dict, *path, default=None):
 
 
 def run(small: bool = False) -> list[Section]:
-    data = bench_dataset(small)
+    data = bench_dataset(small)  # simulated on all cores the first time, then pinned like the other benchmarks
+    pin_one_core()
     ds = load_dataset(data)
     split = split_trials(ds.labeled(), seed=SEED)
     t0 = time.perf_counter()
@@ -119,7 +120,11 @@ def run(small: bool = False) -> list[Section]:
         "(mean + x * std of its training scores, x the largest that catches 99.5 % of the limb's "
         "validation faults). TNR = intact test samples flagged intact, TPR = that limb's damaged test "
         "samples flagged anomalous. Trial accuracy, false alarms per hour and delays come from the "
-        "same Diagnoser on every method's scores.")
+        "same Diagnoser on every method's scores. Every method runs on one core (one BLAS, Arrow and "
+        "torch thread).")
+    sec.notes.append("Peer settings (each as its authors recommend for these data; `benchmarks/peers.py` says "
+                     "why for each departure from the library's defaults): "
+                     + "; ".join(f"**{s.label}**: {s.note}" for s in peer_specs(SEED, small)) + ".")
     per_sample_rows, diag_rows = [], []
     study_row = ["the study (real Minitaur, published)"]
     for lb in DISPLAY_ORDER:

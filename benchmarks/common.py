@@ -86,7 +86,7 @@ def fmt(v: float | str) -> str:
 
 
 def pin_one_core() -> None:
-    """Run on one core (figures 'per core'), and keep Arrow and BLAS to one thread."""
+    """Run on one core (figures 'per core'), and keep Arrow, BLAS and torch to one thread."""
     try:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     except (AttributeError, OSError):
@@ -95,6 +95,14 @@ def pin_one_core() -> None:
 
     pa.set_cpu_count(1)
     pa.set_io_thread_count(1)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)  # kept for the rest of the process (BLAS/OpenMP pools)
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is an optional extra
+        return
+    torch.set_num_threads(1)
 
 
 def machine() -> dict:

@@ -10,6 +10,16 @@ Peers are benchmark-only: they are not registered and cannot be saved in a bundl
 Training sets are subsampled (``max_train_samples``, seeded) where a peer's fit
 scales worse than linearly (OCSVM, LOF) or its scoring grows with the training set
 (ECOD); the cap is printed with the results.
+
+Each peer runs at its authors' recommended settings for data like these (PyOD's
+defaults unless a setting below says otherwise, and why): :func:`peer_specs` holds
+them, with the reason for each departure, and the benchmark prints them
+(``BENCHMARKS.md``). The PyOD AutoEncoder gets the study model's shape and budget, so
+that it is a fair peer of limbwatch's ``paper`` model: hidden ``[8, 4, 2]`` (PyOD
+mirrors the encoder, so 4 -> 8 -> 4 -> 2 -> 4 -> 8 -> 4: a 2-unit bottleneck narrower
+than the 4 inputs), 30 epochs, batch 512, and 8 restarts as ours does them (8 seeds
+trained about 300 steps each, the lowest mean training reconstruction error goes on
+to the 30 epochs).
 """
 
 from __future__ import annotations
@@ -31,6 +41,8 @@ class PeerConfig:
     params: tuple = ()  # (name, value) pairs passed to the estimator
     max_train_samples: int = 50_000
     seed: int = 0
+    restarts: int = 1  # candidate seeds seed, seed+1, ...: each trained restart_steps, the best goes on
+    restart_steps: int = 300  # as limbwatch's PaperConfig.init_steps
 
 
 def _make_pyod(name: str, params: Mapping, seed: int):
@@ -104,7 +116,22 @@ class PyODPeer(_PerLimbPeer):
         self.name = f"pyod.{self.config.estimator}"
 
     def _fit_one(self, x: np.ndarray, limb: Limb):
-        est = _make_pyod(self.config.estimator, dict(self.config.params), self.config.seed)
+        params = dict(self.config.params)
+        seed = self.config.seed
+        if self.config.restarts > 1:
+            # Restarts as limbwatch's paper model does them: each candidate initialisation trains for about
+            # restart_steps Adam steps (whole epochs), the one with the lowest mean training reconstruction
+            # error goes on to the full epochs. PyOD rebuilds the network on fit(), so the winner is
+            # retrained from its own seed: the same initialisation and, seeded, the same first epochs.
+            steps_per_epoch = max(1, x.shape[0] // int(params.get("batch_size", 32)))
+            short = dict(params, epoch_num=max(1, -(-self.config.restart_steps // steps_per_epoch)))
+            losses = []
+            for k in range(self.config.restarts):
+                est = _make_pyod(self.config.estimator, short, seed + k)
+                est.fit(x)
+                losses.append(float(np.mean(est.decision_function(x))))
+            seed = seed + int(np.argmin(losses))
+        est = _make_pyod(self.config.estimator, params, seed)
         est.fit(x)
         return est
 
@@ -143,18 +170,29 @@ def peer_specs(seed: int, small: bool) -> list[PeerSpec]:
     """The peers of the benchmark, with the settings they run at."""
     cap_fast = 20_000 if small else 60_000
     cap_slow = 3_000 if small else 8_000
-    ae_params = (("epoch_num", 5 if small else 10), ("batch_size", 256), ("hidden_neuron_list", [8, 4]),
-                 ("batch_norm", False), ("dropout_rate", 0.0), ("contamination", 0.01))
+    # The study model's shape and budget (limbwatch.detect.autoencoder.PaperConfig: hidden (8, 4, 2), 30 epochs,
+    # batch <= 512, 8 initialisations); PyOD's defaults for the rest (Adam lr 1e-3, weight decay 1e-5,
+    # batch norm, dropout 0.2, standardised inputs). contamination only sets PyOD's own threshold, unused here.
+    ae_params = (("hidden_neuron_list", [8, 4, 2]), ("epoch_num", 30), ("batch_size", 512))
     specs = [
-        ("pyod.AutoEncoder", PyODPeer, PeerConfig("AutoEncoder", ae_params, cap_fast, seed), "hidden [8, 4], 10 epochs"),
-        ("pyod.IForest", PyODPeer, PeerConfig("IForest", (("n_estimators", 100),), cap_fast, seed), "100 trees"),
-        ("pyod.OCSVM", PyODPeer, PeerConfig("OCSVM", (("nu", 0.05),), cap_slow, seed), "rbf, nu 0.05"),
-        ("pyod.LOF", PyODPeer, PeerConfig("LOF", (("n_neighbors", 20),), cap_slow, seed), "20 neighbours"),
-        ("pyod.ECOD", PyODPeer, PeerConfig("ECOD", (), cap_fast, seed), ""),
-        ("pyod.PCA", PyODPeer, PeerConfig("PCA", (), cap_fast, seed), "weighted projection distance"),
+        ("pyod.AutoEncoder", PyODPeer, PeerConfig("AutoEncoder", ae_params, cap_fast, seed, restarts=8),
+         "hidden [8, 4, 2] (4-8-4-2-4-8-4, bottleneck 2 < 4 inputs), 30 epochs, batch 512, 8 restarts of "
+         "300 steps (the best goes on), as the study model; PyOD defaults otherwise (lr 1e-3, batch norm, "
+         "dropout 0.2)"),
+        ("pyod.IForest", PyODPeer, PeerConfig("IForest", (("n_estimators", 100),), cap_fast, seed),
+         "100 trees (PyOD default)"),
+        ("pyod.OCSVM", PyODPeer, PeerConfig("OCSVM", (("nu", 0.05),), cap_slow, seed),
+         "rbf (PyOD default); nu 0.05 instead of 0.5: nu bounds the share of training outliers, and the "
+         "training samples are all intact"),
+        ("pyod.LOF", PyODPeer, PeerConfig("LOF", (("n_neighbors", 20),), cap_slow, seed),
+         "20 neighbours (PyOD default)"),
+        ("pyod.ECOD", PyODPeer, PeerConfig("ECOD", (), cap_fast, seed), "PyOD defaults"),
+        ("pyod.PCA", PyODPeer, PeerConfig("PCA", (), cap_fast, seed),
+         "weighted projection distance (PyOD defaults)"),
         ("river.HalfSpaceTrees", RiverHSTPeer,
          PeerConfig("HalfSpaceTrees", (("n_trees", 10), ("height", 8), ("window_size", 250)),
-                    5_000 if small else 20_000, seed), "10 trees, height 8, streaming"),
+                    5_000 if small else 20_000, seed), "10 trees, height 8, window 250 (river defaults), streaming"),
     ]
-    return [PeerSpec(label, (lambda c=cls, cfg=cfg: c(cfg)), note="; ".join(x for x in (note, f"train cap {cfg.max_train_samples}/limb") if x))
+    return [PeerSpec(label, (lambda c=cls, cfg=cfg: c(cfg)),
+                     note="; ".join(x for x in (note, f"train cap {cfg.max_train_samples}/limb") if x))
             for label, cls, cfg, note in specs]
