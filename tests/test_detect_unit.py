@@ -264,14 +264,22 @@ def test_evaluating_training_trials_of_another_dataset_is_refused(data, tmp_path
             select_trials(bundle, load_dataset(other), split)
 
 
-def test_paper_roc_auc_above_0_9_per_limb_on_the_synthetic_gait(paper, tmp_path):
-    """Where a lost limb's own signals change (the synthetic gait), its own model finds it (fresh trials)."""
+def test_paper_beats_the_single_channel_baseline_per_limb_on_fresh_synthetic_trials(paper, data, tmp_path):
+    """Where a lost limb's own signals change (the synthetic gait), its own model finds it on fresh trials
+    (another seed: never seen in fit), better than the best single-channel z-score rule on the same
+    samples (``test_detect_contract.single_channel_baseline_auc``: the floor is that baseline, measured
+    here, not a number chosen under today's result)."""
     from limbwatch.detect.evaluate import evaluate_detector
+
+    from test_detect_contract import single_channel_baseline_auc
 
     root = write_synthetic_dataset(tmp_path / "fresh", seed=11, duration_s=10.0,
                                    trials_per_condition={c: 1 for c in SMALL})
     ds = load_dataset(root)
-    ev = evaluate_detector(paper, dataset_features(ds, ds.labeled()))
+    fresh = dataset_features(ds, ds.labeled())
+    ev = evaluate_detector(paper, fresh)
     assert set(ev["per_limb"]) == {"LF", "RF", "LB", "RB"}
+    train = data[1][0]
     for limb, r in ev["per_limb"].items():
-        assert r["roc_auc"] > 0.9, f"{limb}: {r['roc_auc']:.3f}"
+        floor = single_channel_baseline_auc(train, fresh, Limb[limb])
+        assert r["roc_auc"] > floor, f"{limb}: {r['roc_auc']:.3f}, single-channel baseline {floor:.3f}"

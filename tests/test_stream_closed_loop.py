@@ -19,13 +19,9 @@ from limbwatch.verdict import Verdict, recovery_gait
 
 
 @pytest.fixture(scope="module")
-def model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from limbwatch.diagnose import DEFAULT_MODEL
-    from limbwatch.diagnose.compare import compare_models
-
-    out = tmp_path_factory.mktemp("closed_loop_model")
-    compare_models(quick_dataset, models=[DEFAULT_MODEL], seed=0, save_dir=out, log=lambda m: None)
-    return out / DEFAULT_MODEL
+def model(default_model: Path) -> Path:
+    """The default model trained on the quick preset (conftest, shared)."""
+    return default_model
 
 
 def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(model: Path):
