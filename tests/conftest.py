@@ -40,3 +40,26 @@ def artifacts_dir() -> Path:
     """Where tests keep artefacts worth looking at (screenshots)."""
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+@pytest.fixture(scope="session")
+def default_model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default model (with its calibrated Diagnoser) trained by ``train_model`` on the shared `quick`
+    data, split seed 0: its test split (one whole-trial loss per limb, one intact trial) is held out."""
+    from limbwatch.detect.pipeline import train_model
+    from limbwatch.diagnose import DEFAULT_MODEL
+
+    out = tmp_path_factory.mktemp("default_model") / DEFAULT_MODEL
+    train_model(quick_dataset, out, model=DEFAULT_MODEL, seed=0, log=lambda m: None)
+    return out
+
+
+@pytest.fixture(scope="session")
+def midrun_heldout(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Eight short mid-run lost-limb trials (two per limb; the quadrupedal controller keeps pronking after
+    the loss, no switch), simulator seed 7: no model trained on the `quick` data (seed 0) has seen them.
+    `quick` itself puts its four mid-run trials in the training split, so none of them is held out."""
+    from helpers import simulate_midrun_trials
+
+    return simulate_midrun_trials(tmp_path_factory.mktemp("midrun") / "data", seed=7, per_limb=2, gait_s=8.0,
+                                  jobs=2)

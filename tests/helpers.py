@@ -30,3 +30,24 @@ def synthetic_trial(*, stand_s: float = 2.0, pronk_s: float = 4.0, rate_hz: floa
         values[:, j, 3] = ib + rng.normal(0, noise * 20, n)
     time_ms = 5000.0 + t_s * 1000.0
     return Trial.from_arrays(np.round(time_ms, 1), values), moving
+
+
+def simulate_midrun_trials(out, *, seed: int, per_limb: int = 2, gait_s: float = 8.0, jobs: int = 2):
+    """Mid-run lost-limb trials only (the quadrupedal controller keeps pronking after the loss: no switch),
+    short, with serial artefacts, written as a dataset folder (files + manifest.csv). ``seed`` other than
+    the shared ``quick`` data's 0 gives trials no model trained on ``quick`` has seen."""
+    from pathlib import Path
+
+    from limbwatch.dataset import write_manifest
+    from limbwatch.fsutil import atomic_write_bytes
+    from limbwatch.sim.dataset import Preset, _run_local, preset_specs, trial_relpath
+
+    out = Path(out)
+    preset = Preset("midrun-heldout", (), midrun_per_limb=per_limb, gait_s=(gait_s, gait_s), stand_s=(1.0, 1.5))
+    specs = preset_specs(preset, seed=seed, clean=False)
+    by_index = {s.index: s for s in specs}
+    for index, data, _summary in _run_local(specs, jobs):
+        atomic_write_bytes(out / trial_relpath(by_index[index]), data)
+    write_manifest(out / "manifest.csv", [{"file": trial_relpath(s), "condition": s.condition.name,
+                                           "trial": s.index, "fault_time_ms": s.fault_time_ms} for s in specs])
+    return out

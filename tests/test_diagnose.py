@@ -9,7 +9,7 @@ import pytest
 
 from limbwatch.detect import registry
 from limbwatch.detect.features import trial_features
-from limbwatch.diagnose import DEFAULT_MODEL, Diagnoser, load_diagnoser
+from limbwatch.diagnose import Diagnoser, load_diagnoser
 from limbwatch.diagnose.diagnoser import _CODE
 from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
 from limbwatch.limbs import Condition, Limb
@@ -205,26 +205,38 @@ def test_report_measures(synth):
     json.dumps(r)
 
 
-def test_default_model_names_every_quick_trial(quick_dataset, tmp_path, capsys):
-    """Train the default model on quick's split, then `limbwatch diagnose --json` every quick trial."""
+def test_default_model_names_the_held_out_quick_trials(default_model, quick_dataset, midrun_heldout, capsys):
+    """`limbwatch diagnose --json` on the trials the default model never saw: the test split of `quick`
+    (as ``bundle.json`` records it: one intact trial and one whole-trial loss per limb) and the held-out
+    mid-run losses (conftest). Every object has the documented keys; the verdict is right on at least
+    ``k`` of the ``n`` trials, ``k`` the smallest count a guess among the five verdicts reaches with
+    probability < 1 % (13 trials: k = 7); an intact trial never alarms. (The trials the model was
+    trained or validated on are not a measure of anything and are not used.)"""
     from limbwatch.cli import main
     from limbwatch.dataset import load_dataset
-    from limbwatch.diagnose.compare import compare_models
+    from limbwatch.detect.bundle import read_bundle_json
 
-    compare_models(quick_dataset, models=[DEFAULT_MODEL], seed=0, save_dir=tmp_path, log=lambda m: None)
-    ds = load_dataset(quick_dataset)
-    files = [str(i.path) for i in ds.labeled()]
+    from test_detection_before_switch import guess_floor
+
+    test_part = read_bundle_json(default_model)["data"]["parts"]["test"]
+    truth = {str(quick_dataset / p["file"]): p["condition"] for p in test_part}
+    truth.update({str(i.path): i.condition.value for i in load_dataset(midrun_heldout).labeled()})
+    assert len(truth) == 13 and {"N", "LF", "RF", "LB", "RB"} <= set(truth.values())
     capsys.readouterr()
-    assert main(["diagnose", str(tmp_path / DEFAULT_MODEL), *files, "--json"]) == 0
+    assert main(["diagnose", str(default_model), *truth, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    truth = {str(i.path): i.condition.value for i in ds.labeled()}
-    assert len(out) == len(files)
+    assert len(out) == len(truth)
+    right = 0
     for r in out:
         assert set(r) == {"file", "verdict", "confidence", "calibrated", "alarm_time_ms", "per_limb",
                           "recovery_gait"}
         assert r["calibrated"] is True
         assert set(r["per_limb"]) == {"LF", "RF", "LB", "RB"}
         assert all(set(v) == {"score", "flagged_share"} for v in r["per_limb"].values())
-        assert r["verdict"] == truth[r["file"]], r
         assert (r["alarm_time_ms"] is None) == (r["verdict"] == "N")
-        assert r["recovery_gait"] == ("pronk" if r["verdict"] == "N" else f"tripod_no_{r['verdict']}")
+        assert r["recovery_gait"] == ("pronk" if r["verdict"] == "N" else
+                                      "stand" if r["verdict"] == "unknown" else f"tripod_no_{r['verdict']}")
+        if truth[r["file"]] == "N":
+            assert r["verdict"] == "N", r
+        right += r["verdict"] == truth[r["file"]]
+    assert right >= guess_floor(len(out), p=0.2), f"{right} of {len(out)} held-out trials named right"

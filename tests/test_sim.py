@@ -230,29 +230,67 @@ def test_quick_preset_signals_are_physical(quick_dataset_clean):
             assert rms[j] < 0.5 * np.median(others), (info.path, rms)
 
 
-def test_quick_preset_meets_the_validation_thresholds(quick_dataset):
+def _hop_frequency_from_log(path: Path) -> float:
+    """The dominant frequency (Hz) of the legs' mean extension over the trial's longest stretch of motion,
+    measured from the written log alone (not from the engine's own touchdown count)."""
+    from limbwatch.detect.features import trial_features
+
+    f = trial_features(read_log(path))
+    edges = np.flatnonzero(np.diff(np.r_[0, f.motion.astype(int), 0]))
+    starts, stops = edges[::2], edges[1::2]
+    k = int(np.argmax(stops - starts))
+    seg = f.grid.values[starts[k]:stops[k], :, 0]
+    ext = np.array([np.mean(r[np.isfinite(r)]) if np.isfinite(r).any() else np.nan for r in seg])
+    ext = np.where(np.isfinite(ext), ext, np.nanmean(ext)) - np.nanmean(ext)
+    n = 8 * len(ext)  # zero-padded: 1/8 of the FFT's natural bin width
+    spec = np.abs(np.fft.rfft(ext * np.hanning(len(ext)), n))
+    freq = np.fft.rfftfreq(n, 1.0 / f.grid.rate_hz)
+    band = freq > 0.5
+    return float(freq[band][np.argmax(spec[band])])
+
+
+def test_quick_validation_agrees_with_the_logs(quick_dataset):
+    """validation.json is checked against values it does not compute itself (it was a self-grade with
+    thresholds copied from the code): the hop frequency measured here from each intact trial's log (the
+    dominant frequency of the legs' extension while pronking) agrees with the engine's touchdown count in
+    validation.json to within 0.2 Hz (12 s of gait: the count's resolution is 1/12 Hz, the spectrum's
+    about 1/10 Hz; their sum, rounded up). The intact robot never falls on flat ground. Each summary figure is the mean of its
+    per-trial rows."""
     report = json.loads((quick_dataset / "validation.json").read_text())
+    rows = [t for t in report["trials"] if t["condition"] == "N" and not t["midrun"]]
+    assert len(rows) == 5 and all(t["upright"] for t in rows)
+    for t in rows:
+        path = quick_dataset / f"N/trial_{t['index']:03d}.txt"
+        measured = _hop_frequency_from_log(path)
+        assert abs(measured - t["hop_frequency_hz"]) <= 0.2, (path, measured, t["hop_frequency_hz"])
     per = report["conditions"]
-    assert per["N"]["trials"] >= 5
-    assert per["N"]["upright_share"] >= 0.95
-    assert abs(per["N"]["speed_ratio_mean"] - 1.0) <= 0.20
-    assert per["N"]["speed_within_20pct_share"] >= 0.8
-    for c in ("LF", "RF", "LB", "RB"):
-        assert per[c]["upright_share"] >= 0.80, c
-        assert per[c]["speed_mps_mean"] > 0.0, c  # moving forward
-        assert per[c]["hop_frequency_hz_mean"] > 1.0, c
-    assert per["N"]["hop_frequency_hz_mean"] > 1.0
-    assert report["ok"] is True
-    # the summary agrees with its per-trial rows
-    n_rows = [t for t in report["trials"] if t["condition"] == "N" and not t["midrun"]]
-    assert per["N"]["upright_share"] == pytest.approx(np.mean([t["upright"] for t in n_rows]))
+    assert per["N"]["hop_frequency_hz_mean"] == pytest.approx(np.mean([t["hop_frequency_hz"] for t in rows]),
+                                                             abs=1e-3)
+    assert per["N"]["upright_share"] == pytest.approx(np.mean([t["upright"] for t in rows]))
 
 
-def test_quick_files_are_written_by_the_log_writer(quick_dataset_clean):
-    """Clean files are exactly what ``write_log`` writes for the trial read back."""
-    from limbwatch.logs import format_log_lines
-
+def test_quick_files_follow_the_log_format(quick_dataset_clean):
+    """A clean file, checked line by line against the input contract (shared/spec/gait-log-format.md) by a
+    parser written here from the spec, not by the code that wrote it (it was compared with the writer's own
+    output): an optional header starting with ``limb``, then records of six comma-separated fields (limb
+    0-3, time_ms, four finite numbers), time non-decreasing per limb, one record per limb per tick, 60 Hz;
+    and the reader keeps every record."""
     path = next(iter(sorted((quick_dataset_clean / "N").glob("*.txt"))))
-    trial = read_log(path)
-    text = "\n".join(format_log_lines(trial)) + "\n"
-    assert text.encode() == path.read_bytes()
+    lines = path.read_text().splitlines()
+    if lines[0].startswith("limb"):
+        lines = lines[1:]
+    times: dict[int, list[float]] = {j: [] for j in range(4)}
+    for ln in lines:
+        fields = ln.split(",")
+        assert len(fields) == 6, ln
+        limb = int(fields[0])
+        assert 0 <= limb <= 3, ln
+        nums = [float(x) for x in fields[1:]]
+        assert all(math.isfinite(x) for x in nums), ln
+        times[limb].append(nums[0])
+    for j, t in times.items():
+        assert np.all(np.diff(t) >= 0), j
+    assert len({len(t) for t in times.values()}) == 1  # one record per limb per tick
+    period = np.median(np.diff(times[0]))
+    assert 1000 / 60 - 1 <= period <= 1000 / 60 + 1
+    assert read_log(path).report.records_kept == len(lines)

@@ -52,7 +52,6 @@ import numpy as np
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
 from limbwatch.errors import ModelError
-from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.trial import LOG_V1_CHANNELS
 from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
