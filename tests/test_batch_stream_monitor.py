@@ -150,3 +150,28 @@ def test_batch_streaming_and_monitor_agree(calibrated, tmp_path, name, condition
         assert abs(tm - tb) < PERIOD_MS, (tm, tb)
     if not drops:  # nothing for the guard to act on: the monitor ends where `diagnose` ends
         assert mon[-1][1] is batch.verdict
+
+
+def test_monitor_and_diagnose_commands_agree_on_a_capture(default_model, midrun_heldout, tmp_path):
+    """The two commands a user runs, on one held-out simulator capture (serial artefacts and all): ``limbwatch
+    monitor MODEL - < capture`` and ``limbwatch diagnose MODEL capture --json`` give the same final verdict
+    and the same alarm (the first verdict other than N), its time within one tick period (module docstring)."""
+    import json
+    import subprocess
+    import sys
+
+    capture = sorted(midrun_heldout.glob("*/trial_*.txt"))[0]
+    run = [sys.executable, "-m", "limbwatch.cli"]
+    d = subprocess.run([*run, "diagnose", str(default_model), str(capture), "--json"], capture_output=True,
+                       text=True, timeout=300)
+    assert d.returncode == 0, d.stderr
+    diag = json.loads(d.stdout)[0]
+    events = tmp_path / "events.jsonl"
+    m = subprocess.run([*run, "monitor", str(default_model), "-", "--jsonl", str(events)],
+                       stdin=capture.open("rb"), capture_output=True, timeout=300)
+    assert m.returncode == 0, m.stderr
+    verdicts = [e for e in map(json.loads, events.read_text().splitlines()) if e["event"] == "verdict"]
+    alarms = [e for e in verdicts if e["verdict"] != "N"]
+    assert diag["alarm_time_ms"] is not None and alarms
+    assert abs(alarms[0]["time_ms"] - diag["alarm_time_ms"]) < PERIOD_MS, (alarms[0], diag["alarm_time_ms"])
+    assert verdicts[-1]["verdict"] == diag["verdict"]
