@@ -203,7 +203,7 @@ def test_not_a_bundle(tmp_path):
 
 def test_bundle_records_what_the_brief_asks(bundle_dir, paper):
     meta = json.loads((bundle_dir / BUNDLE_JSON).read_text())
-    assert meta["format_version"] == 1 and meta["model"] == "paper"
+    assert meta["format_version"] == 2 and meta["model"] == "paper"
     assert meta["config"]["epochs"] == paper.config.epochs and meta["config"]["batch_size"] == paper.config.batch_size
     assert meta["threshold_rule"]["target_recall"] == paper.threshold_rule.target_recall
     assert meta["files"][WEIGHTS]["sha256"] == file_sha256(bundle_dir / WEIGHTS)
@@ -221,7 +221,7 @@ def test_refuses_to_overwrite_a_folder_that_is_not_a_bundle(paper, tmp_path):
 
 # ------------------------------------------------------------------------------ ONNX
 def test_onnx_matches_numpy(paper, data, tmp_path):
-    pytest.importorskip("onnxruntime")
+    import onnxruntime  # noqa: F401 - a declared dependency: CI fails, never skips, without it
     from limbwatch.detect.export import export_onnx, onnx_scores
 
     out = tmp_path / "m.onnx"
@@ -264,14 +264,22 @@ def test_evaluating_training_trials_of_another_dataset_is_refused(data, tmp_path
             select_trials(bundle, load_dataset(other), split)
 
 
-def test_paper_roc_auc_above_0_9_per_limb_on_the_synthetic_gait(paper, tmp_path):
-    """Where a lost limb's own signals change (the synthetic gait), its own model finds it (fresh trials)."""
+def test_paper_beats_the_single_channel_baseline_per_limb_on_fresh_synthetic_trials(paper, data, tmp_path):
+    """Where a lost limb's own signals change (the synthetic gait), its own model finds it on fresh trials
+    (another seed: never seen in fit), better than the best single-channel z-score rule on the same
+    samples (``test_detect_contract.single_channel_baseline_auc``: the floor is that baseline, measured
+    here, not a number chosen under today's result)."""
     from limbwatch.detect.evaluate import evaluate_detector
+
+    from test_detect_contract import single_channel_baseline_auc
 
     root = write_synthetic_dataset(tmp_path / "fresh", seed=11, duration_s=10.0,
                                    trials_per_condition={c: 1 for c in SMALL})
     ds = load_dataset(root)
-    ev = evaluate_detector(paper, dataset_features(ds, ds.labeled()))
+    fresh = dataset_features(ds, ds.labeled())
+    ev = evaluate_detector(paper, fresh)
     assert set(ev["per_limb"]) == {"LF", "RF", "LB", "RB"}
+    train = data[1][0]
     for limb, r in ev["per_limb"].items():
-        assert r["roc_auc"] > 0.9, f"{limb}: {r['roc_auc']:.3f}"
+        floor = single_channel_baseline_auc(train, fresh, Limb[limb])
+        assert r["roc_auc"] > floor, f"{limb}: {r['roc_auc']:.3f}, single-channel baseline {floor:.3f}"
