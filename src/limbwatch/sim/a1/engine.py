@@ -1,0 +1,308 @@
+"""One simulated A1 trial: standing, a gait, standing again; logged as a JointState CSV at 500 Hz.
+
+Control and physics run at 1 kHz: the gait (:mod:`limbwatch.sim.a1.gait`) gives
+joint targets, a PD servo the torque commands, the motor model
+(:mod:`limbwatch.sim.a1.motor`: current limit, back-EMF, battery voltage) the
+winding currents and the shaft torques applied. Every second step is logged
+(500 Hz, the rate of Unitree's ``legged_sdk`` low-level loop, ``dt = 0.002``) with
+sensor noise: encoder noise and quantisation, velocity noise, a per-motor current
+offset and noise; the effort is the driver's estimate from the measured current
+(``k_t G i``, nominal constants), as Unitree's ``tauEst``. Unless ``clean``: time-stamp
+jitter and lost messages (missing rows), as in a recorded topic. The Minitaur
+simulator's serial artefacts (banners, partial and garbled lines) have no
+counterpart in a CSV export and are not made.
+
+All randomness comes from ``numpy.random.default_rng([seed, index, stream])``:
+same spec, same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from limbwatch.errors import SimulationError
+from limbwatch.jointcsv import LEG_ORDER, format_joint_csv, parse_joint_csv
+from limbwatch.limbs import Limb
+from limbwatch.sim.a1 import gait as gt
+from limbwatch.sim.a1 import motor as mot
+from limbwatch.sim.a1.robot import JOINTS, LEG_LIMB, LEGS, LIMB_LEG, A1Physics, A1Robot, FaultKind
+from limbwatch.trial import Trial
+
+CONTROL_RATE_HZ = 1000.0
+LOG_RATE_HZ = 500.0
+SETTLE_S = 0.3
+FALLEN_UP_Z = 0.5
+#: Integral gain of the speed loop (step speed corrected by the body's measured speed), 1/s.
+SPEED_KI_PER_S = 1.5
+#: Tripod gait: foot offsets that move the body away from the lost corner (m), and hop height (m).
+TRIPOD_SHIFT_M = 0.04
+TRIPOD_STEP_HEIGHT_M = 0.02
+
+
+@dataclass(frozen=True)
+class A1Noise:
+    encoder_rad: float = 1e-4
+    encoder_lsb_rad: float = 2 * math.pi / (2**15 * mot.GEAR_RATIO)  # 15-bit rotor encoder through the gear
+    velocity_rad_s: float = 0.02
+    current_a: float = 0.08
+    current_offset_a: float = 0.05
+    current_lsb_a: float = 0.01
+
+
+@dataclass(frozen=True)
+class A1Artefacts:
+    jitter_ms: float = 0.25
+    drop_row_prob: float = 0.002
+
+
+@dataclass(frozen=True)
+class A1TrialSpec:
+    """Everything that defines one A1 trial; the CSV is a pure function of it."""
+
+    index: int
+    seed: int
+    limb: Limb | None = None  # the faulty limb (None: intact)
+    fault: FaultKind | None = None
+    fault_joint: str | None = None  # hip, thigh or calf, for locked and weak
+    weak_scale: float = 0.4  # a weak motor's current limit, share of nominal
+    fault_time_s: float | None = None  # gait time of a mid-run fault; None: the whole trial
+    gait: gt.Gait = gt.Gait.TROT
+    speed_mps: float = 0.3
+    gait_s: float = 8.0
+    stand_before_s: float = 1.0
+    stand_after_s: float = 1.0
+    friction: float = 0.9
+    payload_kg: float = 0.0
+    battery_v: float = mot.BATTERY_V
+    motor_strength: tuple[float, ...] = (1.0,) * 12
+    start_yaw_rad: float = 0.0
+    boot_ms: int = 3000
+    clean: bool = False
+    physics: A1Physics = A1Physics()
+    noise: A1Noise = A1Noise()
+    artefacts: A1Artefacts = A1Artefacts()
+    params: gt.GaitParams = gt.GaitParams(kp_nm_per_rad=150.0, hip_kp_nm_per_rad=150.0)
+
+    def __post_init__(self):
+        if (self.limb is None) != (self.fault is None):
+            raise SimulationError("an A1 trial has both a faulty limb and a fault kind, or neither")
+        if self.fault in (FaultKind.LOCKED, FaultKind.WEAK) and self.fault_joint not in JOINTS:
+            raise SimulationError(f"fault {self.fault} needs a joint ({', '.join(JOINTS)})")
+
+    @property
+    def is_midrun(self) -> bool:
+        return self.fault is not None and self.fault_time_s is not None
+
+    @property
+    def duration_s(self) -> float:
+        return self.stand_before_s + self.gait_s + self.stand_after_s
+
+    @property
+    def fault_time_ms(self) -> int | None:
+        if not self.is_midrun:
+            return None
+        return int(self.boot_ms + round((self.stand_before_s + float(self.fault_time_s)) * 1000.0))
+
+    @property
+    def tripod(self) -> bool:
+        """The controller knows a leg is gone (whole-trial lost or lower leg) and runs the tripod gait."""
+        return self.fault in (FaultKind.LOST, FaultKind.LOWER) and not self.is_midrun
+
+    def rng(self, stream: int = 0) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.index, stream])
+
+
+@dataclass
+class A1Run:
+    spec: A1TrialSpec
+    csv: bytes
+    upright: bool
+    forward_speed_mps: float
+    gait_frequency_hz: float
+    distance_m: float
+    steps: int
+    fell_at_s: float | None = None
+    rms_current_a: dict = field(default_factory=dict)
+
+    @property
+    def trial(self) -> Trial:
+        return parse_joint_csv(self.csv, source=f"sim-a1:{self.spec.seed}:{self.spec.index}")
+
+    def summary(self) -> dict:
+        s = self.spec
+        return {"index": s.index, "condition": "N" if s.limb is None else s.limb.name,
+                "fault": "" if s.fault is None else s.fault.value, "midrun": s.is_midrun, "gait": s.gait.value,
+                "speed_cmd_mps": s.speed_mps, "speed_mps": round(self.forward_speed_mps, 4),
+                "upright": self.upright, "distance_m": round(self.distance_m, 4),
+                "gait_frequency_hz": round(self.gait_frequency_hz, 4), "tripod": s.tripod,
+                "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
+                "rms_current_a": self.rms_current_a, "steps": self.steps}
+
+
+def run_a1_trial(spec: A1TrialSpec) -> A1Run:
+    """Simulate ``spec`` in a fresh PyBullet client (DIRECT)."""
+    import pybullet as p
+
+    cid = p.connect(p.DIRECT)
+    if cid < 0:
+        raise SimulationError("cannot start a PyBullet client")
+    try:
+        return _run(p, cid, spec)
+    finally:
+        p.disconnect(cid)
+
+
+def _dominant_frequency(x: np.ndarray, rate_hz: float) -> float:
+    x = x - x.mean()
+    if x.size < 16 or not np.any(x):
+        return 0.0
+    spec = np.abs(np.fft.rfft(x * np.hanning(x.size)))
+    f = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
+    spec[f < 0.5] = 0.0
+    return float(f[int(np.argmax(spec))])
+
+
+def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
+    gp = spec.params
+    dt = spec.physics.dt_s
+    stand_q = gt.stand_pose(gp)
+    robot = A1Robot(p, cid, friction=spec.friction, stand_q=stand_q, payload_kg=spec.payload_kg,
+                    start_yaw_rad=spec.start_yaw_rad, physics=spec.physics)
+    lost_leg = LEGS.index(LIMB_LEG[spec.limb]) if spec.limb is not None else None
+    if spec.fault is not None and not spec.is_midrun and spec.fault is not FaultKind.LOCKED:
+        robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
+    gait = gt.Gait.TRIPOD if spec.tripod else spec.gait
+    if spec.tripod:
+        import dataclasses
+
+        gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M)
+        dx, dy = gt.tripod_offsets(lost_leg, TRIPOD_SHIFT_M)
+    else:
+        dx, dy = np.zeros(4), np.zeros(4)
+    limit_scale = np.ones(12)
+    fault_joint_k = None if spec.fault_joint is None or lost_leg is None else 3 * lost_leg + JOINTS.index(
+        spec.fault_joint)
+    strength = np.asarray(spec.motor_strength, dtype=float)
+
+    settle = int(round(SETTLE_S / dt))
+    n_steps = int(round(spec.duration_s / dt))
+    gait_start = int(round(spec.stand_before_s / dt))
+    gait_stop = gait_start + int(round(spec.gait_s / dt))
+    fault_step = None
+    if spec.fault is not None:
+        fault_step = gait_start + int(round(float(spec.fault_time_s) / dt)) if spec.is_midrun else 0
+    log_every = int(round(CONTROL_RATE_HZ / LOG_RATE_HZ))
+    n_log = n_steps // log_every
+    true = np.zeros((n_log, 4, 3, 3))  # q, dq, current per leg, joint
+    ramp_steps = int(round(gp.speed_ramp_s / dt))
+    stand_ramp = int(round(gp.stand_ramp_s / dt))
+
+    v_int = 0.0
+    up_min, fell_at = 1.0, None
+    speeds: list[float] = []
+    start_pos = end_pos = None
+    cur_sq = np.zeros(4)
+    cur_n = 0
+    thigh_log = []
+
+    def control(k_gait: int | None, q, dq, b) -> np.ndarray:
+        nonlocal v_int
+        if k_gait is None or k_gait < 0:
+            x, z = np.zeros(4), np.full(4, -gp.body_height_m)
+        else:
+            t = k_gait * dt
+            v_cmd = spec.speed_mps * min(1.0, k_gait / max(ramp_steps, 1))
+            if k_gait >= ramp_steps:
+                v_int = float(np.clip(v_int + SPEED_KI_PER_S * (spec.speed_mps - b.forward_velocity_mps) * dt,
+                                      -spec.speed_mps, spec.speed_mps))
+            x, z = gt.foot_targets(gt.gait_phases(t, gait), gait, v_cmd + v_int, gp)
+        qd = gt.joint_targets(x + dx, z, b.pitch_rad, b.roll_rad, gp, y=dy)
+        if spec.tripod:
+            qd[3 * lost_leg + 1] = gt.TUCKED_THIGH_RAD
+            qd[3 * lost_leg + 2] = gt.TUCKED_CALF_RAD
+        return qd
+
+    current = np.zeros(12)
+    total_steps = settle + n_steps
+    for k in range(-settle, n_steps):
+        q, dq = robot.joint_state()
+        b = robot.body_state()
+        if fault_step is not None and k == fault_step:
+            if spec.fault is FaultKind.WEAK:
+                limit_scale[fault_joint_k] = spec.weak_scale
+            elif spec.fault is FaultKind.LOCKED or spec.is_midrun:
+                robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
+        in_gait = gait_start <= k < gait_stop
+        qd = control(k - gait_start if in_gait else None, q, dq, b)
+        if k < 0:  # settling: ease into the stance from the initial pose
+            qd = stand_q + (qd - stand_q) * min(1.0, (k + settle) / max(stand_ramp, 1))
+        tau_cmd = gt.servo(qd, q, dq, gp)
+        current, torque = mot.motor_step(tau_cmd, dq, battery_v=spec.battery_v, current_limit_scale=limit_scale,
+                                         strength=strength)
+        robot.apply_torques(torque)
+        robot.step()
+        if k < 0:
+            continue
+        if k == gait_start:
+            start_pos = b.position_m.copy()
+        if k == gait_stop:
+            end_pos = b.position_m.copy()
+        if k >= gait_start:
+            up_min = min(up_min, b.up_z)
+            if fell_at is None and b.up_z < FALLEN_UP_Z:
+                fell_at = (k - gait_start) * dt
+        if in_gait and k >= gait_start + ramp_steps:
+            speeds.append(b.forward_velocity_mps)
+        if in_gait:
+            cur_sq += (current.reshape(4, 3) ** 2).sum(axis=1)
+            cur_n += 3
+        if k % log_every == 0 and k // log_every < n_log:
+            row = k // log_every
+            true[row, :, :, 0] = q.reshape(4, 3)
+            true[row, :, :, 1] = dq.reshape(4, 3)
+            true[row, :, :, 2] = current.reshape(4, 3)
+            if in_gait:
+                thigh_log.append(q.reshape(4, 3)[:, 1])
+    if end_pos is None:
+        end_pos = robot.body_state().position_m.copy()
+    # Gait frequency from the signals: the dominant frequency of a healthy leg's thigh angle.
+    healthy = [k for k in range(4) if k != lost_leg]
+    th = np.asarray(thigh_log)
+    freq = float(np.median([_dominant_frequency(th[:, k], LOG_RATE_HZ) for k in healthy])) if th.size else 0.0
+    t_ms, values = _sensors(spec, true)
+    comments = [f"limbwatch simulated Unitree A1 (pybullet_data/a1/a1.urdf), log {LOG_RATE_HZ:.0f} Hz, "
+                f"seed {spec.seed}, trial {spec.index}"]
+    csv = format_joint_csv(t_ms, values, JOINTS, comments=comments)
+    dist = float(np.hypot(*(end_pos[:2] - start_pos[:2]))) if start_pos is not None else 0.0
+    rms = np.sqrt(cur_sq / max(cur_n, 1))
+    return A1Run(spec=spec, csv=csv, upright=fell_at is None, forward_speed_mps=float(np.mean(speeds)) if speeds
+                 else 0.0, gait_frequency_hz=freq, distance_m=dist, steps=total_steps, fell_at_s=fell_at,
+                 rms_current_a={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(LEGS, rms, strict=True)})
+
+
+def _sensors(spec: A1TrialSpec, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The logged rows: ``(time_ms (T,), values (T, 4 legs, 3 joints x 4 signals))`` after noise and artefacts."""
+    n = spec.noise
+    rng = spec.rng(1)
+    T = true.shape[0]
+    q = true[..., 0] + rng.normal(0.0, n.encoder_rad, (T, 4, 3))
+    q = np.round(q / n.encoder_lsb_rad) * n.encoder_lsb_rad
+    dq = true[..., 1] + rng.normal(0.0, n.velocity_rad_s, (T, 4, 3))
+    offset = rng.normal(0.0, n.current_offset_a, (4, 3))
+    cur = true[..., 2] + offset + rng.normal(0.0, n.current_a, (T, 4, 3))
+    cur = np.round(cur / n.current_lsb_a) * n.current_lsb_a
+    tau = mot.A1_MOTOR.joint_torque_per_amp * cur  # the driver's estimate, nominal constants
+    values = np.stack([q, dq, tau, cur], axis=-1).reshape(T, 4, 12)
+    t_ms = spec.boot_ms + np.arange(T) * (1000.0 / LOG_RATE_HZ)
+    if not spec.clean:
+        a = spec.artefacts
+        art = spec.rng(3)
+        t_ms = np.maximum.accumulate(t_ms + np.clip(art.normal(0.0, a.jitter_ms, T), -1.0, 1.0))
+        keep = art.random(T) >= a.drop_row_prob
+        keep[0] = keep[-1] = True
+        t_ms, values = t_ms[keep], values[keep]
+    assert tuple(LEG_ORDER) == LEGS
+    return t_ms, values
