@@ -261,7 +261,15 @@ def read_log(path: str | Path, *, strict: bool = False) -> Trial:
 
 
 def parse_log_bytes(data: bytes, *, source: str | None = None, strict: bool = False) -> Trial:
-    """Like :func:`read_log`, on the bytes of a capture."""
+    """Like :func:`read_log`, on the bytes of a capture.
+
+    A JointState CSV (a 12-joint robot's log, :mod:`limbwatch.jointcsv`) is recognised by
+    its header and read by that module (always strictly: it has no line-level recovery).
+    """
+    from limbwatch.jointcsv import is_joint_csv, parse_joint_csv
+
+    if is_joint_csv(data):
+        return parse_joint_csv(bytes(data), source=source)
     return _parse_bytes(bytes(data), source, strict)
 
 

@@ -28,6 +28,10 @@ class MotionRule:
     min_rest_s: float = 0.5
     min_bout_s: float = 1.0
     velocity_channel: str = "velocity_mps"
+    #: Data without ``velocity_channel`` (a 12-joint robot's joint log): the RMS over the
+    #: joint-velocity channels (unit rad/s) against this threshold. A standing robot's joints
+    #: are still up to sensor noise (a few 0.01 rad/s); a trotting one's swing at several rad/s.
+    joint_velocity_rms_rad_s: float = 0.5
 
 
 def _runs(mask: np.ndarray, value: bool) -> list[tuple[int, int]]:
@@ -38,7 +42,16 @@ def _runs(mask: np.ndarray, value: bool) -> list[tuple[int, int]]:
 def motion_energy(grid: Grid, rule: MotionRule = MotionRule()) -> np.ndarray:
     """The limb-averaged windowed RMS of the velocity channel, per tick (m/s)."""
     g = grid.filled("hold") if grid.missing else grid
-    v = g.values[:, :, g.channel_index(rule.velocity_channel)]
+    names = [c.name for c in g.channels]
+    if rule.velocity_channel in names:
+        v = g.values[:, :, g.channel_index(rule.velocity_channel)]
+    else:
+        joint_v = [i for i, c in enumerate(g.channels) if c.unit == "rad/s"]
+        if not joint_v:
+            raise KeyError(f"no channel {rule.velocity_channel!r} and no joint velocity (rad/s); channels are {names}")
+        # The RMS over a limb's joints, rescaled so that the linear threshold applies.
+        v = np.sqrt((g.values[:, :, joint_v] ** 2).mean(axis=2)) * (
+            rule.velocity_rms_mps / rule.joint_velocity_rms_rad_s)
     if v.shape[0] == 0:
         return np.zeros(0)
     w = max(1, int(round(rule.window_s * g.rate_hz)))

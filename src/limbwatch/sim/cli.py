@@ -10,6 +10,7 @@ from limbwatch.errors import SimulationError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from limbwatch.sim.a1.dataset import A1_PRESETS
     from limbwatch.sim.dataset import PRESETS
     from limbwatch.sim.gaits import StumpPose
 
@@ -20,7 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and tripedal gaits with each limb lost (for the whole trial or from a mid-run fault), "
         "written per the log spec with manifest.csv and validation.json. Same seed, same files.",
     )
-    p.add_argument("--preset", choices=tuple(PRESETS), default="quick",
+    p.add_argument("--robot", choices=ROBOTS, default="minitaur",
+                   help="minitaur (default: 60 Hz serial gait logs) or a1 (Unitree A1, 12 joints: JointState "
+                   "CSV at 500 Hz, fault kinds lost/lower/locked/weak; presets tiny, quick, paper, zoo)")
+    p.add_argument("--preset", choices=tuple(dict.fromkeys([*PRESETS, *A1_PRESETS])), default="quick",
                    help="quick: 21 short trials (< 1 min on 2 cores); paper: the study's 170 trials "
                    "of 60-120 s plus 20 mid-run faults; intact-hour: 120 intact trials, over an hour of "
                    "pronking, to measure false alarms per hour; tiny: 2 trials (default quick)")
@@ -47,8 +51,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+ROBOTS = ("minitaur", "a1")
+
+
+def _run_a1(args: argparse.Namespace) -> int:
+    from limbwatch.sim.a1.dataset import A1_PRESETS, format_a1_validation, simulate_a1_dataset
+
+    if args.preset not in A1_PRESETS:
+        raise SimulationError(f"the a1 has the presets {', '.join(A1_PRESETS)}, not {args.preset!r}")
+    if args.out is None:
+        raise SimulationError("give --out DIR")
+    if args.preview is not None or args.closed_loop is not None:
+        raise SimulationError("--preview and --closed-loop are for the minitaur only (not yet for the a1)")
+    if args.jobs < 1:
+        raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
+    out = simulate_a1_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
+                              progress=not args.no_progress)
+    report = json.loads((out / "validation.json").read_text())
+    timing = json.loads((out / "timing.json").read_text())
+    print(format_a1_validation(report))
+    print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
+          f"with {args.jobs} job(s)")
+    print(f"wrote {out}")
+    return 0 if report["ok"] else 4
+
+
 def _run(args: argparse.Namespace) -> int:
-    from limbwatch.sim.dataset import format_validation, preset_specs, simulate_dataset
+    from limbwatch.sim.dataset import PRESETS, format_validation, preset_specs, simulate_dataset
+
+    if args.robot == "a1":
+        return _run_a1(args)
+    if args.preset not in PRESETS:
+        raise SimulationError(f"the minitaur has the presets {', '.join(PRESETS)}, not {args.preset!r}")
 
     if args.closed_loop is not None:  # issue 6: the monitor in the loop (limbwatch.stream.closed_loop)
         from limbwatch.stream.closed_loop import run_from_args

@@ -1,0 +1,227 @@
+"""Simulated A1 datasets: presets, parallel runs, ``manifest.csv`` (with a ``fault`` column), validation.
+
+A dataset is a pure function of ``(preset, seed, clean)``: each trial's spec is drawn
+from ``default_rng([seed, index])``, each trial runs in its own PyBullet client and a
+worker returns the CSV's bytes, which the driver writes; so the files are the same
+whatever ``jobs`` ran them.
+
+Files: ``<condition>/trial_<index>.csv`` (condition ``N`` or the faulty limb, as for the
+Minitaur), JointState CSV (:mod:`limbwatch.jointcsv`). The manifest has the Minitaur's
+columns plus ``fault`` (``lost``, ``lower``, ``locked``, ``weak``; empty when intact),
+``fault_joint`` (hip, thigh or calf for locked and weak), ``gait`` and ``robot``; the
+condition stays the limb, so the detectors and the Diagnoser read it unchanged.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from limbwatch.dataset import MANIFEST_COLUMNS
+from limbwatch.errors import SimulationError
+from limbwatch.fsutil import atomic_write_bytes, atomic_write_text
+from limbwatch.limbs import DISPLAY_ORDER, Limb
+from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
+from limbwatch.sim.a1.gait import Gait
+from limbwatch.sim.a1.robot import JOINTS, FaultKind
+
+A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot")
+FAULT_KINDS = (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED, FaultKind.WEAK)
+
+
+@dataclass(frozen=True)
+class A1Preset:
+    name: str
+    intact: int  # intact trials (gaits alternate trot, walk)
+    per_limb_kind: int  # whole-trial faults per limb and kind
+    midrun_per_kind: int  # mid-run faults per kind (limbs in turn)
+    gait_s: tuple[float, float]
+    stand_s: tuple[float, float]
+    kinds: tuple[FaultKind, ...] = FAULT_KINDS
+    gaits: tuple[Gait, ...] = (Gait.TROT, Gait.WALK)
+
+
+A1_PRESETS: dict[str, A1Preset] = {
+    # Three trials, for determinism and per-kind checks.
+    "tiny": A1Preset("tiny", intact=1, per_limb_kind=0, midrun_per_kind=0, gait_s=(3.0, 3.0), stand_s=(0.5, 0.5)),
+    # Every limb x kind once, each kind once mid-run, six intact: 26 short trials (~2 min on 2 cores).
+    "quick": A1Preset("quick", intact=6, per_limb_kind=1, midrun_per_kind=1, gait_s=(6.0, 6.0),
+                      stand_s=(1.0, 1.5)),
+    # The study's scale: 60 intact, 5 per limb x kind, 4 mid-run per kind; 25-40 s of gait.
+    "paper": A1Preset("paper", intact=60, per_limb_kind=5, midrun_per_kind=4, gait_s=(25.0, 40.0),
+                      stand_s=(2.0, 4.0)),
+    # Variety: both gaits over a wider speed range, 20 intact, 2 per limb x kind, 2 mid-run per kind.
+    "zoo": A1Preset("zoo", intact=20, per_limb_kind=2, midrun_per_kind=2, gait_s=(10.0, 20.0),
+                    stand_s=(1.0, 3.0)),
+}
+
+
+def _spec(index: int, seed: int, pr: A1Preset, limb: Limb | None, kind: FaultKind | None, midrun: bool,
+          clean: bool, gait: Gait) -> A1TrialSpec:
+    rng = np.random.default_rng([seed, index])
+    gait_s = float(np.round(rng.uniform(*pr.gait_s), 1))
+    lo, hi = (0.15, 0.3) if gait is Gait.WALK else (0.2, 0.45)
+    if pr.name == "zoo":
+        lo, hi = lo * 0.7, hi * 1.25
+    joint = None
+    if kind is FaultKind.LOCKED:
+        joint = JOINTS[int(rng.integers(3))]
+    elif kind is FaultKind.WEAK:
+        joint = "calf"  # the knee motor carries the stance load: the one a weak motor shows in
+    return A1TrialSpec(
+        index=index, seed=seed, limb=limb, fault=kind, fault_joint=joint,
+        weak_scale=float(np.round(rng.uniform(0.3, 0.5), 3)),
+        fault_time_s=float(np.round(rng.uniform(0.3, 0.6) * gait_s, 3)) if midrun else None,
+        gait=gait, speed_mps=float(np.round(rng.uniform(lo, hi), 2)), gait_s=gait_s,
+        stand_before_s=float(np.round(rng.uniform(*pr.stand_s), 2)),
+        stand_after_s=float(np.round(rng.uniform(*pr.stand_s), 2)),
+        friction=float(rng.uniform(0.7, 1.1)), payload_kg=float(rng.uniform(0.0, 1.0)),
+        battery_v=float(rng.uniform(20.5, 22.5)),
+        motor_strength=tuple(float(x) for x in rng.uniform(0.97, 1.03, 12)),
+        start_yaw_rad=float(rng.uniform(-0.1, 0.1)), boot_ms=int(rng.integers(1500, 9000)), clean=clean)
+
+
+def a1_preset_specs(preset: str | A1Preset, *, seed: int = 0, clean: bool = False) -> list[A1TrialSpec]:
+    """The trial specs of a preset, in file order: intact, whole-trial faults (limb x kind), mid-run faults."""
+    if isinstance(preset, str):
+        if preset not in A1_PRESETS:
+            raise SimulationError(f"unknown A1 preset {preset!r} (choose from {', '.join(A1_PRESETS)})")
+        preset = A1_PRESETS[preset]
+    pr = preset
+    plan: list[tuple[Limb | None, FaultKind | None, bool]] = [(None, None, False)] * pr.intact
+    if pr.name == "tiny":
+        plan += [(Limb.RF, FaultKind.LOCKED, False), (Limb.LB, FaultKind.LOST, True)]
+    for kind in pr.kinds:
+        for limb in DISPLAY_ORDER:
+            plan += [(limb, kind, False)] * pr.per_limb_kind
+    for kind in pr.kinds:
+        plan += [(DISPLAY_ORDER[(k + FAULT_KINDS.index(kind)) % 4], kind, True) for k in range(pr.midrun_per_kind)]
+    return [_spec(i, seed, pr, limb, kind, midrun, clean, pr.gaits[i % len(pr.gaits)])
+            for i, (limb, kind, midrun) in enumerate(plan)]
+
+
+def trial_relpath(spec: A1TrialSpec) -> str:
+    return f"{'N' if spec.limb is None else spec.limb.name}/trial_{spec.index:03d}.csv"
+
+
+def simulate_a1_one(spec: A1TrialSpec) -> tuple[int, bytes, dict]:
+    """Run one trial: ``(index, CSV bytes, summary)``; what the workers run."""
+    t0 = time.perf_counter()
+    run = run_a1_trial(spec)
+    s = run.summary()
+    s["wall_s"] = round(time.perf_counter() - t0, 3)
+    s["sim_s"] = round(run.steps * spec.physics.dt_s, 3)
+    return spec.index, run.csv, s
+
+
+def _results(specs: list[A1TrialSpec], jobs: int):
+    if jobs <= 1:
+        for s in specs:
+            yield simulate_a1_one(s)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        futures = [ex.submit(simulate_a1_one, s) for s in sorted(specs, key=lambda s: -s.gait_s)]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def write_a1_manifest(path: Path, specs: list[A1TrialSpec], summaries: dict[int, dict]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(A1_MANIFEST_COLUMNS)
+    for s in specs:
+        m = summaries[s.index]
+        w.writerow([trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_mps:.2f}",
+                    f"{m['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
+                    "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait.value, "a1"])
+    atomic_write_text(path, buf.getvalue())
+
+
+def simulate_a1_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
+                        progress: bool = False) -> Path:
+    """Simulate an A1 preset into ``out_dir``: CSVs, ``manifest.csv``, ``validation.json``, ``timing.json``."""
+    specs = a1_preset_specs(preset, seed=seed, clean=clean)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    by_index = {s.index: s for s in specs}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), unit="trial", desc=f"simulate a1 {preset}")
+    summaries: dict[int, dict] = {}
+    t0 = time.perf_counter()
+    try:
+        for index, data, summary in _results(specs, jobs):
+            atomic_write_bytes(out / trial_relpath(by_index[index]), data)
+            summaries[index] = summary
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    write_a1_manifest(out / "manifest.csv", specs, summaries)
+    report = a1_validation([summaries[s.index] for s in specs])
+    report.update({"robot": "a1", "preset": preset, "seed": seed, "clean": clean})
+    atomic_write_text(out / "validation.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
+    sim_s = sum(s["sim_s"] for s in summaries.values())
+    cpu_s = sum(s["wall_s"] for s in summaries.values())
+    timing = {"wall_s": round(wall, 2), "jobs": jobs, "trials": len(specs), "simulated_s": round(sim_s, 1),
+              "worker_s": round(cpu_s, 1), "real_time_factor_per_worker": round(sim_s / cpu_s, 3) if cpu_s else None}
+    atomic_write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
+    return out
+
+
+#: Checks: intact trials upright and at the commanded speed (as for the Minitaur).
+A1_THRESHOLDS = {"intact_upright_share": 0.95, "intact_speed_tolerance": 0.20}
+
+
+def _group(items: list[dict]) -> dict:
+    up = [s for s in items if s["upright"]]
+    ratios = [s["speed_mps"] / s["speed_cmd_mps"] for s in up if s["speed_cmd_mps"] > 0]
+    return {"trials": len(items), "upright_share": round(len(up) / len(items), 4),
+            "speed_ratio_mean": round(float(np.mean(ratios)), 4) if ratios else None,
+            "speed_ratio_min": round(float(np.min(ratios)), 4) if ratios else None,
+            "gait_frequency_hz_mean": round(float(np.mean([s["gait_frequency_hz"] for s in up])), 3) if up else None}
+
+
+def a1_validation(summaries: list[dict]) -> dict:
+    """Per group (intact by gait; faults by kind, whole-trial or mid-run): upright share, speed ratio, gait Hz."""
+    groups: dict[str, list[dict]] = {}
+    for s in summaries:
+        key = f"N/{s['gait']}" if not s["fault"] else s["fault"] + ("@midrun" if s["midrun"] else "")
+        groups.setdefault(key, []).append(s)
+    per = {k: _group(v) for k, v in sorted(groups.items())}
+    intact = [s for s in summaries if not s["fault"]]
+    checks = {}
+    if intact:
+        g = _group(intact)
+        checks["intact_upright"] = {"value": g["upright_share"], "min": A1_THRESHOLDS["intact_upright_share"],
+                                    "ok": g["upright_share"] >= A1_THRESHOLDS["intact_upright_share"]}
+        ok = g["speed_ratio_mean"] is not None and abs(g["speed_ratio_mean"] - 1) <= A1_THRESHOLDS[
+            "intact_speed_tolerance"]
+        checks["intact_speed"] = {"value": g["speed_ratio_mean"], "tolerance": A1_THRESHOLDS["intact_speed_tolerance"],
+                                  "ok": bool(ok)}
+    return {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
+            "trials": [{k: v for k, v in s.items() if k != "wall_s"} for s in summaries]}
+
+
+def format_a1_validation(report: dict) -> str:
+    lines = [f"{'group':<16} {'n':>3} {'upright':>8} {'v/v_cmd':>8} {'gait Hz':>8}"]
+    for name, g in report["groups"].items():
+        r = "-" if g["speed_ratio_mean"] is None else f"{g['speed_ratio_mean']:.2f}"
+        f = "-" if g["gait_frequency_hz_mean"] is None else f"{g['gait_frequency_hz_mean']:.2f}"
+        lines.append(f"{name:<16} {g['trials']:>3} {g['upright_share']:>8.2f} {r:>8} {f:>8}")
+    for name, c in report["checks"].items():
+        lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
+    return "\n".join(lines)
