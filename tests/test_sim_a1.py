@@ -1,0 +1,197 @@
+"""The Unitree A1 simulator: motor model, leg kinematics, JointState CSV, each fault kind's physics, determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from limbwatch.errors import ParseError, SimulationError
+from limbwatch.jointcsv import format_joint_csv, is_joint_csv, parse_joint_csv
+from limbwatch.limbs import Limb
+from limbwatch.sim.a1 import motor as mot
+from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
+from limbwatch.sim.a1.gait import leg_fk, leg_ik
+from limbwatch.sim.a1.robot import JOINTS, FaultKind
+
+# --- motor model -------------------------------------------------------------------------
+
+
+def test_motor_constants_reproduce_the_cited_torque_speed_line():
+    m = mot.A1_MOTOR
+    # stall: the driver's current limit gives the 33.5 N·m of the spec
+    i, tau = mot.motor_step(1000.0, 0.0)
+    assert float(i) == pytest.approx(m.current_limit_a)
+    assert float(tau) == pytest.approx(33.5)
+    # at the no-load speed the back-EMF eats the whole battery voltage: no forward torque
+    _, tau = mot.motor_step(33.5, mot.NO_LOAD_SPEED_RAD_S)
+    assert float(tau) == pytest.approx(0.0, abs=1e-9)
+    # half-way the available torque is half the stall torque (linear DC motor line, Isaac Lab's DCMotor)
+    _, tau = mot.motor_step(1000.0, mot.NO_LOAD_SPEED_RAD_S / 2)
+    assert float(tau) == pytest.approx(33.5 / 2)
+    # below the limit the torque is the command, and the current is torque / (k_t G)
+    i, tau = mot.motor_step(5.0, 3.0)
+    assert float(tau) == pytest.approx(5.0)
+    assert float(i) == pytest.approx(5.0 / m.joint_torque_per_amp)
+    assert m.joint_torque_per_amp == pytest.approx(21.6 / 21.0)
+
+
+def test_weak_motor_saturates_at_its_share_of_the_limit():
+    _, tau = mot.motor_step(np.array([30.0, -30.0, 5.0]), np.zeros(3), current_limit_scale=np.array([0.4, 0.4, 0.4]))
+    np.testing.assert_allclose(tau, [0.4 * 33.5, -0.4 * 33.5, 5.0])
+
+
+def test_leg_inverse_kinematics_inverts_forward_kinematics():
+    x = np.array([0.05, -0.06, 0.0, 0.1])
+    z = np.array([-0.27, -0.22, -0.33, -0.3])
+    th, ca = leg_ik(x, z)
+    assert np.all(ca < 0)  # the A1's knee bends backwards (URDF calf range -2.7..-0.92)
+    fx, fz = leg_fk(th, ca)
+    np.testing.assert_allclose(fx, x, atol=1e-12)
+    np.testing.assert_allclose(fz, z, atol=1e-12)
+
+
+# --- the CSV ------------------------------------------------------------------------------
+
+
+def _csv(rows=3):
+    t = 1000.0 + 2.0 * np.arange(rows)
+    v = np.arange(rows * 4 * 12, dtype=float).reshape(rows, 4, 12) / 100.0
+    return format_joint_csv(t, v, JOINTS, comments=["test"]), t, v
+
+
+def test_joint_csv_round_trip_maps_unitree_legs_to_limbs():
+    data, t, v = _csv()
+    assert is_joint_csv(data)
+    trial = parse_joint_csv(data, source="x.csv")
+    assert [c.name for c in trial.channels][:4] == ["hip_q_rad", "hip_dq_radps", "hip_tau_Nm", "hip_current_A"]
+    assert len(trial.channels) == 12
+    # FR is the robot's right front leg: limbwatch's RF; RL is LB
+    np.testing.assert_allclose(trial.records[Limb.RF].values, np.round(v[:, 0, :], 3), atol=1e-4)
+    np.testing.assert_allclose(trial.records[Limb.LB].values, np.round(v[:, 3, :], 3), atol=1e-4)
+    np.testing.assert_allclose(trial.records[Limb.LF].time_ms, t)
+    assert trial.report.comment_lines == 1 and trial.report.header_lines == 1
+    assert trial.rate_hz() == pytest.approx(500.0)
+
+
+def test_joint_csv_errors_name_the_line():
+    data, _, _ = _csv()
+    lines = data.decode().split("\n")
+    bad = "\n".join([*lines[:3], lines[3].replace(",", ",abc,", 1).replace(",abc,", ",x", 1), *lines[4:]])
+    with pytest.raises(ParseError, match=r"x\.csv:4: .*not a number"):
+        parse_joint_csv(bad.encode(), source="x.csv")
+    swapped = "\n".join([lines[0], lines[1], lines[3], lines[2], *lines[4:]])
+    with pytest.raises(ParseError, match=r":4: time goes backwards"):
+        parse_joint_csv(swapped.encode(), source="x.csv")
+    short = "\n".join([lines[0], lines[1], lines[2].rsplit(",", 1)[0], *lines[3:]])
+    with pytest.raises(ParseError, match=r":3: 48 fields, the header has 49"):
+        parse_joint_csv(short.encode(), source="x.csv")
+    header = "\n".join([lines[0], lines[1].replace("FR_hip_q_rad", "XX_hip_q_rad"), *lines[2:]])
+    assert not is_joint_csv(header.encode())
+    with pytest.raises(ParseError, match=r":2: header column 'XX_hip_q_rad'"):
+        parse_joint_csv(header.encode(), source="x.csv")
+
+
+def test_spec_checks_its_fault():
+    with pytest.raises(SimulationError):
+        A1TrialSpec(0, 0, limb=Limb.RF)
+    with pytest.raises(SimulationError):
+        A1TrialSpec(0, 0, limb=Limb.RF, fault=FaultKind.WEAK)
+
+
+# --- each fault kind, as physics says ----------------------------------------------------
+
+BASE = dict(seed=7, gait_s=2.5, stand_before_s=0.5, stand_after_s=0.3, speed_mps=0.35, clean=True)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """One short clean trial per fault kind on RF (whole trial), and an intact one."""
+    out = {"intact": run_a1_trial(A1TrialSpec(0, **BASE))}
+    for kind, joint in ((FaultKind.LOCKED, "thigh"), (FaultKind.WEAK, "calf"), (FaultKind.LOST, None),
+                        (FaultKind.LOWER, None)):
+        out[kind.value] = run_a1_trial(A1TrialSpec(0, limb=Limb.RF, fault=kind, fault_joint=joint,
+                                                   weak_scale=0.35, **BASE))
+    return out
+
+
+def _gait(run, limb: Limb, channel: str) -> np.ndarray:
+    g = run.trial.grid()
+    t = g.time_s
+    s = run.spec
+    m = (t >= s.stand_before_s + 0.5) & (t < s.stand_before_s + s.gait_s)
+    return g.values[m, g.limb_index(limb), g.channel_index(channel)]
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def test_intact_trot_moves_every_joint(runs):
+    r = runs["intact"]
+    assert r.upright
+    for j in ("thigh", "calf"):
+        assert _rms(_gait(r, Limb.RF, f"{j}_dq_radps")) > 1.0
+    assert 2.5 < r.gait_frequency_hz < 3.1  # the trot's period is 0.36 s
+
+
+def test_locked_joint_stops_moving_while_its_motor_pushes(runs):
+    r, ok = runs["locked"], runs["intact"]
+    q = _gait(r, Limb.RF, "thigh_q_rad")
+    assert np.ptp(q) < 0.01  # seized at one angle
+    assert _rms(_gait(r, Limb.RF, "thigh_dq_radps")) < 0.05  # velocity is sensor noise (0.02 rad/s)
+    assert _rms(_gait(ok, Limb.RF, "thigh_dq_radps")) > 1.0
+    # its servo sees a growing error: the current is larger than in the intact trot
+    assert _rms(_gait(r, Limb.RF, "thigh_current_A")) > 2 * _rms(_gait(ok, Limb.RF, "thigh_current_A"))
+    # the other joints of the leg still move
+    assert _rms(_gait(r, Limb.RF, "calf_dq_radps")) > 0.5
+
+
+def test_weak_motor_torque_saturates_at_its_limit(runs):
+    r, ok = runs["weak"], runs["intact"]
+    limit = 0.35 * mot.TORQUE_LIMIT_NM
+    tau = np.abs(_gait(r, Limb.RF, "calf_tau_Nm"))
+    margin = 4 * 0.08 * mot.A1_MOTOR.joint_torque_per_amp + 0.3  # current noise and offset, as effort
+    assert tau.max() <= limit + margin
+    assert np.mean(tau > limit - margin) > 0.02  # it sits at the limit, not below it
+    assert np.abs(_gait(ok, Limb.RF, "calf_tau_Nm")).max() > limit + margin  # the healthy motor goes beyond
+
+
+def test_lost_limb_motors_carry_no_load(runs):
+    r, ok = runs["lost"], runs["intact"]
+    for j in ("thigh", "calf"):
+        assert _rms(_gait(r, Limb.RF, f"{j}_tau_Nm")) < 0.25 * _rms(_gait(ok, Limb.RF, f"{j}_tau_Nm"))
+    assert r.spec.tripod  # the controller knows: tripod gait
+
+
+def test_lower_leg_gone_unloads_the_knee(runs):
+    r = runs["lower"]
+    assert _rms(_gait(r, Limb.RF, "calf_tau_Nm")) < 0.25 * _rms(_gait(runs["intact"], Limb.RF, "calf_tau_Nm"))
+    # The thigh link stays, but the A1's thigh mass sits ~3 cm from its joint: tucked, it needs
+    # a few tenths of a N·m, as little as a lost leg's. What tells lower from lost is measured
+    # (the confusion matrix), not assumed here.
+    assert _rms(_gait(r, Limb.RF, "thigh_tau_Nm")) < 0.25 * _rms(_gait(runs["intact"], Limb.RF, "thigh_tau_Nm"))
+
+
+def test_midrun_lock_is_at_the_angle_of_the_moment():
+    spec = A1TrialSpec(0, limb=Limb.LF, fault=FaultKind.LOCKED, fault_joint="calf", fault_time_s=1.0,
+                       **{**BASE, "gait_s": 2.0})
+    r = run_a1_trial(spec)
+    g = r.trial.grid()
+    t_ms = g.t0_ms + 1000 * g.time_s
+    dq = g.values[:, g.limb_index(Limb.LF), g.channel_index("calf_dq_radps")]
+    before = (t_ms > spec.fault_time_ms - 800) & (t_ms < spec.fault_time_ms)
+    after = (t_ms > spec.fault_time_ms + 20) & (t_ms < spec.fault_time_ms + 800)
+    assert _rms(dq[before]) > 0.5
+    assert _rms(dq[after]) < 0.05
+
+
+# --- determinism ---------------------------------------------------------------------------
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes():
+    spec = A1TrialSpec(3, seed=1, gait_s=1.0, stand_before_s=0.3, stand_after_s=0.2)
+    a, b = run_a1_trial(spec).csv, run_a1_trial(spec).csv
+    assert a == b
+    assert run_a1_trial(dataclasses.replace(spec, seed=2)).csv != a
