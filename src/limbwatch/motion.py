@@ -39,19 +39,27 @@ def _runs(mask: np.ndarray, value: bool) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
+def limb_velocity(grid: Grid, rule: MotionRule = MotionRule()) -> np.ndarray:
+    """Per tick and limb (T, L): the velocity the motion rules threshold (m/s scale).
+
+    The ``velocity_channel`` when the data has it (the Minitaur's extension rate); else,
+    for a joint log, the RMS over the limb's joint velocities (unit rad/s), rescaled by
+    ``velocity_rms_mps / joint_velocity_rms_rad_s`` so that the same thresholds apply.
+    """
+    names = [c.name for c in grid.channels]
+    if rule.velocity_channel in names:
+        return grid.values[:, :, grid.channel_index(rule.velocity_channel)]
+    joint_v = [i for i, c in enumerate(grid.channels) if c.unit == "rad/s"]
+    if not joint_v:
+        raise KeyError(f"no channel {rule.velocity_channel!r} and no joint velocity (rad/s); channels are {names}")
+    return np.sqrt((grid.values[:, :, joint_v] ** 2).mean(axis=2)) * (
+        rule.velocity_rms_mps / rule.joint_velocity_rms_rad_s)
+
+
 def motion_energy(grid: Grid, rule: MotionRule = MotionRule()) -> np.ndarray:
     """The limb-averaged windowed RMS of the velocity channel, per tick (m/s)."""
     g = grid.filled("hold") if grid.missing else grid
-    names = [c.name for c in g.channels]
-    if rule.velocity_channel in names:
-        v = g.values[:, :, g.channel_index(rule.velocity_channel)]
-    else:
-        joint_v = [i for i, c in enumerate(g.channels) if c.unit == "rad/s"]
-        if not joint_v:
-            raise KeyError(f"no channel {rule.velocity_channel!r} and no joint velocity (rad/s); channels are {names}")
-        # The RMS over a limb's joints, rescaled so that the linear threshold applies.
-        v = np.sqrt((g.values[:, :, joint_v] ** 2).mean(axis=2)) * (
-            rule.velocity_rms_mps / rule.joint_velocity_rms_rad_s)
+    v = limb_velocity(g, rule)
     if v.shape[0] == 0:
         return np.zeros(0)
     w = max(1, int(round(rule.window_s * g.rate_hz)))

@@ -355,12 +355,14 @@ class Diagnoser:
         g = features.grid
         vel = np.full((g.n_ticks, 4), np.nan)
         pres = np.zeros((g.n_ticks, 4), dtype=bool)
+        from limbwatch.motion import limb_velocity
+
         try:
-            ci = g.channel_index("velocity_mps")
+            v = limb_velocity(g)  # the extension rate, or a joint log's joint-velocity RMS (12-joint robots)
         except KeyError:
             return np.zeros(g.n_ticks, dtype=bool)
         for j, lb in enumerate(g.limbs):
-            vel[:, lb.code] = g.values[:, j, ci]
+            vel[:, lb.code] = v[:, j]
             pres[:, lb.code] = g.present[:, j]
         return motion_gate(vel, pres, self.config)
 
