@@ -21,6 +21,7 @@ A bad file raises :class:`~limbwatch.errors.ParseError` naming file, line and pr
 from __future__ import annotations
 
 import io
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -76,6 +77,52 @@ def parse_joint_csv(data: bytes, *, source: str | None = None) -> Trial:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ParseError(f"not UTF-8 text (byte {exc.start})", path=source, reason="encoding") from None
+    fast = _parse_fast(text, source)
+    if fast is not None:
+        return fast
+    return _parse_checked(text, source)
+
+
+def _parse_fast(text: str, source: str | None) -> Trial | None:
+    """numpy's C reader for a well-formed file; ``None`` sends it to the line-by-line reader (for the error)."""
+    head = []
+    pos = 0
+    while True:  # comments and blank lines before the header
+        end = text.find("\n", pos)
+        line = text[pos:] if end < 0 else text[pos:end]
+        if line.strip() and not line.strip().startswith("#"):
+            break
+        if end < 0:
+            return None
+        head.append(line)
+        pos = end + 1
+    header_line = len(head) + 1
+    columns = [c.strip() for c in line.split(",")]
+    body = "" if end < 0 else text[end + 1:]
+    if columns[0] != TIME_COLUMN or "#" in body:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            arr = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2)
+    except (ValueError, UserWarning):
+        return None
+    if arr.shape[0] == 0 or arr.shape[1] != len(columns) or not np.isfinite(arr).all():
+        return None
+    if np.any(np.diff(arr[:, 0]) < 0):
+        return None
+    n_blank_inside = body.count("\n\n")
+    if n_blank_inside:
+        return None  # line numbers would shift: the checked reader counts them
+    report = ParseReport(source=source, header_lines=1,
+                         comment_lines=sum(1 for h in head if h.strip().startswith("#")),
+                         blank_lines=sum(1 for h in head if not h.strip()))
+    report.lines_read = header_line + arr.shape[0]
+    lines_arr = header_line + 1 + np.arange(arr.shape[0], dtype=np.int64)
+    return _to_trial(arr, columns, header_line, lines_arr, report, source)
+
+
+def _parse_checked(text: str, source: str | None) -> Trial:
     lines = text.split("\n")
     report = ParseReport(source=source)
     header_line = None
@@ -120,6 +167,12 @@ def parse_joint_csv(data: bytes, *, source: str | None = None) -> Trial:
         raise ParseError("no header line (time_ms,FR_hip_q_rad,...)", path=source, reason="header")
     if not rows:
         raise ParseError("no records", path=source, reason="empty")
+    arr = np.asarray(rows, dtype=np.float64)
+    return _to_trial(arr, columns, header_line, np.asarray(line_nos, dtype=np.int64), report, source)
+
+
+def _to_trial(arr: np.ndarray, columns: list[str], header_line: int, lines_arr: np.ndarray, report: ParseReport,
+              source: str | None) -> Trial:
     # Columns -> (leg, joint, signal); every leg the same joints and signals.
     parts = [_split_column(c, source, header_line) for c in columns[1:]]
     per_leg: dict[str, list[str]] = {}
@@ -130,14 +183,12 @@ def parse_joint_csv(data: bytes, *, source: str | None = None) -> Trial:
         if chans != names:
             raise ParseError(f"leg {leg} has the channels {chans}, the first leg {names}", path=source,
                              line=header_line, reason="header")
-    arr = np.asarray(rows, dtype=np.float64)
-    lines_arr = np.asarray(line_nos, dtype=np.int64)
     channels = tuple(Channel(nm, SIGNALS[nm.split("_", 1)[1]][0], SIGNALS[nm.split("_", 1)[1]][1]) for nm in names)
     records = {}
     for leg in per_leg:
         idx = [1 + i for i, (lg, _, _) in enumerate(parts) if lg == leg]
         records[LEG_LIMB[leg]] = LimbRecords(arr[:, 0].copy(), arr[:, idx].copy(), lines_arr.copy())
-    report.records_kept = len(rows) * len(records)
+    report.records_kept = arr.shape[0] * len(records)
     return Trial(records=records, channels=channels, source=source, report=report)
 
 

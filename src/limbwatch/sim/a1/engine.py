@@ -38,8 +38,11 @@ FALLEN_UP_Z = 0.5
 #: Integral gain of the speed loop (step speed corrected by the body's measured speed), 1/s.
 SPEED_KI_PER_S = 1.5
 #: Tripod gait: foot offsets that move the body away from the lost corner (m), and hop height (m).
-TRIPOD_SHIFT_M = 0.04
-TRIPOD_STEP_HEIGHT_M = 0.02
+#: Chosen among a few settings on the quick preset's four lost-leg specs (4 s of gait) for staying
+#: upright (docs/simulator.md); the speed loop is off in the tripod gait (it pushed the hops over).
+TRIPOD_SHIFT_M = 0.05
+TRIPOD_STEP_HEIGHT_M = 0.015
+TRIPOD_ATTITUDE_GAIN_M_PER_RAD = 0.3
 
 
 @dataclass(frozen=True)
@@ -178,7 +181,8 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
     if spec.tripod:
         import dataclasses
 
-        gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M)
+        gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M,
+                                 attitude_gain_m_per_rad=TRIPOD_ATTITUDE_GAIN_M_PER_RAD)
         dx, dy = gt.tripod_offsets(lost_leg, TRIPOD_SHIFT_M)
     else:
         dx, dy = np.zeros(4), np.zeros(4)
@@ -215,7 +219,7 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
         else:
             t = k_gait * dt
             v_cmd = spec.speed_mps * min(1.0, k_gait / max(ramp_steps, 1))
-            if k_gait >= ramp_steps:
+            if k_gait >= ramp_steps and not spec.tripod:
                 v_int = float(np.clip(v_int + SPEED_KI_PER_S * (spec.speed_mps - b.forward_velocity_mps) * dt,
                                       -spec.speed_mps, spec.speed_mps))
             x, z = gt.foot_targets(gt.gait_phases(t, gait), gait, v_cmd + v_int, gp)

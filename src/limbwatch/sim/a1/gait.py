@@ -35,7 +35,7 @@ class Gait(enum.Enum):
 GAIT_TIMING: dict[Gait, tuple[float, float, tuple[float, float, float, float]]] = {
     Gait.TROT: (0.36, 0.55, (0.0, 0.5, 0.5, 0.0)),  # diagonal pairs FR+RL, FL+RR
     Gait.WALK: (0.8, 0.78, (0.0, 0.5, 0.75, 0.25)),  # lateral sequence FR, RL, FL, RR
-    Gait.TRIPOD: (0.3, 0.6, (0.0, 0.0, 0.0, 0.0)),  # the remaining three legs together
+    Gait.TRIPOD: (0.25, 0.7, (0.0, 0.0, 0.0, 0.0)),  # the remaining three legs together
 }
 
 
