@@ -146,7 +146,7 @@ def write_a1_manifest(path: Path, specs: list[A1TrialSpec], summaries: dict[int,
     atomic_write_text(path, buf.getvalue())
 
 
-def simulate_a1_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
+def simulate_a1_dataset(out_dir, *, preset: str | A1Preset = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
                         progress: bool = False) -> Path:
     """Simulate an A1 preset into ``out_dir``: CSVs, ``manifest.csv``, ``validation.json``, ``timing.json``."""
     specs = a1_preset_specs(preset, seed=seed, clean=clean)
@@ -157,7 +157,7 @@ def simulate_a1_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: 
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(specs), unit="trial", desc=f"simulate a1 {preset}")
+        bar = tqdm(total=len(specs), unit="trial", desc="simulate a1")
     summaries: dict[int, dict] = {}
     t0 = time.perf_counter()
     try:
@@ -172,7 +172,8 @@ def simulate_a1_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: 
     wall = time.perf_counter() - t0
     write_a1_manifest(out / "manifest.csv", specs, summaries)
     report = a1_validation([summaries[s.index] for s in specs])
-    report.update({"robot": "a1", "preset": preset, "seed": seed, "clean": clean})
+    report.update({"robot": "a1", "preset": preset if isinstance(preset, str) else preset.name, "seed": seed,
+                   "clean": clean})
     atomic_write_text(out / "validation.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
     sim_s = sum(s["sim_s"] for s in summaries.values())
     cpu_s = sum(s["wall_s"] for s in summaries.values())
