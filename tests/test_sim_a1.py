@@ -195,3 +195,33 @@ def test_same_seed_same_bytes_other_seed_other_bytes():
     a, b = run_a1_trial(spec).csv, run_a1_trial(spec).csv
     assert a == b
     assert run_a1_trial(dataclasses.replace(spec, seed=2)).csv != a
+
+
+# --- the dataset and the CLI ---------------------------------------------------------------
+
+
+def test_tiny_preset_same_bytes_whatever_the_jobs(tmp_path, capsys):
+    from limbwatch.cli import main
+
+    a = tmp_path / "a"
+    assert main(["simulate", "--robot", "a1", "--preset", "tiny", "--seed", "2", "--out", str(a),
+                 "--no-progress"]) == 0
+    assert "check intact_upright: 1.0 -> ok" in capsys.readouterr().out
+    from limbwatch.sim.a1.dataset import simulate_a1_dataset
+
+    b = simulate_a1_dataset(tmp_path / "b", preset="tiny", seed=2, jobs=2)
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "timing.json")
+    assert len(files) == 5  # 3 CSVs, manifest, validation
+    for f in files:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    rows = (a / "manifest.csv").read_text().splitlines()
+    assert rows[0].endswith(",fault,fault_joint,gait,robot")
+    assert any(",locked," in r for r in rows) and any(",lost," in r for r in rows)
+
+
+@pytest.mark.parametrize("robot,preset", [("a1", "intact-hour"), ("minitaur", "zoo")])
+def test_a_preset_of_the_other_robot_is_a_simulation_error(robot, preset, tmp_path, capsys):
+    from limbwatch.cli import main
+
+    assert main(["simulate", "--robot", robot, "--preset", preset, "--out", str(tmp_path / "x")]) == 4
+    assert f"not '{preset}'" in capsys.readouterr().err
