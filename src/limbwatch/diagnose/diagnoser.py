@@ -251,9 +251,10 @@ def _windowed_rms(acc: np.ndarray, n: np.ndarray) -> np.ndarray:
     return np.where(k > 0, rms.sum(axis=-1) / np.maximum(k, 1), 0.0)
 
 
-def motion_gate(velocity: np.ndarray, present: np.ndarray, config: DiagnoserConfig) -> np.ndarray:
+def motion_gate(velocity: np.ndarray, present: np.ndarray, config: DiagnoserConfig,
+                rate_hz: float = 60.0) -> np.ndarray:
     """The :class:`MotionGate` over a whole trial: velocities (T, 4), presence (T, 4) -> (T,) bool."""
-    return MotionGate(config).run(velocity, present)
+    return MotionGate(config, rate_hz).run(velocity, present)
 
 
 def _phi(e: np.ndarray) -> np.ndarray:
@@ -364,7 +365,9 @@ class Diagnoser:
         for j, lb in enumerate(g.limbs):
             vel[:, lb.code] = v[:, j]
             pres[:, lb.code] = g.present[:, j]
-        return motion_gate(vel, pres, self.config)
+        # The gate's windows are in seconds: at the data's rate (60 Hz logs, a 500 Hz joint log).
+        rate = g.rate_hz if np.isfinite(g.rate_hz) and g.rate_hz > 0 else 60.0
+        return motion_gate(vel, pres, self.config, rate_hz=60.0 if abs(rate - 60.0) < 3.0 else rate)
 
     def trial_scores(self, features: TrialFeatures) -> tuple[np.ndarray, np.ndarray]:
         """(scores (T, 4) at the gated ticks, gate (T,)): the detector scores the gated ticks."""
