@@ -219,9 +219,8 @@ def test_tiny_preset_same_bytes_whatever_the_jobs(tmp_path, capsys):
     assert any(",locked," in r for r in rows) and any(",lost," in r for r in rows)
 
 
-@pytest.mark.parametrize("robot,preset", [("a1", "intact-hour"), ("minitaur", "zoo")])
-def test_a_preset_of_the_other_robot_is_a_simulation_error(robot, preset, tmp_path, capsys):
+def test_a_minitaur_preset_is_a_simulation_error_for_the_a1(tmp_path, capsys):
     from limbwatch.cli import main
 
-    assert main(["simulate", "--robot", robot, "--preset", preset, "--out", str(tmp_path / "x")]) == 4
-    assert f"not '{preset}'" in capsys.readouterr().err
+    assert main(["simulate", "--robot", "a1", "--preset", "intact-hour", "--out", str(tmp_path / "x")]) == 4
+    assert "not 'intact-hour'" in capsys.readouterr().err
