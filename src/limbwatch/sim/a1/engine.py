@@ -18,6 +18,7 @@ same spec, same bytes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -179,8 +180,6 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
         robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
     gait = gt.Gait.TRIPOD if spec.tripod else spec.gait
     if spec.tripod:
-        import dataclasses
-
         gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M,
                                  attitude_gain_m_per_rad=TRIPOD_ATTITUDE_GAIN_M_PER_RAD)
         dx, dy = gt.tripod_offsets(lost_leg, TRIPOD_SHIFT_M)
@@ -308,5 +307,8 @@ def _sensors(spec: A1TrialSpec, true: np.ndarray) -> tuple[np.ndarray, np.ndarra
         keep = art.random(T) >= a.drop_row_prob
         keep[0] = keep[-1] = True
         t_ms, values = t_ms[keep], values[keep]
-    assert tuple(LEG_ORDER) == LEGS
     return t_ms, values
+
+
+if tuple(LEG_ORDER) != LEGS:  # the CSV's leg order is the simulator's
+    raise ImportError("jointcsv.LEG_ORDER and sim.a1.robot.LEGS differ")
