@@ -42,6 +42,9 @@ SPEED_KI_PER_S = 1.5
 #: Chosen among a few settings on the quick preset's four lost-leg specs (4 s of gait) for staying
 #: upright (docs/simulator.md); the speed loop is off in the tripod gait (it pushed the hops over).
 TRIPOD_SHIFT_M = 0.05
+#: With only the lower leg gone the 1 kg thigh link (it carries the knee motor) stays at the
+#: corner: the body moves further away (chosen as the smallest of 0.05/0.07/0.09 that stands).
+TRIPOD_SHIFT_LOWER_M = 0.07
 TRIPOD_STEP_HEIGHT_M = 0.015
 TRIPOD_ATTITUDE_GAIN_M_PER_RAD = 0.3
 
@@ -182,7 +185,8 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
     if spec.tripod:
         gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M,
                                  attitude_gain_m_per_rad=TRIPOD_ATTITUDE_GAIN_M_PER_RAD)
-        dx, dy = gt.tripod_offsets(lost_leg, TRIPOD_SHIFT_M)
+        dx, dy = gt.tripod_offsets(lost_leg, TRIPOD_SHIFT_LOWER_M if spec.fault is FaultKind.LOWER
+                                   else TRIPOD_SHIFT_M)
     else:
         dx, dy = np.zeros(4), np.zeros(4)
     limit_scale = np.ones(12)
@@ -224,7 +228,7 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
             x, z = gt.foot_targets(gt.gait_phases(t, gait), gait, v_cmd + v_int, gp)
         qd = gt.joint_targets(x + dx, z, b.pitch_rad, b.roll_rad, gp, y=dy)
         if spec.tripod:
-            qd[3 * lost_leg + 1] = gt.TUCKED_THIGH_RAD
+            qd[3 * lost_leg + 1] = gt.tucked_thigh_rad(lost_leg)
             qd[3 * lost_leg + 2] = gt.TUCKED_CALF_RAD
         return qd
 

@@ -128,9 +128,17 @@ def tripod_offsets(lost_leg: int, shift_m: float) -> tuple[np.ndarray, np.ndarra
     return np.full(4, FORE[lost_leg] * shift_m), np.full(4, LEFT[lost_leg] * shift_m)
 
 
-#: Joint targets of a tucked (lost) leg: thigh up, calf folded.
+#: Joint targets of a tucked (lost) leg: the thigh raised towards the body's middle (backwards for a
+#: front leg, forwards for a rear one: what remains of the leg shifts the weight into the tripod),
+#: the calf folded.
 TUCKED_THIGH_RAD = 1.6
+TUCKED_THIGH_REAR_RAD = -0.9
 TUCKED_CALF_RAD = -2.6
+
+
+def tucked_thigh_rad(leg: int) -> float:
+    """The tucked thigh angle of leg ``leg`` (Unitree order FR, FL, RR, RL)."""
+    return TUCKED_THIGH_RAD if FORE[leg] > 0 else TUCKED_THIGH_REAR_RAD
 
 
 def servo(q_des: np.ndarray, q: np.ndarray, dq: np.ndarray, params: GaitParams) -> np.ndarray:
