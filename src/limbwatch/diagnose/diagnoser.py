@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from limbwatch.detect.base import Detector
+from limbwatch.diagnose._kernels import gate_raw, learned_step, tick_inputs, z_scores
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
 from limbwatch.errors import ModelError
 from limbwatch.fsutil import atomic_write_text
@@ -184,8 +185,8 @@ class MotionGate:
     def __init__(self, config: DiagnoserConfig, rate_hz: float = 60.0):
         self.ws = max(1, int(round(config.gate_window_s * rate_hz)))
         self.wl = max(self.ws, int(round(config.steady_window_s * rate_hz)))
-        self.thr = config.gate_velocity_rms_mps
-        self.ratio = config.steady_ratio
+        self.thr = float(config.gate_velocity_rms_mps)
+        self.ratio = float(config.steady_ratio)
         self.rest = config.rest_ticks
         self.warm = config.warmup_ticks
         self.reset()
@@ -212,15 +213,13 @@ class MotionGate:
         return self.since_on > self.warm
 
     def step(self, velocity: np.ndarray, present: np.ndarray) -> bool:
-        """One tick: velocities (4,) and presence (4,) in array order; True when the tick is evidence."""
-        self.v2[self.pos] = np.where(present, np.nan_to_num(velocity) ** 2, 0.0)
-        self.n[self.pos] = present
-        self.pos = (self.pos + 1) % self.wl
-        order = np.r_[self.pos:self.wl, 0:self.pos]  # oldest first
-        v2, n = self.v2[order], self.n[order]
-        short = _windowed_rms(v2[-self.ws:].sum(axis=0), n[-self.ws:].sum(axis=0))
-        long = _windowed_rms(v2.sum(axis=0), n.sum(axis=0)) if self.ratio > 0 else 0.0
-        return self._bout(bool(self._raw(np.asarray(short), np.asarray(long))))
+        """One tick: velocities (4,) and presence (4,) in array order; True when the tick is evidence.
+
+        The ring holds ``nan_to_num(v) ** 2`` of the present limbs; the windows are summed oldest
+        first, as :meth:`run` sums them (compiled: :func:`limbwatch.diagnose._kernels.gate_raw`)."""
+        raw, self.pos = gate_raw(self.v2, self.n, self.pos, np.asarray(velocity, dtype=np.float64),
+                                 np.asarray(present, dtype=np.bool_), self.ws, self.wl, self.thr, self.ratio)
+        return self._bout(raw)
 
     def run(self, velocity: np.ndarray, present: np.ndarray) -> np.ndarray:
         """The gate over a whole trial, velocities (T, 4) and presence (T, 4): what :meth:`step` gives tick by tick."""
@@ -342,6 +341,26 @@ class Diagnoser:
         for lb, c in getattr(self.detector, "thresholds_", {}).items():
             thr[lb.code] = c.threshold
         self._thr = thr
+        # the compiled step's constants (contiguous float64 / int64; no hidden layer: 0 rows)
+        nf = self.n_features
+        self._k_alpha = np.ascontiguousarray(self._alpha[:, 0])
+        self._k_fault_rows = np.ascontiguousarray(self._fault_rows, dtype=np.int64)
+        self._k_fault_codes = np.ascontiguousarray(self._fault_codes, dtype=np.int64)
+        if self.hidden_ is not None:
+            self._k_hw = np.ascontiguousarray(self.hidden_[0], dtype=np.float64)
+            self._k_hb = np.ascontiguousarray(self.hidden_[1], dtype=np.float64)
+        else:
+            self._k_hw, self._k_hb = np.zeros((0, nf)), np.zeros(0)
+        if self.coef_ is not None:
+            self._k_coef = np.ascontiguousarray(self.coef_, dtype=np.float64)
+            self._k_intercept = np.ascontiguousarray(self.intercept_, dtype=np.float64)
+        else:
+            self._k_coef, self._k_intercept = np.zeros((0, nf)), np.zeros(0)
+        self._k_work = np.zeros(nf + self._k_hw.shape[0] + self._k_coef.shape[0])
+        self._k_mean = np.ascontiguousarray(self.feat_mean_, dtype=np.float64) if hasattr(self, "feat_mean_") \
+            else np.zeros(nf)
+        self._k_scale = np.ascontiguousarray(self.feat_scale_, dtype=np.float64) if hasattr(self, "feat_scale_") \
+            else np.ones(nf)
 
     def _used_limbs(self) -> tuple[Limb, ...]:
         limbs = tuple(self.detector.limbs_)
@@ -375,10 +394,11 @@ class Diagnoser:
 
     def z_of(self, scores: np.ndarray) -> np.ndarray:
         """Normalised log-scores, clipped to ``evidence_clip`` (NaN where unscored)."""
-        with np.errstate(invalid="ignore", divide="ignore"):
-            z = (np.log(np.maximum(scores, 0.0) + self.eps_) - self.mu_) / self.sd_
-        c = self.config.evidence_clip
-        return np.clip(z, -c, c)
+        s = np.asarray(scores, dtype=np.float64)
+        s2 = np.ascontiguousarray(s.reshape(-1, s.shape[-1]) if s.ndim != 2 else s)
+        out = np.empty_like(s2)
+        z_scores(s2, self.eps_, self.mu_, self.sd_, float(self.config.evidence_clip), out)
+        return out.reshape(s.shape)
 
     def _presence(self, features: TrialFeatures) -> np.ndarray:
         g = features.grid
@@ -408,9 +428,11 @@ class Diagnoser:
         self.n_scored_ = np.zeros(4, dtype=np.int64)
         self.n_flagged_ = np.zeros(4, dtype=np.int64)
         W = self.config.presence_window_ticks
-        self._pres_ring = np.zeros((W, 4), dtype=bool)
+        self._pres_ring = np.zeros((W, 4), dtype=np.int64)
+        self._pres_count = np.zeros(4, dtype=np.int64)
         self._pres_pos = 0
         self._pres_n = 0
+        self._vals = self._pres = self._vel = None  # the per-tick buffers (sized on the first tick)
         self._gate.reset()
         self.last_verdict_ = Verdict.N
         self.locked_: Verdict | None = None
@@ -428,7 +450,15 @@ class Diagnoser:
                  time_ms: float) -> tuple[Verdict, float]:
         """One tick of the rule; ``scores``/``z`` (4,) with NaN where unscored."""
         cfg = self.config
-        if gate:
+        if gate and self.detection_ == "learned":
+            _, self.L_ = learned_step(
+                self.E_, self._k_alpha, z, scores, self._thr, self.n_upd_, self.sum_score_, self.n_scored_,
+                self.n_flagged_, self._k_mean, self._k_scale, self._k_hw, self._k_hb, self._k_coef,
+                self._k_intercept, self._k_fault_rows, self._n_row, self._k_fault_codes, self.post_,
+                float(self.L_), float(self.llr_k_), float(cfg.llr_clip), float(self.h_), self._k_work)
+            if not self.alarmed_ and self.L_ > self.h_:
+                self.alarmed_ = True
+        elif gate:
             ok = np.isfinite(z)
             if ok.any():
                 zz = np.where(ok, z, 0.0)
@@ -498,14 +528,7 @@ class Diagnoser:
         return Verdict.of(ARRAY_ORDER[j]), float(p[j])
 
     def evidence(self) -> dict[Limb, LimbEvidence]:
-        out = {}
-        for lb in ARRAY_ORDER:
-            n = int(self.n_scored_[lb.code])
-            if not self.active_[lb.code]:
-                continue
-            out[lb] = LimbEvidence(score=float(self.sum_score_[lb.code] / n) if n else float("nan"),
-                                   flagged_share=float(self.n_flagged_[lb.code] / n) if n else 0.0)
-        return out
+        return _evidence(self.active_, self.sum_score_, self.n_scored_, self.n_flagged_)
 
     # ------------------------------------------------------------------ batch
     def diagnose_trial(self, features: TrialFeatures) -> TrialAssessment:
@@ -571,30 +594,30 @@ class Diagnoser:
     def update_one(self, tick: Tick) -> Assessment:
         """Score one tick and advance the rule; the current assessment."""
         scorer = self._stream_scorer()
-        vals = np.full((4, len(self._ch_idx)), np.nan)
-        pres = np.zeros(4, dtype=bool)
-        tv = np.asarray(tick.values, dtype=np.float64)
-        tp = np.asarray(tick.present, dtype=bool)
-        vel = np.zeros(4)
-        for j, lb in enumerate(tick.limbs):
-            if tp[j]:
-                row = tv[j]
-                vals[lb.code] = row[self._ch_idx]
-                pres[lb.code] = bool(np.isfinite(vals[lb.code]).all())
-                vel[lb.code] = row[_VEL] if pres[lb.code] else 0.0
-        gate = self._gate.step(vel, pres)
-        # presence
-        self._pres_ring[self._pres_pos] = pres
-        self._pres_pos = (self._pres_pos + 1) % self.config.presence_window_ticks
-        self._pres_n = min(self._pres_n + 1, self.config.presence_window_ticks)
-        share = self._pres_ring.sum(axis=0) / self._pres_n
-        ok_share = bool((share[self.active_] >= self.config.min_present_share).all()) if self.active_.any() \
-            else False
+        if self._vals is None:
+            self._vals = np.full((4, len(self._ch_idx)), np.nan)
+            self._pres = np.zeros(4, dtype=np.bool_)
+            self._vel = np.zeros(4)
+            self._k_ch_idx = np.asarray(self._ch_idx, dtype=np.int64)
+            self._k_limbs: tuple | None = None
+        if tick.limbs is not self._k_limbs:  # the layout of the tick's rows (the same tuple every tick)
+            self._k_limbs = tick.limbs
+            self._k_codes = np.asarray([lb.code for lb in tick.limbs], dtype=np.int64)
+        vals, pres = self._vals, self._pres
+        self._pres_pos, self._pres_n, ok_share = tick_inputs(
+            np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_), self._k_codes,
+            self._k_ch_idx, _VEL, vals, pres, self._vel, self._pres_ring, self._pres_count, self._pres_pos,
+            self._pres_n, self.active_, float(self.config.min_present_share))
+        gate = self._gate.step(self._vel, pres)
         s = np.asarray(scorer.score(vals, pres, gate), dtype=np.float64)
-        s = np.where(self.active_ & gate, s, np.nan)
+        if gate:
+            s[~self.active_] = np.nan
+        else:
+            s = np.full(4, np.nan)
         z = self.z_of(s)
-        v, conf = self._advance(s, z, gate, ok_share, float(tick.time_ms))
-        return Assessment(verdict=v, confidence=conf, per_limb=self.evidence(), time_ms=float(tick.time_ms))
+        t = float(tick.time_ms)
+        v, conf = self._advance(s, z, gate, ok_share, t)
+        return Assessment(verdict=v, confidence=conf, per_limb=_Evidence(self), time_ms=t)
 
     # ------------------------------------------------------------------ fit
     def _features_trace(self, z: np.ndarray, gate: np.ndarray) -> np.ndarray:
@@ -926,6 +949,45 @@ def _vec(v) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError("non-finite value")
     return a
+
+
+class _Evidence(Mapping):
+    """:meth:`Diagnoser.evidence` at one tick, built when first read (a tick's assessment costs no dicts)."""
+
+    __slots__ = ("_sums", "_d")
+
+    def __init__(self, diag: Diagnoser):
+        self._sums = (diag.active_.copy(), diag.sum_score_.copy(), diag.n_scored_.copy(), diag.n_flagged_.copy())
+        self._d: dict | None = None
+
+    def _get(self) -> dict:
+        if self._d is None:
+            self._d = _evidence(*self._sums)
+        return self._d
+
+    def __getitem__(self, k):
+        return self._get()[k]
+
+    def __iter__(self):
+        return iter(self._get())
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __repr__(self) -> str:
+        return repr(self._get())
+
+
+def _evidence(active: np.ndarray, sum_score: np.ndarray, n_scored: np.ndarray,
+              n_flagged: np.ndarray) -> dict[Limb, LimbEvidence]:
+    out = {}
+    for lb in ARRAY_ORDER:
+        n = int(n_scored[lb.code])
+        if not active[lb.code]:
+            continue
+        out[lb] = LimbEvidence(score=float(sum_score[lb.code] / n) if n else float("nan"),
+                               flagged_share=float(n_flagged[lb.code] / n) if n else 0.0)
+    return out
 
 
 def stream_scorer_for(detector: Detector):

@@ -31,7 +31,6 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from limbwatch.limbs import Limb
 from limbwatch.logs import Record, parse_line
@@ -156,10 +155,12 @@ class Monitor:
         self.last_events: list[Event] = []
         self.stats = MonitorStats()
         L = len(self._limbs)
-        self._absent_since_ms = np.full(L, np.nan)  # the first tick of the limb's current run of absences
-        self._silent = np.zeros(L, dtype=bool)
-        self._presence: deque[np.ndarray] = deque(maxlen=self.config.guard_window_ticks)
-        self._present_sum = np.zeros(L, dtype=np.int64)
+        # per limb, plain Python lists (a tick's few values cost less so than as small arrays)
+        self._absent_since_ms: list[float | None] = [None] * L  # the first tick of the current run of absences
+        self._silent = [False] * L
+        self._presence: deque[tuple[bool, ...]] = deque(maxlen=self.config.guard_window_ticks)
+        self._present_sum = [0] * L
+        self._period_ms = self.config.assembler.period_ms
         self._garbled: deque[bool] = deque(maxlen=self.config.garbled_window_lines)
         self._garbled_n = 0
         self._limiters: dict[tuple[str, Limb | None], _Limiter] = {}
@@ -183,46 +184,59 @@ class Monitor:
     def _tick_events(self, tick: Tick) -> list[Event]:
         cfg = self.config
         self.stats.ticks += 1
-        present = np.asarray(tick.present, dtype=bool)
+        present = tuple(bool(p) for p in tick.present)
         t = float(tick.time_ms)
         events: list[Event] = []
         epoch = self.assembler.epoch_
+        absent = self._absent_since_ms
         if epoch != self._epoch_of_silence:  # a controller reset: silence is measured afresh
             self._epoch_of_silence = epoch
-            self._absent_since_ms[:] = np.nan
+            absent[:] = [None] * len(absent)
         # silence: a run of ticks without the limb spanning silent_limb_ms (a gap of the whole
         # stream has no ticks, so it is no silence of one limb)
-        period = self.assembler.config.period_ms
-        self._absent_since_ms[present] = np.nan
-        starting = ~present & np.isnan(self._absent_since_ms)
-        self._absent_since_ms[starting] = t
-        silent_now = (t - self._absent_since_ms) + period >= cfg.silent_limb_ms  # NaN: False
+        period = self._period_ms
+        silent_now = []
+        for j, p in enumerate(present):
+            if p:
+                absent[j] = None
+            elif absent[j] is None:
+                absent[j] = t
+            a = absent[j]
+            silent_now.append(a is not None and (t - a) + period >= cfg.silent_limb_ms)
         wall = self.clock.now()
-        for j in np.flatnonzero(silent_now & ~self._silent):
-            events.append(Event(t, wall, epoch, sensor_fault="silent_limb", limb=self._limbs[j],
-                                detail=f"no record for {cfg.silent_limb_ms:g} ms"))
-        for j in np.flatnonzero(~silent_now & self._silent):
-            events.append(Event(t, wall, epoch, sensor_fault="limb_resumed", limb=self._limbs[j],
-                                detail="records again"))
+        was = self._silent
+        if silent_now != was:
+            for j, (now, before) in enumerate(zip(silent_now, was)):
+                if now and not before:
+                    events.append(Event(t, wall, epoch, sensor_fault="silent_limb", limb=self._limbs[j],
+                                        detail=f"no record for {cfg.silent_limb_ms:g} ms"))
+            for j, (now, before) in enumerate(zip(silent_now, was)):
+                if before and not now:
+                    events.append(Event(t, wall, epoch, sensor_fault="limb_resumed", limb=self._limbs[j],
+                                        detail="records again"))
         self._silent = silent_now
         # presence over the guard window
+        psum = self._present_sum
         if len(self._presence) == self._presence.maxlen:
-            self._present_sum -= self._presence[0]
-        self._presence.append(present.astype(np.int64))
-        self._present_sum += self._presence[-1]
+            for j, p in enumerate(self._presence[0]):
+                psum[j] -= p
+        self._presence.append(present)
+        for j, p in enumerate(present):
+            psum[j] += p
 
         a = self.scorer.update_one(tick)
         verdict, detail = a.verdict, ""
-        lb = verdict.limb
-        if lb is not None and lb in self._limbs and verdict is not self.verdict_:
-            # A new claim of a lost limb needs that limb's own records: present now and in
-            # at least guard_min_presence of the last guard_window_ticks ticks.
-            j = self._limbs.index(lb)
-            share = self._present_sum[j] / len(self._presence)
-            if share < cfg.guard_min_presence or not present[j]:
-                verdict = Verdict.UNKNOWN
-                detail = (f"the scorer named {lb.name}, but {lb.name} sent records in only "
-                          f"{share:.0%} of the last {len(self._presence)} ticks: not evidence of a loss")
+        if verdict is not self.verdict_:
+            lb = verdict.limb
+            if lb is not None and lb in self._limbs:
+                # A new claim of a lost limb needs that limb's own records: present now and in
+                # at least guard_min_presence of the last guard_window_ticks ticks.
+                j = self._limbs.index(lb)
+                share = psum[j] / len(self._presence)
+                if share < cfg.guard_min_presence or not present[j]:
+                    verdict = Verdict.UNKNOWN
+                    detail = (f"the scorer named {lb.name}, but {lb.name} sent records in only "
+                              f"{share:.0%} of the last {len(self._presence)} ticks: not evidence of a loss")
         self.assessment_ = a
         if verdict is not self.verdict_:
             self.verdict_ = verdict

@@ -129,14 +129,18 @@ class _Forest:
     """Isolation trees as padded arrays (n_trees, n_nodes); leaves have feature -1."""
 
     def __init__(self, feature, threshold, left, right, leaf_adj, max_samples):
-        self.feature = feature
-        self.threshold = threshold
-        self.left = left
-        self.right = right
-        self.leaf_adj = leaf_adj
+        self.feature = np.ascontiguousarray(feature, dtype=np.int32)
+        self.threshold = np.ascontiguousarray(threshold, dtype=np.float64)
+        self.left = np.ascontiguousarray(left, dtype=np.int32)
+        self.right = np.ascontiguousarray(right, dtype=np.int32)
+        self.leaf_adj = np.ascontiguousarray(leaf_adj, dtype=np.float64)
         self.max_samples = int(max_samples)
         self.denom = float(_c(np.array([self.max_samples]))[0])
         self.depth_cap = int(feature.shape[1])
+        from limbwatch.detect.models._forest_kernels import prepare
+
+        # the branch-free walk of the compiled scorers (derived, not stored)
+        self.walk_ = prepare(self.feature, self.threshold, self.left, self.right, self.leaf_adj)
 
     @classmethod
     def from_sklearn(cls, iso) -> _Forest:
@@ -161,7 +165,22 @@ class _Forest:
         return cls(feature, threshold, left, right, leaf_adj, iso.max_samples_)
 
     def score(self, x: np.ndarray) -> np.ndarray:
-        """(n,) ``2 ** (-E[h(x)] / c(max_samples))`` for samples ``x`` (n, F)."""
+        """(n,) ``2 ** (-E[h(x)] / c(max_samples))`` for samples ``x`` (n, F): the compiled walk
+        (:func:`~limbwatch.detect.models._forest_kernels.forest_scores`), one sample down one tree
+        at a time; the same scores as :meth:`score_numpy`."""
+        from limbwatch.detect.models._forest_kernels import forest_scores
+
+        x = np.ascontiguousarray(x, dtype=np.float32)  # scikit-learn's trees compare float32 inputs
+        if x.ndim != 2:
+            raise ValueError(f"expected samples (n, F), got shape {x.shape}")
+        out = np.empty(x.shape[0])
+        if x.shape[0]:
+            forest_scores(x, *self.walk_, self.denom, out)
+        return out
+
+    def score_numpy(self, x: np.ndarray) -> np.ndarray:
+        """The NumPy walk (all samples down all trees level by level): the reference :meth:`score`
+        is tested and benchmarked against."""
         x = np.asarray(x, dtype=np.float32)  # scikit-learn's trees compare float32 inputs
         n = x.shape[0]
         nt = self.feature.shape[0]
@@ -274,10 +293,40 @@ class _ForestStream:
         self.denom = np.array([f.denom for f in fs])
         self.rows = np.arange(self.feature.shape[0])
 
+        # the compiled walk: the forests' branch-free arrays stacked (padded to the widest)
+        walks = [f.walk_ for f in fs]
+
+        def stack_walk(k, fill):
+            parts = []
+            for w in walks:
+                a = w[k]
+                pad = [(0, 0), (0, n_nodes - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
+                parts.append(np.pad(a, pad, constant_values=fill))
+            return np.ascontiguousarray(np.concatenate(parts))
+        self._walk = (stack_walk(0, 0), stack_walk(1, np.inf), stack_walk(2, 0), stack_walk(3, 0.0),
+                      max(w[4] for w in walks))
+        self._codes = np.asarray(self.codes, dtype=np.int64)
+        self._tree_start = np.concatenate([[0], np.cumsum(self.n_trees)[:-1]]).astype(np.int64)
+        self._n_trees = self.n_trees.astype(np.int64)
+        self._denom = np.asarray(self.denom, dtype=np.float64)
+        self._nan = np.full(len(ARRAY_ORDER), np.nan)
+
     def reset(self) -> None:
         pass
 
     def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
+        """(4,) scores of the present limbs of one tick (NaN elsewhere, and all NaN when not ``gate``)."""
+        from limbwatch.detect.models._forest_kernels import stacked_scores
+
+        if not gate:
+            return self._nan.copy()
+        out = np.empty(len(ARRAY_ORDER))
+        stacked_scores(np.asarray(values, dtype=np.float64), np.asarray(present, dtype=np.bool_), self._codes,
+                       self._tree_start, self._n_trees, *self._walk, self._denom, out)
+        return out
+
+    def score_numpy(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
+        """The NumPy walk (all trees level by level): the reference :meth:`score` is tested against."""
         out = np.full(len(ARRAY_ORDER), np.nan)
         if not gate or not present[self.codes].any():
             return out
