@@ -1,10 +1,18 @@
-"""The online monitor (issue 6): per-tick latency of ``Monitor.update_one`` and replay throughput, one core.
+"""The online monitor (issues 6, 14): per-tick latency of ``Monitor.update_one``, replay throughput, and the
+default model's batch scoring against PyOD's, one core.
 
 Latency: each call of ``Monitor.update_one`` on the ticks of a mid-run fault trial
 (stand, pronk, lose a limb, pronk on), timed alone with ``perf_counter_ns``; p50, p99
 and the maximum over all ticks, for the default model and ``paper`` (each with its
 Diagnoser, calibrated on the validation trials) and, for the monitor's own cost, a
-scorer that does nothing. Goal: p99 < 1 ms (beside a 1 kHz control loop).
+scorer that does nothing. Goal: p99 < 1 ms (beside a 1 kHz control loop); issue 14: p99 <= 100 us
+for the default model + Diagnoser (a robot's computer is several times slower than this one).
+Before / after in one run: the default model's Diagnoser also runs with its previous NumPy
+per-tick step (:class:`limbwatch.diagnose._reference.NumpyReferenceDiagnoser`, the forest's
+NumPy walk included), on the same ticks.
+Batch scoring: one limb's forest (PyOD ``IForest``, 100 trees, 256 samples a tree) scores the
+same samples with limbwatch's compiled walk (``_Forest.score``), the previous NumPy walk
+(``_Forest.score_numpy``) and PyOD's own ``decision_function``; samples per second.
 Throughput: the whole path from text lines (parse, tick assembly, scoring, events),
 ticks per second on one core. The models are trained here on the synthetic stand-in
 gait (:mod:`limbwatch.detect._synthetic`): latency does not depend on what was learned.
@@ -12,6 +20,7 @@ gait (:mod:`limbwatch.detect._synthetic`): latency does not depend on what was l
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -117,6 +126,8 @@ def _run(small: bool) -> list[Section]:
     seconds = 30.0 if small else 120.0
     ticks, lines = _ticks(seconds)
     repeats = 1 if small else 3
+    from limbwatch.diagnose._reference import NumpyReferenceDiagnoser
+
     scorers = {"no-op scorer (the monitor alone)": _NullScorer()}
     for name in dict.fromkeys([DEFAULT_MODEL, "paper"]):
         t0 = time.perf_counter()
@@ -124,6 +135,13 @@ def _run(small: bool) -> list[Section]:
         sec.notes.append(f"`{name}` trained and calibrated on the synthetic stand-in in "
                          f"{time.perf_counter() - t0:.1f} s ({'3 epochs, ' if small else ''}"
                          f"{len(train)} training, {len(val)} validation trials).")
+        if name == DEFAULT_MODEL:
+            scorers[f"{name} + Diagnoser, previous NumPy step (before issue 14)"] = \
+                NumpyReferenceDiagnoser.of(scorers[f"{name} + Diagnoser"])
+    for sc in scorers.values():  # compile / warm up outside the timing
+        m = Monitor(sc, clock=ManualClock())
+        for tk in ticks[:5]:
+            m.update_one(tk)
     rows = []
     for label, sc in scorers.items():
         wall, cpu = _latency(sc, ticks, repeats)
@@ -154,7 +172,48 @@ def _run(small: bool) -> list[Section]:
               "wall and CPU time per call",
               ["scorer", "p50 us", "p99 us", "max us", "CPU p50 us", "CPU p99 us", "replay ticks/s",
                "ticks/CPU-s", "vs real time"], rows)
-    return [sec]
+    try:
+        sec.notes.append(f"Load average while measuring (2 cores): {', '.join(f'{x:.1f}' for x in os.getloadavg())}: "
+                         "a p99 above the p50 by far is other processes' time slices and the caches they leave cold.")
+    except OSError:
+        pass
+    return [sec, _batch_section(small)]
+
+
+def _batch_section(small: bool) -> Section:
+    """The default model's batch scoring: compiled walk, previous NumPy walk, PyOD's scorer; one forest."""
+    from pyod.models.iforest import IForest
+
+    from limbwatch.detect.models.baselines import IForestConfig, _Forest
+
+    sec = Section("Default model (iforest): batch scoring, limbwatch vs PyOD on the same forest (one core)")
+    cfg = IForestConfig()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(20_000, 4))
+    clf = IForest(n_estimators=cfg.n_estimators, max_samples=cfg.max_samples, random_state=0, n_jobs=1).fit(x)
+    forest = _Forest.from_sklearn(clf.detector_)
+    n = 20_000 if small else 100_000
+    probe = rng.normal(scale=1.5, size=(n, 4))
+    forest.score(probe[:10])  # compile (cached on disk after the first run)
+    a, b = forest.score(probe), forest.score_numpy(probe)
+    c = -clf.detector_.score_samples(probe)
+    sec.notes.append(f"Same scores: compiled vs NumPy walk max |diff| {np.max(np.abs(a - b)):.1e}, vs scikit-learn's "
+                     f"-score_samples {np.max(np.abs(a - c)):.1e} ({n:,} samples, {cfg.n_estimators} trees).")
+    rows = []
+    reps = 3 if small else 5
+    for label, fn in (("limbwatch `_Forest.score` (compiled walk)", lambda: forest.score(probe)),
+                      ("limbwatch `_Forest.score_numpy` (previous NumPy walk)", lambda: forest.score_numpy(probe)),
+                      ("PyOD `IForest.decision_function`", lambda: clf.decision_function(probe))):
+        t = timeit(fn, repeats=reps, warmup=1)
+        sps = n / t.median_s
+        sec.add(f"batch scoring, {label}", sps, "samples/s", t.spread)
+        rows.append([label, sps, t.median_s * 1000])
+    base = rows[2][1]
+    for r in rows:
+        r.append(f"{r[1] / base:.2f}x")
+    sec.table(f"{n:,} samples of 4 channels, one forest; median of {reps}", ["scorer", "samples/s", "ms", "vs PyOD"],
+              rows)
+    return sec
 
 
 if __name__ == "__main__":

@@ -28,16 +28,28 @@ def model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     return out / DEFAULT_MODEL
 
 
-def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(model: Path):
+@pytest.fixture(scope="module")
+def short_runs(model: Path) -> dict:
+    """The quick preset's mid-run trials of seed 1 (one per lost limb, gait cut to 6 s), with the legacy
+    switcher and with the staged response (:class:`SwitchPolicy` defaults)."""
     from limbwatch.diagnose import load_diagnoser
-    from limbwatch.stream.closed_loop import _run_one, closed_loop_specs, render_table
+    from limbwatch.stream.closed_loop import SwitchPolicy, _run_one, closed_loop_specs
 
     specs = closed_loop_specs("quick", seed=1, per_limb=1)  # not the training seed
     assert sorted(s.lost_limb.name for s in specs) == sorted(lb.name for lb in Limb)
-    results = []
+    out: dict = {"legacy": [], "staged": []}
     for spec in specs:
         short = dataclasses.replace(spec, gait_s=6.0, fault_time_s=2.5, stand_before_s=1.0, stand_after_s=1.0)
-        r = _run_one(short, load_diagnoser(model), "switch")
+        for name, pol in (("legacy", SwitchPolicy.legacy()), ("staged", SwitchPolicy())):
+            out[name].append(_run_one(short, load_diagnoser(model), "switch", policy=pol))
+    return out
+
+
+def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(short_runs):
+    from limbwatch.stream.closed_loop import render_table
+
+    results = []
+    for r in short_runs["legacy"]:
         results.append(r.to_dict())
         verdicts = [e for e in r.events if e["event"] == "verdict"]
         assert verdicts[0]["verdict"] == "N"
@@ -50,4 +62,28 @@ def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(model: Path
         assert r.switched_ms == tripods[0]["time_ms"]
         assert r.switched_to == str(recovery_gait(Verdict.parse(tripods[0]["verdict"]))) == tripods[0]["recovery_gait"]
         assert r.distance_after_fault_m is not None and r.distance_after_fault_m >= 0
+        assert r.caution_ms is None  # the legacy switcher has no caution step
+    print("\n" + render_table(results))
+
+
+def test_staged_response_cautions_at_the_alarm_then_switches_once_to_the_lost_limb(short_runs):
+    from limbwatch.stream.closed_loop import SwitchPolicy, render_table, summary
+
+    pol = SwitchPolicy()
+    results = [r.to_dict() for r in short_runs["staged"]]
+    for r in short_runs["staged"]:
+        verdicts = [e for e in r.events if e["event"] == "verdict"]
+        alarms = [e for e in verdicts if e["verdict"] != "N"]
+        assert alarms and alarms[0]["time_ms"] >= r.fault_time_ms
+        # stage 1 at the first alarm, before the limb is known or named
+        assert r.caution_ms == alarms[0]["time_ms"]
+        # stage 2: the tripod of a limb the monitor named, after that verdict held for hold_ms
+        assert r.switched_ms is not None, r.events
+        named = [e for e in alarms if e["recovery_gait"] == r.switched_to and e["time_ms"] <= r.switched_ms]
+        assert named and r.switched_ms - named[-1]["time_ms"] >= pol.hold_ms - 1e-6
+        # a wrong isolation folds no working leg: the gait folds the lost leg, once
+        assert r.switched_to == f"tripod_no_{r.limb}", r.events
+        assert r.switches == 1
+    s = summary(results)
+    assert s["switches_total"] == len(results) and s["wrong_switches"] == 0
     print("\n" + render_table(results))

@@ -167,6 +167,19 @@ class TrialControl:
         self._controller.set_tripedal(limb)
         self.switches.append((self._time_s, limb))
 
+    def set_speed_scale(self, scale: float) -> None:
+        """Command ``scale`` (0 < scale <= 1) times the trial's forward speed from now on.
+
+        A slower pronk is the safe action when a loss is detected but the limb is not yet
+        known: the touchdown angle (Raibert's foot placement) and the thrust needed to keep
+        the speed shrink with it, so the body pitches less on whichever leg fails to push.
+        It folds no leg. (The speed ramp of the start is unchanged.)"""
+        if not 0.0 < scale <= 1.0:
+            raise ValueError("scale must be in (0, 1]")
+        if not hasattr(self, "_speed0_mps"):
+            self._speed0_mps = float(self._controller.speed_cmd_mps)
+        self._controller.speed_cmd_mps = self._speed0_mps * float(scale)
+
     @property
     def lost_limb_assumed(self) -> Limb | None:
         return self._controller.lost

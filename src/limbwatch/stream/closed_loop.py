@@ -2,11 +2,15 @@
 
 A mid-run fault trial runs in the simulator (:func:`limbwatch.sim.run_trial`) with a
 per-tick callback: each 60 Hz record goes, as a :class:`~limbwatch.verdict.Tick`, to
-:meth:`Monitor.update_one <limbwatch.stream.Monitor.update_one>`; on a verdict event,
-:class:`GaitSwitcher` (the controller interface) maps the verdict to its recovery gait
-(:func:`limbwatch.verdict.recovery_gait`) and, for a tripod gait, switches the
-controller to tripedal pronking without that limb
-(:meth:`limbwatch.sim.TrialControl.set_tripedal`).
+:meth:`Monitor.update_one <limbwatch.stream.Monitor.update_one>`; at every tick
+:class:`GaitSwitcher` (the controller interface) takes the verdict and acts by its
+:class:`SwitchPolicy`, a staged response: at the first alarm a slower pronk
+(:meth:`limbwatch.sim.TrialControl.set_speed_scale`; no isolation needed, no leg folded),
+then, once the verdict has held with confidence and the named leg's own motor current
+agrees (a lost leg carries no load), the tripedal pronk without that limb
+(:meth:`limbwatch.sim.TrialControl.set_tripedal`), then an isolation lock (another limb
+only on overwhelming, sustained evidence). ``SwitchPolicy.legacy()`` is the switcher
+before (switch at once on every new limb verdict). The switch count is reported.
 
 Each trial runs in three modes on the same spec (same seed, same fault): ``switch``
 (the monitor decides), ``none`` (the monitor watches, the controller keeps the
@@ -18,6 +22,7 @@ robot stayed upright, and the distance travelled from the fault to the end of th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -30,43 +35,183 @@ from limbwatch.errors import InputError
 from limbwatch.limbs import DISPLAY_ORDER, Limb
 from limbwatch.stream.clock import ManualClock
 from limbwatch.stream.monitor import Event, Monitor
+from limbwatch.trial import LOG_V1_CHANNELS
 from limbwatch.verdict import Gait, StreamScorer, Tick, Verdict, recovery_gait
 
 MODES = ("switch", "none", "oracle")
 SAMPLE_MS = 1000.0 / 60.0
 
 
-class GaitSwitcher:
-    """The controller interface: verdicts in, gait changes out.
+@dataclass(frozen=True)
+class SwitchPolicy:
+    """When :class:`GaitSwitcher` acts on the monitor's verdicts (times in controller ms).
 
-    :meth:`observe` takes the verdict at every tick. A verdict whose recovery gait is a
-    tripod switches the controller to the tripedal pronk without that limb once it has
-    held for ``hold_ms`` of controller time (0: at once); again if a later verdict names
-    another limb. ``pronk`` and ``stand`` change nothing once switched: a lost leg does not
-    grow back, and the simulated controller has no stand command mid-gait.
+    The staged response:
+
+    1. **Caution** (no isolation needed): at the first verdict other than ``N`` (an alarm,
+       limb known or not), the forward speed command is scaled by ``caution_speed_scale``
+       (``None``: nothing). A slower pronk needs smaller touchdown angles and less thrust;
+       it suits any one lost leg and folds none.
+    2. **Isolation**: the tripod gait without limb X (which folds X into its stump pose) once
+       the verdict has named X for ``hold_ms`` with confidence >= ``min_confidence`` and X's
+       *own* signals agree: over the last ``own_window_ticks`` ticks, X's RMS motor current
+       is at most ``own_current_ratio`` times the median of the other limbs' (a lost leg
+       carries no load, so its motors draw little current; a working leg wrongly named
+       carries its share). ``None``: no such check.
+    3. **Isolation lock**: once switched for X, a switch to another limb Y needs the
+       evidence for Y to be overwhelming: the isolation posterior of Y above X's by at
+       least ``reswitch_margin`` on every tick for ``reswitch_ms``, the verdict naming Y, and
+       Y's own signals agreeing. (``reswitch_margin`` 0 and ``reswitch_ms`` 0: any new
+       verdict switches, the behaviour before the lock.)
+
+    :meth:`legacy` is the switcher before issue 14 (switch at once, again on every new limb).
+    The defaults were chosen on closed-loop runs of the quick preset's training seed (0),
+    not on the seed reported (docs/monitor.md).
     """
 
-    def __init__(self, control, *, hold_ms: float = 0.0):
+    hold_ms: float = 100.0
+    min_confidence: float = 0.5
+    own_current_ratio: float | None = 0.6
+    own_window_ticks: int = 15
+    caution_speed_scale: float | None = 0.5
+    reswitch_margin: float = 0.5
+    reswitch_ms: float = 500.0
+
+    def __post_init__(self) -> None:
+        if self.hold_ms < 0 or self.reswitch_ms < 0 or self.reswitch_margin < 0:
+            raise ValueError("hold_ms, reswitch_ms and reswitch_margin must be >= 0")
+        if not 0 <= self.min_confidence <= 1:
+            raise ValueError("min_confidence must be in [0, 1]")
+        if self.own_window_ticks < 1:
+            raise ValueError("own_window_ticks must be >= 1")
+        if self.caution_speed_scale is not None and not 0 < self.caution_speed_scale <= 1:
+            raise ValueError("caution_speed_scale must be in (0, 1]")
+        if self.own_current_ratio is not None and not self.own_current_ratio > 0:
+            raise ValueError("own_current_ratio must be > 0")
+
+    @classmethod
+    def legacy(cls, hold_ms: float = 0.0) -> SwitchPolicy:
+        return cls(hold_ms=hold_ms, min_confidence=0.0, own_current_ratio=None, caution_speed_scale=None,
+                   reswitch_margin=0.0, reswitch_ms=0.0)
+
+
+_CUR = [c.name for c in LOG_V1_CHANNELS].index("current_alpha_A"), [c.name for c in LOG_V1_CHANNELS].index(
+    "current_beta_A")
+
+
+class GaitSwitcher:
+    """The controller interface: verdicts in, gait changes out (the staged response of :class:`SwitchPolicy`).
+
+    :meth:`observe` takes the verdict at every tick (with its confidence, the isolation
+    posteriors and the tick itself when the caller has them). ``pronk`` and ``stand`` change
+    nothing once switched: a lost leg does not grow back, and the simulated controller has no
+    stand command mid-gait. ``log`` holds the tripod switches, ``caution_ms`` the time of the
+    caution step (None: not taken).
+    """
+
+    def __init__(self, control, *, hold_ms: float | None = None, policy: SwitchPolicy | None = None):
+        if policy is None:
+            policy = SwitchPolicy.legacy(hold_ms or 0.0) if hold_ms is not None else SwitchPolicy()
+        elif hold_ms is not None:
+            policy = dataclasses.replace(policy, hold_ms=float(hold_ms))
         self.control = control
-        self.hold_ms = float(hold_ms)
+        self.policy = policy
+        self.hold_ms = float(policy.hold_ms)
         self.gait = Gait.PRONK
         self._candidate: Gait | None = None
         self._since_ms = 0.0
+        self._over: Limb | None = None  # the limb whose evidence beats the current one's (isolation lock)
+        self._over_since_ms = 0.0
+        self.caution_ms: float | None = None
         self.log: list[tuple[float, Gait]] = []  # (time_ms, gait switched to)
+        self.blocked: dict[str, int] = {}  # ticks a tripod verdict did not switch, by reason
+        W = policy.own_window_ticks
+        self._cur2 = np.zeros((W, 4))  # per tick, alpha^2 + beta^2 of each limb (NaN: no record)
+        self._cur_pos = 0
+        self._cur_n = 0
 
-    def observe(self, verdict: Verdict | None, time_ms: float) -> bool:
-        """The verdict now; True when the gait was switched at this tick."""
-        gait = recovery_gait(verdict) if verdict is not None else None
-        if gait is None or gait.missing_limb is None:
+    @property
+    def switches(self) -> int:
+        return len(self.log)
+
+    def _record(self, tick: Tick | None) -> None:
+        if tick is None:
+            return
+        row = np.full(4, np.nan)
+        v = np.asarray(tick.values, dtype=np.float64)
+        for j, lb in enumerate(tick.limbs):
+            if tick.present[j]:
+                row[lb.code] = v[j, _CUR[0]] ** 2 + v[j, _CUR[1]] ** 2
+        self._cur2[self._cur_pos] = row
+        self._cur_pos = (self._cur_pos + 1) % len(self._cur2)
+        self._cur_n = min(self._cur_n + 1, len(self._cur2))
+
+    def own_signals_agree(self, limb: Limb) -> bool:
+        """``limb``'s RMS current over the window is at most ``own_current_ratio`` x the others' median."""
+        ratio = self.policy.own_current_ratio
+        if ratio is None:
+            return True
+        if self._cur_n < len(self._cur2):
+            return False  # not a full window yet: no evidence of the leg's own
+        with np.errstate(invalid="ignore"):
+            cnt = np.isfinite(self._cur2).sum(axis=0)
+            rms = np.sqrt(np.nansum(self._cur2, axis=0) / np.maximum(cnt, 1))
+        others = [rms[j] for j in range(4) if j != limb.code and cnt[j] > 0]
+        if cnt[limb.code] == 0 or not others:
+            return False
+        return bool(rms[limb.code] <= ratio * float(np.median(others)))
+
+    def _block(self, why: str) -> bool:
+        self.blocked[why] = self.blocked.get(why, 0) + 1
+        return False
+
+    def observe(self, verdict: Verdict | None, time_ms: float, *, confidence: float | None = None,
+                posteriors: np.ndarray | None = None, tick: Tick | None = None) -> bool:
+        """The verdict now; True when the gait was switched to a tripod at this tick."""
+        pol = self.policy
+        t = float(time_ms)
+        self._record(tick)
+        if verdict is None:
             self._candidate = None
             return False
-        if gait is not self._candidate:
-            self._candidate, self._since_ms = gait, float(time_ms)
-        if gait is self.gait or time_ms - self._since_ms < self.hold_ms:
+        if verdict is not Verdict.N and self.caution_ms is None and pol.caution_speed_scale is not None \
+                and hasattr(self.control, "set_speed_scale"):
+            self.control.set_speed_scale(pol.caution_speed_scale)
+            self.caution_ms = t
+        gait = recovery_gait(verdict)
+        limb = gait.missing_limb
+        if limb is None:
+            self._candidate = None
+            self._over = None
             return False
-        self.control.set_tripedal(gait.missing_limb)
+        if gait is not self._candidate:
+            self._candidate, self._since_ms = gait, t
+        if gait is self.gait:
+            self._over = None
+            return False
+        if self.gait is not Gait.PRONK and (pol.reswitch_margin > 0 or pol.reswitch_ms > 0):
+            # the isolation lock: another limb only on overwhelming, sustained evidence
+            cur = self.gait.missing_limb
+            if posteriors is None:
+                return self._block("lock")
+            p = np.asarray(posteriors, dtype=np.float64)
+            if not p[limb.code] - p[cur.code] >= pol.reswitch_margin:
+                self._over = None
+                return self._block("lock")
+            if self._over is not limb:
+                self._over, self._over_since_ms = limb, t
+            if t - self._over_since_ms < pol.reswitch_ms:
+                return self._block("lock")
+        if t - self._since_ms < pol.hold_ms:
+            return self._block("hold")
+        if confidence is not None and confidence < pol.min_confidence:
+            return self._block("confidence")
+        if not self.own_signals_agree(limb):
+            return self._block("own_signals")
+        self.control.set_tripedal(limb)
         self.gait = gait
-        self.log.append((float(time_ms), gait))
+        self._over = None
+        self.log.append((t, gait))
         return True
 
 
@@ -86,19 +231,23 @@ class ClosedLoopResult:
     wrong_first: str | None  # the first non-N verdict after the fault, if it is not the lost limb
     switched_ms: float | None  # when the gait was first switched (oracle: at the fault)
     switched_to: str | None
-    switches: int  # how many times the gait was switched
+    switches: int  # how many times the gait was switched to a tripod
     hold_ms: float  # the switch waited for the verdict to hold this long
-    upright: bool
-    fell_at_s: float | None
-    distance_after_fault_m: float | None
-    distance_gait_m: float
+    caution_ms: float | None = None  # when the caution step (slower pronk) was taken, if it was
+    upright: bool = True
+    fell_at_s: float | None = None
+    distance_after_fault_m: float | None = None
+    distance_gait_m: float = 0.0
+    blocked: dict = field(default_factory=dict)  # tripod verdicts that did not switch, ticks by reason
+    switch_log: list = field(default_factory=list)  # every tripod switch: [time_ms, gait]
     events: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float = 0.0) -> ClosedLoopResult:
+def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = None,
+             policy: SwitchPolicy | None = None) -> ClosedLoopResult:
     from limbwatch.sim import run_trial
 
     if mode not in MODES:
@@ -110,7 +259,10 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float = 0.0) -> 
 
     def on_tick(tick: Tick, control) -> None:
         if state["switcher"] is None:
-            state["switcher"] = GaitSwitcher(control, hold_ms=hold_ms if mode == "switch" else 0.0)
+            # the oracle switches at the fault's own tick (nothing to wait for); the monitor's switch
+            # follows the policy
+            state["switcher"] = (GaitSwitcher(control, hold_ms=hold_ms, policy=policy) if mode == "switch"
+                                 else GaitSwitcher(control, policy=SwitchPolicy.legacy()))
         pos = getattr(control, "body_position_m", None)
         if pos is not None:
             state["pos_last"] = np.array(pos, dtype=float)
@@ -122,7 +274,11 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float = 0.0) -> 
         monitor.update_one(tick)
         state["events"].extend(monitor.last_events)
         if mode == "switch":
-            state["switcher"].observe(monitor.verdict_, float(tick.time_ms))
+            a = monitor.assessment_
+            post = scorer.posteriors() if hasattr(scorer, "posteriors") else None
+            state["switcher"].observe(monitor.verdict_, float(tick.time_ms),
+                                      confidence=None if a is None else float(a.confidence),
+                                      posteriors=post, tick=tick)
 
     run = run_trial(spec, on_tick=on_tick)
     events: list[Event] = state["events"]
@@ -145,19 +301,21 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float = 0.0) -> 
         wrong_first=(first_after.verdict.value if first_after is not None and first_after.verdict.limb is not lost
                      else None),
         switched_ms=applied[0][0] if applied else None, switched_to=applied[0][1].value if applied else None,
-        switches=len(applied), hold_ms=float(hold_ms) if mode == "switch" else 0.0,
+        switches=len(applied), hold_ms=float(sw.hold_ms) if sw else 0.0,
+        caution_ms=sw.caution_ms if sw else None, blocked=dict(sw.blocked) if sw else {},
+        switch_log=[[t, g.value] for t, g in applied],
         upright=bool(run.upright), fell_at_s=run.fell_at_s, distance_after_fault_m=dist_after,
         distance_gait_m=float(run.distance_m), events=[e.to_json() for e in events])
 
 
 def _worker(args) -> list[dict]:
-    model, spec, modes, hold_ms = args
+    model, spec, modes, policy = args
     from limbwatch.diagnose import load_diagnoser
 
     out = []
     for mode in modes:
         scorer = load_diagnoser(Path(model))
-        out.append(_run_one(spec, scorer, mode, hold_ms=hold_ms).to_dict())
+        out.append(_run_one(spec, scorer, mode, policy=policy).to_dict())
     return out
 
 
@@ -181,10 +339,11 @@ def closed_loop_specs(preset: str = "quick", *, seed: int = 1, limbs: Iterable[L
 
 
 def run_closed_loop(model: str | Path, specs: Sequence, *, modes: Sequence[str] = MODES, jobs: int = 1,
-                    hold_ms: float = 0.0, progress=None) -> list[dict]:
+                    policy: SwitchPolicy | None = None, progress=None) -> list[dict]:
     """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order."""
     model = Path(model)
-    tasks = [(str(model), s, tuple(modes), float(hold_ms)) for s in specs]
+    policy = policy if policy is not None else SwitchPolicy()
+    tasks = [(str(model), s, tuple(modes), policy) for s in specs]
     results: list[dict] = []
     if jobs <= 1:
         for t in tasks:
@@ -211,7 +370,7 @@ def render_table(results: Sequence[dict]) -> str:
     for r in results:
         by.setdefault((r["limb"], r.get("seed", 0), r["trial"]), {})[r["mode"]] = r
     modes = [m for m in MODES if any(m in v for v in by.values())]
-    head = ["limb", "seed:trial", "delay ms (samples)", "switches"]
+    head = ["limb", "seed:trial", "delay ms (samples)", "switches (first, ms after fault)", "caution ms"]
     for m in modes:
         head += [f"upright [{m}]", f"m after fault [{m}]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -225,7 +384,15 @@ def render_table(results: Sequence[dict]) -> str:
         if ref.get("false_alarm_ms") is not None:
             delay += ", false alarm before the fault"
         sw = rs.get("switch")
-        row = [limb, f"{seed}:{trial}", delay, "-" if sw is None else str(sw.get("switches", "-"))]
+        if sw is None:
+            nsw, caut = "-", "-"
+        else:
+            first = sw.get("switched_ms")
+            nsw = str(sw.get("switches", "-")) + ("" if first is None else
+                                                   f" ({first - sw['fault_time_ms']:.0f}: {sw['switched_to']})")
+            c = sw.get("caution_ms")
+            caut = "-" if c is None else f"{c - sw['fault_time_ms']:.0f}"
+        row = [limb, f"{seed}:{trial}", delay, nsw, caut]
         for m in modes:
             r = rs.get(m)
             row += ["-" if r is None else ("yes" if r["upright"] else f"no ({_f(r['fell_at_s'], '{:.1f}')} s)"),
@@ -240,7 +407,11 @@ def summary(results: Sequence[dict]) -> dict:
     out = {"trials": len(sw), "detected": int(d.size),
            "delay_samples_median": float(np.median(d)) if d.size else None,
            "delay_samples_p95": float(np.percentile(d, 95)) if d.size else None,
-           "false_alarms": sum(r["false_alarm_ms"] is not None for r in sw)}
+           "false_alarms": sum(r["false_alarm_ms"] is not None for r in sw),
+           "switches_total": sum(int(r.get("switches", 0)) for r in sw),
+           "switches_max": max((int(r.get("switches", 0)) for r in sw), default=0),
+           "wrong_switches": sum(r.get("switched_to") is not None and not r["switched_to"].endswith(r["limb"])
+                                 for r in sw)}
     for m in MODES:
         rs = [r for r in results if r["mode"] == m]
         if rs:
@@ -266,8 +437,13 @@ def add_arguments(p) -> None:
                    help="with --closed-loop: at most K trials per lost limb")
     p.add_argument("--modes", default=",".join(MODES), metavar="M,...",
                    help=f"with --closed-loop: which of {','.join(MODES)} to run (default all)")
-    p.add_argument("--switch-hold-ms", type=float, default=0.0, metavar="MS",
-                   help="with --closed-loop: switch once the lost-limb verdict has held for MS ms (default 0)")
+    p.add_argument("--switch-policy", choices=("staged", "legacy"), default="staged",
+                   help="with --closed-loop: 'staged' (default): slow down at the first alarm, switch to the "
+                        "tripod once the verdict holds with confidence and the leg's own current agrees, then "
+                        "lock the isolation (SwitchPolicy); 'legacy': switch at once on every new limb verdict")
+    p.add_argument("--switch-hold-ms", type=float, default=None, metavar="MS",
+                   help="with --closed-loop: the lost-limb verdict must hold for MS ms before the switch "
+                        f"(default: the policy's, staged {SwitchPolicy().hold_ms:g} ms, legacy 0)")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
 
@@ -298,8 +474,14 @@ def run_from_args(args) -> int:
     print(f"closed loop: {len(specs)} mid-run fault trial(s) of preset {getattr(args, 'preset', 'quick')!r}, "
           f"seed {getattr(args, 'seed', 1)} (use a seed the model was not trained on), modes {modes}",
           file=sys.stderr, flush=True)
+    policy = SwitchPolicy.legacy() if getattr(args, "switch_policy", "staged") == "legacy" else SwitchPolicy()
+    hold = getattr(args, "switch_hold_ms", None)
+    if hold is not None:
+        if hold < 0:
+            raise InputError("--switch-hold-ms must be >= 0")
+        policy = dataclasses.replace(policy, hold_ms=float(hold))
     results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
-                              hold_ms=float(getattr(args, "switch_hold_ms", 0.0) or 0.0), progress=progress)
+                              policy=policy, progress=progress)
     print(render_table(results))
     print(json.dumps(summary(results)))
     if args.closed_loop_json:
@@ -307,5 +489,5 @@ def run_from_args(args) -> int:
     return 0
 
 
-__all__ = ["ClosedLoopResult", "GaitSwitcher", "MODES", "closed_loop_specs", "render_table", "run_closed_loop",
+__all__ = ["ClosedLoopResult", "GaitSwitcher", "SwitchPolicy", "MODES", "closed_loop_specs", "render_table", "run_closed_loop",
            "summary", "add_arguments", "run_from_args"]

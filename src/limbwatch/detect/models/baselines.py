@@ -7,9 +7,11 @@ standardised channels (published benchmarks find this often matches deep detecto
 
 ``iforest``: per limb, PyOD's ``IForest`` (scikit-learn's IsolationForest) on that
 limb's channels, fitted on its intact training samples (like the study's per-limb
-models). The trees are stored as arrays and scored in NumPy: the score is
-``2 ** (-mean path length / c(max_samples))``, exactly scikit-learn's
-``-score_samples``; higher = more anomalous.
+models). The trees are stored as arrays (no pickle) and walked by limbwatch's compiled
+kernels (:mod:`limbwatch.detect.models._forest_kernels`, batch and per tick; the NumPy
+walk it replaced stays as ``score_numpy``): the score is
+``2 ** (-mean path length / c(max_samples))``, scikit-learn's ``-score_samples`` to
+rounding; higher = more anomalous.
 """
 
 from __future__ import annotations
@@ -203,7 +205,7 @@ class _Forest:
 
 
 class IForestDetector(Detector):
-    """Per-limb isolation forests (PyOD ``IForest``), scored in NumPy."""
+    """Per-limb isolation forests (PyOD ``IForest``), scored by the compiled walk."""
 
     name = "iforest"
     config_class = IForestConfig
