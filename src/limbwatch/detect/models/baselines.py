@@ -139,9 +139,12 @@ class _Forest:
         self.max_samples = int(max_samples)
         self.denom = float(_c(np.array([self.max_samples]))[0])
         self.depth_cap = int(feature.shape[1])
-        from limbwatch.detect.models._forest_kernels import prepare
+        from limbwatch.detect.models._forest_kernels import MAX_FEATURES, MAX_NODES, prepare
 
         # the branch-free walk of the compiled scorers (derived, not stored)
+        if self.feature.shape[1] > MAX_NODES or int(self.feature.max(initial=-1)) >= MAX_FEATURES:
+            raise ModelError(f"iforest: trees of {self.feature.shape[1]} nodes over features up to "
+                             f"{int(self.feature.max(initial=-1))}: more than the packed walk holds")
         self.walk_ = prepare(self.feature, self.threshold, self.left, self.right, self.leaf_adj)
 
     @classmethod
@@ -295,18 +298,18 @@ class _ForestStream:
         self.denom = np.array([f.denom for f in fs])
         self.rows = np.arange(self.feature.shape[0])
 
-        # the compiled walk: the forests' branch-free arrays stacked (padded to the widest)
+        # the compiled walk: the forests' packed records stacked (padded to the widest; a padding
+        # node is never reached)
         walks = [f.walk_ for f in fs]
 
-        def stack_walk(k, fill):
+        def stack_walk(k):
             parts = []
             for w in walks:
                 a = w[k]
                 pad = [(0, 0), (0, n_nodes - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
-                parts.append(np.pad(a, pad, constant_values=fill))
+                parts.append(np.pad(a, pad))
             return np.ascontiguousarray(np.concatenate(parts))
-        self._walk = (stack_walk(0, 0), stack_walk(1, np.inf), stack_walk(2, 0), stack_walk(3, 0.0),
-                      max(w[4] for w in walks))
+        self._walk = (stack_walk(0), stack_walk(1), max(w[2] for w in walks))
         self._codes = np.asarray(self.codes, dtype=np.int64)
         self._tree_start = np.concatenate([[0], np.cumsum(self.n_trees)[:-1]]).astype(np.int64)
         self._n_trees = self.n_trees.astype(np.int64)
