@@ -74,8 +74,8 @@ class SwitchPolicy:
     own_current_ratio: float | None = 0.6
     own_window_ticks: int = 15
     caution_speed_scale: float | None = 0.5
-    reswitch_margin: float = 0.5
-    reswitch_ms: float = 500.0
+    reswitch_margin: float = 0.8
+    reswitch_ms: float = 1000.0
 
     def __post_init__(self) -> None:
         if self.hold_ms < 0 or self.reswitch_ms < 0 or self.reswitch_margin < 0:
