@@ -59,7 +59,7 @@ def run(sw: GaitSwitcher, script, unloaded: Limb | None) -> list[int]:
 
 
 def test_caution_first_then_the_tripod_once_the_verdict_holds_and_the_leg_agrees():
-    pol = SwitchPolicy()
+    pol = SwitchPolicy(hold_ms=100.0, caution_speed_scale=0.5)
     c = Control()
     sw = GaitSwitcher(c, policy=pol)
     hold = int(np.ceil(pol.hold_ms / DT))
@@ -74,12 +74,12 @@ def test_caution_first_then_the_tripod_once_the_verdict_holds_and_the_leg_agrees
 
 def test_a_confident_verdict_for_a_working_leg_folds_nothing():
     c = Control()
-    sw = GaitSwitcher(c, policy=SwitchPolicy())
+    sw = GaitSwitcher(c, policy=SwitchPolicy(caution_speed_scale=0.5))
     # the verdict names LF with high confidence, but LF carries its share (RB is the unloaded one)
     at = run(sw, [(Verdict.LF, 0.99, post(Limb.LF))] * 60, unloaded=Limb.RB)
     assert at == [] and c.tripedal == [] and sw.gait is Gait.PRONK
     assert sw.blocked["own_signals"] > 0
-    assert c.speed_scale  # the caution step is taken all the same: it folds no leg
+    assert c.speed_scale == [0.5]  # the caution step is taken all the same: it folds no leg
     # the same verdict with LF unloaded switches
     c2 = Control()
     sw2 = GaitSwitcher(c2, policy=SwitchPolicy())

@@ -31,7 +31,7 @@ def model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
 @pytest.fixture(scope="module")
 def short_runs(model: Path) -> dict:
     """The quick preset's mid-run trials of seed 1 (one per lost limb, gait cut to 6 s), with the legacy
-    switcher and with the staged response (:class:`SwitchPolicy` defaults)."""
+    switcher and with the staged response (:class:`SwitchPolicy` defaults, with the caution step on)."""
     from limbwatch.diagnose import load_diagnoser
     from limbwatch.stream.closed_loop import SwitchPolicy, _run_one, closed_loop_specs
 
@@ -40,7 +40,7 @@ def short_runs(model: Path) -> dict:
     out: dict = {"legacy": [], "staged": []}
     for spec in specs:
         short = dataclasses.replace(spec, gait_s=6.0, fault_time_s=2.5, stand_before_s=1.0, stand_after_s=1.0)
-        for name, pol in (("legacy", SwitchPolicy.legacy()), ("staged", SwitchPolicy())):
+        for name, pol in (("legacy", SwitchPolicy.legacy()), ("staged", SwitchPolicy(caution_speed_scale=0.5))):
             out[name].append(_run_one(short, load_diagnoser(model), "switch", policy=pol))
     return out
 
@@ -69,7 +69,7 @@ def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(short_runs)
 def test_staged_response_cautions_at_the_alarm_then_switches_once_to_the_lost_limb(short_runs):
     from limbwatch.stream.closed_loop import SwitchPolicy, render_table, summary
 
-    pol = SwitchPolicy()
+    pol = SwitchPolicy(caution_speed_scale=0.5)
     results = [r.to_dict() for r in short_runs["staged"]]
     for r in short_runs["staged"]:
         verdicts = [e for e in r.events if e["event"] == "verdict"]

@@ -65,15 +65,19 @@ class SwitchPolicy:
        verdict switches, the behaviour before the lock.)
 
     :meth:`legacy` is the switcher before issue 14 (switch at once, again on every new limb).
-    The defaults were chosen on closed-loop runs of the quick preset's training seed (0),
-    not on the seed reported (docs/monitor.md).
+    The defaults were chosen on closed-loop runs of the quick preset's seeds 0 (the model's
+    training seed), 2 and 3, never on the seed reported (1), by upright trials, then switch
+    count, then distance after the fault (docs/monitor.md): a 100 ms hold cost upright
+    trials (8/12 against 10/12 without); halving the speed at the first alarm changed no
+    trial's outcome (10/12 either way) and shortened the distance, so it is off by default
+    (``caution_speed_scale=0.5`` turns it on).
     """
 
-    hold_ms: float = 100.0
+    hold_ms: float = 0.0
     min_confidence: float = 0.5
     own_current_ratio: float | None = 0.6
     own_window_ticks: int = 15
-    caution_speed_scale: float | None = 0.5
+    caution_speed_scale: float | None = None
     reswitch_margin: float = 0.8
     reswitch_ms: float = 1000.0
 
@@ -441,9 +445,12 @@ def add_arguments(p) -> None:
                    help="with --closed-loop: 'staged' (default): slow down at the first alarm, switch to the "
                         "tripod once the verdict holds with confidence and the leg's own current agrees, then "
                         "lock the isolation (SwitchPolicy); 'legacy': switch at once on every new limb verdict")
+    p.add_argument("--caution-speed-scale", type=float, default=None, metavar="F",
+                   help="with --closed-loop and the staged policy: at the first alarm, before the limb is known, "
+                        "scale the forward speed by F (0 < F <= 1; default: no caution step)")
     p.add_argument("--switch-hold-ms", type=float, default=None, metavar="MS",
                    help="with --closed-loop: the lost-limb verdict must hold for MS ms before the switch "
-                        f"(default: the policy's, staged {SwitchPolicy().hold_ms:g} ms, legacy 0)")
+                        f"(default: the policy's, {SwitchPolicy().hold_ms:g} ms)")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
 
@@ -480,6 +487,11 @@ def run_from_args(args) -> int:
         if hold < 0:
             raise InputError("--switch-hold-ms must be >= 0")
         policy = dataclasses.replace(policy, hold_ms=float(hold))
+    caution = getattr(args, "caution_speed_scale", None)
+    if caution is not None:
+        if not 0 < caution <= 1:
+            raise InputError("--caution-speed-scale must be in (0, 1]")
+        policy = dataclasses.replace(policy, caution_speed_scale=float(caution))
     results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
                               policy=policy, progress=progress)
     print(render_table(results))
