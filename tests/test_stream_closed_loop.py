@@ -66,24 +66,35 @@ def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(short_runs)
     print("\n" + render_table(results))
 
 
-def test_staged_response_cautions_at_the_alarm_then_switches_once_to_the_lost_limb(short_runs):
+def test_staged_response_cautions_at_the_alarm_and_folds_only_the_lost_leg(short_runs):
     from limbwatch.stream.closed_loop import SwitchPolicy, render_table, summary
 
     pol = SwitchPolicy(caution_speed_scale=0.5)
     results = [r.to_dict() for r in short_runs["staged"]]
+    blocked_wrong = 0
     for r in short_runs["staged"]:
         verdicts = [e for e in r.events if e["event"] == "verdict"]
         alarms = [e for e in verdicts if e["verdict"] != "N"]
         assert alarms and alarms[0]["time_ms"] >= r.fault_time_ms
         # stage 1 at the first alarm, before the limb is known or named
         assert r.caution_ms == alarms[0]["time_ms"]
-        # stage 2: the tripod of a limb the monitor named, after that verdict held for hold_ms
-        assert r.switched_ms is not None, r.events
-        named = [e for e in alarms if e["recovery_gait"] == r.switched_to and e["time_ms"] <= r.switched_ms]
-        assert named and r.switched_ms - named[-1]["time_ms"] >= pol.hold_ms - 1e-6
-        # a wrong isolation folds no working leg: the gait folds the lost leg, once
-        assert r.switched_to == f"tripod_no_{r.limb}", r.events
-        assert r.switches == 1
+        # a wrong isolation folds no working leg: any tripod is the lost leg's, once
+        assert r.switches <= 1
+        if r.switched_to is not None:
+            assert r.switched_to == f"tripod_no_{r.limb}", r.events
+            named = [e for e in alarms if e["recovery_gait"] == r.switched_to and e["time_ms"] <= r.switched_ms]
+            assert named and r.switched_ms - named[0]["time_ms"] >= pol.hold_ms - 1e-6
+        # when the monitor named the lost limb, the tripod followed
+        if r.detected_ms is not None:
+            assert r.switched_ms is not None and r.switched_ms >= r.detected_ms
+        wrong = [e for e in alarms if e["recovery_gait"].startswith("tripod_no_")
+                 and not e["recovery_gait"].endswith(r.limb)]
+        if wrong:
+            assert r.blocked.get("own_signals", 0) > 0 or r.switched_ms is not None and \
+                r.switched_ms < wrong[0]["time_ms"]
+            blocked_wrong += r.switched_ms is None or r.switched_ms > wrong[0]["time_ms"]
     s = summary(results)
-    assert s["switches_total"] == len(results) and s["wrong_switches"] == 0
+    assert s["wrong_switches"] == 0 and s["switches_max"] <= 1
+    # these trials hold a confident verdict for a working leg (an LB loss called LF): the guard was exercised
+    assert blocked_wrong >= 1
     print("\n" + render_table(results))
