@@ -1,0 +1,116 @@
+"""The compiled per-tick path (issue 14) gives the scores and verdicts of the NumPy code it replaced.
+
+The reference is the previous implementation, kept callable: the forests' NumPy walks
+(``_Forest.score_numpy`` / ``_ForestStream.score_numpy``) and the Diagnoser's NumPy step
+(:class:`limbwatch.diagnose._reference.NumpyReferenceDiagnoser`). Batch (``diagnose_trial``) and streaming (``update_one``) must agree exactly, and
+both with the reference to 1e-12.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from limbwatch.detect import registry
+from limbwatch.diagnose import Diagnoser
+from limbwatch.diagnose.diagnoser import _CODE
+from limbwatch.limbs import ARRAY_ORDER, Condition
+from limbwatch.verdict import Tick
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+    from limbwatch.detect.features import dataset_features
+    from limbwatch.splits import split_trials
+
+    root = write_synthetic_dataset(tmp_path_factory.mktemp("fast") / "data", seed=7,
+                                   trials_per_condition={Condition.N: 5, Condition.LF: 2, Condition.RF: 2,
+                                                         Condition.LB: 2, Condition.RB: 2},
+                                   midrun_per_fault=1, duration_s=8.0)
+    ds = load_dataset(root)
+    sp = split_trials(ds.labeled(), seed=0)
+    tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    cls = registry.get_detector_class("iforest")
+    det = cls(cls.quick_config(seed=0)).fit(tr, va)
+    return det, tr, va, te
+
+
+def _ticks(f):
+    g = f.grid
+    for k in range(g.n_ticks):
+        yield Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs)
+
+
+# ------------------------------------------------------------------ the tests
+def test_forest_walks_equal_the_numpy_walk_and_scikit_learn():
+    from pyod.models.iforest import IForest
+
+    from limbwatch.detect.models.baselines import _Forest, _ForestStream
+
+    rng = np.random.default_rng(3)
+    forests = {}
+    for lb in ARRAY_ORDER:
+        clf = IForest(n_estimators=37, max_samples=200, random_state=lb.code).fit(rng.normal(size=(800, 4)))
+        forests[lb] = _Forest.from_sklearn(clf.detector_)
+    probe = rng.normal(scale=2.0, size=(501, 4))
+    probe[3, 1] = np.nan  # NaN goes right, as in scikit-learn
+    f = forests[ARRAY_ORDER[-1]]
+    np.testing.assert_allclose(f.score(probe), f.score_numpy(probe), rtol=0, atol=1e-12)
+    ok = np.isfinite(probe).all(axis=1)
+    np.testing.assert_allclose(f.score(probe[ok]), -clf.detector_.score_samples(probe[ok]), rtol=1e-9)
+    st = _ForestStream(forests)
+    for k in range(300):
+        v = rng.normal(scale=2.0, size=(4, 4))
+        if k % 5 == 0:
+            v[k % 4, k % 3] = np.nan
+        pres = rng.random(4) < 0.8
+        gate = k % 11 != 0
+        a, b = st.score(v, pres, gate), st.score_numpy(v, pres, gate)
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["linear", "mlp"])
+def test_batch_stream_and_the_numpy_reference_agree(fitted, kind):
+    from limbwatch.diagnose import DiagnoserConfig
+    from limbwatch.diagnose._reference import NumpyReferenceDiagnoser
+
+    det, tr, va, te = fitted
+    d = Diagnoser(det, DiagnoserConfig(classifier=kind)).fit(va, tr)
+    assert d.detection_ == "learned" and d.classifier_ == kind
+    ref = NumpyReferenceDiagnoser.of(d)
+    # equality, not accuracy, is checked: any trial with a mid-run fault serves
+    trials = [f for f in te + va + tr if f.info.is_midrun][:1] + [f for f in te if f.condition is Condition.N][:1]
+    assert len(trials) == 2
+    for f in trials:
+        batch = d.diagnose_trial(f)
+        d.reset()
+        ref.reset()
+        codes, conf, stat = [], [], []
+        alarmed = 0
+        for k, tk in enumerate(_ticks(f)):
+            a = d.update_one(tk)
+            b = ref.update_one(tk)
+            codes.append(_CODE[a.verdict])
+            conf.append(a.confidence)
+            stat.append(d.statistic())
+            assert a.verdict is b.verdict, k
+            assert d._gate.since_on == ref._gate.since_on and d._gate.pos == ref._gate.pos
+            np.testing.assert_allclose(a.confidence, b.confidence, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(d.E_, ref.E_, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(d.L_, ref.L_, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(d.post_, ref.post_, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(d.n_flagged_, ref.n_flagged_)
+            assert list(a.per_limb) == list(b.per_limb)
+            np.testing.assert_allclose([e.score for e in a.per_limb.values()],
+                                       [e.score for e in b.per_limb.values()], rtol=0, atol=1e-12)  # NaN = NaN
+            assert [e.flagged_share for e in a.per_limb.values()] == [e.flagged_share for e in b.per_limb.values()]
+            alarmed += d.alarmed_
+        np.testing.assert_array_equal(np.array(codes), batch.trace.verdict)
+        np.testing.assert_array_equal(np.array(conf), batch.trace.confidence)
+        np.testing.assert_array_equal(np.array(stat), batch.trace.statistic)
+        if f.info.is_midrun:
+            assert alarmed > 0  # the trial exercised the alarm and the isolation, not only the quiet rule
+        d.reset()
