@@ -74,7 +74,7 @@ def test_inspect_json_on_folders_with_and_without_manifest_and_files(tmp_path, c
 def test_inspect_table_and_exit_code_when_nothing_reads(tmp_path, capsys):
     bad = tmp_path / "bad.txt"
     bad.write_text("hello\n")
-    assert main(["inspect", str(bad)]) == 1
+    assert main(["inspect", str(bad)]) == 2  # bad input
     assert "error" in capsys.readouterr().out
 
 

@@ -248,5 +248,6 @@ def test_property_stream_line_parser_agrees_with_the_batch_reader(lines):
     except ParseError:
         assert streamed == []  # no record at all: the batch reader raised for the same reason
         return
-    kept = trial.report.records_kept + trial.report.skipped_by_reason["time_backwards"]
+    kept = (trial.report.records_kept + trial.report.skipped_by_reason["time_backwards"]
+            + trial.report.skipped_by_reason["time_outlier"])
     assert len(streamed) == kept

@@ -35,7 +35,8 @@ def _run_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(rows, indent=2))
     else:
         print(render_table(rows))
-    return 1 if rows and all("error" in r for r in rows) else 0
+    # Nothing could be read: bad input (every error of reading a log is an InputError).
+    return 2 if rows and all("error" in r for r in rows) else 0
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,17 +17,21 @@ def summarize(trial: Trial, info: TrialInfo | None = None) -> dict:
     grid = trial.grid()
     moving = in_motion(grid)
     rate = grid.rate_hz
+    # With records off the grid (a garbled time stamp, a second capture after a long silence),
+    # the duration is the grid's: the span of the records used.
+    duration = trial.duration_s if not grid.off_grid else (float(grid.time_s[-1]) if grid.n_ticks else 0.0)
     return {
         "file": trial.source,
         "condition": None if info is None or info.condition is None else info.condition.value,
         "fault_time_ms": None if info is None else info.fault_time_ms,
-        "duration_s": round(trial.duration_s, 3),
+        "duration_s": round(duration, 3),
         "rate_hz": round(rate, 3),
         "records": trial.report.records_kept,
         "gaps": grid.missing,
         "gap_runs": len(grid.gap_runs()),
         "skipped": trial.report.skipped,
         "skipped_by_reason": {k: v for k, v in trial.report.skipped_by_reason.items() if v},
+        "off_grid": grid.off_grid,
         "in_motion_s": round(float(moving.sum()) / rate, 3) if rate > 0 else 0.0,
     }
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import re
+from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +39,8 @@ _NUM_RE = re.compile(rf"^{_NUM}$")
 _INT_RE = re.compile(rf"^{_INT}$")
 _NONFINITE_RE = re.compile(r"^[+-]?(?:nan|inf|infinity)$", re.IGNORECASE)
 _NUMERICISH = re.compile(r"^[0-9eE+\-.]*$")
+#: A line longer than this is never a record; only its start is looked at to name the reason.
+MAX_LINE_CHARS = 4096
 
 
 def _line_offsets(data: bytes) -> np.ndarray:
@@ -66,6 +69,9 @@ def classify_line(raw: bytes | str, *, at_edge: bool = False) -> str:
     connects) is a partial line: ``truncated``.
     """
     text = (raw.decode("latin-1") if isinstance(raw, bytes) else raw).rstrip("\r\n")
+    if len(text) > MAX_LINE_CHARS:  # never a record: judge it by its start (the stream cuts lines there too)
+        text = text[:MAX_LINE_CHARS]
+        at_edge = False
     s = text.strip()
     if not s:
         return "blank"
@@ -114,10 +120,13 @@ def parse_line(raw: bytes | str, *, at_edge: bool = False) -> Record | str:
 
     The reasons are those of :func:`classify_line`, plus ``non_finite`` and
     ``limb_out_of_range``; the batch reader and the stream share these rules.
-    (``time_backwards`` needs the limb's history: the stream's tick assembler judges it.)
+    (``time_backwards`` and ``time_outlier`` need the limb's history: the stream's tick
+    assembler judges them.)
     """
     b = raw.encode("latin-1", "replace") if isinstance(raw, str) else raw
     b = b.rstrip(b"\r\n")
+    if b.startswith(_UTF8_BOM):
+        b = b[len(_UTF8_BOM):]
     if _RECORD_RE.match(b):
         parts = [p for p in _SPLIT.split(b.decode("ascii").strip()) if p]
         nums = [float(x) for x in parts[1:]]
@@ -130,7 +139,49 @@ def parse_line(raw: bytes | str, *, at_edge: bool = False) -> Record | str:
     return classify_line(b, at_edge=at_edge)
 
 
+def _longest_in_order(t: np.ndarray) -> np.ndarray:
+    """A mask of a longest non-decreasing subsequence of ``t``: of all such, the earliest indices.
+
+    ``n_from[i]``, the length of the longest non-decreasing run starting at ``i``, comes
+    from patience sorting of the reversed, negated times; then the records are taken
+    greedily in order whenever a run of the length still needed starts there.
+    """
+    n = t.size
+    n_from = np.empty(n, dtype=np.int64)
+    tails: list[float] = []
+    for i in range(n - 1, -1, -1):
+        v = -float(t[i])
+        pos = bisect_right(tails, v)
+        if pos == len(tails):
+            tails.append(v)
+        else:
+            tails[pos] = v
+        n_from[i] = pos + 1
+    need = len(tails)
+    keep = np.zeros(n, dtype=bool)
+    cur = -math.inf
+    for i in range(n):
+        if need and n_from[i] == need and t[i] >= cur:
+            keep[i] = True
+            cur = float(t[i])
+            need -= 1
+    return keep
+
+
+_UTF8_BOM = b"\xef\xbb\xbf"
+
+
+def _encoding_hint(data: bytes) -> str:
+    """Why a file with no records may not be text in the log format at all."""
+    head = data[:4096]
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")) or (head and head.count(b"\x00") > len(head) // 4):
+        return " (it looks UTF-16 encoded: the log format is ASCII text, save the capture as UTF-8 or ASCII)"
+    return ""
+
+
 def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
+    if data.startswith(_UTF8_BOM):  # a byte-order mark before the first line is not part of it
+        data = data[len(_UTF8_BOM):]
     report = ParseReport(source=source)
     offsets = _line_offsets(data)
     n_lines = len(offsets) - 1
@@ -161,7 +212,8 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
                                  reason=reason)
             report.skip(reason, line_no)
     if good_idx.size == 0:
-        raise ParseError(f"no records in {n_lines} line(s)", path=source, reason="empty")
+        raise ParseError(f"no records in {n_lines} line(s){_encoding_hint(data)}", path=source,
+                         reason="empty")
     table = _convert(data, offsets, ok, lines)
     limb = table[:, 0]
     time_ms = table[:, 1]
@@ -176,25 +228,32 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
     in_range = (limb >= 0) & (limb <= 3)
     bad_reason[keep & ~in_range] = "limb_out_of_range"
     keep &= in_range
-    # Time going backwards, per limb: a record older than the limb's newest kept record.
-    # A record is kept iff its time >= the running max of the earlier records of its limb
-    # (a skipped record was older than a kept one, so it never raises that max).
+    # Time order, per limb: the fewest records are dropped so that the limb's remaining times
+    # never decrease (a longest non-decreasing run, the earliest records among equals). A record
+    # below the limb's previous kept record is ``time_backwards``; one above its next kept record
+    # (a garbled time stamp far ahead) is ``time_outlier``, and does not cost the records after it.
     for code in range(4):
         sel = np.flatnonzero(keep & (limb == code))
         if sel.size < 2:
             continue
         t = time_ms[sel]
-        prev_max = np.maximum.accumulate(t)[:-1]
-        back = np.concatenate([[False], t[1:] < prev_max])
-        bad_reason[sel[back]] = "time_backwards"
-        keep[sel[back]] = False
+        if not (t[1:] < t[:-1]).any():
+            continue
+        in_order = _longest_in_order(t)
+        kept_t = np.where(in_order, t, -np.inf)
+        prev_kept = np.concatenate([[-np.inf], np.maximum.accumulate(kept_t)[:-1]])
+        out = np.flatnonzero(~in_order)
+        back = t[out] < prev_kept[out]
+        bad_reason[sel[out[back]]] = "time_backwards"
+        bad_reason[sel[out[~back]]] = "time_outlier"
+        keep[sel[out]] = False
     dropped = np.flatnonzero(~keep)
     if dropped.size:
         if strict:
             i = int(dropped[0])
             raise ParseError(f"line is not a valid record ({bad_reason[i]})", path=source,
                              line=int(line_nos[i]), reason=str(bad_reason[i]))
-        for reason in ("non_finite", "limb_out_of_range", "time_backwards"):
+        for reason in ("non_finite", "limb_out_of_range", "time_backwards", "time_outlier"):
             sel = dropped[bad_reason[dropped] == reason]
             for j in sel[:5]:
                 report.skip(reason, int(line_nos[j]))

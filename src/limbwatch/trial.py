@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from limbwatch.errors import InputError
 from limbwatch.limbs import ARRAY_ORDER, Limb
 
 
@@ -40,8 +41,14 @@ SKIP_REASONS: tuple[str, ...] = (
     "malformed_number",  # six fields, but one of them is not a number (bytes garbled on the wire)
     "non_finite",  # a NaN or infinite value
     "limb_out_of_range",  # limb outside 0-3
-    "time_backwards",  # a record older than the limb's previous record
+    "time_backwards",  # a record older than the limb's previous kept record
+    "time_outlier",  # a record ahead of the limb's later records (a garbled timestamp)
 )
+
+#: A silence longer than this (controller time) splits a capture: the grid holds its largest part.
+MAX_GAP_MS = 60_000.0
+#: The most ticks one grid holds: about 19 h at 60 Hz (128 bytes a tick for 4 limbs x 4 channels).
+MAX_GRID_TICKS = 1 << 22
 
 MAX_EXAMPLES = 5
 
@@ -127,6 +134,7 @@ class Grid:
     t0_ms: float
     filled_count: int = 0
     duplicates: int = 0  # records dropped because another record of that limb fell on the same tick
+    off_grid: int = 0  # records left out: more than MAX_GAP_MS of silence away from the capture's body
 
     @property
     def n_ticks(self) -> int:
@@ -219,57 +227,120 @@ class Trial:
         return (self.records[limb].time_ms - self.t0_ms) / 1000.0
 
     def rate_hz(self) -> float:
-        """The tick rate read from the data.
+        """The tick rate read from the data (NaN when no limb has two records at different times).
 
-        A first estimate is the mean interval between a limb's records, over the
-        intervals within 50 % of the median (single ticks, not gaps); the
-        number of intervals over a limb's whole span is then rounded with it, and
-        the span divided by that count (robust to jitter, rounding of the time
-        stamps and dropped ticks). The median over limbs is the trial's rate.
+        Per limb, over its positive intervals: a first estimate is the mean of the
+        intervals within 50 % of the median (single ticks, not gaps; the median
+        itself when no interval is that close, as in a capture whose times jump at
+        random); the number of intervals over the limb's whole span is then rounded
+        with it, and the span divided by that count (robust to jitter, rounding of
+        the time stamps and dropped ticks). The median over limbs is the trial's rate.
+        Duplicated times, a single record and non-finite times give no interval.
         """
         dts = []
         for r in self.records.values():
-            if len(r) < 2:
+            t = np.asarray(r.time_ms, dtype=np.float64)
+            t = t[np.isfinite(t)]
+            if t.size < 2:
                 continue
-            d = np.diff(r.time_ms)
+            d = np.diff(np.sort(t))
             d = d[d > 0]
             if d.size == 0:
                 continue
             med = float(np.median(d))
-            dt0 = float(d[(d > 0.5 * med) & (d < 1.5 * med)].mean())  # ticks only: no gaps
-            span = float(r.time_ms[-1] - r.time_ms[0])
-            dts.append(span / max(1, round(span / dt0)))
+            near = d[(d > 0.5 * med) & (d < 1.5 * med)]  # ticks only: no gaps
+            dt0 = float(near.mean()) if near.size else med
+            span = float(t.max() - t.min())
+            n = span / dt0
+            dt = span / round(n) if np.isfinite(n) and n >= 1 else dt0
+            if np.isfinite(dt) and dt > 0:
+                dts.append(dt)
         if not dts:
             return float("nan")
-        return 1000.0 / float(np.median(dts))
+        rate = 1000.0 / float(np.median(dts))
+        return rate if np.isfinite(rate) and rate > 0 else float("nan")
 
     @property
     def duration_s(self) -> float:
         ends = [float(r.time_ms[-1]) for r in self.records.values() if len(r)]
         return (max(ends) - self.t0_ms) / 1000.0 if ends else 0.0
 
-    def grid(self, rate_hz: float | None = None) -> Grid:
+    def body(self, max_gap_ms: float = MAX_GAP_MS) -> tuple[Trial, int]:
+        """The capture's body and how many records lie outside it.
+
+        The records of all limbs, in time order, are cut wherever the controller
+        time jumps by more than ``max_gap_ms``; the part with the most records (the
+        earliest of equals) is the body. A capture without such a silence is its own
+        body. A garbled time stamp that survived the reader (a limb's first or last
+        record far from the others) falls outside, and so do the records on the far
+        side of a silence that long (a second capture in one file: the larger is kept).
+        """
+        limbs = self.limbs
+        if not limbs:
+            return self, 0
+        t = np.concatenate([self.records[lb].time_ms for lb in limbs])
+        t = np.sort(t[np.isfinite(t)])
+        if t.size == 0:
+            return self, 0
+        cut = np.flatnonzero(np.diff(t) > max_gap_ms)
+        if cut.size == 0 and np.isfinite(t).all() and t.size == self.n_records:
+            return self, 0
+        starts = np.concatenate([[0], cut + 1])
+        ends = np.concatenate([cut + 1, [t.size]])
+        k = int(np.argmax(ends - starts))
+        lo, hi = float(t[starts[k]]), float(t[ends[k] - 1])
+        records: dict[Limb, LimbRecords] = {}
+        outside = 0
+        for lb in limbs:
+            r = self.records[lb]
+            keep = (r.time_ms >= lo) & (r.time_ms <= hi)
+            outside += int((~keep).sum())
+            if keep.any():
+                records[lb] = LimbRecords(r.time_ms[keep], r.values[keep],
+                                          None if r.lines is None else r.lines[keep])
+        if outside == 0:
+            return self, 0
+        return dataclasses.replace(self, records=records), outside
+
+    def grid(self, rate_hz: float | None = None, *, max_gap_ms: float = MAX_GAP_MS,
+             max_ticks: int = MAX_GRID_TICKS) -> Grid:
         """Align the limbs onto one grid at ``rate_hz`` (read from the data by default).
 
         Each record goes to the nearest tick; a second record of the same limb on a
-        tick is dropped and counted in ``Grid.duplicates``.
+        tick is dropped and counted in ``Grid.duplicates``. The grid spans the
+        capture's :meth:`body`: records more than ``max_gap_ms`` of silence away from
+        it are left out and counted in ``Grid.off_grid`` (a garbled time stamp must
+        not stretch the grid over years). A body that would still need more than
+        ``max_ticks`` ticks raises :class:`~limbwatch.errors.InputError` naming the
+        file, its span and the rate (time stamps that follow no tick), rather than
+        allocating the grid.
         """
-        limbs = self.limbs
-        n_ch = len(self.channels)
-        rate = self.rate_hz() if rate_hz is None else float(rate_hz)
-        t0 = self.t0_ms
-        if not limbs or not np.isfinite(rate):
+        trial, off_grid = self.body(max_gap_ms)
+        limbs = trial.limbs
+        n_ch = len(trial.channels)
+        rate = trial.rate_hz() if rate_hz is None else float(rate_hz)
+        t0 = trial.t0_ms
+        if not limbs or not (np.isfinite(rate) and rate > 0):
+            # No rate (every limb's records share one time): one tick; the other records are duplicates.
             n_ticks = 1 if limbs else 0
             values = np.full((n_ticks, len(limbs), n_ch), np.nan)
             present = np.zeros((n_ticks, len(limbs)), dtype=bool)
             for j, limb in enumerate(limbs):
-                values[0, j] = self.records[limb].values[0]
+                values[0, j] = trial.records[limb].values[0]
                 present[0, j] = True
-            return Grid(np.zeros(n_ticks), values, present, limbs, self.channels,
-                        rate if np.isfinite(rate) else 0.0, t0)
+            dup = sum(len(trial.records[lb]) - 1 for lb in limbs)
+            return Grid(np.zeros(n_ticks), values, present, limbs, trial.channels,
+                        rate if np.isfinite(rate) and rate > 0 else 0.0, t0, duplicates=dup, off_grid=off_grid)
         dt_ms = 1000.0 / rate
-        ticks = {limb: np.rint((self.records[limb].time_ms - t0) / dt_ms).astype(np.int64) for limb in limbs}
-        n_ticks = int(max(int(k[-1]) for k in ticks.values())) + 1
+        span_ms = max(float(trial.records[lb].time_ms[-1]) for lb in limbs) - t0
+        n_float = span_ms / dt_ms + 1.0
+        if not np.isfinite(n_float) or n_float > max_ticks:
+            raise InputError(
+                f"the records span {span_ms / 1000.0:.4g} s of controller time: at the {rate:.4g} Hz "
+                f"read from them that is {n_float:.3g} ticks, more than the {max_ticks} a grid holds "
+                f"(time stamps garbled, or no steady tick rate)", path=self.source)
+        ticks = {limb: np.rint((trial.records[limb].time_ms - t0) / dt_ms).astype(np.int64) for limb in limbs}
+        n_ticks = int(max(int(k.max()) for k in ticks.values())) + 1
         values = np.full((n_ticks, len(limbs), n_ch), np.nan)
         present = np.zeros((n_ticks, len(limbs)), dtype=bool)
         duplicates = 0
@@ -278,10 +349,11 @@ class Trial:
             first = np.ones(k.shape[0], dtype=bool)
             first[1:] = k[1:] != k[:-1]
             duplicates += int((~first).sum())
-            values[k[first], j, :] = self.records[limb].values[first]
+            values[k[first], j, :] = trial.records[limb].values[first]
             present[k[first], j] = True
         time_s = np.arange(n_ticks) * (dt_ms / 1000.0)
-        return Grid(time_s, values, present, limbs, self.channels, rate, t0, duplicates=duplicates)
+        return Grid(time_s, values, present, limbs, trial.channels, rate, t0, duplicates=duplicates,
+                    off_grid=off_grid)
 
     @classmethod
     def from_arrays(
