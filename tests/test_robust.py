@@ -132,3 +132,22 @@ def test_a_utf16_capture_is_named_as_such():
     data = "\n".join(",".join(str(x) for x in r) for r in _ticks(3)).encode("utf-16")
     with pytest.raises(ParseError, match="UTF-16"):
         parse_log_bytes(data, source="wide.txt")
+
+
+def test_long_garbled_lines_do_not_make_the_line_parser_backtrack(tmp_path):
+    """A 4 KB run of digits or blanks (the longest line the stream passes on) once took the
+    stream's record pattern 2.6 s *per line* (ambiguous number and separator patterns:
+    catastrophic backtracking), so a garbled serial line could stall a live monitor. 200 such
+    lines now parse in milliseconds; the subprocess's timeout only catches a relapse (it was
+    minutes), it does not time the parser."""
+    import subprocess
+    import sys
+
+    code = ("from limbwatch.logs import parse_line\n"
+            "lines = [b'0,' + b'1' * 4090, b'0,1,1,1,1,' + b'1' * 4080 + b'x', b'0' + b'\\t \\t' * 1000] * 67\n"
+            "print(sum(isinstance(parse_line(x), str) for x in lines))\n")
+    src = Path(__file__).resolve().parent.parent / "src"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "201"  # none of them is a record

@@ -30,8 +30,8 @@ FIELDS = ("limb", "time_ms", "position_m", "velocity_mps", "current_alpha_A", "c
 N_FIELDS = len(FIELDS)
 
 _INT = r"[+-]?\d+"
-_NUM = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
-_SEP = r"(?:[ \t]*[,\t][ \t]*|[ \t]+)"
+_NUM = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"  # unambiguous: no backtracking in a digit run
+_SEP = r"(?:[ \t]*,[ \t]*|[ \t]+)"  # a comma, or a run of tabs and spaces (the same as "[,\t]")
 # A record line, as the fast path sees it: lines keep their trailing "\n" there.
 _RECORD = rf"^[ \t]*{_INT}(?:{_SEP}{_NUM}){{{N_FIELDS - 1}}}[ \t]*\r?\n?$"
 _SPLIT = re.compile(r"[ \t]*[,\t][ \t]*|[ \t]+")
@@ -103,7 +103,7 @@ def classify_line(raw: bytes | str, *, at_edge: bool = False) -> str:
     return "field_count"
 
 
-_RECORD_RE = re.compile(_RECORD.replace("\\n?$", "$").encode())
+_RECORD_RE = re.compile(_RECORD.replace("\\n?$", r"\Z").encode())
 
 
 @dataclass(frozen=True)
@@ -124,9 +124,12 @@ def parse_line(raw: bytes | str, *, at_edge: bool = False) -> Record | str:
     assembler judges them.)
     """
     b = raw.encode("latin-1", "replace") if isinstance(raw, str) else raw
-    b = b.rstrip(b"\r\n")
-    if b.startswith(_UTF8_BOM):
-        b = b[len(_UTF8_BOM):]
+    if b.endswith(b"\n"):  # one line ending, LF or CRLF, as the batch reader's pattern allows
+        b = b[:-1]
+    if b.endswith(b"\r"):
+        b = b[:-1]
+    if len(b) > MAX_LINE_CHARS:  # never a record (and no regular expression backtracks over it)
+        return classify_line(b, at_edge=at_edge)
     if _RECORD_RE.match(b):
         parts = [p for p in _SPLIT.split(b.decode("ascii").strip()) if p]
         nums = [float(x) for x in parts[1:]]

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from limbwatch.limbs import Limb
-from limbwatch.logs import Record, parse_line
+from limbwatch.logs import _UTF8_BOM, Record, parse_line
 from limbwatch.stream.assembler import AssemblerConfig, Anomaly, TickAssembler
 from limbwatch.stream.clock import Clock, MonotonicClock
 from limbwatch.stream.sources import IDLE, EdgeLine, Link
@@ -246,6 +246,8 @@ class Monitor:
         self.stats.lines += 1
         self._last_line_wall = self.clock.now()
         self._stalled = False
+        if self._at_edge and b.startswith(_UTF8_BOM):  # a byte-order mark at the start of the input
+            b = b[len(_UTF8_BOM):]
         at_edge, self._at_edge = self._at_edge or isinstance(b, EdgeLine), False
         rec = parse_line(b, at_edge=at_edge)
         if isinstance(rec, Record):
