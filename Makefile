@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.limbwatch-installed
 DEMO_DIR ?= demo-out
 
-.PHONY: demo test bench bench-small install clean
+.PHONY: demo test fuzz soak bench bench-small install clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The fuzz harness of the suite, longer: 20x the Hypothesis examples, atheris for 10 minutes.
+fuzz: $(STAMP)
+	LIMBWATCH_FUZZ_SCALE=20 LIMBWATCH_FUZZ_SECONDS=600 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_fuzz.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py

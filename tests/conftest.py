@@ -40,3 +40,18 @@ def artifacts_dir() -> Path:
     """Where tests keep artefacts worth looking at (screenshots)."""
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default model (``limbwatch train``, iforest) on a tiny synthetic dataset: for the tests
+    that need *a* model (fuzzing diagnose and monitor, the monitor's soak), not a good one."""
+    from limbwatch.cli import main
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+    from limbwatch.limbs import Condition
+
+    root = tmp_path_factory.mktemp("tiny_model")
+    data = write_synthetic_dataset(root / "data", seed=1, duration_s=8.0, trials_per_condition={
+        Condition.N: 4, Condition.LF: 2, Condition.RF: 2, Condition.LB: 2, Condition.RB: 2})
+    assert main(["train", str(data), "--out", str(root / "model"), "--seed", "0"]) == 0
+    return root / "model"

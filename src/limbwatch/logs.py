@@ -124,9 +124,7 @@ def parse_line(raw: bytes | str, *, at_edge: bool = False) -> Record | str:
     assembler judges them.)
     """
     b = raw.encode("latin-1", "replace") if isinstance(raw, str) else raw
-    if b.endswith(b"\n"):  # one line ending, LF or CRLF, as the batch reader's pattern allows
-        b = b[:-1]
-    if b.endswith(b"\r"):
+    if b.endswith(b"\n"):  # one line ending (the pattern allows the "\r" of a CRLF), as the batch reader
         b = b[:-1]
     if len(b) > MAX_LINE_CHARS:  # never a record (and no regular expression backtracks over it)
         return classify_line(b, at_edge=at_edge)

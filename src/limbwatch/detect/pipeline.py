@@ -67,6 +67,20 @@ def _labeled(ds: Dataset, where: Path) -> list[TrialInfo]:
     return labeled
 
 
+def _check_readable(ds: Dataset, infos: Sequence[TrialInfo], where: Path) -> None:
+    """Every labelled trial must read and align (not only the ones the split puts in training):
+    a bad file is named before any fitting, whichever part of the split it would fall in."""
+    problems = []
+    for info in infos:
+        try:
+            ds.load(info).grid()
+        except InputError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise InputError(f"{len(problems)} of {len(infos)} trial file(s) cannot be used (fix or remove them): "
+                         + "; ".join(problems), path=where)
+
+
 def train_model(data: str | Path, out: str | Path, *, model: str = "paper", seed: int = 0,
                 epochs: int | None = None, config_overrides: dict | None = None,
                 threshold_rule: ThresholdRule | None = None, log: Callable[[str], None] = _log) -> Bundle:
@@ -74,6 +88,7 @@ def train_model(data: str | Path, out: str | Path, *, model: str = "paper", seed
     data = Path(data)
     ds = load_dataset(data)
     labeled = _labeled(ds, data)
+    _check_readable(ds, labeled, data)
     split = split_trials(labeled, seed=seed)
     if not any(i.condition is not None and i.condition.is_intact for i in split.train):
         raise InputError("no intact trial in the training split: the detector learns from intact trials",

@@ -1,0 +1,46 @@
+"""Coverage-guided fuzzing (atheris, libFuzzer) of every in-process entry point that reads a log.
+
+    python tests/fuzz/fuzz_logs.py CORPUS_DIR -max_total_time=60 -artifact_prefix=OUT/
+
+Each input goes through the oracle of ``tests/fuzzing.py``: the batch reader (fast and slow
+path) against the stream's line parser, ``Trial.grid()``, the ``inspect`` row; with
+``LIMBWATCH_FUZZ_MODEL=MODEL_DIR`` also ``diagnose`` and the monitor. A failed check or any
+exception other than the clear errors the oracle allows is a crash: libFuzzer writes the
+input to ``OUT/crash-*`` and exits non-zero. ``tests/test_fuzz.py`` runs this for a bounded
+time in the suite; ``make fuzz`` runs it longer.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import atheris
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # tests/: the oracle
+
+with atheris.instrument_imports(include=["limbwatch"]):
+    import limbwatch.inspect  # noqa: F401
+    import limbwatch.logs  # noqa: F401
+    import limbwatch.stream.monitor  # noqa: F401
+    import limbwatch.trial  # noqa: F401
+
+import fuzzing  # noqa: E402
+
+_TMP = Path(tempfile.mkdtemp(prefix="limbwatch-fuzz-"))
+_DIAGNOSER = None
+if os.environ.get("LIMBWATCH_FUZZ_MODEL"):
+    from limbwatch.diagnose import load_diagnoser
+
+    _DIAGNOSER = load_diagnoser(Path(os.environ["LIMBWATCH_FUZZ_MODEL"]))
+
+
+def test_one_input(data: bytes) -> None:
+    fuzzing.check_all(data, tmp=_TMP, diagnoser=_DIAGNOSER)
+
+
+if __name__ == "__main__":
+    atheris.Setup(sys.argv, test_one_input)
+    atheris.Fuzz()
