@@ -36,6 +36,10 @@ test: $(STAMP)
 fuzz: $(STAMP)
 	LIMBWATCH_FUZZ_SCALE=20 LIMBWATCH_FUZZ_SECONDS=600 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_fuzz.py
 
+# The monitor's soak on a full hour of 60 Hz capture (stdin and --follow); the suite replays 4 and 2 minutes.
+soak: $(STAMP)
+	LIMBWATCH_SOAK_MINUTES=60 LIMBWATCH_SOAK_FOLLOW_MINUTES=60 $(BIN)/python -m pytest -q -s -p no:cacheprovider tests/test_soak.py
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 

@@ -42,6 +42,17 @@ class DatasetError(InputError):
     """A malformed dataset folder or manifest."""
 
 
+class OutputError(LimbwatchError):
+    """An output that cannot be written while running (a full disk, a device gone): exit 1.
+
+    A path that cannot be opened for writing at the start is bad usage (:class:`InputError`)."""
+
+    def __init__(self, message: str, *, path: str | Path | None = None):
+        self.path = None if path is None else str(path)
+        self.problem = message
+        super().__init__((f"{self.path}: " if self.path is not None else "") + message)
+
+
 class ModelError(LimbwatchError):
     """A model bundle that cannot be loaded: damaged, foreign, or of another format version."""
 

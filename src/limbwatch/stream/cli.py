@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import sys
 from pathlib import Path
 
 from limbwatch.errors import InputError, ModelError
+from limbwatch.fsutil import LineAppender
 from limbwatch.verdict import StreamScorer
 
 
@@ -30,7 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-end", action="store_true", help="with --follow: skip what the file holds already")
     p.add_argument("--exit-idle", type=float, default=None, metavar="S",
                    help="with --follow: stop after S seconds without new bytes (default: never)")
-    p.add_argument("--jsonl", metavar="OUT", help="append one JSON object per event to OUT (flushed per event)")
+    p.add_argument("--jsonl", metavar="OUT", help="append one JSON object per event to OUT (each on disk before "
+                   "the next; a full disk stops the monitor with exit 1, the events before it intact)")
     p.add_argument("--rate-hz", type=float, default=60.0, help="nominal tick rate of the capture (default 60)")
     p.set_defaults(func=_run)
 
@@ -73,12 +74,9 @@ def _run(args: argparse.Namespace) -> int:
     source = _source(args, clock)
     scorer = build_scorer(args.model)
     monitor = Monitor(scorer, clock=clock, config=MonitorConfig(assembler=AssemblerConfig(rate_hz=args.rate_hz)))
-    out = None
-    if args.jsonl:
-        try:
-            out = open(args.jsonl, "a", encoding="utf-8")  # noqa: SIM115 - closed in finally
-        except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror or exc}", path=args.jsonl) from None
+    # One whole line per event, on disk before the next; a full disk is an OutputError (exit 1)
+    # that leaves the events before it intact. A path that cannot be opened is bad usage (2).
+    out = LineAppender(args.jsonl, what="event") if args.jsonl else None
     signal.signal(signal.SIGTERM, _sigterm)
     try:
         for ev in monitor.run(source):
@@ -87,9 +85,7 @@ def _run(args: argparse.Namespace) -> int:
                 continue
             print(ev.describe(), flush=True)
             if out is not None:
-                out.write(json.dumps(ev.to_json(), allow_nan=False) + "\n")
-                out.flush()
-                os.fsync(out.fileno())
+                out.append(json.dumps(ev.to_json(), allow_nan=False))
     finally:
         if out is not None:
             out.close()
