@@ -2,7 +2,8 @@
 
 Training: ``PaperDetector.fit`` (the four limb autoencoders with their candidate starts,
 early stopping and thresholds) on the ``paper`` preset's training split when
-``/work/data/paper`` (or ``$LIMBWATCH_PAPER_DATA``) exists, else on a synthetic stand-in
+``data/paper`` of the repository (``limbwatch simulate --preset paper --out data/paper --seed 0``;
+or ``$LIMBWATCH_PAPER_DATA``) exists, else on a synthetic stand-in
 of the same size (42 intact training trials of 90 s, 14 validation trials). Scoring:
 limb-samples per second on one core (one limb's four channels at one tick), batch NumPy,
 onnxruntime (one thread) and torch (one thread) side by side, plus NumPy one sample at a
@@ -24,7 +25,16 @@ except ImportError:  # run as a script
 
 from limbwatch.limbs import Condition
 
-PAPER_DATA = Path(os.environ.get("LIMBWATCH_PAPER_DATA", "/work/data/paper"))
+ROOT = Path(__file__).resolve().parent.parent
+PAPER_DATA = Path(os.environ.get("LIMBWATCH_PAPER_DATA", ROOT / "data" / "paper"))
+
+
+def _shown(path: Path) -> str:
+    """The data folder as BENCHMARKS.md names it: relative to the repository (no one machine's path)."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return "$LIMBWATCH_PAPER_DATA"
 
 
 def _synthetic_features(small: bool):
@@ -51,7 +61,7 @@ def _paper_features():
 
     ds = load_dataset(PAPER_DATA)
     sp = split_trials(ds.labeled(), seed=0)
-    return dataset_features(ds, sp.train), dataset_features(ds, sp.val), f"paper preset ({PAPER_DATA})"
+    return dataset_features(ds, sp.train), dataset_features(ds, sp.val), f"paper preset ({_shown(PAPER_DATA)}: limbwatch simulate --preset paper --seed 0)"
 
 
 def run(small: bool = False) -> list[Section]:

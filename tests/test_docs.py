@@ -1,0 +1,54 @@
+"""The documents a user reads: links that resolve in a clone, no path of one machine, the input contract."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *sorted((ROOT / "docs").glob("*.md"))]
+_LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+
+
+def _relative_links(doc: Path) -> list[str]:
+    text = re.sub(r"```.*?```", "", doc.read_text(encoding="utf-8"), flags=re.S)  # not code blocks
+    return [m for m in _LINK.findall(text) if not re.match(r"^[a-z][a-z0-9+.-]*:|^#|^mailto:", m)]
+
+
+@pytest.mark.parametrize("doc", [d for d in DOCS if d.name != "BENCHMARKS.md"], ids=lambda d: d.name)
+def test_every_relative_link_resolves_inside_the_repository(doc):
+    links = _relative_links(doc)
+    for link in links:
+        target = (doc.parent / link.split("#")[0]).resolve()
+        assert target.is_relative_to(ROOT), f"{doc.name}: {link} points outside the repository"
+        assert target.exists(), f"{doc.name}: {link} does not exist"
+
+
+def test_readme_links_the_input_contract_and_the_docs():
+    links = _relative_links(ROOT / "README.md")
+    assert "docs/log-format.md" in links
+    assert all(f"docs/{d.name}" in links for d in (ROOT / "docs").glob("*.md"))
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda d: d.name)
+def test_no_document_names_a_path_of_one_machine(doc):
+    text = doc.read_text(encoding="utf-8")
+    found = re.findall(r"(?<![\w.~-])/(?:work|tmp|root|home|Users|mnt|scratch)/[^\s`)'\"]*", text)
+    assert not found, f"{doc.name} names paths a reader does not have: {found}"
+
+
+def test_the_log_format_doc_holds_the_spec_and_says_whose_it_is():
+    doc = (ROOT / "docs" / "log-format.md").read_text(encoding="utf-8")
+    assert "mirrors the team's shared input contract" in doc
+    head, _, ours = doc.partition("## How limbwatch reads it (not part of the spec)")
+    assert ours, "limbwatch's own reading rules are kept apart from the spec's text"
+    for must in ("limb,time_ms,position_m,velocity_mps,current_alpha_A,current_beta_A",
+                 "0 = left-front (LF), 1 = left-back (LB), 2 = right-front (RF), 3 = right-back (RB)",
+                 "file,condition,trial,speed_mps,distance_m,policy,fault_time_ms", "Nominal rate 60 Hz per limb"):
+        assert must in head
+    from limbwatch.trial import SKIP_REASONS
+
+    for reason in SKIP_REASONS:  # every reason the reader counts is explained
+        assert f"| `{reason}` |" in ours
