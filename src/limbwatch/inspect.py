@@ -81,6 +81,8 @@ def render_table(rows: list[dict]) -> str:
             out.append(f"{name:<40} error: {r['error']}")
             continue
         reasons = ", ".join(f"{k}={v}" for k, v in r["skipped_by_reason"].items()) or "-"
+        if r.get("off_grid"):
+            reasons += f"; off the grid: {r['off_grid']}"
         out.append(
             f"{name:<40} {r['condition'] or '-':>4} {r['duration_s']:>7.1f} {r['rate_hz']:>6.1f} "
             f"{r['records']:>8} {r['gaps']:>5} {r['skipped']:>5} {r['in_motion_s']:>8.1f}  {reasons}"
