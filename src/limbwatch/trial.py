@@ -283,7 +283,7 @@ class Trial:
         if t.size == 0:
             return self, 0
         cut = np.flatnonzero(np.diff(t) > max_gap_ms)
-        if cut.size == 0 and np.isfinite(t).all() and t.size == self.n_records:
+        if cut.size == 0 and t.size == self.n_records:
             return self, 0
         starts = np.concatenate([[0], cut + 1])
         ends = np.concatenate([cut + 1, [t.size]])
