@@ -151,3 +151,25 @@ def test_long_garbled_lines_do_not_make_the_line_parser_backtrack(tmp_path):
                          env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"})
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "201"  # none of them is a record
+
+
+def test_the_monitor_reads_a_first_record_behind_a_byte_order_mark():
+    from limbwatch.stream.monitor import Monitor
+    from limbwatch.stream.sources import EdgeLine, Link
+    from limbwatch.verdict import Assessment, Verdict
+
+    class Always:
+        def reset(self):
+            pass
+
+        def update_one(self, tick):
+            return Assessment(Verdict.N, 1.0)
+
+    m = Monitor(Always())
+    lines = [ln.encode() for ln in _lines(_ticks(3)).decode().splitlines()]
+    lines[0] = b"\xef\xbb\xbf" + lines[0]
+    lines[5] = b"\xef\xbb\xbf" + lines[5]
+    events = list(m.run([Link("connected"), *lines[:-1], EdgeLine(lines[-1])]))
+    assert m.stats.records == 11  # the first line's mark is dropped; one inside the stream is garbage
+    assert m.stats.skipped == {"malformed_number": 1}
+    assert [e.verdict for e in events if e.verdict is not None] == [Verdict.N]

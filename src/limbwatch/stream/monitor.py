@@ -246,9 +246,10 @@ class Monitor:
         self.stats.lines += 1
         self._last_line_wall = self.clock.now()
         self._stalled = False
-        if self._at_edge and b.startswith(_UTF8_BOM):  # a byte-order mark at the start of the input
-            b = b[len(_UTF8_BOM):]
+        first = self._at_edge
         at_edge, self._at_edge = self._at_edge or isinstance(b, EdgeLine), False
+        if first and b.startswith(_UTF8_BOM):  # a byte-order mark at the start of the input
+            b = b[len(_UTF8_BOM):]
         rec = parse_line(b, at_edge=at_edge)
         if isinstance(rec, Record):
             self.stats.records += 1
