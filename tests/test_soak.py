@@ -14,14 +14,16 @@ may exceed the RSS at 25 % by at most ``RSS_GROWTH_KB`` (8 MB). A leak of
 ticks) about 50 B a tick.
 
 **Events.** Every event the monitor prints (verdict changes, sensor faults) is also in the
-``--jsonl`` file, one JSON object each, in the same order; the capture's 40 garbled lines a
-10 minutes and its silences make sure there are many.
+``--jsonl`` file, one JSON object each, in the same order; the capture's 4 garbled lines a
+minute and its silences make sure there are many (722 in the hour).
 
 Durations: ``LIMBWATCH_SOAK_MINUTES`` (stdin; default 4) and ``LIMBWATCH_SOAK_FOLLOW_MINUTES``
 (``--follow``; default 2); ``make soak`` runs both at 60. Measured on this machine (2 cores
-shared with other jobs): the monitor runs at about 0.5 ms a tick of CPU, a 10-minute capture
-took 68 s of wall time and 5 minutes 42 s, so the full hour (about 2 min of CPU, 5-8 min of wall time when the
-machine is busy) is in ``make soak``, not in the suite.
+shared with other jobs, load average about 15): the monitor costs about 0.5 ms of CPU a
+tick; the suite's 4 + 2 minutes take about 35 + 20 s of wall time; the full hour from
+stdin (216,000 ticks, 722 events) took about 2 minutes of CPU and 20 minutes of wall time
+(1,215 s), with the RSS at 106,676 kB from 25 % of the run to its end (no growth at all).
+So the hour is in ``make soak``, not in the suite.
 """
 
 from __future__ import annotations
