@@ -22,7 +22,9 @@ Durations: ``LIMBWATCH_SOAK_MINUTES`` (stdin; default 4) and ``LIMBWATCH_SOAK_FO
 shared with other jobs, load average about 15): the monitor costs about 0.5 ms of CPU a
 tick; the suite's 4 + 2 minutes take about 35 + 20 s of wall time; the full hour from
 stdin (216,000 ticks, 722 events) took about 2 minutes of CPU and 20 minutes of wall time
-(1,215 s), with the RSS at 106,676 kB from 25 % of the run to its end (no growth at all).
+(1,215 s), with the RSS at 106,676 kB from 25 % of the run to its end (no growth at all);
+the hour followed with ``--follow`` (723 events: the same and the final stall) took 1,037 s,
+its RSS 106,660 kB at 25 % and at most 107,548 kB after (+0.9 MB, against the 8 MB bound).
 So the hour is in ``make soak``, not in the suite.
 """
 
