@@ -29,7 +29,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, assume, example, given, settings
+from hypothesis import HealthCheck, Phase, assume, example, given, settings
 from hypothesis import strategies as st
 
 import fuzzing
@@ -43,6 +43,8 @@ SAMPLE = ROOT / "src" / "limbwatch" / "data" / "sample_trial.txt"
 SCALE = int(os.environ.get("LIMBWATCH_FUZZ_SCALE", "1"))
 ATHERIS_SECONDS = int(os.environ.get("LIMBWATCH_FUZZ_SECONDS", "12"))
 REGRESSIONS = sorted(p.read_bytes() for p in HOSTILE.glob("*.txt"))
+# A user sees NumPy's RuntimeWarnings on stderr: on hostile input they are failures too.
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 _SLOW_OK = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture]
 
 
@@ -211,7 +213,7 @@ def small_dataset(tmp_path_factory) -> Path:
     return root
 
 
-@_fuzz(3)
+@_fuzz(3, phases=[Phase.explicit, Phase.reuse, Phase.generate])  # a subprocess per example: no shrinking
 @given(data=fuzzing.hostile_logs(max_records=60))
 @example(data=REGRESSIONS[1])
 @example(data=b"\xff\xfe\x00\x00garbage\n")
@@ -240,17 +242,19 @@ def test_train_names_every_unreadable_member_before_fitting(small_dataset, tmp_p
     assert not (tmp_path / "model").exists()  # nothing fitted, nothing written
 
 
-@_fuzz(3)
+@_fuzz(3, phases=[Phase.explicit, Phase.reuse, Phase.generate])  # a subprocess per example: no shrinking
 @given(data=fuzzing.hostile_logs(max_records=120))
 @example(data=REGRESSIONS[0])
 @example(data=fuzzing.LONG_LINES[0][:2_000_000] + b"\n0,1,0.1,0,1,1")
+@example(data=b"".join(b"%d,%d,0.1,0.2,1.0,%s\n" % (k % 4, 17 * (k // 4), b"3.4028235677973366e+38" if k == 9 else b"2.0")
+                       for k in range(80)))  # beyond float32: once a RuntimeWarning of the iforest stream scorer
 def test_fuzz_monitor_stdin_in_a_real_process(tiny_model, data):
     with tempfile.TemporaryDirectory() as d:
         jsonl = Path(d) / "events.jsonl"
         done = subprocess.run([sys.executable, "-m", "limbwatch.cli", "monitor", str(tiny_model), "-",
                                "--jsonl", str(jsonl)], input=data, capture_output=True, env=_env(), timeout=120)
         err = done.stderr.decode("utf-8", "replace")
-        assert done.returncode == 0 and "Traceback" not in err, err[-3000:]
+        assert done.returncode == 0 and "Traceback" not in err and "Warning" not in err, err[-3000:]
         events = [json.loads(ln) for ln in jsonl.read_text().splitlines()] if jsonl.exists() else []
         assert all(e["event"] in ("verdict", "sensor_fault") for e in events)
         n = len(fuzzing.streamed_records(data))

@@ -173,3 +173,33 @@ def test_the_monitor_reads_a_first_record_behind_a_byte_order_mark():
     assert m.stats.records == 11  # the first line's mark is dropped; one inside the stream is garbage
     assert m.stats.skipped == {"malformed_number": 1}
     assert [e.verdict for e in events if e.verdict is not None] == [Verdict.N]
+
+
+def test_one_absurd_velocity_does_not_blind_the_motion_rule_for_the_rest_of_the_trial():
+    """A garbled 1e300 m/s used to overflow the running sum of squares: NaN from there on, so
+    no tick after it was in motion (and NumPy warned). It counts as 1000 m/s now."""
+    import warnings
+
+    from helpers import synthetic_trial
+    from limbwatch.motion import in_motion
+
+    trial, truth = synthetic_trial(stand_s=2.0, pronk_s=6.0)
+    clean = in_motion(trial)
+    rec = trial.records[Limb.LF]
+    values = rec.values.copy()
+    values[30, 1] = 1e300  # while standing, 0.5 s into the trial
+    bad = Trial({**trial.records, Limb.LF: LimbRecords(rec.time_ms, values)})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        moving = in_motion(bad)
+    assert moving[200:].tolist() == clean[200:].tolist() and clean[200:].any()
+
+
+def test_a_number_beyond_float32_is_non_finite_for_the_reader_and_the_stream():
+    from limbwatch.logs import parse_line
+
+    line = b"1,7816.0,-2.5767,-1.4131,-0.4048,3.4028235677973366e+38"
+    assert parse_line(line) == "non_finite"
+    trial = parse_log_bytes(_lines(_ticks(2)) + line + b"\n")
+    assert trial.report.skipped_by_reason["non_finite"] == 1 and trial.report.records_kept == 8
+    assert parse_line(b"1,7816.0,-2.5767,-1.4131,-0.4048,3.4e38") != "non_finite"

@@ -35,7 +35,7 @@ from limbwatch.logs import parse_log_bytes
 from limbwatch.trial import Channel, LimbRecords, ParseReport, Trial
 
 #: Bump when parsing changes what it keeps: old entries then miss.
-PARSER_VERSION = "2"  # 2: time_outlier (longest in-order run per limb), UTF-8 BOM stripped
+PARSER_VERSION = "2"  # 2: time_outlier (longest in-order run per limb), UTF-8 BOM stripped, |x| > float32 max non_finite
 
 
 def default_cache_dir() -> Path:

@@ -39,6 +39,9 @@ _NUM_RE = re.compile(rf"^{_NUM}$")
 _INT_RE = re.compile(rf"^{_INT}$")
 _NONFINITE_RE = re.compile(r"^[+-]?(?:nan|inf|infinity)$", re.IGNORECASE)
 _NUMERICISH = re.compile(r"^[0-9eE+\-.]*$")
+#: The largest magnitude of a field: beyond it a number is infinite in the 32-bit floats the
+#: models compute in (3.4e38), so the record counts as ``non_finite``.
+MAX_ABS_VALUE = float(np.finfo(np.float32).max)
 #: A line longer than this is never a record; only its start is looked at to name the reason.
 MAX_LINE_CHARS = 4096
 
@@ -131,7 +134,7 @@ def parse_line(raw: bytes | str, *, at_edge: bool = False) -> Record | str:
     if _RECORD_RE.match(b):
         parts = [p for p in _SPLIT.split(b.decode("ascii").strip()) if p]
         nums = [float(x) for x in parts[1:]]
-        if not all(math.isfinite(x) for x in nums):
+        if not all(abs(x) <= MAX_ABS_VALUE for x in nums):  # NaN fails the comparison too
             return "non_finite"
         code = int(parts[0])
         if not 0 <= code <= 3:
@@ -223,7 +226,7 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
 
     keep = np.ones(good_idx.size, dtype=bool)
     bad_reason = np.full(good_idx.size, "", dtype=object)
-    finite = np.isfinite(table).all(axis=1)
+    finite = (np.abs(table) <= MAX_ABS_VALUE).all(axis=1)  # NaN, infinity, or beyond float32
     bad_reason[~finite] = "non_finite"
     keep &= finite
     in_range = (limb >= 0) & (limb <= 3)

@@ -21,6 +21,9 @@ import numpy as np
 from limbwatch.trial import Grid, Trial
 
 
+MAX_VELOCITY_MPS = 1000.0
+
+
 @dataclass(frozen=True)
 class MotionRule:
     window_s: float = 0.5
@@ -38,7 +41,9 @@ def _runs(mask: np.ndarray, value: bool) -> list[tuple[int, int]]:
 def motion_energy(grid: Grid, rule: MotionRule = MotionRule()) -> np.ndarray:
     """The limb-averaged windowed RMS of the velocity channel, per tick (m/s)."""
     g = grid.filled("hold") if grid.missing else grid
-    v = g.values[:, :, g.channel_index(rule.velocity_channel)]
+    # A velocity beyond +-1000 m/s is a garbled number (a leg moves at a few m/s): it counts as
+    # 1000 m/s, so that its square cannot overflow and poison the running sums of the whole trial.
+    v = np.clip(g.values[:, :, g.channel_index(rule.velocity_channel)], -MAX_VELOCITY_MPS, MAX_VELOCITY_MPS)
     if v.shape[0] == 0:
         return np.zeros(0)
     w = max(1, int(round(rule.window_s * g.rate_hz)))

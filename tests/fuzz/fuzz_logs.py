@@ -5,7 +5,7 @@
 Each input goes through the oracle of ``tests/fuzzing.py``: the batch reader (fast and slow
 path) against the stream's line parser, ``Trial.grid()``, the ``inspect`` row; with
 ``LIMBWATCH_FUZZ_MODEL=MODEL_DIR`` also ``diagnose`` and the monitor. A failed check or any
-exception other than the clear errors the oracle allows is a crash: libFuzzer writes the
+exception other than the clear errors the oracle allows (a NumPy RuntimeWarning too) is a crash: libFuzzer writes the
 input to ``OUT/crash-*`` and exits non-zero. ``tests/test_fuzz.py`` runs this for a bounded
 time in the suite; ``make fuzz`` runs it longer.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import atheris
@@ -42,5 +43,6 @@ def test_one_input(data: bytes) -> None:
 
 
 if __name__ == "__main__":
+    warnings.simplefilter("error", RuntimeWarning)  # a user would see it on stderr: a failure too
     atheris.Setup(sys.argv, test_one_input)
     atheris.Fuzz()
