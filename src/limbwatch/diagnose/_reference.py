@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 
 from limbwatch.diagnose.diagnoser import (
-    _VEL,
     Diagnoser,
     MotionGate,
     _logsumexp,
@@ -135,7 +134,7 @@ class NumpyReferenceDiagnoser(Diagnoser):
                 row = tv[j]
                 vals[lb.code] = row[self._ch_idx]
                 pres[lb.code] = bool(np.isfinite(vals[lb.code]).all())
-                vel[lb.code] = row[_VEL] if pres[lb.code] else 0.0
+                vel[lb.code] = row[self._vel_idx] if pres[lb.code] else 0.0
         gate = self._gate.step(vel, pres)
         # presence
         self._pres_ring[self._pres_pos] = pres
