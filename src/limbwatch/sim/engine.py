@@ -33,8 +33,9 @@ from limbwatch.errors import SimulationError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.sim import kinematics as kin
 from limbwatch.sim import motor as mot
+from limbwatch.sim.cyclic import CYCLIC_GAITS, CyclicGaitController, GaitKind
 from limbwatch.sim.gaits import GaitInput, GaitParams, Policy, PronkController, servo_torques
-from limbwatch.sim.robot import SIDE_SIGN, MinitaurRobot, PhysicsConfig
+from limbwatch.sim.robot import SIDE_SIGN, MinitaurRobot, PhysicsConfig, Terrain
 from limbwatch.trial import LOG_V1_CHANNELS, Trial
 from limbwatch.verdict import Tick
 
@@ -100,6 +101,33 @@ class TrialSpec:
     noise: SensorNoise = SensorNoise()
     artefacts: SerialArtefacts = SerialArtefacts()
     gait: GaitParams = GaitParams()
+    #: Which gait runs (the pronk uses ``gait`` and ``policy``; the others :data:`CYCLIC_GAITS`).
+    gait_kind: GaitKind = GaitKind.PRONK
+    terrain: Terrain = Terrain()
+    #: The body's (base link's) mass relative to the URDF's, on top of ``payload_kg``.
+    body_mass_scale: float = 1.0
+    #: Delay of the controller's feedback (encoders and body state), in control periods (ms).
+    latency_steps: int = 0
+    #: The manifest's ``policy`` column; ``None``: the pronk's stepping policy (``fixed``/``raibert``).
+    label: str | None = None
+
+    def __post_init__(self):
+        if self.gait_kind is not GaitKind.PRONK and self.tripedal and self.lost_limb is not None \
+                and not self.is_midrun:
+            raise SimulationError(f"the {self.gait_kind.value} gait has no tripedal recovery gait: a lost-limb "
+                                  "trial of it must be controller-unaware (tripedal=False)")
+        if self.latency_steps < 0:
+            raise SimulationError(f"latency_steps must be >= 0, got {self.latency_steps}")
+
+    @property
+    def policy_label(self) -> str:
+        """What the manifest's ``policy`` column says of this trial."""
+        return self.label if self.label is not None else self.policy.value
+
+    @property
+    def controller_aware(self) -> bool:
+        """The controller runs a gait for the lost limb (the tripedal gait) from the start."""
+        return self.lost_limb is not None and self.tripedal and not self.is_midrun
 
     @property
     def lost_limb(self) -> Limb | None:
@@ -152,6 +180,14 @@ def random_spec(index: int, seed: int, condition: Condition, *, gait_s: float, s
     )
 
 
+def make_controller(spec: TrialSpec):
+    """The gait controller of ``spec`` (the pronk's tripedal gait when the controller knows the lost limb)."""
+    if spec.gait_kind is GaitKind.PRONK:
+        return PronkController(spec.gait, spec.policy, spec.speed_mps,
+                               lost=spec.lost_limb if spec.controller_aware else None)
+    return CyclicGaitController(CYCLIC_GAITS[spec.gait_kind], spec.speed_mps)
+
+
 class TrialControl:
     """What a per-tick callback may do to the running trial (closed-loop runs)."""
 
@@ -192,9 +228,9 @@ class TrialRun:
     switches: list = field(default_factory=list)
 
     def summary(self) -> dict:
-        return {
+        out = {
             "index": self.spec.index, "condition": self.spec.condition.name,
-            "midrun": self.spec.is_midrun, "policy": self.spec.policy.value,
+            "midrun": self.spec.is_midrun, "policy": self.spec.policy_label,
             "speed_cmd_mps": self.spec.speed_mps, "speed_mps": round(self.forward_speed_mps, 4),
             "upright": self.upright, "distance_m": round(self.distance_m, 4),
             "hop_frequency_hz": round(self.hop_frequency_hz, 4),
@@ -202,6 +238,21 @@ class TrialRun:
             "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
             "steps": self.steps,
         }
+        if self.spec.label is None:
+            return out
+        sp = self.spec
+        out.update({
+            "gait": sp.gait_kind.value, "label": sp.label, "stepping": sp.policy.value,
+            "controller": ("tripedal" if sp.controller_aware else "unaware") if sp.lost_limb else "intact",
+            "stump_pose": sp.gait.lost_leg.value if sp.controller_aware else None,
+            "slope_deg": round(sp.terrain.slope_deg, 3), "roughness_m": round(sp.terrain.roughness_m, 4),
+            "body_mass_scale": round(sp.body_mass_scale, 4), "payload_kg": round(sp.payload_kg, 4),
+            "friction": round(sp.friction, 4),
+            "motor_strength_mean": round(float(np.mean(sp.motor_strength)), 4),
+            "noise_scale": round(sp.noise.current_a / SensorNoise().current_a, 4),
+            "latency_ms": round(sp.latency_steps * sp.physics.dt_s * 1000.0, 3),
+        })
+        return out
 
 
 class _Sensors:
@@ -250,14 +301,14 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
     g = spec.gait
     dt = spec.physics.dt_s
     lost = spec.lost_limb
-    ctl = PronkController(g, spec.policy, spec.speed_mps,
-                          lost=lost if (lost is not None and spec.tripedal and not spec.is_midrun) else None)
+    ctl = make_controller(spec)
     # A robot that knows it stands on three legs starts from its tripod stance.
     start_angles = np.asarray(spec.start_leg_angles_rad) + ctl.lean_rad
     robot = MinitaurRobot(cid, friction=spec.friction, payload_kg=spec.payload_kg,
                           stand_extension_m=spec.stand_extension_m,
                           start_leg_angles_rad=tuple(float(a) for a in start_angles),
-                          start_yaw_rad=spec.start_yaw_rad, physics=spec.physics)
+                          start_yaw_rad=spec.start_yaw_rad, physics=spec.physics, terrain=spec.terrain,
+                          body_mass_scale=spec.body_mass_scale)
     control = TrialControl(ctl)
     if lost is not None and not spec.is_midrun:
         robot.lose_leg(lost)
@@ -295,17 +346,27 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
     hops_at_start = 0
     ramp_steps = int(round(g.speed_ramp_s / dt))
 
+    delay = int(spec.latency_steps)
+    seen: list = []  # the controller's delayed view: (q, dq, body, contacts) of past steps
+
     def step_once(t_s: float) -> tuple[np.ndarray, np.ndarray]:
         nonlocal current
         q, dq = robot.motor_state()
         b = robot.body_state()
-        r, th, dr, _ = kin.leg_state(q[0::2], q[1::2], dq[0::2], dq[1::2], SIDE_SIGN)
-        gi = GaitInput(t_s, r, th, dr, robot.toe_contacts(), b.pitch_rad, b.roll_rad,
-                       float(b.angular_velocity_rad_s[1]), float(b.angular_velocity_rad_s[0]),
-                       b.forward_velocity_mps)
+        contacts = robot.toe_contacts()
+        qc, dqc, bc, cc = q, dq, b, contacts
+        if delay:
+            seen.append((q, dq, b, contacts))
+            if len(seen) > delay + 1:
+                del seen[0]
+            qc, dqc, bc, cc = seen[0]
+        r, th, dr, _ = kin.leg_state(qc[0::2], qc[1::2], dqc[0::2], dqc[1::2], SIDE_SIGN)
+        gi = GaitInput(t_s, r, th, dr, cc, bc.pitch_rad, bc.roll_rad,
+                       float(bc.angular_velocity_rad_s[1]), float(bc.angular_velocity_rad_s[0]),
+                       bc.forward_velocity_mps)
         cmd = ctl.update(gi)
-        tau = servo_torques(cmd, q, dq, SIDE_SIGN)
-        duty = mot.duty_for_torque(tau, dq)  # the controller's nominal motor model
+        tau = servo_torques(cmd, qc, dqc, SIDE_SIGN)
+        duty = mot.duty_for_torque(tau, dqc)  # the controller's nominal model, on what it sees
         current, torque = mot.motor_step(duty, dq, plant)
         robot.apply_motor_torques(torque)
         robot.step()

@@ -69,6 +69,63 @@ class PhysicsConfig:
 
 
 @dataclass(frozen=True)
+class Terrain:
+    """The ground: a plane (the default), or a height field with a slope and a rough surface.
+
+    ``slope_deg`` tilts the ground about the world's y axis, positive = uphill
+    along +x (the robot's heading, up to its start yaw); ``roughness_m`` is the
+    half-range of uniform random heights on a ``cell_m`` grid (a bumpy field, a
+    PyBullet ``GEOM_HEIGHTFIELD``), drawn from ``seed``. Either nonzero, or
+    ``heightfield``, gives a height field ``length_m`` by ``width_m`` starting
+    ``behind_m`` behind the robot.
+    """
+
+    slope_deg: float = 0.0
+    roughness_m: float = 0.0
+    heightfield: bool = False
+    cell_m: float = 0.1
+    length_m: float = 24.0
+    width_m: float = 8.0
+    behind_m: float = 4.0
+    seed: int = 0
+
+    @property
+    def is_plane(self) -> bool:
+        return not self.heightfield and self.slope_deg == 0.0 and self.roughness_m == 0.0
+
+    def heights(self) -> np.ndarray:
+        """The height field's heights (rows along y, columns along x), m, before the slope."""
+        nx = int(round(self.length_m / self.cell_m)) + 1
+        ny = int(round(self.width_m / self.cell_m)) + 1
+        rng = np.random.default_rng([self.seed, 7])
+        h = rng.uniform(-self.roughness_m, self.roughness_m, (ny, nx)) if self.roughness_m else np.zeros((ny, nx))
+        return h
+
+
+def _load_terrain(p, cid: int, terrain: Terrain) -> tuple[int, float]:
+    """The ground body and the ground's height under the robot's start (at the origin)."""
+    if terrain.is_plane:
+        return p.loadURDF("plane.urdf", physicsClientId=cid), 0.0
+    h = terrain.heights()
+    ny, nx = h.shape
+    shape = p.createCollisionShape(p.GEOM_HEIGHTFIELD, meshScale=[terrain.cell_m, terrain.cell_m, 1.0],
+                                   heightfieldData=h.ravel(order="C").tolist(), numHeightfieldRows=nx,
+                                   numHeightfieldColumns=ny, physicsClientId=cid)
+    # PyBullet centres the field on its base: in x and y, and at mid-height in z. The robot starts at
+    # the origin, ``behind_m`` from the field's back edge.
+    mid_z = 0.5 * (float(h.max()) + float(h.min()))
+    cx = 0.5 * terrain.length_m - terrain.behind_m
+    a = math.radians(terrain.slope_deg)
+    # Rotating by -a about y lifts +x: the ground rises along the heading for a positive slope.
+    orn = p.getQuaternionFromEuler((0.0, -a, 0.0))
+    body = p.createMultiBody(0, shape, basePosition=(cx * math.cos(a), 0.0, cx * math.sin(a)),
+                             baseOrientation=orn, physicsClientId=cid)
+    # The ground's height at the origin: the field's local height there (nearest node), rotated.
+    local = float(h[ny // 2, int(round(terrain.behind_m / terrain.cell_m))]) - mid_z
+    return body, local * math.cos(a)
+
+
+@dataclass(frozen=True)
 class BodyState:
     """The body's pose and velocity, world frame (the ideal estimate; sensors add noise later)."""
 
@@ -87,7 +144,8 @@ class MinitaurRobot:
 
     def __init__(self, client_id: int, *, friction: float = 1.0, payload_kg: float = 0.0,
                  stand_extension_m: float = 0.18, start_leg_angles_rad=(0.0, 0.0, 0.0, 0.0),
-                 start_yaw_rad: float = 0.0, physics: PhysicsConfig = PhysicsConfig()):
+                 start_yaw_rad: float = 0.0, physics: PhysicsConfig = PhysicsConfig(),
+                 terrain: Terrain = Terrain(), body_mass_scale: float = 1.0):
         import pybullet as p
         import pybullet_data
 
@@ -100,11 +158,17 @@ class MinitaurRobot:
                                     numSubSteps=0, erp=physics.contact_erp, contactERP=physics.contact_erp,
                                     frictionERP=physics.contact_erp, deterministicOverlappingPairs=1,
                                     physicsClientId=client_id)
-        self.plane = p.loadURDF("plane.urdf", physicsClientId=client_id)
+        self.plane, ground_z = _load_terrain(p, client_id, terrain)
         p.changeDynamics(self.plane, -1, lateralFriction=friction, physicsClientId=client_id)
         r0 = float(stand_extension_m)
         height = r0 * math.cos(max(abs(a) for a in start_leg_angles_rad)) + 0.004
-        orn = p.getQuaternionFromEuler((0.0, 0.0, start_yaw_rad))
+        if terrain.is_plane:
+            orn = p.getQuaternionFromEuler((0.0, 0.0, start_yaw_rad))
+        else:
+            # Start parallel to the slope, above its roughest point under the feet.
+            slope = math.radians(terrain.slope_deg)
+            height = ground_z + height / math.cos(slope) + terrain.roughness_m
+            orn = p.getQuaternionFromEuler((0.0, -slope, start_yaw_rad))
         try:
             self.body = p.loadURDF(str(patched_urdf_path()), (0.0, 0.0, height), orn, physicsClientId=client_id)
         except Exception as exc:  # pybullet raises a bare error
@@ -133,9 +197,10 @@ class MinitaurRobot:
         all_ids = self.motor_ids + [k for pair in self.knee_ids.values() for k in pair]
         p.setJointMotorControlArray(self.body, all_ids, p.VELOCITY_CONTROL, forces=[0.0] * len(all_ids),
                                     physicsClientId=client_id)
-        if payload_kg:
+        if payload_kg or body_mass_scale != 1.0:
             base_mass = p.getDynamicsInfo(self.body, -1, physicsClientId=client_id)[0]
-            p.changeDynamics(self.body, -1, mass=base_mass + float(payload_kg), physicsClientId=client_id)
+            p.changeDynamics(self.body, -1, mass=base_mass * float(body_mass_scale) + float(payload_kg),
+                             physicsClientId=client_id)
         self.constraints: dict[Limb, int | None] = {}
         for j, limb in enumerate(ARRAY_ORDER):
             self._reset_leg(limb, r0, float(start_leg_angles_rad[j]))
