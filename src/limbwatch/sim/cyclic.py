@@ -88,6 +88,9 @@ class CyclicGaitParams:
     #: Share of the sweep the hips make in stance; the rest is a backward lean of the stance legs, so that the
     #: push along the leg propels the body (less hip torque, less pitching reaction).
     sweep_share: float = 1.0
+    #: The controller takes the body's pitch low-passed over this time as the ground's slope, and levels the
+    #: body and places the legs relative to it (0: relative to the horizontal).
+    slope_filter_s: float = 1.0
 
 
 #: The cyclic gaits (the pronk is :class:`limbwatch.sim.gaits.PronkController`).
@@ -116,6 +119,7 @@ class CyclicGaitController:
         self.lean_rad = np.zeros(4)
         self._i = 0.0
         self._cycle = 0
+        self._slope = None
 
     def set_tripedal(self, lost: Limb | None) -> None:
         """No tripedal recovery gait exists for a cyclic gait: only ``None`` is accepted."""
@@ -139,14 +143,21 @@ class CyclicGaitController:
     def update(self, s: GaitInput) -> LegCommand:
         g = self.g
         ones = np.ones(4)
+        if g.slope_filter_s > 0:
+            if self._slope is None:
+                self._slope = s.pitch_rad
+            self._slope += 0.001 / (g.slope_filter_s + 0.001) * (s.pitch_rad - self._slope)
+            pitch = s.pitch_rad - self._slope
+        else:
+            pitch = s.pitch_rad
         level = (-LEFT_SIGN * (g.roll_m_per_rad * s.roll_rad + g.roll_rate_m_s * s.roll_rate_rad_s)
-                 + FRONT_SIGN * (g.pitch_m_per_rad * s.pitch_rad + g.pitch_rate_m_s * s.pitch_rate_rad_s))
+                 + FRONT_SIGN * (g.pitch_m_per_rad * pitch + g.pitch_rate_m_s * s.pitch_rate_rad_s))
         level = _clip(level, -g.max_level_m, g.max_level_m)
         a = 0.001 / (g.speed_filter_s + 0.001)
         self.speed_est_mps += a * (s.forward_speed_mps - self.speed_est_mps)
         if not self.running:
             self._i = 0.0
-            return LegCommand(g.stance_extension_m + level, s.pitch_rad * ones, g.kp_psi_stance * ones,
+            return LegCommand(g.stance_extension_m + level, pitch * ones, g.kp_psi_stance * ones,
                               g.kd_psi_stance * ones, g.kp_theta * ones, g.kd_theta * ones)
         t = s.t_s - self.run_t0_s
         cycles = t * g.frequency_hz
@@ -176,5 +187,5 @@ class CyclicGaitController:
         r = np.where(stance, r0 + level + push, r0 - lift * np.sin(math.pi * _clip(u_sw, 0.0, 1.0)))
         kp_psi = np.where(stance, g.kp_psi_stance, g.kp_psi_swing)
         kd_psi = np.where(stance, g.kd_psi_stance, g.kd_psi_swing)
-        comp = np.where(stance, g.stance_pitch_comp, 1.0) * s.pitch_rad
+        comp = np.where(stance, g.stance_pitch_comp, 1.0) * pitch
         return LegCommand(r, theta_w + comp, kp_psi, kd_psi, g.kp_theta * ones, g.kd_theta * ones)
