@@ -23,16 +23,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", choices=tuple(PRESETS), default="quick",
                    help="quick: 21 short trials (< 1 min on 2 cores); paper: the study's 170 trials "
                    "of 60-120 s plus 20 mid-run faults; intact-hour: 120 intact trials, over an hour of "
-                   "pronking, to measure false alarms per hour; tiny: 2 trials (default quick)")
+                   "pronking, to measure false alarms per hour; tiny: 2 trials; zoo: pronk, bound, trot and "
+                   "walk x all five conditions, whole-trial and mid-run, on varied ground with randomised "
+                   "robots (the policy column names the gait); zoo-quick: a small zoo (default quick)")
+    p.add_argument("--gaits", metavar="G1,G2",
+                   help="with a zoo preset: only these gaits (comma-separated: pronk, bound, trot, walk)")
     p.add_argument("--out", type=Path, help="dataset folder to write (required unless only --preview)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="parallel workers (default 1)")
     p.add_argument("--clean", action="store_true",
                    help="no serial artefacts (banner, partial lines, garbled lines, jitter, dropped ticks)")
-    p.add_argument("--lost-leg", choices=tuple(pose.value for pose in StumpPose), default=StumpPose.STOW.value,
+    p.add_argument("--lost-leg", choices=tuple(pose.value for pose in StumpPose), default=None,
                    help="what the tripedal gait does with a lost leg's motors: stow (fold them out of the "
-                   "way, default), touchdown (hold the flight pose, the hardest case for a per-limb "
-                   "detector), follow (run the common bounce, unloaded)")
+                   "way, the pronk presets' default), touchdown (hold the flight pose, the hardest case for a "
+                   "per-limb detector), follow (run the common bounce, unloaded); a zoo preset uses each in "
+                   "turn (and the controller-unaware pronk) unless this is given")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="local processes (default) or Ray tasks")
     p.add_argument("--address", help="Ray cluster address (with --executor ray; default: start a local Ray)")
@@ -58,10 +63,12 @@ def _run(args: argparse.Namespace) -> int:
         raise SimulationError("give --out DIR (and/or --preview TRIAL.gif)")
     if args.jobs < 1:
         raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
+    gaits = None if args.gaits is None else args.gaits.split(",")
+    preset_specs(args.preset, seed=args.seed, clean=args.clean, lost_leg=args.lost_leg, gaits=gaits)  # checks
     if args.preview is not None:
         from limbwatch.sim.preview import render_preview
 
-        specs = preset_specs(args.preset, seed=args.seed, clean=args.clean, lost_leg=args.lost_leg)
+        specs = preset_specs(args.preset, seed=args.seed, clean=args.clean, lost_leg=args.lost_leg, gaits=gaits)
         if not 0 <= args.preview_trial < len(specs):
             raise SimulationError(f"--preview-trial must be 0-{len(specs) - 1} for preset {args.preset}")
         spec = specs[args.preview_trial]
@@ -71,7 +78,7 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     out = simulate_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
                            executor=args.executor, address=args.address, progress=not args.no_progress,
-                           lost_leg=args.lost_leg)
+                           lost_leg=args.lost_leg, gaits=gaits)
     report = json.loads((out / "validation.json").read_text())
     timing = json.loads((out / "timing.json").read_text())
     print(format_validation(report))

@@ -20,8 +20,10 @@ from limbwatch.dataset import write_manifest
 from limbwatch.errors import SimulationError
 from limbwatch.fsutil import atomic_write_bytes, atomic_write_text
 from limbwatch.limbs import ARRAY_ORDER, Condition
-from limbwatch.sim.engine import TrialSpec, random_spec, run_trial
+from limbwatch.sim.cyclic import GaitKind
+from limbwatch.sim.engine import SensorNoise, TrialSpec, random_spec, run_trial
 from limbwatch.sim.gaits import Policy, StumpPose
+from limbwatch.sim.robot import Terrain
 from limbwatch.sim.serial import render_log
 
 LOST_CONDITIONS = (Condition.LF, Condition.RF, Condition.LB, Condition.RB)
@@ -43,7 +45,48 @@ class Preset:
         return sum(n for _, n in self.counts) + self.midrun_per_limb * len(LOST_CONDITIONS)
 
 
-PRESETS: dict[str, Preset] = {
+@dataclass(frozen=True)
+class ZooPreset:
+    """Several gaits on varied ground with randomised robots (see :func:`zoo_specs`).
+
+    Per gait: ``intact`` intact trials, ``lost_per_limb`` whole-trial lost-limb trials of each limb and
+    ``midrun_per_limb`` mid-run losses of each limb. The pronk's whole-trial lost-limb trials cycle through
+    the tripedal gait with each :class:`StumpPose` and the controller-unaware quadrupedal pronk; the other
+    gaits have no tripedal gait, so theirs are all controller-unaware.
+    """
+
+    name: str
+    gaits: tuple[GaitKind, ...]
+    intact: int
+    lost_per_limb: int
+    midrun_per_limb: int
+    gait_s: tuple[float, float]
+    stand_s: tuple[float, float] = (2.0, 3.0)
+    #: Further mid-run losses per gait, one limb each, the limb in turn (LF for the first gait, RF next...).
+    midrun_rotating: int = 0
+
+    @property
+    def n_trials(self) -> int:
+        per_gait = self.intact + (self.lost_per_limb + self.midrun_per_limb) * len(LOST_CONDITIONS)
+        return len(self.gaits) * (per_gait + self.midrun_rotating)
+
+
+#: Commanded speed per gait (m/s): the range each gait tracks on flat ground (docs/simulator.md).
+ZOO_SPEEDS_MPS: dict[GaitKind, tuple[float, float]] = {
+    GaitKind.PRONK: (0.15, 0.75), GaitKind.BOUND: (0.2, 0.4), GaitKind.TROT: (0.2, 0.5), GaitKind.WALK: (0.1, 0.25),
+}
+#: What the zoo draws per trial (uniform ranges).
+ZOO_VARIATION = {
+    "slope_deg": (-10.0, 10.0), "roughness_m": (0.0, 0.012), "body_mass_scale": (0.8, 1.2),
+    "motor_strength_common": (0.85, 1.1), "motor_strength_each": (0.97, 1.03), "friction": (0.5, 1.1),
+    "noise_scale": (0.5, 2.0), "latency_ms": (0, 4),
+}
+#: The pronk's whole-trial lost-limb controllers, in turn: the tripedal gait with each stump pose, then unaware.
+PRONK_LOST_CONTROLLERS: tuple[StumpPose | None, ...] = (StumpPose.STOW, StumpPose.TOUCHDOWN, StumpPose.FOLLOW, None)
+
+ALL_GAITS = (GaitKind.PRONK, GaitKind.BOUND, GaitKind.TROT, GaitKind.WALK)
+
+PRESETS: dict[str, Preset | ZooPreset] = {
     # Small enough for the demo and the tests (< 1 min on 2 cores).
     "quick": Preset("quick", ((Condition.N, 5), (Condition.LF, 3), (Condition.RF, 3), (Condition.LB, 3),
                               (Condition.RB, 3)), midrun_per_limb=1, gait_s=(12.0, 12.0), stand_s=(2.0, 3.0)),
@@ -56,18 +99,51 @@ PRESETS: dict[str, Preset] = {
     # Two trials, for determinism checks.
     "tiny": Preset("tiny", ((Condition.N, 1), (Condition.LF, 1)), midrun_per_limb=0, gait_s=(4.0, 4.0),
                    stand_s=(1.0, 1.5)),
+    # Four gaits x five conditions, whole-trial and mid-run, on varied ground (issue 11).
+    "zoo": ZooPreset("zoo", ALL_GAITS, intact=5, lost_per_limb=3, midrun_per_limb=2, gait_s=(10.0, 12.0)),
+    # The same, one trial of each kind per gait and short (a mid-run loss of one limb per gait).
+    "zoo-quick": ZooPreset("zoo-quick", ALL_GAITS, intact=1, lost_per_limb=1, midrun_per_limb=0, gait_s=(4.0, 4.0),
+                           stand_s=(1.0, 1.5), midrun_rotating=1),
+    # One intact trial and one mid-run loss per gait, 2 s of gait: for tests (choose gaits with ``gaits``).
+    "zoo-tiny": ZooPreset("zoo-tiny", ALL_GAITS, intact=1, lost_per_limb=0, midrun_per_limb=0, gait_s=(2.0, 2.0),
+                          stand_s=(0.5, 0.8), midrun_rotating=1),
 }
 
 
-def preset_specs(preset: str | Preset, *, seed: int = 0, clean: bool = False,
-                 lost_leg: StumpPose | str = StumpPose.STOW) -> list[TrialSpec]:
-    """The trial specs of a preset, in file order; ``lost_leg``: what the tripedal gait does with the stump."""
-    try:
-        lost_leg = StumpPose(lost_leg)
-    except ValueError:
-        raise SimulationError(f"unknown lost-leg pose {lost_leg!r} (choose from "
-                              f"{', '.join(p.value for p in StumpPose)})") from None
+def parse_gaits(gaits: Iterable[str | GaitKind]) -> tuple[GaitKind, ...]:
+    """Gait names (``pronk``, ``bound``, ``trot``, ``walk``) as :class:`GaitKind`; an unknown name is refused."""
+    out = []
+    for g in gaits:
+        try:
+            out.append(GaitKind(g.strip().lower() if isinstance(g, str) else g))
+        except ValueError:
+            raise SimulationError(f"unknown gait {g!r} (choose from {', '.join(k.value for k in GaitKind)})") from None
+    if not out:
+        raise SimulationError("no gait given (choose from " + ", ".join(k.value for k in GaitKind) + ")")
+    return tuple(dict.fromkeys(out))
+
+
+def preset_specs(preset: str | Preset | ZooPreset, *, seed: int = 0, clean: bool = False,
+                 lost_leg: StumpPose | str | None = None,
+                 gaits: Iterable[str | GaitKind] | None = None) -> list[TrialSpec]:
+    """The trial specs of a preset, in file order.
+
+    ``lost_leg``: what the tripedal gait does with the stump; ``None``: the preset's own (``stow`` for the
+    pronk presets, each pose in turn for a zoo preset). ``gaits``: a zoo preset's gaits (default all).
+    Everything is checked here, before any trial runs or any file is written.
+    """
+    if isinstance(preset, str) and preset not in PRESETS:
+        raise SimulationError(f"unknown preset {preset!r} (choose from {', '.join(sorted(PRESETS))})")
     pr = PRESETS[preset] if isinstance(preset, str) else preset
+    if gaits is not None:
+        kinds = parse_gaits(gaits)
+        if not isinstance(pr, ZooPreset):
+            raise SimulationError(f"preset {pr.name!r} is the pronk only; gaits are chosen with a zoo preset "
+                                  f"({', '.join(k for k, v in PRESETS.items() if isinstance(v, ZooPreset))})")
+        pr = replace(pr, gaits=kinds)
+    if isinstance(pr, ZooPreset):
+        return zoo_specs(pr, seed=seed, clean=clean, lost_leg=_pose(lost_leg) if lost_leg is not None else None)
+    lost_leg = _pose(StumpPose.STOW if lost_leg is None else lost_leg)
     specs: list[TrialSpec] = []
     index = 0
     for midrun, groups in ((False, pr.counts), (True, tuple((c, pr.midrun_per_limb) for c in LOST_CONDITIONS))):
@@ -91,6 +167,69 @@ def preset_specs(preset: str | Preset, *, seed: int = 0, clean: bool = False,
                 specs.append(spec)
                 index += 1
     return specs
+
+
+def zoo_specs(preset: ZooPreset, *, seed: int = 0, clean: bool = False,
+              lost_leg: StumpPose | str | None = None) -> list[TrialSpec]:
+    """The trial specs of a zoo preset, in file order (gait by gait; see :class:`ZooPreset`).
+
+    Each trial draws its ground, robot and sensors from ``default_rng([seed, index, 98])`` within
+    :data:`ZOO_VARIATION`. The pronk's lost-limb trials cycle through :data:`PRONK_LOST_CONTROLLERS` (with
+    ``lost_leg`` given, every tripedal trial uses that pose instead). Mid-run losses keep the gait running.
+    ``policy`` of the manifest is the gait's name.
+    """
+    fixed_pose = None if lost_leg is None else StumpPose(lost_leg)
+    v = ZOO_VARIATION
+    specs: list[TrialSpec] = []
+    index = 0
+    for gait in preset.gaits:
+        plan: list[tuple[Condition, bool, StumpPose | None]] = [(Condition.N, False, None)] * preset.intact
+        for cond in LOST_CONDITIONS:
+            for k in range(preset.lost_per_limb):
+                if gait is GaitKind.PRONK:
+                    ctl = PRONK_LOST_CONTROLLERS[(k + LOST_CONDITIONS.index(cond)) % len(PRONK_LOST_CONTROLLERS)]
+                    if ctl is not None and fixed_pose is not None:
+                        ctl = fixed_pose
+                else:
+                    ctl = None
+                plan.append((cond, False, ctl))
+        for k in range(preset.midrun_per_limb * len(LOST_CONDITIONS)):
+            plan.append((LOST_CONDITIONS[k % len(LOST_CONDITIONS)], True, None))
+        for k in range(preset.midrun_rotating):
+            plan.append((LOST_CONDITIONS[(preset.gaits.index(gait) + k) % len(LOST_CONDITIONS)], True, None))
+        for k, (cond, midrun, pose) in enumerate(plan):
+            rng = np.random.default_rng([seed, index, 98])
+            gait_s = float(np.round(rng.uniform(*preset.gait_s), 1))
+            stepping = Policy.FIXED if k % 2 == 0 else Policy.RAIBERT
+            spec = random_spec(index, seed, cond, gait_s=gait_s, stand_s=preset.stand_s, clean=clean, midrun=midrun,
+                               policy=stepping, speed_range_mps=ZOO_SPEEDS_MPS[gait])
+            noise = float(rng.uniform(*v["noise_scale"]))
+            base = SensorNoise()
+            common = float(rng.uniform(*v["motor_strength_common"]))
+            terrain = Terrain(slope_deg=float(np.round(rng.uniform(*v["slope_deg"]), 2)),
+                              roughness_m=float(np.round(rng.uniform(*v["roughness_m"]), 4)), heightfield=True,
+                              seed=int(rng.integers(2**31)))
+            spec = replace(
+                spec, gait_kind=gait, label=gait.value, terrain=terrain, payload_kg=0.0,
+                body_mass_scale=float(rng.uniform(*v["body_mass_scale"])),
+                friction=float(rng.uniform(*v["friction"])),
+                motor_strength=tuple(common * float(x) for x in rng.uniform(*v["motor_strength_each"], 8)),
+                noise=replace(base, encoder_rad=base.encoder_rad * noise, velocity_mps=base.velocity_mps * noise,
+                              current_a=base.current_a * noise, current_offset_a=base.current_offset_a * noise),
+                latency_steps=int(rng.integers(v["latency_ms"][0], v["latency_ms"][1] + 1)),
+                tripedal=pose is not None,
+                gait=replace(spec.gait, lost_leg=pose if pose is not None else StumpPose.STOW))
+            specs.append(spec)
+            index += 1
+    return specs
+
+
+def _pose(lost_leg: StumpPose | str) -> StumpPose:
+    try:
+        return StumpPose(lost_leg)
+    except ValueError:
+        raise SimulationError(f"unknown lost-leg pose {lost_leg!r} (choose from "
+                              f"{', '.join(p.value for p in StumpPose)})") from None
 
 
 def _with_after(spec: TrialSpec, after_s: float) -> TrialSpec:
@@ -157,13 +296,14 @@ def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None):
 
 def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
                      executor: str = "local", address: str | None = None, progress: bool = False,
-                     lost_leg: StumpPose | str = StumpPose.STOW) -> Path:
+                     lost_leg: StumpPose | str | None = None,
+                     gaits: Iterable[str | GaitKind] | None = None) -> Path:
     """Simulate a preset into ``out_dir``: trial files, ``manifest.csv``, ``validation.json``; returns ``out_dir``."""
     if preset not in PRESETS:
         raise SimulationError(f"unknown preset {preset!r} (choose from {', '.join(sorted(PRESETS))})")
     if executor not in ("local", "ray"):
         raise SimulationError(f"unknown executor {executor!r} (choose local or ray)")
-    specs = preset_specs(preset, seed=seed, clean=clean, lost_leg=lost_leg)  # checks lost_leg first
+    specs = preset_specs(preset, seed=seed, clean=clean, lost_leg=lost_leg, gaits=gaits)  # checks them first
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     by_index = {s.index: s for s in specs}
@@ -191,13 +331,20 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
         s = summaries[spec.index]
         rows.append({"file": trial_relpath(spec), "condition": spec.condition.name, "trial": spec.index,
                      "speed_mps": f"{spec.speed_mps:.2f}", "distance_m": f"{s['distance_m']:.2f}",
-                     "policy": spec.policy.value, "fault_time_ms": spec.fault_time_ms})
+                     "policy": spec.policy_label, "fault_time_ms": spec.fault_time_ms})
     write_manifest(out / "manifest.csv", rows)
+    if any(spec.label is not None for spec in specs):
+        _write_trials_sidecar(out / TRIALS_SIDECAR, specs, summaries)
     report = validation_summary([summaries[s.index] for s in specs])
     report["preset"] = preset
     report["seed"] = seed
     report["clean"] = clean
-    report["lost_leg"] = StumpPose(lost_leg).value
+    if isinstance(PRESETS[preset], ZooPreset):
+        report["lost_leg"] = "mixed" if lost_leg is None else StumpPose(lost_leg).value
+        report["zoo"] = zoo_summary([summaries[s.index] for s in specs])
+        report["ok"] = bool(report["ok"] and all(z["ok"] for z in report["zoo"].values()))
+    else:
+        report["lost_leg"] = StumpPose(lost_leg if lost_leg is not None else StumpPose.STOW).value
     atomic_write_text(out / "validation.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
     # Timing is not part of the data (it would break byte-identical outputs): a separate file.
     sim_s = sum(s["sim_s"] for s in summaries.values())
@@ -209,6 +356,28 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
               if cpu_s else None}
     atomic_write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
     return out
+
+
+#: Per-trial conditions of a zoo dataset beside the manifest (the manifest keeps the spec's columns).
+TRIALS_SIDECAR = "trials.csv"
+SIDECAR_COLUMNS = ("file", "gait", "stepping", "controller", "stump_pose", "midrun", "speed_cmd_mps", "speed_mps",
+                   "upright", "slope_deg", "roughness_m", "body_mass_scale", "friction", "motor_strength_mean",
+                   "noise_scale", "latency_ms")
+
+
+def _write_trials_sidecar(path: Path, specs: list[TrialSpec], summaries: dict[int, dict]) -> None:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(SIDECAR_COLUMNS)
+    for spec in specs:
+        s = dict(summaries[spec.index], file=trial_relpath(spec))
+        s["midrun"] = int(bool(s["midrun"]))
+        s["upright"] = int(bool(s["upright"]))
+        w.writerow(["" if s.get(c) is None else s.get(c) for c in SIDECAR_COLUMNS])
+    atomic_write_text(path, buf.getvalue())
 
 
 #: The issue's thresholds.
@@ -253,12 +422,52 @@ def validation_summary(summaries: Iterable[dict]) -> dict:
         checks["intact_speed"] = {"value": n["speed_ratio_mean"], "tolerance": THRESHOLDS["intact_speed_tolerance"],
                                   "ok": bool(ok)}
     for c in LOST_CONDITIONS:
-        if c.name in per:
-            v = per[c.name]["upright_share"]
+        # The tripedal gait must stay up; a controller unaware of the loss (zoo trials) may fall.
+        aware = [s for s in groups.get(c.name, []) if s.get("controller", "tripedal") == "tripedal"]
+        if aware:
+            v = _group_stats(aware)["upright_share"]
             checks[f"tripedal_upright_{c.name}"] = {"value": v, "min": THRESHOLDS["tripedal_upright_share"],
                                                    "ok": v >= THRESHOLDS["tripedal_upright_share"]}
     return {"conditions": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
             "trials": [{k: v for k, v in s.items() if k not in ("wall_s",)} for s in summaries]}
+
+
+def _group_key(s: dict) -> str:
+    if s["condition"] == "N":
+        return "N"
+    if s["midrun"]:
+        return "lost@midrun"
+    return "lost/" + (f"tripedal-{s['stump_pose']}" if s.get("controller") == "tripedal" else "unaware")
+
+
+def zoo_summary(summaries: Iterable[dict]) -> dict:
+    """Per gait: intact, whole-trial lost limb by controller (tripedal with each stump pose, unaware), mid-run.
+
+    The per-gait checks: intact trials stay upright (>= 95 %) and reach their commanded speed on average
+    within 30 % (the zoo's ground slopes up to 10 degrees and its robots vary, see docs/simulator.md).
+    """
+    summaries = list(summaries)
+    out: dict = {}
+    for gait in dict.fromkeys(s["gait"] for s in summaries):
+        items = [s for s in summaries if s["gait"] == gait]
+        groups: dict[str, list[dict]] = {}
+        for s in items:
+            groups.setdefault(_group_key(s), []).append(s)
+        per = {k: _group_stats(v) for k, v in sorted(groups.items())}
+        n = per.get("N")
+        checks = {}
+        if n is not None:
+            checks["intact_upright"] = {"value": n["upright_share"], "min": THRESHOLDS["intact_upright_share"],
+                                        "ok": n["upright_share"] >= THRESHOLDS["intact_upright_share"]}
+            ok = n["speed_ratio_mean"] is not None and abs(n["speed_ratio_mean"] - 1) <= ZOO_SPEED_TOLERANCE
+            checks["intact_speed"] = {"value": n["speed_ratio_mean"], "tolerance": ZOO_SPEED_TOLERANCE,
+                                      "ok": bool(ok)}
+        out[gait] = {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values())}
+    return out
+
+
+#: A zoo gait's intact trials reach their commanded speed within this share on average.
+ZOO_SPEED_TOLERANCE = 0.30
 
 
 def format_validation(report: dict) -> str:
@@ -271,4 +480,13 @@ def format_validation(report: dict) -> str:
         lines.append(f"{name:<12} {g['trials']:>3} {g['upright_share']:>8.2f} {ratio:>8} {hop:>7}  {rms}")
     for name, c in report["checks"].items():
         lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
+    for gait, z in report.get("zoo", {}).items():
+        lines.append(f"gait {gait}:")
+        for name, g in z["groups"].items():
+            ratio = "-" if g["speed_ratio_mean"] is None else f"{g['speed_ratio_mean']:.2f}"
+            hop = "-" if g["hop_frequency_hz_mean"] is None else f"{g['hop_frequency_hz_mean']:.2f}"
+            lines.append(f"  {name:<22} {g['trials']:>3} upright {g['upright_share']:.2f} v/v_cmd {ratio:>5} "
+                         f"cycle Hz {hop}")
+        for name, c in z["checks"].items():
+            lines.append(f"  check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
     return "\n".join(lines)
