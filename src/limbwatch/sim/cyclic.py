@@ -99,8 +99,11 @@ CYCLIC_GAITS: dict[GaitKind, CyclicGaitParams] = {
     # bounds backward at any sweep); the bound pushes along backward-leaning legs instead.
     GaitKind.BOUND: CyclicGaitParams("bound", (0.0, 0.5, 0.0, 0.5), duty=0.5, frequency_hz=2.5, lift_m=0.05,
                                      stance_push_m=0.03, sweep_share=0.0),
-    GaitKind.TROT: CyclicGaitParams("trot", (0.0, 0.5, 0.5, 0.0), duty=0.5, frequency_hz=2.5, lift_m=0.04),
-    GaitKind.WALK: CyclicGaitParams("walk", (0.25, 0.0, 0.75, 0.5), duty=0.75, frequency_hz=1.5, lift_m=0.035),
+    # Uphill (10 degrees) the speed loop needs the larger sweep and integral gain of the trot and walk.
+    GaitKind.TROT: CyclicGaitParams("trot", (0.0, 0.5, 0.5, 0.0), duty=0.5, frequency_hz=2.5, lift_m=0.04,
+                                    max_sweep_rad=0.5, speed_ki_rad_per_m=1.0),
+    GaitKind.WALK: CyclicGaitParams("walk", (0.25, 0.0, 0.75, 0.5), duty=0.75, frequency_hz=1.5, lift_m=0.035,
+                                    max_sweep_rad=0.45, speed_ki_rad_per_m=1.0),
 }
 
 

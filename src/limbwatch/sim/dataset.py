@@ -73,7 +73,7 @@ class ZooPreset:
 
 #: Commanded speed per gait (m/s): the range each gait tracks on flat ground (docs/simulator.md).
 ZOO_SPEEDS_MPS: dict[GaitKind, tuple[float, float]] = {
-    GaitKind.PRONK: (0.15, 0.75), GaitKind.BOUND: (0.2, 0.4), GaitKind.TROT: (0.2, 0.5), GaitKind.WALK: (0.1, 0.25),
+    GaitKind.PRONK: (0.15, 0.75), GaitKind.BOUND: (0.2, 0.4), GaitKind.TROT: (0.2, 0.5), GaitKind.WALK: (0.1, 0.22),
 }
 #: What the zoo draws per trial (uniform ranges).
 ZOO_VARIATION = {
