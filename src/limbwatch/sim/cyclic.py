@@ -5,10 +5,14 @@ LB, RF, RB). A leg is in **stance** for the first ``duty`` of its cycle and in
 **swing** for the rest:
 
 * stance: the leg is a stiff spring at the stance extension (plus the body's
-  roll/pitch levelling by differential extension) and the hip sweeps the toe
-  from ``+A`` to ``-A`` (world frame: the body's pitch is compensated), which
-  carries the body forward by ``2 r sin A`` per stance;
+  roll/pitch levelling by differential extension, plus an optional thrust
+  ``push sin(pi u)``) and the hip sweeps the toe from ``+A`` to ``-A``, which
+  carries the body forward by ``2 r sin A`` per stance (``sweep_share`` < 1
+  trades sweep for a backward lean of the stance legs: the bound's propulsion);
 * swing: the toe lifts (``r - lift sin(pi s)``) and swings back to ``+A``.
+
+Leg angles and levelling are relative to the ground's slope as the controller
+estimates it: the body's pitch low-passed over ``slope_filter_s``.
 
 The sweep amplitude ``A`` comes from the commanded speed (``v = 2 r sin A /
 (duty T)``) plus a PI term on the filtered forward-speed error, as the tripod
@@ -23,7 +27,7 @@ Gaits (phase offsets in array order LF, LB, RF, RB):
 * ``bound``: front pair together, back pair half a cycle later;
 * ``trot``: diagonal pairs (LF+RB, RF+LB) half a cycle apart;
 * ``walk``: one leg at a time in the lateral sequence LB, LF, RB, RF, with a
-  duty of 0.75-0.8 (three or four feet on the ground at all times).
+  duty of 0.75 (three or four feet on the ground at all times).
 """
 
 from __future__ import annotations
