@@ -178,8 +178,11 @@ class CyclicGaitController:
         x = v * stance_s / (2.0 * r0 * g.efficiency)
         amp = math.asin(_fclip(x, -0.9, 0.9))
         err = v - self.speed_est_mps
-        self._i = _fclip(self._i + g.speed_ki_rad_per_m * err * 0.001, -g.max_sweep_rad, g.max_sweep_rad)
-        amp = _fclip(amp + g.speed_kp_rad_s_per_m * err + self._i, -g.max_sweep_rad, g.max_sweep_rad)
+        # The stride never reverses: a negative sweep (stepping backward to brake) made the walk run away
+        # downhill and the lost-limb trot run backward, the speed loop's sign flipping with the mechanics.
+        # The integral only winds as far as the stride can follow (anti-windup).
+        self._i = _fclip(self._i + g.speed_ki_rad_per_m * err * 0.001, -amp, g.max_sweep_rad - amp)
+        amp = _fclip(amp + g.speed_kp_rad_s_per_m * err + self._i, 0.0, g.max_sweep_rad)
         phase = (cycles + np.asarray(g.phase_offsets)) % 1.0
         stance = phase < g.duty
         u_st = phase / g.duty  # 0..1 through the stance
