@@ -106,7 +106,8 @@ class TrialSpec:
     terrain: Terrain = Terrain()
     #: The body's (base link's) mass relative to the URDF's, on top of ``payload_kg``.
     body_mass_scale: float = 1.0
-    #: Delay of the controller's feedback (encoders and body state), in control periods (ms).
+    #: Delay of the gait controller's feedback (leg and body state), in control periods (ms); the joint PD
+    #: servo is not delayed.
     latency_steps: int = 0
     #: The manifest's ``policy`` column; ``None``: the pronk's stepping policy (``fixed``/``raibert``).
     label: str | None = None
@@ -365,8 +366,10 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
                        float(bc.angular_velocity_rad_s[1]), float(bc.angular_velocity_rad_s[0]),
                        bc.forward_velocity_mps)
         cmd = ctl.update(gi)
-        tau = servo_torques(cmd, qc, dqc, SIDE_SIGN)
-        duty = mot.duty_for_torque(tau, dqc)  # the controller's nominal model, on what it sees
+        # The joint PD runs on the encoders without the gait's delay (on the robot it closes the loop at the
+        # motor drivers' rate); a delayed PD on a lost leg's near-massless links chatters at 15-28 A RMS.
+        tau = servo_torques(cmd, q, dq, SIDE_SIGN)
+        duty = mot.duty_for_torque(tau, dq)  # the controller's nominal motor model
         current, torque = mot.motor_step(duty, dq, plant)
         robot.apply_motor_torques(torque)
         robot.step()
