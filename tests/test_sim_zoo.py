@@ -119,9 +119,11 @@ def test_each_cyclic_gait_stays_upright_and_walks_forward_on_flat_ground(kind, s
     assert (run.rms_current_a > 5.0).all()
 
 
-@pytest.mark.parametrize("kind", [GaitKind.PRONK, GaitKind.TROT])
-def test_an_unaware_controller_keeps_the_quadrupedal_gait_running_with_the_leg_gone(kind):
-    spec = _flat(kind, 0.3, condition=Condition.LF, tripedal=False, gait_s=2.5)
+@pytest.mark.parametrize("kind,latency_steps", [(GaitKind.PRONK, 0), (GaitKind.TROT, 3)])
+def test_an_unaware_controller_keeps_the_quadrupedal_gait_running_with_the_leg_gone(kind, latency_steps):
+    # With latency: the gait sees the legs late, the joint servo does not (a delayed PD on the stump's
+    # near-massless links chattered at 15-28 A RMS).
+    spec = _flat(kind, 0.3, condition=Condition.LF, tripedal=False, gait_s=2.5, latency_steps=latency_steps)
     seen = []
     run = run_trial(spec, on_step=lambda k, robot, ctl, *a: seen.append((ctl.lost, robot.lost.copy()))
                     if k == 1000 else None)
