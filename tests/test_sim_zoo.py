@@ -7,9 +7,7 @@ import math
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 from limbwatch.errors import SimulationError
