@@ -12,7 +12,7 @@ from limbwatch.detect.features import trial_features
 from limbwatch.limbs import Condition
 from limbwatch.trial import Trial
 
-EXTRA = ("dense16", "conv1d", "winstats", "pca", "iforest")
+EXTRA = ("dense16", "conv1d", "winstats", "pca", "iforest", "window-maha", "window-pca", "window-iforest")
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,7 @@ def test_streaming_scores_equal_batch_scores(fitted, split):
         np.testing.assert_allclose(row[np.isfinite(row)], batch[t][np.isfinite(row)], rtol=1e-5, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["conv1d", "winstats"])
+@pytest.mark.parametrize("name", ["conv1d", "winstats", "window-maha", "window-iforest"])
 def test_windowed_models_are_causal(name, split):
     cls = registry.get_detector_class(name)
     det = cls(cls.quick_config(seed=1)).fit(split[0], split[1])

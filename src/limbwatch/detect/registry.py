@@ -17,6 +17,9 @@ _BUILTIN: dict[str, str] = {
     "pca": "limbwatch.detect.models.baselines:PCADetector",
     "iforest": "limbwatch.detect.models.baselines:IForestDetector",
     "winstats": "limbwatch.detect.models.stats:WinStatsDetector",
+    "window-maha": "limbwatch.detect.models.window:WindowMahaDetector",
+    "window-pca": "limbwatch.detect.models.window:WindowPCADetector",
+    "window-iforest": "limbwatch.detect.models.window:WindowIForestDetector",
 }
 _REGISTERED: dict[str, type] = {}
 
