@@ -18,22 +18,30 @@ from limbwatch.limbs import ARRAY_ORDER, Condition
 from limbwatch.logs import write_log
 from limbwatch.trial import Trial
 
+GAITS = ("pronk", "trot", "bound")
+
 
 def synthetic_trial(condition: Condition, *, seed: int, duration_s: float = 16.0, rest_s: float = 2.0,
                     rate_hz: float = 60.0, fault_time_s: float | None = None,
-                    t0_ms: float = 1000.0) -> Trial:
-    """One trial: rest, pronking, rest. ``fault_time_s`` (from the start) makes it a mid-run fault."""
+                    t0_ms: float = 1000.0, gait: str = "pronk") -> Trial:
+    """One trial: rest, gait, rest. ``fault_time_s`` (from the start) makes it a mid-run fault.
+
+    ``gait``: ``pronk`` (all legs nearly in phase), ``trot`` (diagonal pairs in anti-phase, faster)
+    or ``bound`` (front and back pairs in anti-phase, slower, longer stride): a "policy" a
+    model can be held out on."""
+    if gait not in GAITS:
+        raise ValueError(f"unknown synthetic gait {gait!r}; choose from {GAITS}")
     rng = np.random.default_rng(seed)
     n = int(round(duration_s * rate_hz))
     t = np.arange(n) / rate_hz
     moving = (t >= rest_s) & (t < duration_s - rest_s)
-    freq = rng.uniform(2.2, 2.8)
-    amp = rng.uniform(0.027, 0.033)
+    freq = rng.uniform(2.2, 2.8) * {"pronk": 1.0, "trot": 1.25, "bound": 0.8}[gait]
+    amp = rng.uniform(0.027, 0.033) * {"pronk": 1.0, "trot": 0.8, "bound": 1.2}[gait]
     phi = 2 * np.pi * freq * (t - rest_s)
     lost = condition.limb
     values = np.zeros((n, 4, 4))
     for j, limb in enumerate(ARRAY_ORDER):
-        delta = 0.15 * j
+        delta = {"pronk": 0.15 * j, "trot": (0.0, np.pi, np.pi, 0.0)[j], "bound": (0.0, 0.0, np.pi, np.pi)[j]}[gait]
         faulty = np.zeros(n, bool)
         if lost is not None:
             faulty[:] = True if fault_time_s is None else t >= fault_time_s
@@ -57,23 +65,31 @@ def synthetic_trial(condition: Condition, *, seed: int, duration_s: float = 16.0
 
 def write_synthetic_dataset(folder: str | Path, *, seed: int = 0,
                             trials_per_condition: Mapping[Condition, int] | None = None,
-                            midrun_per_fault: int = 0, duration_s: float = 16.0) -> Path:
-    """A dataset folder (logs + ``manifest.csv``) of synthetic trials."""
+                            midrun_per_fault: int = 0, duration_s: float = 16.0,
+                            gaits: tuple[str, ...] | None = None) -> Path:
+    """A dataset folder (logs + ``manifest.csv``) of synthetic trials; with ``gaits``, every condition's
+    trials are written once per gait (the manifest's ``policy`` column names it)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     counts = trials_per_condition or {Condition.N: 10, Condition.LF: 5, Condition.RF: 5,
                                       Condition.LB: 5, Condition.RB: 5}
     rows = []
     k = 0
-    for cond, count in counts.items():
-        for i in range(count + (midrun_per_fault if not cond.is_intact else 0)):
-            midrun = i >= count
-            fault_s = duration_s / 2 if midrun else None
-            trial = synthetic_trial(cond, seed=seed * 100_003 + k, duration_s=duration_s, fault_time_s=fault_s)
-            name = f"{cond.value}_{i:03d}{'_midrun' if midrun else ''}.txt"
-            write_log(trial, folder / name)
-            rows.append({"file": name, "condition": cond.value, "trial": f"{cond.value}-{i}",
-                         "fault_time_ms": None if fault_s is None else 1000.0 + 1000.0 * fault_s})
-            k += 1
+    for gait in gaits or (None,):
+        for cond, count in counts.items():
+            for i in range(count + (midrun_per_fault if not cond.is_intact else 0)):
+                midrun = i >= count
+                fault_s = duration_s / 2 if midrun else None
+                trial = synthetic_trial(cond, seed=seed * 100_003 + k, duration_s=duration_s, fault_time_s=fault_s,
+                                        gait=gait or "pronk")
+                tag = f"{gait}_" if gait else ""
+                name = f"{tag}{cond.value}_{i:03d}{'_midrun' if midrun else ''}.txt"
+                write_log(trial, folder / name)
+                row = {"file": name, "condition": cond.value, "trial": f"{tag}{cond.value}-{i}",
+                       "fault_time_ms": None if fault_s is None else 1000.0 + 1000.0 * fault_s}
+                if gait:
+                    row["policy"] = gait
+                rows.append(row)
+                k += 1
     write_manifest(folder / "manifest.csv", rows)
     return folder

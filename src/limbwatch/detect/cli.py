@@ -31,10 +31,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("data", metavar="DATA", help="dataset folder (manifest.csv or condition folders)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model folder to write")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
-    p.add_argument("--model", default=DEFAULT_MODEL, choices=available(),
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=(*available(), "auto"),
                    help=f"detector to train (default {DEFAULT_MODEL}, chosen by `limbwatch compare`; "
-                        "paper = the study's per-limb autoencoders)")
+                        "paper = the study's per-limb autoencoders; auto = the best candidate out of fold on "
+                        "DATA's training and validation trials, grouped by policy when there are several)")
     p.add_argument("--epochs", type=int, default=None, metavar="E", help="training epochs (model default if unset)")
+    p.add_argument("--intact-only", action="store_true",
+                   help="use no fault label: fit on intact trials, calibrate the alarm on held-out intact trials "
+                        "to --false-alarms-per-hour (automatic when DATA's trials are all intact)")
+    p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
+                   help="intact-only: the alarm's false-alarm target per hour of intact motion (default 1)")
     p.set_defaults(func=_run_train)
 
     p = sub.add_parser(
@@ -77,7 +83,17 @@ def _run_train(args: argparse.Namespace) -> int:
 
     if args.epochs is not None and args.epochs < 1:
         raise InputError("--epochs must be >= 1")
-    bundle = train_model(args.data, args.out, model=args.model, seed=args.seed, epochs=args.epochs)
+    if not args.false_alarms_per_hour > 0:
+        raise InputError("--false-alarms-per-hour must be > 0")
+    model = args.model
+    intact_only = True if args.intact_only else None
+    if model == "auto":
+        from limbwatch.diagnose.protocol import auto_model
+
+        model, intact_only = auto_model(args.data, seed=args.seed, intact_only=intact_only,
+                                        false_alarms_per_hour=args.false_alarms_per_hour)
+    bundle = train_model(args.data, args.out, model=model, seed=args.seed, epochs=args.epochs,
+                         intact_only=intact_only, false_alarms_per_hour=args.false_alarms_per_hour)
     det = bundle.detector
     hist = det.training_history()
     print(f"model {det.name!r} written to {bundle.path}")

@@ -69,12 +69,32 @@ def _labeled(ds: Dataset, where: Path) -> list[TrialInfo]:
 
 def train_model(data: str | Path, out: str | Path, *, model: str = "paper", seed: int = 0,
                 epochs: int | None = None, config_overrides: dict | None = None,
-                threshold_rule: ThresholdRule | None = None, log: Callable[[str], None] = _log) -> Bundle:
-    """Split DATA by trial, fit the detector on the training part, set thresholds on validation, save."""
+                threshold_rule: ThresholdRule | None = None, log: Callable[[str], None] = _log,
+                intact_only: bool | None = None, false_alarms_per_hour: float = 1.0) -> Bundle:
+    """Split DATA by trial, fit the detector on the training part, set thresholds on validation, save.
+
+    ``intact_only`` (None: when DATA's labelled trials are all intact): no fault label is used. The
+    detector is fitted on the intact trials of the training part, and the Diagnoser's alarm is
+    calibrated on the intact trials of the validation part to ``false_alarms_per_hour``
+    (:mod:`limbwatch.diagnose.unlabeled`); fault trials, if any, are left out of both.
+    """
     data = Path(data)
     ds = load_dataset(data)
     labeled = _labeled(ds, data)
     split = split_trials(labeled, seed=seed)
+    if intact_only is None:
+        intact_only = all(i.condition.is_intact for i in labeled)
+    if intact_only:
+        import dataclasses as _dc
+
+        def _intact(part):
+            return tuple(i for i in part if i.condition.is_intact)
+
+        split = _dc.replace(split, train=_intact(split.train), val=_intact(split.val))
+        if not split.val:
+            raise InputError("--intact-only needs intact trials in the validation split too (at least 3 "
+                             "intact trials in DATA): the alarm is calibrated on intact trials the detector "
+                             "did not see", path=data)
     if not any(i.condition is not None and i.condition.is_intact for i in split.train):
         raise InputError("no intact trial in the training split: the detector learns from intact trials",
                          path=data)
@@ -118,9 +138,24 @@ def train_model(data: str | Path, out: str | Path, *, model: str = "paper", seed
         "parts": parts,
         "trials": {c.value: sum(1 for i in labeled if i.condition is c) for c in CONDITIONS},
         "fit_seconds": round(t_fit, 3),
+        "intact_only": bool(intact_only),
     }
+    if intact_only:
+        meta["false_alarms_per_hour_target"] = float(false_alarms_per_hour)
     save_bundle(det, out, data=meta)
     log(f"train: fitted {model!r} in {t_fit:.1f} s; model written to {out}")
+    if intact_only:
+        from limbwatch.diagnose.unlabeled import IntactCalibration, calibrate_intact
+
+        t0 = time.perf_counter()
+        diag = calibrate_intact(det, val_f, calibration=IntactCalibration(false_alarms_per_hour))
+        diag.save(out)
+        r = diag.fit_report_
+        log(f"train: intact-only: alarm h {r['h']:.1f} for {false_alarms_per_hour:g} false alarm(s) per hour, "
+            f"from {r['calibration_trials']} held-out intact trials ({60 * r['calibration_intact_motion_hours']:.1f} "
+            f"min of motion, {r['n_blocks']} blocks; largest intact statistic {r['intact_peak']:.1f}); "
+            f"calibrated in {time.perf_counter() - t0:.1f} s")
+        return load_bundle(out)
     # The Diagnoser (evidence over time -> verdict) is calibrated on the same split and saved
     # beside the weights, so `diagnose` and `monitor` on this folder judge as `evaluate` does.
     from limbwatch.diagnose.diagnoser import attach_diagnoser

@@ -1,0 +1,450 @@
+"""Generalisation, measured: leave one gait out (``compare --holdout policy``) and ``train --model auto``.
+
+**Three protocols** on a set of test trials, each a detector + Diagnoser fitted on
+trials disjoint from the test trials (by trial; by group where stated):
+
+* ``labelled``: fitted on labelled trials (intact and lost-limb) — the detector on the
+  intact samples of the fitting part, the Diagnoser's classifier and ``h`` on the
+  calibration part (:class:`~limbwatch.diagnose.diagnoser.Diagnoser`);
+* ``unlabeled``: fitted on intact trials only — the detector on some, the alarm
+  calibrated to a false-alarm target per hour on the others
+  (:func:`~limbwatch.diagnose.unlabeled.calibrate_intact`);
+* ``zero-shot`` (holdout only): labelled, fitted on the other gaits only.
+
+**Leave one gait out** (:func:`holdout_compare`): for each value ``G`` of the manifest
+column (``policy``: the gait), the model for each protocol is *chosen without G's
+data* (:func:`choose_model` on the other gaits, out of fold), then on G: (a)
+labelled: fitted on half of each condition of G (stratified by condition and
+mid-run), tested on the rest; (b) unlabeled: fitted on half of G's intact trials,
+tested on the rest of G (the other intact trials and every lost-limb trial); (c)
+zero-shot: fitted on the other gaits, tested on all of G. The trial names of every
+fitting set are recorded in the result (``fitted_on``) so the absence of G can be
+checked.
+
+**Measures** per (G, protocol) (:func:`summarise`): trial verdicts right; lost-limb
+trials (whole-trial) flagged (verdict not N) and named right / wrong / ``unknown``;
+mid-run losses caught (an alarm after the fault) and the delay; false alarms per hour
+of intact motion (the CUSUM re-armed after each).
+
+**Choosing a model** (:func:`choose_model`, behind ``train --model auto``): every
+candidate is fitted and tested out of fold — leave one group out when the data has
+several groups (gaits), else ``folds`` folds of trials stratified by condition — and
+ranked: labelled by (most trial verdicts right, fewest false alarms, fewest missed
+mid-run losses, smallest median delay); unlabeled by (most intact/lost decisions
+right, fewest false alarms, most limbs named right, smallest median delay).
+Deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from limbwatch.dataset import TrialInfo
+from limbwatch.detect.features import TrialFeatures
+from limbwatch.errors import InputError
+from limbwatch.limbs import Condition
+
+#: The candidates of ``--model auto`` and of the holdout's model choice: cheap, NumPy-scored models
+#: (the torch autoencoders are left out by default: minutes per fit, and never ahead in ``compare``).
+AUTO_CANDIDATES = ("iforest", "winstats", "window-maha", "window-iforest")
+PROTOCOLS = ("labelled", "unlabeled", "zero-shot")
+#: The Diagnoser of the candidates while a model is being chosen (many fits; the chosen one gets the default).
+
+
+def _selection_diagnoser():
+    from limbwatch.diagnose.diagnoser import DiagnoserConfig
+
+    return DiagnoserConfig(classifier="linear")
+
+
+SELECTION_DIAGNOSER = _selection_diagnoser()
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------------------------------ splits
+def stratified_halves(infos: Sequence[TrialInfo], frac: float, seed: int) -> tuple[list[TrialInfo], list[TrialInfo]]:
+    """Per stratum (condition, mid-run or not): ``round(frac * n)`` trials to the first part (at least one
+    when the stratum has two or more, at most n - 1), the rest to the second. Seeded, order-independent."""
+    groups: dict[str, list[TrialInfo]] = defaultdict(list)
+    for i in infos:
+        groups[i.stratum].append(i)
+    a, b = [], []
+    for key in sorted(groups):
+        members = sorted(groups[key], key=lambda i: str(i.path))
+        order = np.random.default_rng(np.random.SeedSequence([seed, *key.encode()])).permutation(len(members))
+        n = len(members)
+        k = int(round(frac * n))
+        if n >= 2:
+            k = min(max(k, 1), n - 1)
+        a += [members[j] for j in order[:k]]
+        b += [members[j] for j in order[k:]]
+    return a, b
+
+
+def group_of(info: TrialInfo, by: str) -> str:
+    return str(info.meta.get(by, "") or "")
+
+
+# ------------------------------------------------------------------------------------------ fitting
+def _config(cls, seed: int, quick: bool):
+    cfg = cls.quick_config(seed=seed) if quick else cls.config_class()
+    if "seed" in {f.name for f in dataclasses.fields(cfg)}:
+        cfg = dataclasses.replace(cfg, seed=seed)
+    return cfg
+
+
+def fit_labelled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFeatures], *, seed: int = 0,
+                 quick: bool = False, diagnoser=None):
+    """(detector, Diagnoser): the detector on ``fit``'s intact samples, the Diagnoser (``diagnoser``: a
+    :class:`DiagnoserConfig`, default settings when None) on ``cal`` + ``fit``."""
+    from limbwatch.detect.registry import get_detector_class
+    from limbwatch.diagnose.diagnoser import Diagnoser
+
+    cls = get_detector_class(name)
+    det = cls(_config(cls, seed, quick)).fit(list(fit), list(cal))
+    return det, Diagnoser(det, diagnoser).fit(list(cal), list(fit))
+
+
+def fit_unlabeled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFeatures], *, seed: int = 0,
+                  quick: bool = False, false_alarms_per_hour: float = 1.0):
+    """(detector, Diagnoser) from intact trials only: the detector on ``fit``, the alarm on ``cal``."""
+    from limbwatch.detect.registry import get_detector_class
+    from limbwatch.diagnose.unlabeled import IntactCalibration, calibrate_intact
+
+    fit = [f for f in fit if f.condition is not None and f.condition.is_intact]
+    cal = [f for f in cal if f.condition is not None and f.condition.is_intact]
+    if not fit or not cal:
+        raise ValueError("the unlabeled protocol needs intact trials to fit and others to calibrate on")
+    cls = get_detector_class(name)
+    det = cls(_config(cls, seed, quick)).fit(fit, cal)
+    return det, calibrate_intact(det, cal, calibration=IntactCalibration(false_alarms_per_hour))
+
+
+# ------------------------------------------------------------------------------------------ measures
+def summarise(det, diag, test: Sequence[TrialFeatures]) -> dict:
+    """The protocol's measures on ``test`` (see the module doc)."""
+    from limbwatch.diagnose.evaluate import diagnosis_report
+
+    r = diagnosis_report(det, list(test), diagnoser=diag)
+    by_name = {f.name: f for f in test}
+    lost = {"n": 0, "flagged": 0, "right": 0, "wrong": 0, "unknown": 0}
+    mid = {"n": 0, "caught": 0, "named": 0, "delays_s": []}
+    intact = {"n": 0, "clean": 0}
+    for t in r["trials"]:
+        f = by_name[t["name"]]
+        if t["truth"] == "N":
+            intact["n"] += 1
+            intact["clean"] += int(t["verdict"] == "N" and not t["false_alarms"])
+            continue
+        if f.info is not None and f.info.is_midrun:
+            mid["n"] += 1
+            at = t["alarm_time_ms"]
+            if t["verdict"] != "N" and at is not None and at >= f.info.fault_time_ms:
+                mid["caught"] += 1
+                mid["named"] += int(t["verdict"] == t["truth"])
+                mid["delays_s"].append((at - f.info.fault_time_ms) / 1000.0)
+            continue
+        lost["n"] += 1
+        v = t["verdict"]
+        lost["flagged"] += int(v != "N")
+        lost["right"] += int(v == t["truth"])
+        lost["unknown"] += int(v == "unknown")
+        lost["wrong"] += int(v not in ("N", "unknown", t["truth"]))
+    d = np.asarray(mid["delays_s"], float)
+    mid["median_delay_s"] = float(np.median(d)) if d.size else None
+    mid["max_delay_s"] = float(d.max()) if d.size else None
+    fa = r["false_alarms"]
+    return {"n_trials": r["trial"]["n"], "trial_right": r["trial"]["correct"], "lost": lost, "midrun": mid,
+            "intact": intact, "false_alarms": fa["count"], "intact_motion_hours": fa["intact_motion_hours"],
+            "false_alarms_per_hour": fa["per_hour"], "h": diag.h_, "detection": diag.detection_,
+            "wrong_trials": [(w["name"], w["truth"], w["verdict"]) for w in r["trial"]["wrong"]]}
+
+
+def add(a: dict | None, b: dict) -> dict:
+    """Pool two :func:`summarise` results (counts add; delays concatenate)."""
+    if a is None:
+        return copy.deepcopy(b)
+    out = dict(a)
+    for k in ("n_trials", "trial_right", "false_alarms", "intact_motion_hours"):
+        out[k] = a[k] + b[k]
+    out["lost"] = {k: a["lost"][k] + b["lost"][k] for k in a["lost"]}
+    out["intact"] = {k: a["intact"][k] + b["intact"][k] for k in a["intact"]}
+    m = {k: a["midrun"][k] + b["midrun"][k] for k in ("n", "caught", "named")}
+    m["delays_s"] = a["midrun"]["delays_s"] + b["midrun"]["delays_s"]
+    d = np.asarray(m["delays_s"], float)
+    m["median_delay_s"] = float(np.median(d)) if d.size else None
+    m["max_delay_s"] = float(d.max()) if d.size else None
+    out["midrun"] = m
+    out["false_alarms_per_hour"] = out["false_alarms"] / out["intact_motion_hours"] if out["intact_motion_hours"] else None
+    out["wrong_trials"] = a["wrong_trials"] + b["wrong_trials"]
+    return out
+
+
+def detection_right(s: dict) -> int:
+    """Intact/lost decisions right: intact trials without alarm, lost-limb trials flagged, mid-run losses caught."""
+    return s["intact"]["clean"] + s["lost"]["flagged"] + s["midrun"]["caught"]
+
+
+def rank_key(s: dict, mode: str) -> tuple:
+    md = s["midrun"]["median_delay_s"]
+    md = 1e9 if md is None else md
+    missed = s["midrun"]["n"] - (s["midrun"]["named"] if mode == "labelled" else s["midrun"]["caught"])
+    if mode == "labelled":
+        return (-s["trial_right"], s["false_alarms"], missed, md)
+    return (-detection_right(s), s["false_alarms"], -(s["lost"]["right"] + s["midrun"]["named"]), md)
+
+
+# ------------------------------------------------------------------------------------------ choice
+def _trial_folds(infos: Sequence[TrialInfo], folds: int, seed: int) -> list[tuple[list, list]]:
+    """``folds`` (train, test) pairs of trials, stratified by condition (and mid-run or not)."""
+    strata: dict[str, list[TrialInfo]] = defaultdict(list)
+    for i in infos:
+        strata[i.stratum].append(i)
+    fold_of = {}
+    for key in sorted(strata):
+        members = sorted(strata[key], key=lambda i: str(i.path))
+        order = np.random.default_rng(np.random.SeedSequence([seed, 7, *key.encode()])).permutation(len(members))
+        for r, j in enumerate(order):
+            fold_of[members[j]] = r % folds
+    return [([i for i in infos if fold_of[i] != q], [i for i in infos if fold_of[i] == q]) for q in range(folds)]
+
+
+def fold_plan(infos: Sequence[TrialInfo], *, scheme: str = "auto", by: str | None = "policy", folds: int = 3,
+              seed: int = 0) -> tuple[str, list[tuple[list, list]]]:
+    """(description, [(train, test), ...]) of an out-of-fold scheme:
+
+    * ``across``: leave one ``by`` group out (how a model does on a gait it never saw);
+    * ``within``: ``folds`` folds of trials inside each group, pooled over the groups (how a model
+      does when trained on the gait it is used on);
+    * ``auto``: ``across`` when the trials have two or more groups, else folds of trials.
+    """
+    infos = sorted(infos, key=lambda i: str(i.path))
+    groups = sorted({group_of(i, by) for i in infos}) if by else [""]
+    if scheme == "auto":
+        scheme = "across" if len(groups) >= 2 else "within"
+    if scheme == "across" and len(groups) >= 2:
+        return (f"leave one {by} out ({', '.join(groups)})",
+                [([i for i in infos if group_of(i, by) != g], [i for i in infos if group_of(i, by) == g])
+                 for g in groups])
+    plan = []
+    for g in groups:
+        members = [i for i in infos if not by or group_of(i, by) == g]
+        plan += _trial_folds(members, folds, seed)
+    where = f" within each {by} ({', '.join(groups)})" if by and len(groups) >= 2 else ""
+    return f"{folds} folds of trials{where}, stratified by condition", plan
+
+
+def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str] = AUTO_CANDIDATES, *,
+                 mode: str = "labelled", seed: int = 0, quick: bool = False, by: str | None = "policy",
+                 scheme: str = "auto", folds: int = 3, false_alarms_per_hour: float = 1.0,
+                 log: Callable[[str], None] = _log) -> dict:
+    """Fit and test every candidate out of fold on ``feats`` (:func:`fold_plan`); the best and why.
+
+    Candidates are fitted with the Diagnoser's linear classifier (``classifier="linear"``): the choice
+    runs many fits; the model chosen is then fitted with the default Diagnoser."""
+    desc, plan = fold_plan(list(feats), scheme=scheme, by=by, folds=folds, seed=seed)
+    table = []
+    for name in candidates:
+        pooled = None
+        err = None
+        for q, (train, test) in enumerate(plan):
+            if not test or not train:
+                continue
+            try:
+                if mode == "labelled":
+                    fit, cal = stratified_halves(train, 0.7, seed + q)
+                    det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
+                                             quick=quick, diagnoser=SELECTION_DIAGNOSER)
+                else:
+                    intact = [i for i in train if i.condition.is_intact]
+                    fit, cal = stratified_halves(intact, 0.5, seed + q)
+                    det, diag = fit_unlabeled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
+                                              quick=quick, false_alarms_per_hour=false_alarms_per_hour)
+            except ValueError as exc:  # this fold's training part cannot fit the candidate
+                err = str(exc)
+                continue
+            pooled = add(pooled, summarise(det, diag, [feats[i] for i in test]))
+        if pooled is None:
+            table.append({"model": name, "error": err or "no fold to test on"})
+            log(f"auto: {name}: cannot be fitted out of fold ({err})")
+            continue
+        pooled["key"] = list(rank_key(pooled, mode))
+        table.append({"model": name, **pooled})
+        log(f"auto: {name}: {describe(pooled, mode)}")
+    ok = [r for r in table if "error" not in r]
+    if not ok:
+        raise InputError("no candidate model could be fitted out of fold (too few trials?)")
+    best = min(ok, key=lambda r: tuple(r["key"]))
+    return {"best": best["model"], "mode": mode, "scheme": desc, "candidates": list(candidates),
+            "rank_rule": RANK_RULES[mode], "table": table}
+
+
+RANK_RULES = {
+    "labelled": "most trial verdicts right, fewest false alarms, fewest missed mid-run losses, smallest median delay",
+    "unlabeled": "most intact/lost decisions right, fewest false alarms, most limbs named right, smallest median delay",
+}
+
+
+def describe(s: dict, mode: str) -> str:
+    md = s["midrun"]["median_delay_s"]
+    fah = s["false_alarms_per_hour"]
+    head = (f"{s['trial_right']}/{s['n_trials']} verdicts right" if mode == "labelled" else
+            f"{detection_right(s)}/{s['n_trials']} intact/lost right")
+    return (f"{head}; lost limbs flagged {s['lost']['flagged']}/{s['lost']['n']} (named {s['lost']['right']}, "
+            f"wrong {s['lost']['wrong']}, unknown {s['lost']['unknown']}); mid-run caught "
+            f"{s['midrun']['caught']}/{s['midrun']['n']} (named {s['midrun']['named']}), median delay "
+            f"{'-' if md is None else f'{md:.2f} s'}; false alarms {s['false_alarms']} "
+            f"({'-' if fah is None else f'{fah:.1f}'}/h)")
+
+
+# ------------------------------------------------------------------------------------------ holdout
+def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
+                    quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
+                    log: Callable[[str], None] = _log) -> dict:
+    """Leave one gait out (see the module doc). JSON-able; deterministic for a seed."""
+    from pathlib import Path
+
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect.features import dataset_features
+
+    data = Path(data)
+    ds = load_dataset(data)
+    labeled = sorted(ds.labeled(), key=lambda i: str(i.path))
+    if not labeled:
+        raise InputError("no labelled trial: the holdout protocol needs conditions (manifest.csv)", path=data)
+    gaits = sorted({group_of(i, by) for i in labeled})
+    if len(gaits) < 2 or "" in gaits:
+        raise InputError(f"--holdout {by}: the manifest's {by!r} column must name at least two groups for every "
+                         f"trial (found {gaits})", path=data)
+    bad = [p for p in protocols if p not in PROTOCOLS]
+    if bad:
+        raise InputError(f"unknown protocol(s) {bad}; choose from {', '.join(PROTOCOLS)}")
+    t0 = time.perf_counter()
+    feats = dict(zip(labeled, dataset_features(ds, labeled), strict=True))
+    log(f"holdout: {len(labeled)} trials, {by}s {', '.join(gaits)}; loaded in {time.perf_counter() - t0:.1f} s")
+    rows = []
+    for g in gaits:
+        own = [i for i in labeled if group_of(i, by) == g]
+        others = [i for i in labeled if group_of(i, by) != g]
+        of = {i: feats[i] for i in others}
+        log(f"holdout: {by} {g}: choosing the models on the other {len(others)} trials")
+        choice = {}
+        for proto in protocols:  # each protocol's model is chosen by the same protocol on the other gaits
+            mode = "unlabeled" if proto == "unlabeled" else "labelled"
+            choice[proto] = choose_model(of, candidates, mode=mode, seed=seed, quick=quick, by=by,
+                                         scheme="across" if proto == "zero-shot" else "within",
+                                         false_alarms_per_hour=false_alarms_per_hour, log=log)
+        for proto in protocols:
+            mode = "unlabeled" if proto == "unlabeled" else "labelled"
+            name = choice[proto]["best"]
+            try:
+                if proto == "labelled":
+                    train, test = stratified_halves(own, 0.5, seed)
+                    fit, cal = stratified_halves(train, 0.6, seed + 1)
+                    det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
+                                             quick=quick)
+                elif proto == "unlabeled":
+                    intact = [i for i in own if i.condition.is_intact]
+                    train, _ = stratified_halves(intact, 0.5, seed)
+                    test = [i for i in own if i not in train]
+                    fit, cal = stratified_halves(train, 0.5, seed + 1)
+                    det, diag = fit_unlabeled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
+                                              quick=quick, false_alarms_per_hour=false_alarms_per_hour)
+                else:
+                    test = own
+                    fit, cal = stratified_halves(others, 0.7, seed + 1)
+                    det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
+                                             quick=quick)
+            except ValueError as exc:
+                rows.append({"holdout": g, "protocol": proto, "model": name, "error": str(exc)})
+                log(f"holdout: {g} / {proto}: cannot fit {name}: {exc}")
+                continue
+            s = summarise(det, diag, [feats[i] for i in test])
+            rows.append({"holdout": g, "protocol": proto, "model": name,
+                         "model_chosen_by": choice[proto]["scheme"] + " on the other " + by + "s",
+                         "choice": [{k: r.get(k) for k in ("model", "key", "error")} for r in choice[proto]["table"]],
+                         "fitted_on": sorted(feats[i].name for i in fit) + sorted(feats[i].name for i in cal),
+                         "tested_on": sorted(feats[i].name for i in test), **s})
+            log(f"holdout: {g} / {proto} ({name}): {describe(s, mode)}")
+    return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick,
+            "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
+            "rows": rows}
+
+
+def format_holdout(res: dict) -> str:
+    L = [f"leave one {res['by']} out on {res['data']} (seed {res['seed']}; unlabeled alarm target "
+         f"{res['false_alarms_per_hour_target']:g} false alarm/h; model chosen without the held-out {res['by']})",
+         "",
+         f"{'held out':12s}{'protocol':11s}{'model':15s}{'verdicts':>10s}{'lost flagged':>14s}"
+         f"{'named/wrong/unk':>17s}{'mid-run caught':>16s}{'delay med/max s':>17s}{'FA':>4s}{'FA/h':>7s}{'h':>7s}"]
+    for r in res["rows"]:
+        if "error" in r:
+            L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}  error: {r['error']}")
+            continue
+        lo, md = r["lost"], r["midrun"]
+        dl = "-" if md["median_delay_s"] is None else f"{md['median_delay_s']:.2f}/{md['max_delay_s']:.2f}"
+        fah = "-" if r["false_alarms_per_hour"] is None else f"{r['false_alarms_per_hour']:.1f}"
+        L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}{r['trial_right']:>5d}/{r['n_trials']:<4d}"
+                 f"{lo['flagged']:>9d}/{lo['n']:<4d}{lo['right']:>9d}/{lo['wrong']}/{lo['unknown']:<4d}"
+                 f"{md['caught']:>11d}/{md['n']:<4d}{dl:>17s}{r['false_alarms']:>4d}{fah:>7s}{r['h']:>7.1f}")
+    L.append("")
+    L.append("verdicts: trial verdicts right (N, the lost limb); lost flagged: whole-trial losses with a verdict "
+             "other than N; named/wrong/unk: their verdict names the lost limb / another limb / unknown; "
+             "mid-run caught: an alarm after the fault; FA: alarms on intact motion (CUSUM re-armed), per hour.")
+    return "\n".join(L)
+
+
+def format_choice(res: dict) -> str:
+    L = [f"--model auto: {res['mode']} candidates {', '.join(res['candidates'])}, out of fold "
+         f"({res['scheme']}); rank: {res['rank_rule']}"]
+    for r in res["table"]:
+        mark = "*" if r["model"] == res["best"] else " "
+        L.append(f" {mark} {r['model']:15s} " + (f"error: {r['error']}" if "error" in r else describe(r, res["mode"])))
+    L.append(f"chosen: {res['best']}")
+    return "\n".join(L)
+
+
+__all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "choose_model", "fit_labelled", "fit_unlabeled", "format_choice",
+           "format_holdout", "holdout_compare", "stratified_halves", "summarise"]
+
+
+def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_alarms_per_hour: float = 1.0,
+               candidates: Sequence[str] = AUTO_CANDIDATES, quick: bool = False,
+               out: Callable[[str], None] = print, log: Callable[[str], None] = _log) -> tuple[str, bool]:
+    """``train --model auto``: the candidate chosen out of fold on DATA's training + validation trials
+    (never its test split, which ``evaluate`` reports on); prints the table and why. Returns
+    (model name, intact_only)."""
+    from pathlib import Path
+
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect.features import dataset_features
+    from limbwatch.splits import split_trials
+
+    data = Path(data)
+    ds = load_dataset(data)
+    labeled = ds.labeled()
+    if not labeled:
+        raise InputError("no labelled trial (a manifest.csv or condition folders)", path=data)
+    if intact_only is None:
+        intact_only = all(i.condition.is_intact for i in labeled)
+    sp = split_trials(labeled, seed=seed)
+    pool = [i for i in (*sp.train, *sp.val) if not intact_only or i.condition.is_intact]
+    mode = "unlabeled" if intact_only else "labelled"
+    feats = dict(zip(pool, dataset_features(ds, pool), strict=True))
+    res = choose_model(feats, candidates, mode=mode, seed=seed, quick=quick, by="policy",
+                       false_alarms_per_hour=false_alarms_per_hour, log=log)
+    out(format_choice(res))
+    if not any(not i.condition.is_intact for i in pool):
+        out("note: no fault trial to test on, so the candidates differ only by their false alarms; "
+            f"ties go to the first candidate ({candidates[0]}, the leave-one-gait-out choice, docs/generalisation.md)")
+    return res["best"], bool(intact_only)
