@@ -310,8 +310,12 @@ def describe(s: dict, mode: str) -> str:
 # ------------------------------------------------------------------------------------------ holdout
 def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
                     quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
-                    log: Callable[[str], None] = _log) -> dict:
-    """Leave one gait out (see the module doc). JSON-able; deterministic for a seed."""
+                    diagnoser=None, chooser: Callable = None, log: Callable[[str], None] = _log) -> dict:
+    """Leave one gait out (see the module doc). JSON-able; deterministic for a seed.
+
+    ``diagnoser``: the :class:`DiagnoserConfig` of the labelled fits on the held-out gait (default
+    settings when None); ``chooser``: the model choice (default :func:`choose_model`)."""
+    chooser = chooser or choose_model
     from pathlib import Path
 
     from limbwatch.dataset import load_dataset
@@ -341,7 +345,7 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
         choice = {}
         for proto in protocols:  # each protocol's model is chosen by the same protocol on the other gaits
             mode = "unlabeled" if proto == "unlabeled" else "labelled"
-            choice[proto] = choose_model(of, candidates, mode=mode, seed=seed, quick=quick, by=by,
+            choice[proto] = chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=by,
                                          scheme="across" if proto == "zero-shot" else "within",
                                          false_alarms_per_hour=false_alarms_per_hour, log=log)
         for proto in protocols:
@@ -352,7 +356,7 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
                     train, test = stratified_halves(own, 0.5, seed)
                     fit, cal = stratified_halves(train, 0.6, seed + 1)
                     det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                             quick=quick)
+                                             quick=quick, diagnoser=diagnoser)
                 elif proto == "unlabeled":
                     intact = [i for i in own if i.condition.is_intact]
                     train, _ = stratified_halves(intact, 0.5, seed)
@@ -364,7 +368,7 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
                     test = own
                     fit, cal = stratified_halves(others, 0.7, seed + 1)
                     det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                             quick=quick)
+                                             quick=quick, diagnoser=diagnoser)
             except ValueError as exc:
                 rows.append({"holdout": g, "protocol": proto, "model": name, "error": str(exc)})
                 log(f"holdout: {g} / {proto}: cannot fit {name}: {exc}")
