@@ -43,8 +43,8 @@ def test_holdout_never_fits_on_the_held_out_gait(two_gaits):
     rows = [r for r in res["rows"] if "error" not in r]
     assert {(r["holdout"], r["protocol"]) for r in rows} == {(g, p) for g in ("pronk", "trot")
                                                            for p in protocol.PROTOCOLS}
-    # the model choice for gait G saw only the other gait (3 protocols per held-out gait)
-    assert seen_by_choice == [{"trot"}] * 3 + [{"pronk"}] * 3
+    # the model choice for gait G saw only the other gait (labelled and unlabeled, per held-out gait)
+    assert seen_by_choice == [{"trot"}] * 2 + [{"pronk"}] * 2
     for r in rows:
         fitted = {gait_of[n] for n in r["fitted_on"]}
         tested = {gait_of[n] for n in r["tested_on"]}

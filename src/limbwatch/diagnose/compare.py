@@ -171,6 +171,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --holdout: which protocols (default labelled,unlabeled,zero-shot)")
     p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
                    help="with --holdout: the unlabeled alarm's false-alarm target per hour (default 1)")
+    p.add_argument("--folds", type=int, default=3, metavar="K",
+                   help="with --holdout: folds of trials within each other gait for the model choice (default 3)")
     p.add_argument("--json", metavar="OUT", help="also write the full results as JSON")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
     p.add_argument("--quick", action="store_true", help="small, fast model configs (smoke runs)")
@@ -190,8 +192,10 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError(f"unknown model(s) {bad}; available: {', '.join(available())}")
         if not args.false_alarms_per_hour > 0:
             raise InputError("--false-alarms-per-hour must be > 0")
+        if args.folds < 2:
+            raise InputError("--folds must be >= 2")
         res = holdout_compare(args.data, by=args.holdout, candidates=models, seed=args.seed, quick=args.quick,
-                              false_alarms_per_hour=args.false_alarms_per_hour,
+                              false_alarms_per_hour=args.false_alarms_per_hour, folds=args.folds,
                               protocols=[p.strip() for p in args.protocols.split(",") if p.strip()])
         print(format_holdout(res))
         if args.json:

@@ -17,7 +17,8 @@ data* (:func:`choose_model` on the other gaits, out of fold), then on G: (a)
 labelled: fitted on half of each condition of G (stratified by condition and
 mid-run), tested on the rest; (b) unlabeled: fitted on half of G's intact trials,
 tested on the rest of G (the other intact trials and every lost-limb trial); (c)
-zero-shot: fitted on the other gaits, tested on all of G. The trial names of every
+zero-shot: fitted on the other gaits, tested on all of G; its model is the labelled choice (the
+choice is made by the same protocol within each other gait: folds of trials inside a gait). The trial names of every
 fitting set are recorded in the result (``fitted_on``) so the absence of G can be
 checked.
 
@@ -38,6 +39,7 @@ Deterministic for a seed.
 from __future__ import annotations
 
 import copy
+import zlib
 import dataclasses
 import sys
 import time
@@ -247,7 +249,7 @@ def fold_plan(infos: Sequence[TrialInfo], *, scheme: str = "auto", by: str | Non
 def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str] = AUTO_CANDIDATES, *,
                  mode: str = "labelled", seed: int = 0, quick: bool = False, by: str | None = "policy",
                  scheme: str = "auto", folds: int = 3, false_alarms_per_hour: float = 1.0,
-                 log: Callable[[str], None] = _log) -> dict:
+                 cache: dict | None = None, log: Callable[[str], None] = _log) -> dict:
     """Fit and test every candidate out of fold on ``feats`` (:func:`fold_plan`); the best and why.
 
     Candidates are fitted with the Diagnoser's linear classifier (``classifier="linear"``): the choice
@@ -257,8 +259,18 @@ def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str
     for name in candidates:
         pooled = None
         err = None
-        for q, (train, test) in enumerate(plan):
+        for train, test in plan:
             if not test or not train:
+                continue
+            # the fold's own seed and memo key: the same fold gives the same result in every call
+            key = (name, mode, quick, seed, false_alarms_per_hour, tuple(sorted(i.name for i in train)),
+                   tuple(sorted(i.name for i in test)))
+            q = zlib.crc32("\n".join(key[-1]).encode()) % 1000
+            if cache is not None and key in cache:
+                if isinstance(cache[key], str):
+                    err = cache[key]
+                else:
+                    pooled = add(pooled, cache[key])
                 continue
             try:
                 if mode == "labelled":
@@ -272,8 +284,13 @@ def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str
                                               quick=quick, false_alarms_per_hour=false_alarms_per_hour)
             except ValueError as exc:  # this fold's training part cannot fit the candidate
                 err = str(exc)
+                if cache is not None:
+                    cache[key] = err
                 continue
-            pooled = add(pooled, summarise(det, diag, [feats[i] for i in test]))
+            res = summarise(det, diag, [feats[i] for i in test])
+            if cache is not None:
+                cache[key] = res
+            pooled = add(pooled, res)
         if pooled is None:
             table.append({"model": name, "error": err or "no fold to test on"})
             log(f"auto: {name}: cannot be fitted out of fold ({err})")
@@ -310,12 +327,14 @@ def describe(s: dict, mode: str) -> str:
 # ------------------------------------------------------------------------------------------ holdout
 def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
                     quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
-                    diagnoser=None, chooser: Callable = None, log: Callable[[str], None] = _log) -> dict:
+                    diagnoser=None, chooser: Callable = None, folds: int = 3,
+                    log: Callable[[str], None] = _log) -> dict:
     """Leave one gait out (see the module doc). JSON-able; deterministic for a seed.
 
     ``diagnoser``: the :class:`DiagnoserConfig` of the labelled fits on the held-out gait (default
     settings when None); ``chooser``: the model choice (default :func:`choose_model`)."""
     chooser = chooser or choose_model
+    cache: dict = {}  # a gait's within-gait folds are the same whichever other gait is held out
     from pathlib import Path
 
     from limbwatch.dataset import load_dataset
@@ -343,11 +362,14 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
         of = {i: feats[i] for i in others}
         log(f"holdout: {by} {g}: choosing the models on the other {len(others)} trials")
         choice = {}
-        for proto in protocols:  # each protocol's model is chosen by the same protocol on the other gaits
-            mode = "unlabeled" if proto == "unlabeled" else "labelled"
-            choice[proto] = chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=by,
-                                         scheme="across" if proto == "zero-shot" else "within",
-                                         false_alarms_per_hour=false_alarms_per_hour, log=log)
+        for mode in ("labelled", "unlabeled"):  # chosen by the same protocol, within each other gait
+            if mode == "labelled" and not {"labelled", "zero-shot"} & set(protocols) or \
+                    mode == "unlabeled" and "unlabeled" not in protocols:
+                continue
+            choice[mode] = chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=by, scheme="within", folds=folds,
+                                   false_alarms_per_hour=false_alarms_per_hour, cache=cache, log=log)
+        for proto in protocols:
+            choice[proto] = choice["unlabeled" if proto == "unlabeled" else "labelled"]
         for proto in protocols:
             mode = "unlabeled" if proto == "unlabeled" else "labelled"
             name = choice[proto]["best"]
@@ -380,7 +402,7 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
                          "fitted_on": sorted(feats[i].name for i in fit) + sorted(feats[i].name for i in cal),
                          "tested_on": sorted(feats[i].name for i in test), **s})
             log(f"holdout: {g} / {proto} ({name}): {describe(s, mode)}")
-    return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick,
+    return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick, "folds": folds,
             "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
             "rows": rows}
 

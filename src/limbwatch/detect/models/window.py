@@ -42,6 +42,7 @@ class WindowConfig:
     min_share: float = 0.8
     max_hold_ticks: int = 3
     shrinkage: float = 0.05  # maha
+    feature_clip: float = 10.0  # maha, pca: standardised features clipped to +-this (0: off)
     variance_kept: float = 0.95  # pca
     n_estimators: int = 100  # iforest
     max_samples: int = 256  # iforest
@@ -59,6 +60,13 @@ class WindowConfig:
                                    self.min_share, self.max_hold_ticks)
 
 
+def _z(x: np.ndarray, mean: np.ndarray, scale: np.ndarray, clip: float) -> np.ndarray:
+    """Standardised features, clipped to +-``clip``: a feature nearly constant on intact windows (a
+    correlation of two legs in lockstep) cannot outweigh all the others by orders of magnitude."""
+    z = (x - mean) * scale
+    return np.clip(z, -clip, clip) if clip > 0 else z
+
+
 def _standardiser(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mu = x.mean(axis=0)
     sd = x.std(axis=0)
@@ -73,14 +81,14 @@ class MahalanobisScorer:
 
     def fit(self, x: np.ndarray) -> MahalanobisScorer:
         self.mean, self.scale = _standardiser(x)
-        z = (x - self.mean) * self.scale
+        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
         cov = np.atleast_2d(np.cov(z, rowvar=False))
         cov = (1 - self.cfg.shrinkage) * cov + self.cfg.shrinkage * np.eye(cov.shape[0])
         self.prec = np.linalg.inv(cov)
         return self
 
     def score(self, x: np.ndarray) -> np.ndarray:
-        z = (x - self.mean) * self.scale
+        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
         return np.einsum("ij,jk,ik->i", z, self.prec, z) / z.shape[1]
 
     def state(self) -> tuple[dict, dict]:
@@ -101,7 +109,7 @@ class PCAScorer:
 
     def fit(self, x: np.ndarray) -> PCAScorer:
         self.mean, self.scale = _standardiser(x)
-        z = (x - self.mean) * self.scale
+        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
         _, s, vt = np.linalg.svd(z, full_matrices=False)
         var = s ** 2
         frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
@@ -112,7 +120,7 @@ class PCAScorer:
         return self
 
     def score(self, x: np.ndarray) -> np.ndarray:
-        z = (x - self.mean) * self.scale
+        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
         r = z - (z @ self.components.T) @ self.components
         return (r * r).mean(axis=1)
 
