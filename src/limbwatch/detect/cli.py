@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from limbwatch.diagnose import DEFAULT_MODEL  # chosen by the comparison (docs/diagnosis.md)
+from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL  # chosen by the comparisons (docs/)
 from limbwatch.errors import InputError
 from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import DISPLAY_ORDER
@@ -31,8 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("data", metavar="DATA", help="dataset folder (manifest.csv or condition folders)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model folder to write")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
-    p.add_argument("--model", default=DEFAULT_MODEL, choices=(*available(), "auto"),
-                   help=f"detector to train (default {DEFAULT_MODEL}, chosen by `limbwatch compare`; "
+    p.add_argument("--model", default=None, choices=(*available(), "auto"),
+                   help=f"detector to train (default {DEFAULT_MODEL}, chosen by `limbwatch compare`; with "
+                        f"--intact-only or a folder of intact trials only: {DEFAULT_INTACT_ONLY_MODEL}, chosen by "
+                        "the leave-one-gait-out table, docs/generalisation.md; "
                         "paper = the study's per-limb autoencoders; auto = the best candidate out of fold on "
                         "DATA's training and validation trials, grouped by policy when there are several)")
     p.add_argument("--epochs", type=int, default=None, metavar="E", help="training epochs (model default if unset)")
@@ -87,6 +89,13 @@ def _run_train(args: argparse.Namespace) -> int:
         raise InputError("--false-alarms-per-hour must be > 0")
     model = args.model
     intact_only = True if args.intact_only else None
+    if model is None:
+        if intact_only is None:
+            from limbwatch.dataset import load_dataset
+
+            labeled = load_dataset(args.data).labeled()
+            intact_only = True if labeled and all(i.condition.is_intact for i in labeled) else None
+        model = DEFAULT_INTACT_ONLY_MODEL if intact_only else DEFAULT_MODEL
     if model == "auto":
         from limbwatch.diagnose.protocol import auto_model
 
