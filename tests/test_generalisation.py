@@ -148,7 +148,7 @@ def _alarm_outcomes(model_dir, test_root):
     return flagged / lost, fa, intact, diag
 
 
-def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path):
+def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path, capsys):
     """The study's premise: no fault label anywhere in training. Floors: the window model must flag at
     least 90 % of the unseen lost-limb trials (the issue's detection bar) and more than the per-sample
     default (``iforest``, the issue's baseline: 10/100 on foreign gaits) trained the same way, with at
@@ -157,9 +157,14 @@ def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path)
 
     train, test = intact_and_faults
     share = {}
+    from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL
+
+    # the CLI on an intact-only folder: intact-only training and its default model, without being told
+    assert main(["train", str(train), "--out", str(tmp_path / "window-maha")]) == 0
+    meta = json.loads((tmp_path / "window-maha" / "bundle.json").read_text())
+    assert meta["model"] == DEFAULT_INTACT_ONLY_MODEL and meta["data"]["intact_only"] is True
+    train_model(train, tmp_path / "iforest", model="iforest", log=lambda m: None)  # the baseline, same way
     for name in ("window-maha", "iforest"):
-        b = train_model(train, tmp_path / name, model=name, log=lambda m: None)  # intact-only: detected
-        assert b.data["intact_only"] is True
         share[name], fa, n_intact, diag = _alarm_outcomes(tmp_path / name, test)
         assert diag.detection_ == "cusum_z" and diag.fit_report_["intact_only"]
         assert diag.fit_report_["false_alarms_per_hour_target"] == 1.0
