@@ -430,6 +430,24 @@ def format_holdout(res: dict) -> str:
     return "\n".join(L)
 
 
+def markdown_holdout(res: dict) -> str:
+    """The leave-one-gait-out table as Markdown (README, docs)."""
+    L = ["| held-out gait | protocol | model (chosen without it) | trial verdicts right | lost limbs flagged "
+         "| named right / wrong / unknown | mid-run caught (named) | delay median / max s | false alarms (per h) |",
+         "|---|---|---|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        if "error" in r:
+            L.append(f"| {r['holdout']} | {r['protocol']} | {r['model']} | error: {r['error']} | | | | | |")
+            continue
+        lo, md = r["lost"], r["midrun"]
+        dl = "–" if md["median_delay_s"] is None else f"{md['median_delay_s']:.2f} / {md['max_delay_s']:.2f}"
+        fah = "–" if r["false_alarms_per_hour"] is None else f"{r['false_alarms_per_hour']:.0f}"
+        L.append(f"| {r['holdout']} | {r['protocol']} | `{r['model']}` | {r['trial_right']}/{r['n_trials']} "
+                 f"| {lo['flagged']}/{lo['n']} | {lo['right']} / {lo['wrong']} / {lo['unknown']} "
+                 f"| {md['caught']}/{md['n']} ({md['named']}) | {dl} | {r['false_alarms']} ({fah}) |")
+    return "\n".join(L)
+
+
 def format_choice(res: dict) -> str:
     L = [f"--model auto: {res['mode']} candidates {', '.join(res['candidates'])}, out of fold "
          f"({res['scheme']}); rank: {res['rank_rule']}"]
@@ -441,7 +459,7 @@ def format_choice(res: dict) -> str:
 
 
 __all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "choose_model", "fit_labelled", "fit_unlabeled", "format_choice",
-           "format_holdout", "holdout_compare", "stratified_halves", "summarise"]
+           "format_holdout", "holdout_compare", "markdown_holdout", "stratified_halves", "summarise"]
 
 
 def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_alarms_per_hour: float = 1.0,
