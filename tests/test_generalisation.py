@@ -149,7 +149,8 @@ def _alarm_outcomes(model_dir, test_root):
 
 
 def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path, capsys):
-    """The study's premise: no fault label anywhere in training. Floors: the window model must flag at
+    """The study's premise: no fault label anywhere in training. Floors: the intact-only default (a window
+    model) must flag at
     least 90 % of the unseen lost-limb trials (the issue's detection bar) and more than the per-sample
     default (``iforest``, the issue's baseline: 10/100 on foreign gaits) trained the same way, with at
     most one of the six unseen intact trials alarmed (the issue's window model: 1 in 35)."""
@@ -160,18 +161,18 @@ def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path,
     from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL
 
     # the CLI on an intact-only folder: intact-only training and its default model, without being told
-    assert main(["train", str(train), "--out", str(tmp_path / "window-maha")]) == 0
-    meta = json.loads((tmp_path / "window-maha" / "bundle.json").read_text())
+    assert main(["train", str(train), "--out", str(tmp_path / "default")]) == 0
+    meta = json.loads((tmp_path / "default" / "bundle.json").read_text())
     assert meta["model"] == DEFAULT_INTACT_ONLY_MODEL and meta["data"]["intact_only"] is True
     train_model(train, tmp_path / "iforest", model="iforest", log=lambda m: None)  # the baseline, same way
-    for name in ("window-maha", "iforest"):
+    for name in ("default", "iforest"):
         share[name], fa, n_intact, diag = _alarm_outcomes(tmp_path / name, test)
         assert diag.detection_ == "cusum_z" and diag.fit_report_["intact_only"]
         assert diag.fit_report_["false_alarms_per_hour_target"] == 1.0
-        if name == "window-maha":
+        if name == "default":
             assert fa <= 1, f"{fa} of {n_intact} unseen intact trials alarmed"
-    assert share["window-maha"] >= 0.9
-    assert share["window-maha"] > share["iforest"]
+    assert share["default"] >= 0.9
+    assert share["default"] > share["iforest"]
 
 
 def test_intact_only_threshold_follows_the_false_alarm_target(intact_and_faults):

@@ -18,8 +18,9 @@ from limbwatch.diagnose.diagnoser import (
 #: The model ``limbwatch train`` should use by default: the best of the comparison (docs/diagnosis.md).
 DEFAULT_MODEL = "iforest"
 #: The model of ``limbwatch train --intact-only`` (no fault labels) unless ``--model`` says otherwise: the
-#: best of the unlabeled protocol in the leave-one-gait-out table (docs/generalisation.md).
-DEFAULT_INTACT_ONLY_MODEL = "window-maha"
+#: model the unlabeled protocol chose without the held-out gait for each of the four gaits of ``zoo``
+#: (docs/generalisation.md); ``iforest`` stays the labelled default (chosen for all four there too).
+DEFAULT_INTACT_ONLY_MODEL = "winstats"
 
 __all__ = ["DEFAULT_INTACT_ONLY_MODEL", "DEFAULT_MODEL", "DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig", "TrialAssessment", "VerdictTrace",
            "attach_diagnoser", "load_diagnoser"]

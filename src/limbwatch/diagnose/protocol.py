@@ -412,7 +412,7 @@ def format_holdout(res: dict) -> str:
          f"{res['false_alarms_per_hour_target']:g} false alarm/h; model chosen without the held-out {res['by']})",
          "",
          f"{'held out':12s}{'protocol':11s}{'model':15s}{'verdicts':>10s}{'lost flagged':>14s}"
-         f"{'named/wrong/unk':>17s}{'mid-run caught':>16s}{'delay med/max s':>17s}{'FA':>4s}{'FA/h':>7s}{'h':>7s}"]
+         f"{'named/wrong/unk':>17s}{'mid-run caught':>16s}{'delay med/max s':>17s}{'FA':>5s}{'FA/h':>9s}{'h':>8s}"]
     for r in res["rows"]:
         if "error" in r:
             L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}  error: {r['error']}")
@@ -422,7 +422,7 @@ def format_holdout(res: dict) -> str:
         fah = "-" if r["false_alarms_per_hour"] is None else f"{r['false_alarms_per_hour']:.1f}"
         L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}{r['trial_right']:>5d}/{r['n_trials']:<4d}"
                  f"{lo['flagged']:>9d}/{lo['n']:<4d}{lo['right']:>9d}/{lo['wrong']}/{lo['unknown']:<4d}"
-                 f"{md['caught']:>11d}/{md['n']:<4d}{dl:>17s}{r['false_alarms']:>4d}{fah:>7s}{r['h']:>7.1f}")
+                 f"{md['caught']:>11d}/{md['n']:<4d}{dl:>17s}{r['false_alarms']:>5d}{fah:>9s}{r['h']:>8.1f}")
     L.append("")
     L.append("verdicts: trial verdicts right (N, the lost limb); lost flagged: whole-trial losses with a verdict "
              "other than N; named/wrong/unk: their verdict names the lost limb / another limb / unknown; "
@@ -432,9 +432,10 @@ def format_holdout(res: dict) -> str:
 
 def markdown_holdout(res: dict) -> str:
     """The leave-one-gait-out table as Markdown (README, docs)."""
-    L = ["| held-out gait | protocol | model (chosen without it) | trial verdicts right | lost limbs flagged "
-         "| named right / wrong / unknown | mid-run caught (named) | delay median / max s | false alarms (per h) |",
-         "|---|---|---|---|---|---|---|---|---|"]
+    L = ["| held-out gait | protocol | model (chosen without it) | trial verdicts right | intact/lost right "
+         "| lost limbs flagged | named right / wrong / unknown | mid-run caught (named) | delay median / max s "
+         "| false alarms (per h of intact motion) |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         if "error" in r:
             L.append(f"| {r['holdout']} | {r['protocol']} | {r['model']} | error: {r['error']} | | | | | |")
@@ -443,7 +444,7 @@ def markdown_holdout(res: dict) -> str:
         dl = "–" if md["median_delay_s"] is None else f"{md['median_delay_s']:.2f} / {md['max_delay_s']:.2f}"
         fah = "–" if r["false_alarms_per_hour"] is None else f"{r['false_alarms_per_hour']:.0f}"
         L.append(f"| {r['holdout']} | {r['protocol']} | `{r['model']}` | {r['trial_right']}/{r['n_trials']} "
-                 f"| {lo['flagged']}/{lo['n']} | {lo['right']} / {lo['wrong']} / {lo['unknown']} "
+                 f"| {detection_right(r)}/{r['n_trials']} | {lo['flagged']}/{lo['n']} | {lo['right']} / {lo['wrong']} / {lo['unknown']} "
                  f"| {md['caught']}/{md['n']} ({md['named']}) | {dl} | {r['false_alarms']} ({fah}) |")
     return "\n".join(L)
 
@@ -484,11 +485,15 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
     sp = split_trials(labeled, seed=seed)
     pool = [i for i in (*sp.train, *sp.val) if not intact_only or i.condition.is_intact]
     mode = "unlabeled" if intact_only else "labelled"
+    from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
+
+    first = DEFAULT_INTACT_ONLY_MODEL if intact_only else DEFAULT_MODEL  # ties go to the table's choice
+    candidates = tuple(sorted(candidates, key=lambda c: c != first))
     feats = dict(zip(pool, dataset_features(ds, pool), strict=True))
     res = choose_model(feats, candidates, mode=mode, seed=seed, quick=quick, by="policy",
                        false_alarms_per_hour=false_alarms_per_hour, log=log)
     out(format_choice(res))
     if not any(not i.condition.is_intact for i in pool):
         out("note: no fault trial to test on, so the candidates differ only by their false alarms; "
-            f"ties go to the first candidate ({candidates[0]}, the leave-one-gait-out choice, docs/generalisation.md)")
+            f"ties go to {candidates[0]}, the leave-one-gait-out choice (docs/generalisation.md)")
     return res["best"], bool(intact_only)
