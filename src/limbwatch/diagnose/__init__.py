@@ -18,6 +18,10 @@ from limbwatch.diagnose.diagnoser import (
 
 #: The model ``limbwatch train`` should use by default: the best of the comparison (docs/diagnosis.md).
 DEFAULT_MODEL = "iforest"
+#: The model of ``limbwatch train --intact-only`` (no fault labels) unless ``--model`` says otherwise: the
+#: model the unlabeled protocol chose without the held-out gait for each of the four gaits of ``zoo``
+#: (docs/generalisation.md); ``iforest`` stays the labelled default (chosen for all four there too).
+DEFAULT_INTACT_ONLY_MODEL = "winstats"
 
-__all__ = ["DEFAULT_MODEL", "DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig", "TrialAssessment", "VerdictTrace",
-           "attach_diagnoser", "is_calibrated", "load_diagnoser"]
+__all__ = ["DEFAULT_INTACT_ONLY_MODEL", "DEFAULT_MODEL", "DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig",
+           "TrialAssessment", "VerdictTrace", "attach_diagnoser", "is_calibrated", "load_diagnoser"]
