@@ -85,7 +85,7 @@ def test_a_bad_profile_is_named_in_the_cli(tmp_path, capsys):
     path = tmp_path / "bot.toml"
     path.write_text(_profile_text(RF='[limbs.B]\nlimb = "RF"\njoints = {}\n'))
     bag = write_joint_bag(read_log(SAMPLE), tmp_path / "bag")
-    assert main(["--profile", str(path), "inspect", "--json", str(bag)]) == 1  # every file failed
+    assert main(["--profile", str(path), "inspect", "--json", str(bag)]) == 2  # every file failed: bad input
     row = json.loads(capsys.readouterr().out)[0]
     assert "limbs.B.joints" in row["error"] and str(path) in row["error"]
 
@@ -208,7 +208,7 @@ def test_a_truncated_bag_is_an_input_error_or_a_counted_skip(tmp_path, sample, s
     else:  # what came before the cut is kept, and the cut is counted
         assert t.report.skipped_by_reason.get("truncated", 0) == 1
         assert 0 < t.n_records < sample.n_records
-    assert main(["inspect", "--json", str(out)]) in (0, 1)  # an error row or a summary, never a traceback
+    assert main(["inspect", "--json", str(out)]) in (0, 2)  # an error row (bad input) or a summary, never a traceback
     row = json.loads(capsys.readouterr().out)[0]
     assert ("error" in row) or row["records"] > 0
 

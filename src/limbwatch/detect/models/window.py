@@ -75,6 +75,8 @@ def _standardiser(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 class MahalanobisScorer:
     name = "maha"
+    score_name = "window-feature distance"
+    score_unit = "squared Mahalanobis distance per feature"
 
     def __init__(self, cfg: WindowConfig, seed: int = 0):
         self.cfg = cfg
@@ -103,6 +105,8 @@ class MahalanobisScorer:
 
 class PCAScorer:
     name = "pca"
+    score_name = "window-feature PCA residual"
+    score_unit = "mean squared residual of the standardised features"
 
     def __init__(self, cfg: WindowConfig, seed: int = 0):
         self.cfg = cfg
@@ -141,6 +145,8 @@ class PCAScorer:
 
 class IForestScorer:
     name = "iforest"
+    score_name = "window-feature isolation score"
+    score_unit = "2^(-mean path length / c), 0 to 1"
     _PARTS = (("feature", np.int32), ("threshold", np.float64), ("left", np.int32), ("right", np.int32),
               ("leaf_adj", np.float64))
 
@@ -278,8 +284,10 @@ def window_detector_class(scorer: str) -> type:
     """A :class:`WindowDetector` subclass named ``window-<scorer>``."""
     if scorer not in SCORERS:
         raise ValueError(f"unknown scorer {scorer!r}; available: {', '.join(SCORERS)}")
+    sc = SCORERS[scorer]
     return type(f"Window{scorer.capitalize()}Detector", (WindowDetector,),
-                {"name": f"window-{scorer}", "scorer": scorer, "__module__": __name__})
+                {"name": f"window-{scorer}", "scorer": scorer, "__module__": __name__,
+                 "score_name": sc.score_name, "score_unit": sc.score_unit})
 
 
 WindowMahaDetector = window_detector_class("maha")
