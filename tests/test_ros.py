@@ -472,3 +472,58 @@ def test_a_profile_toml_beside_the_logs_is_used(tmp_path):
     with pytest.raises(InputError, match="match no shipped profile"):  # without it: no profile fits
         (tmp_path / "profile.toml").unlink()
         read_any(tmp_path / "N" / "run1")
+
+
+def test_a_simulated_bag_carries_the_motor_angles_on_the_text_logs_ticks(tmp_path):
+    """`simulate --format rosbag2`: the motor joints' position and velocity are the motors' angles and
+    velocities as the simulator measured them, on the ticks the text log kept, consistent with the logged
+    extension through the five-bar kinematics."""
+    from dataclasses import replace
+
+    from rosbags.highlevel import AnyReader
+
+    from limbwatch.sim import kinematics as kin
+    from limbwatch.sim.dataset import _write_trial, preset_specs, simulate_one
+    from limbwatch.sim.robot import SIDE_SIGN
+
+    spec = replace(preset_specs("tiny")[1], gait_s=1.5, stand_before_s=1.0, stand_after_s=1.0)  # LF lost
+    _, data, _, motors = simulate_one(spec, with_motors=True)
+    bag = tmp_path / "LF" / "trial_001"
+    _write_trial(bag, data, "rosbag2", motors)
+    text = parse_log_bytes(data)
+    _same_records(text, read_any(bag))  # the profile's channels: still the text log's records exactly
+
+    rows: dict[Limb, list] = {limb: [] for limb in ARRAY_ORDER}
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            t = msg.header.stamp.sec * 1000.0 + msg.header.stamp.nanosec / 1e6
+            at = {n: i for i, n in enumerate(msg.name)}
+            for limb in ARRAY_ORDER:
+                if f"{limb.name}_extension" not in at:
+                    continue
+                a, b, e = (at[f"{limb.name}_{j}"] for j in ("motor_alpha", "motor_beta", "extension"))
+                rows[limb].append((t, msg.position[a], msg.position[b], msg.velocity[a], msg.velocity[b],
+                                   msg.position[e], msg.velocity[e]))
+    for j, limb in enumerate(ARRAY_ORDER):
+        got = np.array(rows[limb])
+        rec = text.records[limb]
+        # one message per record the text log kept (a dropped or garbled line is absent from both)
+        np.testing.assert_array_equal(np.rint(got[:, 0]), rec.time_ms)
+        q_a, q_b, dq_a, dq_b, ext, dext = got[:, 1:].T
+        assert np.isfinite(got).all()
+        theta, psi = kin.leg_from_motor_angles(q_a, q_b, SIDE_SIGN[j])
+        # the five-bar's range: the spread inside (0, pi) (extension 0.085-0.315 m), the toe below the hip
+        assert (psi > 0.05).all() and (psi < np.pi - 0.05).all(), (limb, psi.min(), psi.max())
+        assert (np.abs(theta) < np.pi / 2).all(), (limb, np.abs(theta).max())
+        # the logged extension is the motors' spread through the kinematics: up to the text log's 4 decimals
+        # (5e-5 m) in the pronk, and the repeated standing ticks' encoder noise (0.12 m/rad x 4e-4 rad, and
+        # their 14-bit quantisation): well within 0.3 mm; a motor angle off by one encoder step of 3.8e-4 rad
+        # is ~0.05 mm.
+        err = np.abs(kin.extension_from_spread(psi) - ext)
+        assert err.max() < 3e-4, (limb, err.max())
+        # the velocities: the extension rate is dr/dpsi * dpsi, with its noise (0.004 m/s) and the motors'
+        # (0.05 rad/s each, 0.12 m/rad x 0.05/sqrt(2) = 0.004 m/s): the residual's RMS within 3x their sum
+        dr = kin.extension_derivative(psi) * (-0.5 * (dq_a + dq_b))
+        assert np.sqrt(np.mean((dr - dext) ** 2)) < 3 * 0.008, limb
+        assert np.abs(dq_a).max() > 1.0  # the legs moved: the velocities are measured, not zeros

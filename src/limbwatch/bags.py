@@ -17,7 +17,8 @@ joint of the profile that no message names, or a bag that cannot be opened is an
 
 :func:`write_joint_bag` writes a trial back (what ``limbwatch simulate --format rosbag2``
 and the tests use): one JointState per controller time, every field of every joint
-(NaN where the profile reads nothing from it).
+(NaN where the profile reads nothing from it, unless ``joint_fields`` gives it: the
+simulator's motor angles and velocities).
 """
 
 from __future__ import annotations
@@ -254,8 +255,34 @@ def list_joint_state_topics(path: str | Path) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------- writing
-def joint_state_messages(trial: Trial, profile: Profile):
-    """``(time_ms, names, position, velocity, effort)`` per controller time of ``trial``, in time order."""
+def _joint_field_layout(joint_fields: Trial, profile: Profile) -> list[tuple[str, int]]:
+    """``(role, field index)`` of each of ``joint_fields``' channels (named ``role.field``)."""
+    read = {(s.role, s.field) for s in profile.sources}
+    roles = {r for m in profile.limbs for r, _ in m.joints}
+    out = []
+    for ch in joint_fields.channels:
+        role, _, fld = ch.name.partition(".")
+        if role not in roles or fld not in _FIELD:
+            raise ValueError(f"joint_fields channel {ch.name!r} is not ROLE.FIELD with a joint role of profile "
+                             f"{profile.name!r} ({', '.join(sorted(roles))}) and a field of {', '.join(_FIELD)}")
+        if (role, fld) in read:
+            raise ValueError(f"joint_fields channel {ch.name!r} is a field the profile reads (it comes from the trial)")
+        out.append((role, _FIELD[fld]))
+    return out
+
+
+def joint_state_messages(trial: Trial, profile: Profile, joint_fields: Trial | None = None):
+    """``(time_ms, names, position, velocity, effort)`` per controller time of ``trial``, in time order.
+
+    ``joint_fields``: further fields the profile does not read, a trial whose channels are named
+    ``role.field`` (``motor_alpha.position``) with a record of each limb at each time ``trial`` has one
+    (the simulator's motor angles, :attr:`limbwatch.sim.engine.TrialRun.motors`); a record of ``trial`` with
+    no record of ``joint_fields`` at its time is a ValueError."""
+    extra = _joint_field_layout(joint_fields, profile) if joint_fields is not None else []
+    extra_at: dict = {}
+    if joint_fields is not None:
+        for limb, rec in joint_fields.records.items():
+            extra_at[limb] = {t: k for k, t in enumerate(rec.time_ms.tolist())}
     by_time: dict[float, list[tuple[int, int]]] = {}
     limb_pos = {m.limb: i for i, m in enumerate(profile.limbs)}
     for limb in trial.limbs:
@@ -277,6 +304,13 @@ def joint_state_messages(trial: Trial, profile: Profile):
             roles = [r for r, _ in m.joints]
             for s, ci in zip(profile.sources, idx, strict=True):
                 block[_FIELD[s.field], roles.index(s.role)] = row[ci]
+            if extra:
+                k_extra = extra_at.get(m.limb, {}).get(t)
+                if k_extra is None:
+                    raise ValueError(f"joint_fields has no record of limb {m.name} at {t} ms")
+                erow = joint_fields.records[m.limb].values[k_extra]
+                for c, (role, fi) in enumerate(extra):
+                    block[fi, roles.index(role)] = erow[c]
             names.extend(j for _, j in m.joints)
             cols.append(block)
         fields = np.concatenate(cols, axis=1) if cols else fields
@@ -289,9 +323,11 @@ def _stamp(t_ms: float) -> tuple[int, int, int]:
 
 
 def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | None = None,
-                    storage: str = "mcap", topic: str = "/joint_states", frame_id: str = "base") -> Path:
+                    storage: str = "mcap", topic: str = "/joint_states", frame_id: str = "base",
+                    joint_fields: Trial | None = None) -> Path:
     """Write ``trial`` as a bag of JointState messages, atomically: rosbag2 with ``mcap`` or ``sqlite3``
-    storage (a folder with ``metadata.yaml``), or a ROS 1 ``.bag`` file (``ros1``)."""
+    storage (a folder with ``metadata.yaml``), or a ROS 1 ``.bag`` file (``ros1``). ``joint_fields``: the
+    fields the profile does not read (see :func:`joint_state_messages`); NaN without it."""
     from rosbags.typesys import Stores, get_typestore
 
     if storage not in STORAGES:
@@ -308,7 +344,7 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
             target = tmpdir / path.name
             with Writer1(target) as w:
                 conn = w.add_connection(topic, JOINT_STATE, typestore=ts)
-                for seq, (t, names, pos, vel, eff) in enumerate(joint_state_messages(trial, prof)):
+                for seq, (t, names, pos, vel, eff) in enumerate(joint_state_messages(trial, prof, joint_fields)):
                     sec, nsec, ns = _stamp(t)
                     msg = _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id, seq=seq)
                     w.write(conn, ns, ts.serialize_ros1(msg, JOINT_STATE))
@@ -321,7 +357,7 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
             with Writer2(target, version=9, storage_plugin=plugin) as w:
                 conn = w.add_connection(topic, JOINT_STATE, typestore=ts)
-                for t, names, pos, vel, eff in joint_state_messages(trial, prof):
+                for t, names, pos, vel, eff in joint_state_messages(trial, prof, joint_fields):
                     sec, nsec, ns = _stamp(t)
                     msg = _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id)
                     w.write(conn, ns, ts.serialize_cdr(msg, JOINT_STATE))

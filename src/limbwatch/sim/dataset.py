@@ -25,6 +25,7 @@ from limbwatch.sim.engine import SensorNoise, TrialSpec, random_spec, run_trial
 from limbwatch.sim.gaits import Policy, StumpPose
 from limbwatch.sim.robot import Terrain
 from limbwatch.sim.serial import render_log
+from limbwatch.trial import Trial
 
 LOST_CONDITIONS = (Condition.LF, Condition.RF, Condition.LB, Condition.RB)
 
@@ -215,7 +216,8 @@ def zoo_specs(preset: ZooPreset, *, seed: int = 0, clean: bool = False,
                 friction=float(rng.uniform(*v["friction"])),
                 motor_strength=tuple(common * float(x) for x in rng.uniform(*v["motor_strength_each"], 8)),
                 noise=replace(base, encoder_rad=base.encoder_rad * noise, velocity_mps=base.velocity_mps * noise,
-                              current_a=base.current_a * noise, current_offset_a=base.current_offset_a * noise),
+                              current_a=base.current_a * noise, current_offset_a=base.current_offset_a * noise,
+                              motor_velocity_rad_s=base.motor_velocity_rad_s * noise),
                 latency_steps=int(rng.integers(v["latency_ms"][0], v["latency_ms"][1] + 1)),
                 tripedal=pose is not None,
                 gait=replace(spec.gait, lost_leg=pose if pose is not None else StumpPose.STOW))
@@ -248,20 +250,23 @@ def trial_relpath(spec: TrialSpec, fmt: str = "text") -> str:
     return stem if fmt == "rosbag2" else stem + ".txt"
 
 
-def _write_trial(path: Path, data: bytes, fmt: str) -> None:
+def _write_trial(path: Path, data: bytes, fmt: str, motors: Trial | None = None) -> None:
     """The text log's bytes, or (rosbag2) the records the text log holds, exactly, as JointState
-    messages (the Minitaur profile; :func:`limbwatch.bags.write_joint_bag`)."""
+    messages (the Minitaur profile; :func:`limbwatch.bags.write_joint_bag`), with the motors' angles and
+    velocities (``motors``, :attr:`TrialRun.motors`) as the motor joints' position and velocity."""
     if fmt == "rosbag2":
         from limbwatch.bags import write_joint_bag
         from limbwatch.logs import parse_log_bytes
 
-        write_joint_bag(parse_log_bytes(data, source=str(path)), path, profile="minitaur", storage="mcap")
+        write_joint_bag(parse_log_bytes(data, source=str(path)), path, profile="minitaur", storage="mcap",
+                        joint_fields=motors)
     else:
         atomic_write_bytes(path, data)
 
 
-def simulate_one(spec: TrialSpec) -> tuple[int, bytes, dict]:
-    """Run one trial: ``(index, file bytes, summary)``. Picklable; what local and Ray workers run."""
+def simulate_one(spec: TrialSpec, with_motors: bool = False) -> tuple[int, bytes, dict, Trial | None]:
+    """Run one trial: ``(index, file bytes, summary, motors)``; ``motors`` (the motors' angles and velocities,
+    :attr:`TrialRun.motors`) only ``with_motors``, else None. Picklable; what local and Ray workers run."""
     t0 = time.perf_counter()
     run = run_trial(spec)
     data = render_log(run.trial, clean=spec.clean, rng=spec.rng(4), battery_v=spec.battery_v,
@@ -271,13 +276,13 @@ def simulate_one(spec: TrialSpec) -> tuple[int, bytes, dict]:
     summary["distance_m"] = round(run.distance_m, 4)
     summary["sim_s"] = round(run.steps * spec.physics.dt_s, 3)
     summary["duration_s"] = round(spec.duration_s, 3)
-    return spec.index, data, summary
+    return spec.index, data, summary, (run.motors if with_motors else None)
 
 
-def _run_local(specs: list[TrialSpec], jobs: int):
+def _run_local(specs: list[TrialSpec], jobs: int, with_motors: bool = False):
     if jobs <= 1:
         for spec in specs:
-            yield simulate_one(spec)
+            yield simulate_one(spec, with_motors)
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -285,12 +290,12 @@ def _run_local(specs: list[TrialSpec], jobs: int):
     with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
         # Longest first: better packing of the workers.
         order = sorted(specs, key=lambda s: -s.gait_s)
-        futures = [ex.submit(simulate_one, s) for s in order]
+        futures = [ex.submit(simulate_one, s, with_motors) for s in order]
         for f in as_completed(futures):
             yield f.result()
 
 
-def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None):
+def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None, with_motors: bool = False):
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - ray is a declared dependency
@@ -302,7 +307,7 @@ def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None):
         started = True
     try:
         remote = ray.remote(num_cpus=1)(simulate_one)
-        pending = [remote.remote(s) for s in sorted(specs, key=lambda s: -s.gait_s)]
+        pending = [remote.remote(s, with_motors) for s in sorted(specs, key=lambda s: -s.gait_s)]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
@@ -329,7 +334,8 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     by_index = {s.index: s for s in specs}
-    results = _run_local(specs, jobs) if executor == "local" else _run_ray(specs, jobs, address)
+    bag = fmt == "rosbag2"
+    results = _run_local(specs, jobs, bag) if executor == "local" else _run_ray(specs, jobs, address, bag)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -338,9 +344,9 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
     summaries: dict[int, dict] = {}
     t0 = time.perf_counter()
     try:
-        for index, data, summary in results:
+        for index, data, summary, motors in results:
             spec = by_index[index]
-            _write_trial(out / trial_relpath(spec, fmt), data, fmt)
+            _write_trial(out / trial_relpath(spec, fmt), data, fmt, motors)
             summaries[index] = summary
             if bar is not None:
                 bar.update(1)

@@ -36,7 +36,7 @@ from limbwatch.sim import motor as mot
 from limbwatch.sim.cyclic import CYCLIC_GAITS, CyclicGaitController, GaitKind
 from limbwatch.sim.gaits import GaitInput, GaitParams, Policy, PronkController, servo_torques
 from limbwatch.sim.robot import SIDE_SIGN, MinitaurRobot, PhysicsConfig, Terrain
-from limbwatch.trial import LOG_V1_CHANNELS, Trial
+from limbwatch.trial import LOG_V1_CHANNELS, Channel, Trial
 from limbwatch.verdict import Tick
 
 LOG_RATE_HZ = 60.0
@@ -45,6 +45,14 @@ CONTROL_RATE_HZ = 1000.0
 PHYSICAL_STAND_S = 0.75
 #: The initial settling after the robot is dropped onto its feet (s, not logged).
 SETTLE_S = 0.3
+#: The motors' state as measured, per limb (what a rosbag2 trial's JointState adds; not in the text log). The
+#: names say the JointState joint role and field they fill (:func:`limbwatch.bags.write_joint_bag`).
+MOTOR_CHANNELS: tuple[Channel, ...] = (
+    Channel("motor_alpha.position", "rad", "angle of the first hip motor (SDK sense)"),
+    Channel("motor_beta.position", "rad", "angle of the second hip motor (SDK sense)"),
+    Channel("motor_alpha.velocity", "rad/s", "velocity of the first hip motor"),
+    Channel("motor_beta.velocity", "rad/s", "velocity of the second hip motor"),
+)
 #: Body "up" component below which the robot counts as fallen.
 FALLEN_UP_Z = 0.5
 
@@ -59,6 +67,10 @@ class SensorNoise:
     current_a: float = 0.12  # white noise on each current
     current_offset_a: float = 0.08  # per-motor offset per trial (sigma)
     current_lsb_a: float = 0.01
+    #: White noise on each motor's velocity (rad/s; the bag's JointState only, the text log has no motor
+    #: velocity): the extension rate's ``velocity_mps`` through the standing leg's |dr/dpsi| ~ 0.12 m/rad,
+    #: each motor carrying half of dpsi: 0.004 / 0.12 * sqrt(2) ~ 0.05.
+    motor_velocity_rad_s: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -240,6 +252,9 @@ class TrialRun:
     steps: int
     fell_at_s: float | None = None
     switches: list = field(default_factory=list)
+    #: The motors' angles and velocities (:data:`MOTOR_CHANNELS`) on the ticks of ``trial``'s records (the same
+    #: times, the same records dropped), with the encoders' noise; the text log does not hold them.
+    motors: Trial | None = None
 
     def summary(self) -> dict:
         out = {
@@ -276,8 +291,12 @@ class _Sensors:
         self.n = spec.noise
         self.rng = spec.rng(1)
         self.offset = self.rng.normal(0.0, self.n.current_offset_a, 8)
+        # The motor velocities' noise has its own stream: the logged channels draw exactly as before.
+        self.rng_motor = spec.rng(5)
 
-    def record(self, q: np.ndarray, dq: np.ndarray, current: np.ndarray) -> np.ndarray:
+    def record(self, q: np.ndarray, dq: np.ndarray, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(record (4, 4) of LOG_V1_CHANNELS, motors (4, 4) of MOTOR_CHANNELS)``: the extension is computed
+        from the same noisy, quantised encoder angles the motors report."""
         n, rng = self.n, self.rng
         qn = q + rng.normal(0.0, n.encoder_rad, 8)
         qn = np.round(qn / n.encoder_lsb_rad) * n.encoder_lsb_rad
@@ -285,7 +304,9 @@ class _Sensors:
         dr = dr + rng.normal(0.0, n.velocity_mps, 4)
         cur = current + self.offset + rng.normal(0.0, n.current_a, 8)
         cur = np.round(cur / n.current_lsb_a) * n.current_lsb_a
-        return np.column_stack([r, dr, cur[0::2], cur[1::2]])
+        dqn = dq + self.rng_motor.normal(0.0, n.motor_velocity_rad_s, 8)
+        motors = np.column_stack([qn[0::2], qn[1::2], dqn[0::2], dqn[1::2]])
+        return np.column_stack([r, dr, cur[0::2], cur[1::2]]), motors
 
 
 #: ``on_step(step_from_gait_start, robot, controller, body, q, dq, current)``: after every physics step.
@@ -333,6 +354,7 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
     n_ticks = int(math.floor(spec.duration_s * LOG_RATE_HZ)) + 1
     tick_t = np.arange(n_ticks) * (tick_ms / 1000.0)  # trial time of each tick (s)
     values = np.zeros((n_ticks, 4, 4))
+    motors = np.zeros((n_ticks, 4, 4))  # MOTOR_CHANNELS
     # The physically integrated window, in trial time.
     phys_t0 = max(spec.gait_start_s - PHYSICAL_STAND_S, 0.0)
     phys_t1 = min(spec.gait_start_s + spec.gait_s + PHYSICAL_STAND_S, spec.duration_s)
@@ -419,7 +441,7 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
             cur_n += 2
         kt = step_to_tick.get(k)
         if kt is not None:
-            values[kt] = sensors.record(q, dq, current)
+            values[kt], motors[kt] = sensors.record(q, dq, current)
             if on_tick is not None:
                 control._time_s = float(tick_t[kt])
                 control.body_position_m = b.position_m.copy()
@@ -432,6 +454,7 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
     # Standing outside the window: the settled state with fresh sensor noise.
     idx = np.flatnonzero(in_window)
     rng = spec.rng(2)
+    rng_motor = spec.rng(6)
     for sel, ref in ((tick_t < phys_t0 - 1e-9, idx[:12]), (tick_t >= phys_t1 - 1e-9, idx[-12:])):
         if not sel.any():
             continue
@@ -447,18 +470,42 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
         vals = mean[None] + noise
         vals[..., 2:] = np.round(vals[..., 2:] / spec.noise.current_lsb_a) * spec.noise.current_lsb_a
         values[sel] = vals
+        motors[sel] = _standing_motors(spec, vals, motors[ref], rng_motor)
 
-    trial = _to_trial(spec, tick_t, values)
+    times, present = _log_times(spec, tick_t)
+    trial = Trial.from_arrays(times, values, limbs=ARRAY_ORDER, channels=LOG_V1_CHANNELS, present=present,
+                              source=f"sim:{spec.seed}:{spec.index}")
+    motor_trial = Trial.from_arrays(times, motors, limbs=ARRAY_ORDER, channels=MOTOR_CHANNELS, present=present,
+                                    source=f"sim:{spec.seed}:{spec.index}")
     dist = float(np.hypot(*(end_pos[:2] - start_pos[:2]))) if start_pos is not None else 0.0
     speed = float(np.mean(speed_samples)) if speed_samples else 0.0
     rms = np.sqrt(cur_sq / max(cur_n, 1))
     return TrialRun(spec=spec, trial=trial, upright=fell_at is None, distance_m=dist, forward_speed_mps=speed,
                     hop_frequency_hz=hops / spec.gait_s if spec.gait_s else 0.0, rms_current_a=rms,
-                    steps=settle_steps + n_steps, fell_at_s=fell_at, switches=list(control.switches))
+                    steps=settle_steps + n_steps, fell_at_s=fell_at, switches=list(control.switches),
+                    motors=motor_trial)
 
 
-def _to_trial(spec: TrialSpec, tick_t: np.ndarray, values: np.ndarray) -> Trial:
-    """The records as the robot prints them: controller clock (ms), jitter and drops unless clean."""
+def _standing_motors(spec: TrialSpec, vals: np.ndarray, ref: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The motors of the repeated standing ticks (``vals`` (m, 4, 4) of LOG_V1_CHANNELS), consistent with them:
+    the spread from each tick's logged extension, the leg angle the settled ticks ``ref`` measured with the
+    encoders' noise, quantised like the encoders; the velocities those of a standing leg (zero) with their
+    noise."""
+    n = spec.noise
+    m = vals.shape[0]
+    theta_ref, _ = kin.leg_from_motor_angles(ref[..., 0], ref[..., 1], SIDE_SIGN)
+    theta = theta_ref.mean(axis=0)[None] + rng.normal(0.0, n.encoder_rad / math.sqrt(2.0), (m, 4))
+    psi = kin.spread_from_extension(vals[..., 0])
+    q_a, q_b = kin.motor_angles_from_leg(theta, psi, SIDE_SIGN)
+    q_a = np.round(q_a / n.encoder_lsb_rad) * n.encoder_lsb_rad
+    q_b = np.round(q_b / n.encoder_lsb_rad) * n.encoder_lsb_rad
+    dq = rng.normal(0.0, n.motor_velocity_rad_s, (m, 4, 2))
+    return np.stack([q_a, q_b, dq[..., 0], dq[..., 1]], axis=-1)
+
+
+def _log_times(spec: TrialSpec, tick_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(time_ms (T, 4), present (T, 4))`` of the records as the robot prints them: controller clock (ms),
+    jitter and drops unless clean."""
     n_ticks = tick_t.shape[0]
     t_ms = spec.boot_ms + tick_t * 1000.0
     present = np.ones((n_ticks, 4), dtype=bool)
@@ -474,8 +521,7 @@ def _to_trial(spec: TrialSpec, tick_t: np.ndarray, values: np.ndarray) -> Trial:
         drop_rec = rng.random((n_ticks, 4)) < a.drop_record_prob
         present &= ~(drop_tick[:, None] | drop_rec)
         present[0] = present[-1] = True
-    return Trial.from_arrays(times, values, limbs=ARRAY_ORDER, channels=LOG_V1_CHANNELS, present=present,
-                             source=f"sim:{spec.seed}:{spec.index}")
+    return times, present
 
 
 def simulate_trial(spec: TrialSpec) -> Trial:
@@ -483,5 +529,5 @@ def simulate_trial(spec: TrialSpec) -> Trial:
     return run_trial(spec).trial
 
 
-__all__ = ["TrialSpec", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
+__all__ = ["MOTOR_CHANNELS", "TrialSpec", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
            "simulate_trial", "random_spec"]
