@@ -8,10 +8,12 @@ torques, and can lose a leg. Control and the motor model live in
 
 from __future__ import annotations
 
+import atexit
 import functools
 import math
 import os
 import re
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -367,6 +369,7 @@ def patched_urdf_path() -> Path:
         raise SimulationError(f"{src} is missing: is pybullet installed with its data?")
     text = patch_urdf(src.read_text(), str(src.parent))
     folder = Path(tempfile.mkdtemp(prefix="limbwatch-urdf-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)  # one per process: gone when it exits
     path = folder / "minitaur_v1_round_toes.urdf"
     path.write_text(text)
     os.chmod(path, 0o444)
