@@ -46,7 +46,7 @@ def simulate_midrun_trials(out, *, seed: int, per_limb: int = 2, gait_s: float =
     preset = Preset("midrun-heldout", (), midrun_per_limb=per_limb, gait_s=(gait_s, gait_s), stand_s=(1.0, 1.5))
     specs = preset_specs(preset, seed=seed, clean=False)
     by_index = {s.index: s for s in specs}
-    for index, data, _summary in _run_local(specs, jobs):
+    for index, data, _summary, _motors in _run_local(specs, jobs):
         atomic_write_bytes(out / trial_relpath(by_index[index]), data)
     write_manifest(out / "manifest.csv", [{"file": trial_relpath(s), "condition": s.condition.name,
                                            "trial": s.index, "fault_time_ms": s.fault_time_ms} for s in specs])
