@@ -6,7 +6,7 @@ of a second of RB silence, repeated with the controller time running on, so an h
 216,000 ticks (864,000 records) written in about 4 s.
 
 **Memory, as measured.** The test samples the monitor's resident set, the ``VmRSS:`` line
-of ``/proc/PID/status``, every 0.05 s from the moment it is ready (its ``--jsonl`` file
+of ``/proc/PID/status``, every 5 ms (``SAMPLE_S``) from the moment it is ready (its ``--jsonl`` file
 exists: imports and model loaded) to its end; the largest RSS in the last 75 % of that run
 may exceed the RSS at 25 % by at most ``RSS_GROWTH_KB`` (8 MB). A leak of
 ``b`` bytes a tick fails it once ``0.75 x ticks x b`` > 8 MB: in the suite's 4 minutes
@@ -47,6 +47,9 @@ ROOT = Path(__file__).resolve().parent.parent
 STDIN_MINUTES = float(os.environ.get("LIMBWATCH_SOAK_MINUTES", "4"))
 FOLLOW_MINUTES = float(os.environ.get("LIMBWATCH_SOAK_FOLLOW_MINUTES", "2"))
 RSS_GROWTH_KB = 8 * 1024
+#: How often the RSS is read: often enough for > 40 samples even when the compiled monitor replays the
+#: suite's 4 minutes of capture in about 2 s on an idle machine (a leak is judged per tick, not per second).
+SAMPLE_S = 0.005
 BLOCK_S = 15.0
 
 
@@ -82,7 +85,7 @@ def _rss_kb(pid: int) -> int | None:
 
 
 def _watch(proc: subprocess.Popen, ready: Path, during=None) -> list[tuple[float, int]]:
-    """(seconds since the monitor was ready, VmRSS kB) every 0.05 s until the process ends.
+    """(seconds since the monitor was ready, VmRSS kB) every ``SAMPLE_S`` until the process ends.
 
     Ready is when the ``--jsonl`` file exists: the monitor opens it after its imports and the
     model are loaded, just before it reads the input. ``during`` runs once, at the start."""
@@ -97,7 +100,7 @@ def _watch(proc: subprocess.Popen, ready: Path, during=None) -> list[tuple[float
         if during is not None:
             during()
             during = None
-        time.sleep(0.05)
+        time.sleep(SAMPLE_S)
     return samples
 
 
