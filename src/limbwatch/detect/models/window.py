@@ -73,47 +73,56 @@ def _standardiser(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mu, np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 1.0)
 
 
-class MahalanobisScorer:
-    name = "maha"
-    score_name = "window-feature distance"
-    score_unit = "squared Mahalanobis distance per feature"
+class _StandardisedScorer:
+    """What the Mahalanobis and PCA scorers share: standardised, clipped features, and their mean/scale state."""
 
     def __init__(self, cfg: WindowConfig, seed: int = 0):
         self.cfg = cfg
 
-    def fit(self, x: np.ndarray) -> MahalanobisScorer:
+    def _fit_z(self, x: np.ndarray) -> np.ndarray:
         self.mean, self.scale = _standardiser(x)
-        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
+        return self._z(x)
+
+    def _z(self, x: np.ndarray) -> np.ndarray:
+        return _z(x, self.mean, self.scale, self.cfg.feature_clip)
+
+    def _load_standardiser(self, arrays: Mapping, d: int) -> None:
+        self.mean = get_array(arrays, "mean", (d,), np.float64)
+        self.scale = get_array(arrays, "scale", (d,), np.float64)
+
+
+class MahalanobisScorer(_StandardisedScorer):
+    name = "maha"
+    score_name = "window-feature distance"
+    score_unit = "squared Mahalanobis distance per feature"
+
+    def fit(self, x: np.ndarray) -> MahalanobisScorer:
+        z = self._fit_z(x)
         cov = np.atleast_2d(np.cov(z, rowvar=False))
         cov = (1 - self.cfg.shrinkage) * cov + self.cfg.shrinkage * np.eye(cov.shape[0])
         self.prec = np.linalg.inv(cov)
         return self
 
     def score(self, x: np.ndarray) -> np.ndarray:
-        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
+        z = self._z(x)
         return np.einsum("ij,jk,ik->i", z, self.prec, z) / z.shape[1]
 
     def state(self) -> tuple[dict, dict]:
         return {}, {"mean": self.mean, "scale": self.scale, "precision": self.prec}
 
     def load(self, meta: Mapping, arrays: Mapping, d: int) -> MahalanobisScorer:
-        self.mean = get_array(arrays, "mean", (d,), np.float64)
-        self.scale = get_array(arrays, "scale", (d,), np.float64)
+        self._load_standardiser(arrays, d)
         self.prec = get_array(arrays, "precision", (d, d), np.float64)
         return self
 
 
-class PCAScorer:
+class PCAScorer(_StandardisedScorer):
     name = "pca"
     score_name = "window-feature PCA residual"
     score_unit = "mean squared residual of the standardised features"
 
-    def __init__(self, cfg: WindowConfig, seed: int = 0):
-        self.cfg = cfg
-
     def fit(self, x: np.ndarray) -> PCAScorer:
-        self.mean, self.scale = _standardiser(x)
-        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
+        z = self._fit_z(x)
         _, s, vt = np.linalg.svd(z, full_matrices=False)
         var = s ** 2
         frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
@@ -124,7 +133,7 @@ class PCAScorer:
         return self
 
     def score(self, x: np.ndarray) -> np.ndarray:
-        z = _z(x, self.mean, self.scale, self.cfg.feature_clip)
+        z = self._z(x)
         r = z - (z @ self.components.T) @ self.components
         return (r * r).mean(axis=1)
 
@@ -137,8 +146,7 @@ class PCAScorer:
             k = int(meta["n_components"])
         except (KeyError, TypeError, ValueError):
             raise ModelError("bundle.json: window-pca: n_components missing") from None
-        self.mean = get_array(arrays, "mean", (d,), np.float64)
-        self.scale = get_array(arrays, "scale", (d,), np.float64)
+        self._load_standardiser(arrays, d)
         self.components = get_array(arrays, "components", (k, d), np.float64)
         return self
 
