@@ -51,3 +51,29 @@ def simulate_midrun_trials(out, *, seed: int, per_limb: int = 2, gait_s: float =
     write_manifest(out / "manifest.csv", [{"file": trial_relpath(s), "condition": s.condition.name,
                                            "trial": s.index, "fault_time_ms": s.fault_time_ms} for s in specs])
     return out
+
+
+def simulate_unaware_trials(out, *, seed: int, intact: int = 2, per_limb: int = 2, gait_s: float = 8.0,
+                            jobs: int = 2):
+    """Whole-trial lost-limb trials with the controller unaware (``tripedal=False``: the quadrupedal pronk
+    runs from the start with the leg gone, what the robot does until it detects the loss), plus ``intact``
+    intact trials, short, with serial artefacts, as a dataset folder. ``seed`` other than the shared
+    ``quick`` data's 0 gives trials no model trained on ``quick`` has seen."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from limbwatch.dataset import write_manifest
+    from limbwatch.fsutil import atomic_write_bytes
+    from limbwatch.limbs import Condition
+    from limbwatch.sim.dataset import LOST_CONDITIONS, Preset, _run_local, preset_specs, trial_relpath
+
+    out = Path(out)
+    counts = ((Condition.N, intact), *((c, per_limb) for c in LOST_CONDITIONS))
+    preset = Preset("unaware-heldout", counts, midrun_per_limb=0, gait_s=(gait_s, gait_s), stand_s=(1.0, 1.5))
+    specs = [replace(s, tripedal=False) for s in preset_specs(preset, seed=seed, clean=False)]
+    by_index = {s.index: s for s in specs}
+    for index, data, _summary, _motors in _run_local(specs, jobs):
+        atomic_write_bytes(out / trial_relpath(by_index[index]), data)
+    write_manifest(out / "manifest.csv", [{"file": trial_relpath(s), "condition": s.condition.name,
+                                           "trial": s.index, "fault_time_ms": s.fault_time_ms} for s in specs])
+    return out
