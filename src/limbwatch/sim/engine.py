@@ -36,6 +36,7 @@ from limbwatch.sim import motor as mot
 from limbwatch.sim.cyclic import CYCLIC_GAITS, CyclicGaitController, GaitKind
 from limbwatch.sim.gaits import GaitInput, GaitParams, Policy, PronkController, servo_torques
 from limbwatch.sim.robot import SIDE_SIGN, MinitaurRobot, PhysicsConfig, Terrain
+from limbwatch.sim.runs import GaitStats, TrialTimeline
 from limbwatch.trial import LOG_V1_CHANNELS, Channel, Trial
 from limbwatch.verdict import Tick
 
@@ -86,7 +87,7 @@ class SerialArtefacts:
 
 
 @dataclass(frozen=True)
-class TrialSpec:
+class TrialSpec(TrialTimeline):
     """Everything that defines one trial; the file is a pure function of it."""
 
     index: int
@@ -147,27 +148,13 @@ class TrialSpec:
         return self.condition.limb
 
     @property
-    def is_midrun(self) -> bool:
-        return self.fault_time_s is not None and self.lost_limb is not None
+    def has_fault(self) -> bool:
+        return self.lost_limb is not None
 
     @property
     def gait_start_s(self) -> float:
         """Trial time (s from the first logged tick) at which the gait starts."""
         return self.stand_before_s
-
-    @property
-    def duration_s(self) -> float:
-        return self.stand_before_s + self.gait_s + self.stand_after_s
-
-    @property
-    def fault_time_ms(self) -> int | None:
-        """The controller time of a mid-run fault (the clock of the log)."""
-        if not self.is_midrun:
-            return None
-        return int(self.boot_ms + round((self.gait_start_s + float(self.fault_time_s)) * 1000.0))
-
-    def rng(self, stream: int = 0) -> np.random.Generator:
-        return np.random.default_rng([self.seed, self.index, stream])
 
 
 def random_spec(index: int, seed: int, condition: Condition, *, gait_s: float, stand_s: tuple[float, float],
@@ -333,157 +320,200 @@ def run_trial(spec: TrialSpec, on_tick: TickCallback | None = None, on_step: Ste
 
 
 def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: StepCallback | None) -> TrialRun:
-    g = spec.gait
-    dt = spec.physics.dt_s
-    lost = spec.lost_limb
+    plan = _step_plan(spec)
     ctl = make_controller(spec)
-    # A robot that knows it stands on three legs starts from its tripod stance.
+    robot = _place_robot(cid, spec, ctl)
+    control = TrialControl(ctl)
+    plant = mot.MotorParams(battery_v=spec.battery_v, strength=np.asarray(spec.motor_strength))
+    stepper = _Stepper(robot, ctl, plant, int(spec.latency_steps))
+    values, motors, stats, hops = _integrate(spec, plan, stepper, _Sensors(spec), control, on_tick, on_step)
+    _fill_standing(spec, plan, values, motors)
+    times, present = _log_times(spec, plan.tick_t)
+    source = f"sim:{spec.seed}:{spec.index}"
+    trial = Trial.from_arrays(times, values, limbs=ARRAY_ORDER, channels=LOG_V1_CHANNELS, present=present,
+                              source=source)
+    motor_trial = Trial.from_arrays(times, motors, limbs=ARRAY_ORDER, channels=MOTOR_CHANNELS, present=present,
+                                    source=source)
+    return TrialRun(spec=spec, trial=trial, upright=stats.upright, distance_m=stats.distance_m,
+                    forward_speed_mps=stats.forward_speed_mps,
+                    hop_frequency_hz=hops / spec.gait_s if spec.gait_s else 0.0, rms_current_a=stats.rms_current_a,
+                    steps=plan.settle_steps + plan.n_steps, fell_at_s=stats.fell_at_s,
+                    switches=list(control.switches), motors=motor_trial)
+
+
+@dataclass(frozen=True)
+class _StepPlan:
+    """Where a trial's 60 Hz ticks and its 1 kHz physics steps fall. Steps count from the start of the physically
+    integrated window (trial time ``phys_t0_s`` to ``phys_t1_s``), after ``settle_steps`` of settling."""
+
+    tick_t: np.ndarray  # trial time of each tick (s)
+    phys_t0_s: float
+    phys_t1_s: float
+    settle_steps: int
+    n_steps: int
+    gait_start_step: int
+    gait_stop_step: int
+    fault_step: int | None
+    ramp_steps: int
+    in_window: np.ndarray  # (ticks,) bool: the tick is inside the integrated window
+    step_to_tick: dict[int, int]  # the physics step each tick inside the window samples
+
+    @property
+    def before(self) -> np.ndarray:
+        """The ticks of the standing before the window."""
+        return self.tick_t < self.phys_t0_s - 1e-9
+
+    @property
+    def after(self) -> np.ndarray:
+        """The ticks of the standing after the window."""
+        return self.tick_t >= self.phys_t1_s - 1e-9
+
+
+def _step_plan(spec: TrialSpec) -> _StepPlan:
+    dt = spec.physics.dt_s
+    n_ticks = int(math.floor(spec.duration_s * LOG_RATE_HZ)) + 1
+    tick_t = np.arange(n_ticks) * ((1000.0 / LOG_RATE_HZ) / 1000.0)
+    phys_t0 = max(spec.gait_start_s - PHYSICAL_STAND_S, 0.0)
+    phys_t1 = min(spec.gait_start_s + spec.gait_s + PHYSICAL_STAND_S, spec.duration_s)
+    gait_start_step = int(round((spec.gait_start_s - phys_t0) / dt))
+    fault_step = None
+    if spec.is_midrun:
+        fault_step = gait_start_step + int(round(float(spec.fault_time_s) / dt))
+    in_window = (tick_t >= phys_t0 - 1e-9) & (tick_t < phys_t1 - 1e-9)
+    tick_step = np.full(n_ticks, -1, dtype=np.int64)
+    tick_step[in_window] = np.rint((tick_t[in_window] - phys_t0) / dt).astype(np.int64)
+    return _StepPlan(tick_t=tick_t, phys_t0_s=phys_t0, phys_t1_s=phys_t1, settle_steps=int(round(SETTLE_S / dt)),
+                     n_steps=int(round((phys_t1 - phys_t0) / dt)), gait_start_step=gait_start_step,
+                     gait_stop_step=gait_start_step + int(round(spec.gait_s / dt)), fault_step=fault_step,
+                     ramp_steps=int(round(spec.gait.speed_ramp_s / dt)), in_window=in_window,
+                     step_to_tick={int(s): k for k, s in enumerate(tick_step) if s >= 0})
+
+
+def _place_robot(cid: int, spec: TrialSpec, ctl) -> MinitaurRobot:
+    """The robot of ``spec`` on its ground; a robot that knows it stands on three legs starts from its tripod
+    stance (``ctl.lean_rad``), a leg lost for the whole trial is gone from the start."""
     start_angles = np.asarray(spec.start_leg_angles_rad) + ctl.lean_rad
     robot = MinitaurRobot(cid, friction=spec.friction, payload_kg=spec.payload_kg,
                           stand_extension_m=spec.stand_extension_m,
                           start_leg_angles_rad=tuple(float(a) for a in start_angles),
                           start_yaw_rad=spec.start_yaw_rad, physics=spec.physics, terrain=spec.terrain,
                           body_mass_scale=spec.body_mass_scale)
-    control = TrialControl(ctl)
-    if lost is not None and not spec.is_midrun:
-        robot.lose_leg(lost)
-    plant = mot.MotorParams(battery_v=spec.battery_v, strength=np.asarray(spec.motor_strength))
-    sensors = _Sensors(spec)
+    if spec.lost_limb is not None and not spec.is_midrun:
+        robot.lose_leg(spec.lost_limb)
+    return robot
 
-    tick_ms = 1000.0 / LOG_RATE_HZ
-    n_ticks = int(math.floor(spec.duration_s * LOG_RATE_HZ)) + 1
-    tick_t = np.arange(n_ticks) * (tick_ms / 1000.0)  # trial time of each tick (s)
-    values = np.zeros((n_ticks, 4, 4))
-    motors = np.zeros((n_ticks, 4, 4))  # MOTOR_CHANNELS
-    # The physically integrated window, in trial time.
-    phys_t0 = max(spec.gait_start_s - PHYSICAL_STAND_S, 0.0)
-    phys_t1 = min(spec.gait_start_s + spec.gait_s + PHYSICAL_STAND_S, spec.duration_s)
-    settle_steps = int(round(SETTLE_S / dt))
-    n_steps = int(round((phys_t1 - phys_t0) / dt))
-    gait_start_step = int(round((spec.gait_start_s - phys_t0) / dt))
-    gait_stop_step = gait_start_step + int(round(spec.gait_s / dt))
-    fault_step = None
-    if spec.is_midrun:
-        fault_step = gait_start_step + int(round(float(spec.fault_time_s) / dt))
-    # Which physics step each tick inside the window samples.
-    in_window = (tick_t >= phys_t0 - 1e-9) & (tick_t < phys_t1 - 1e-9)
-    tick_step = np.full(n_ticks, -1, dtype=np.int64)
-    tick_step[in_window] = np.rint((tick_t[in_window] - phys_t0) / dt).astype(np.int64)
-    step_to_tick = {int(s): k for k, s in enumerate(tick_step) if s >= 0}
 
-    zeros8 = np.zeros(8)
-    current = zeros8.copy()
-    up_min = 1.0
-    fell_at = None
-    start_pos = end_pos = None
-    speed_samples = []
-    cur_sq = np.zeros(4)
-    cur_n = 0
-    hops_at_start = 0
-    ramp_steps = int(round(g.speed_ramp_s / dt))
+class _Stepper:
+    """One 1 kHz control and physics step: the gait controller on its view of the robot ``delay`` steps old, the
+    joint PD servo, the controller's PWM duties, the plant's motors (``current``: the last step's currents)."""
 
-    delay = int(spec.latency_steps)
-    seen: list = []  # the controller's delayed view: (q, dq, body, contacts) of past steps
+    def __init__(self, robot: MinitaurRobot, ctl, plant: mot.MotorParams, delay: int):
+        self.robot, self.ctl, self.plant, self.delay = robot, ctl, plant, delay
+        self.seen: list = []  # the controller's delayed view: (q, dq, body, contacts) of past steps
+        self.current = np.zeros(8)
 
-    def step_once(t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        nonlocal current
+    def _view(self, q, dq, b, contacts) -> tuple:
+        if not self.delay:
+            return q, dq, b, contacts
+        self.seen.append((q, dq, b, contacts))
+        if len(self.seen) > self.delay + 1:
+            del self.seen[0]
+        return self.seen[0]
+
+    def step(self, t_s: float) -> tuple[np.ndarray, np.ndarray, object]:
+        """Step at controller time ``t_s``: ``(q, dq, body)`` as they were before it."""
+        robot = self.robot
         q, dq = robot.motor_state()
         b = robot.body_state()
-        contacts = robot.toe_contacts()
-        qc, dqc, bc, cc = q, dq, b, contacts
-        if delay:
-            seen.append((q, dq, b, contacts))
-            if len(seen) > delay + 1:
-                del seen[0]
-            qc, dqc, bc, cc = seen[0]
+        qc, dqc, bc, cc = self._view(q, dq, b, robot.toe_contacts())
         r, th, dr, _ = kin.leg_state(qc[0::2], qc[1::2], dqc[0::2], dqc[1::2], SIDE_SIGN)
         gi = GaitInput(t_s, r, th, dr, cc, bc.pitch_rad, bc.roll_rad,
                        float(bc.angular_velocity_rad_s[1]), float(bc.angular_velocity_rad_s[0]),
                        bc.forward_velocity_mps)
-        cmd = ctl.update(gi)
+        cmd = self.ctl.update(gi)
         # The joint PD runs on the encoders without the gait's delay (on the robot it closes the loop at the
         # motor drivers' rate); a delayed PD on a lost leg's near-massless links chatters at 15-28 A RMS.
         tau = servo_torques(cmd, q, dq, SIDE_SIGN)
         duty = mot.duty_for_torque(tau, dq)  # the controller's nominal motor model
-        current, torque = mot.motor_step(duty, dq, plant)
+        self.current, torque = mot.motor_step(duty, dq, self.plant)
         robot.apply_motor_torques(torque)
         robot.step()
         return q, dq, b
 
-    # Settle onto the feet (not logged).
+
+def _integrate(spec: TrialSpec, plan: _StepPlan, stepper: _Stepper, sensors: _Sensors, control: TrialControl,
+               on_tick: TickCallback | None, on_step: StepCallback | None):
+    """Settle, then integrate the window: ``(values, motors, stats, hops)``, the window's ticks of ``values``
+    (LOG_V1_CHANNELS) and ``motors`` (MOTOR_CHANNELS) filled, the gait's :class:`GaitStats` and hop count."""
+    dt, robot, ctl = spec.physics.dt_s, stepper.robot, stepper.ctl
+    n_ticks = plan.tick_t.shape[0]
+    values, motors = np.zeros((n_ticks, 4, 4)), np.zeros((n_ticks, 4, 4))
+    stats = GaitStats(plan.gait_start_step, plan.gait_stop_step, plan.ramp_steps, dt, FALLEN_UP_Z)
     t_ctl = 0.0
-    for _ in range(settle_steps):
-        step_once(t_ctl)
+    for _ in range(plan.settle_steps):  # onto the feet (not logged)
+        stepper.step(t_ctl)
         t_ctl += dt
-    # The physically integrated window.
-    for k in range(n_steps):
-        if k == gait_start_step:
+    hops_at_start = 0
+    for k in range(plan.n_steps):
+        if k == plan.gait_start_step:
             ctl.start(t_ctl)
-            start_pos = robot.body_state().position_m.copy()
             hops_at_start = ctl.hops
-        if k == gait_stop_step:
+        if k == plan.gait_stop_step:
             ctl.stop()
-            end_pos = robot.body_state().position_m.copy()
-        if fault_step is not None and k == fault_step:
-            robot.lose_leg(lost)
-        q, dq, b = step_once(t_ctl)
+        if k == plan.fault_step:
+            robot.lose_leg(spec.lost_limb)
+        q, dq, b = stepper.step(t_ctl)
         t_ctl += dt
+        current = stepper.current
         if on_step is not None:
-            on_step(k - gait_start_step, robot, ctl, b, q, dq, current)
-        if k >= gait_start_step:
-            up_min = min(up_min, b.up_z)
-            if fell_at is None and b.up_z < FALLEN_UP_Z:
-                fell_at = (k - gait_start_step) * dt
-        if gait_start_step + ramp_steps <= k < gait_stop_step:
-            speed_samples.append(b.forward_velocity_mps)
-        if gait_start_step <= k < gait_stop_step:
-            cur_sq += current[0::2] ** 2 + current[1::2] ** 2
-            cur_n += 2
-        kt = step_to_tick.get(k)
+            on_step(k - plan.gait_start_step, robot, ctl, b, q, dq, current)
+        stats.observe(k, b, lambda: current[0::2] ** 2 + current[1::2] ** 2, 2)
+        kt = plan.step_to_tick.get(k)
         if kt is not None:
             values[kt], motors[kt] = sensors.record(q, dq, current)
             if on_tick is not None:
-                control._time_s = float(tick_t[kt])
-                control.body_position_m = b.position_m.copy()
-                on_tick(Tick(time_ms=spec.boot_ms + float(tick_t[kt]) * 1000.0, values=values[kt].copy(),
-                             present=np.ones(4, dtype=bool), limbs=ARRAY_ORDER), control)
-    if end_pos is None:
-        end_pos = robot.body_state().position_m.copy()
-    hops = ctl.hops - hops_at_start
+                _call_on_tick(on_tick, control, spec, float(plan.tick_t[kt]), values[kt], b)
+    stats.finish(robot.body_state())
+    return values, motors, stats, ctl.hops - hops_at_start
 
-    # Standing outside the window: the settled state with fresh sensor noise.
-    idx = np.flatnonzero(in_window)
+
+def _call_on_tick(on_tick: TickCallback, control: TrialControl, spec: TrialSpec, t_s: float, values: np.ndarray,
+                  body) -> None:
+    control._time_s = t_s
+    control.body_position_m = body.position_m.copy()
+    on_tick(Tick(time_ms=spec.boot_ms + t_s * 1000.0, values=values.copy(), present=np.ones(4, dtype=bool),
+                 limbs=ARRAY_ORDER), control)
+
+
+def _fill_standing(spec: TrialSpec, plan: _StepPlan, values: np.ndarray, motors: np.ndarray) -> None:
+    """Standing outside the window: the settled state (the window's first or last 12 ticks) with fresh sensor
+    noise, in place."""
+    idx = np.flatnonzero(plan.in_window)
     rng = spec.rng(2)
     rng_motor = spec.rng(6)
-    for sel, ref in ((tick_t < phys_t0 - 1e-9, idx[:12]), (tick_t >= phys_t1 - 1e-9, idx[-12:])):
+    for sel, ref in ((plan.before, idx[:12]), (plan.after, idx[-12:])):
         if not sel.any():
             continue
-        mean = values[ref].mean(axis=0)
-        mean[:, 1] = 0.0
-        m = int(sel.sum())
-        noise = np.stack([
-            rng.normal(0.0, spec.noise.encoder_rad * 0.12, (m, 4)),
-            rng.normal(0.0, spec.noise.velocity_mps, (m, 4)),
-            rng.normal(0.0, spec.noise.current_a, (m, 4)),
-            rng.normal(0.0, spec.noise.current_a, (m, 4)),
-        ], axis=-1)
-        vals = mean[None] + noise
-        vals[..., 2:] = np.round(vals[..., 2:] / spec.noise.current_lsb_a) * spec.noise.current_lsb_a
+        vals = _standing_values(spec, values[ref], int(sel.sum()), rng)
         values[sel] = vals
         motors[sel] = _standing_motors(spec, vals, motors[ref], rng_motor)
 
-    times, present = _log_times(spec, tick_t)
-    trial = Trial.from_arrays(times, values, limbs=ARRAY_ORDER, channels=LOG_V1_CHANNELS, present=present,
-                              source=f"sim:{spec.seed}:{spec.index}")
-    motor_trial = Trial.from_arrays(times, motors, limbs=ARRAY_ORDER, channels=MOTOR_CHANNELS, present=present,
-                                    source=f"sim:{spec.seed}:{spec.index}")
-    dist = float(np.hypot(*(end_pos[:2] - start_pos[:2]))) if start_pos is not None else 0.0
-    speed = float(np.mean(speed_samples)) if speed_samples else 0.0
-    rms = np.sqrt(cur_sq / max(cur_n, 1))
-    return TrialRun(spec=spec, trial=trial, upright=fell_at is None, distance_m=dist, forward_speed_mps=speed,
-                    hop_frequency_hz=hops / spec.gait_s if spec.gait_s else 0.0, rms_current_a=rms,
-                    steps=settle_steps + n_steps, fell_at_s=fell_at, switches=list(control.switches),
-                    motors=motor_trial)
+
+def _standing_values(spec: TrialSpec, ref: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
+    """``m`` standing ticks (m, 4, 4) of LOG_V1_CHANNELS: the mean of the settled ticks ``ref`` (no extension
+    rate) with the sensors' noise, the currents quantised."""
+    n = spec.noise
+    mean = ref.mean(axis=0)
+    mean[:, 1] = 0.0
+    noise = np.stack([
+        rng.normal(0.0, n.encoder_rad * 0.12, (m, 4)),
+        rng.normal(0.0, n.velocity_mps, (m, 4)),
+        rng.normal(0.0, n.current_a, (m, 4)),
+        rng.normal(0.0, n.current_a, (m, 4)),
+    ], axis=-1)
+    vals = mean[None] + noise
+    vals[..., 2:] = np.round(vals[..., 2:] / n.current_lsb_a) * n.current_lsb_a
+    return vals
 
 
 def _standing_motors(spec: TrialSpec, vals: np.ndarray, ref: np.ndarray, rng: np.random.Generator) -> np.ndarray:
