@@ -30,6 +30,7 @@ from limbwatch.limbs import Limb
 from limbwatch.sim.a1 import gait as gt
 from limbwatch.sim.a1 import motor as mot
 from limbwatch.sim.a1.robot import JOINTS, LEG_LIMB, LEGS, LIMB_LEG, A1Physics, A1Robot, FaultKind
+from limbwatch.sim.runs import GaitStats, TrialTimeline
 from limbwatch.trial import Trial
 
 CONTROL_RATE_HZ = 1000.0
@@ -66,7 +67,7 @@ class A1Artefacts:
 
 
 @dataclass(frozen=True)
-class A1TrialSpec:
+class A1TrialSpec(TrialTimeline):
     """Everything that defines one A1 trial; the CSV is a pure function of it."""
 
     index: int
@@ -100,26 +101,13 @@ class A1TrialSpec:
             raise SimulationError(f"fault {self.fault} needs a joint ({', '.join(JOINTS)})")
 
     @property
-    def is_midrun(self) -> bool:
-        return self.fault is not None and self.fault_time_s is not None
-
-    @property
-    def duration_s(self) -> float:
-        return self.stand_before_s + self.gait_s + self.stand_after_s
-
-    @property
-    def fault_time_ms(self) -> int | None:
-        if not self.is_midrun:
-            return None
-        return int(self.boot_ms + round((self.stand_before_s + float(self.fault_time_s)) * 1000.0))
+    def has_fault(self) -> bool:
+        return self.fault is not None
 
     @property
     def tripod(self) -> bool:
         """The controller knows a leg is gone (whole-trial lost or lower leg) and runs the tripod gait."""
         return self.fault in (FaultKind.LOST, FaultKind.LOWER) and not self.is_midrun
-
-    def rng(self, stream: int = 0) -> np.random.Generator:
-        return np.random.default_rng([self.seed, self.index, stream])
 
 
 @dataclass
@@ -173,121 +161,139 @@ def _dominant_frequency(x: np.ndarray, rate_hz: float) -> float:
 
 
 def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
-    gp = spec.params
-    dt = spec.physics.dt_s
-    stand_q = gt.stand_pose(gp)
+    plan = _A1Plan.of(spec)
+    stand_q = gt.stand_pose(spec.params)
     robot = A1Robot(p, cid, friction=spec.friction, stand_q=stand_q, payload_kg=spec.payload_kg,
                     start_yaw_rad=spec.start_yaw_rad, physics=spec.physics)
-    lost_leg = LEGS.index(LIMB_LEG[spec.limb]) if spec.limb is not None else None
     if spec.fault is not None and not spec.is_midrun and spec.fault is not FaultKind.LOCKED:
         robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
-    gait = gt.Gait.TRIPOD if spec.tripod else spec.gait
-    if spec.tripod:
-        gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M,
-                                 attitude_gain_m_per_rad=TRIPOD_ATTITUDE_GAIN_M_PER_RAD)
-        dx, dy = gt.tripod_offsets(lost_leg, TRIPOD_SHIFT_LOWER_M if spec.fault is FaultKind.LOWER
-                                   else TRIPOD_SHIFT_M)
-    else:
-        dx, dy = np.zeros(4), np.zeros(4)
-    limit_scale = np.ones(12)
-    fault_joint_k = None if spec.fault_joint is None or lost_leg is None else 3 * lost_leg + JOINTS.index(
-        spec.fault_joint)
-    strength = np.asarray(spec.motor_strength, dtype=float)
+    ctl = _A1Controller(spec)
+    true, thigh_log, stats = _integrate(spec, plan, robot, ctl, stand_q)
+    freq = _gait_frequency(thigh_log, ctl.lost_leg)
+    t_ms, values = _sensors(spec, true)
+    comments = [f"limbwatch simulated Unitree A1 (pybullet_data/a1/a1.urdf), log {LOG_RATE_HZ:.0f} Hz, "
+                f"seed {spec.seed}, trial {spec.index}"]
+    csv = format_joint_csv(t_ms, values, JOINTS, comments=comments)
+    rms = stats.rms_current_a
+    return A1Run(spec=spec, csv=csv, upright=stats.upright, forward_speed_mps=stats.forward_speed_mps,
+                 gait_frequency_hz=freq, distance_m=stats.distance_m, steps=plan.settle + plan.n_steps,
+                 fell_at_s=stats.fell_at_s,
+                 rms_current_a={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(LEGS, rms, strict=True)})
 
-    settle = int(round(SETTLE_S / dt))
-    n_steps = int(round(spec.duration_s / dt))
-    gait_start = int(round(spec.stand_before_s / dt))
-    gait_stop = gait_start + int(round(spec.gait_s / dt))
-    fault_step = None
-    if spec.fault is not None:
-        fault_step = gait_start + int(round(float(spec.fault_time_s) / dt)) if spec.is_midrun else 0
-    log_every = int(round(CONTROL_RATE_HZ / LOG_RATE_HZ))
-    n_log = n_steps // log_every
-    true = np.zeros((n_log, 4, 3, 3))  # q, dq, current per leg, joint
-    ramp_steps = int(round(gp.speed_ramp_s / dt))
-    stand_ramp = int(round(gp.stand_ramp_s / dt))
 
-    v_int = 0.0
-    up_min, fell_at = 1.0, None
-    speeds: list[float] = []
-    start_pos = end_pos = None
-    cur_sq = np.zeros(4)
-    cur_n = 0
-    thigh_log = []
+@dataclass(frozen=True)
+class _A1Plan:
+    """The trial's physics steps: ``settle`` before step 0 (not logged), ``n_steps`` from it; every
+    ``log_every``-th a logged row (``n_log`` rows)."""
 
-    def control(k_gait: int | None, q, dq, b) -> np.ndarray:
-        nonlocal v_int
+    settle: int
+    n_steps: int
+    gait_start: int
+    gait_stop: int
+    fault_step: int | None  # 0: a fault of the whole trial
+    log_every: int
+    n_log: int
+
+    @classmethod
+    def of(cls, spec: A1TrialSpec) -> _A1Plan:
+        dt = spec.physics.dt_s
+        n_steps = int(round(spec.duration_s / dt))
+        gait_start = int(round(spec.stand_before_s / dt))
+        fault_step = None
+        if spec.fault is not None:
+            fault_step = gait_start + int(round(float(spec.fault_time_s) / dt)) if spec.is_midrun else 0
+        log_every = int(round(CONTROL_RATE_HZ / LOG_RATE_HZ))
+        return cls(settle=int(round(SETTLE_S / dt)), n_steps=n_steps, gait_start=gait_start,
+                   gait_stop=gait_start + int(round(spec.gait_s / dt)), fault_step=fault_step, log_every=log_every,
+                   n_log=n_steps // log_every)
+
+
+class _A1Controller:
+    """The gait's joint targets: feet on the gait's phases at the commanded speed (ramped, then corrected by an
+    integral speed loop), or, when the controller knows a leg is gone, the tripod gait with that leg tucked."""
+
+    def __init__(self, spec: A1TrialSpec):
+        self.spec = spec
+        self.lost_leg = LEGS.index(LIMB_LEG[spec.limb]) if spec.limb is not None else None
+        gp = spec.params
+        self.gait = gt.Gait.TRIPOD if spec.tripod else spec.gait
+        if spec.tripod:
+            gp = dataclasses.replace(gp, step_height_m=TRIPOD_STEP_HEIGHT_M,
+                                     attitude_gain_m_per_rad=TRIPOD_ATTITUDE_GAIN_M_PER_RAD)
+            self.dx, self.dy = gt.tripod_offsets(self.lost_leg, TRIPOD_SHIFT_LOWER_M if spec.fault is FaultKind.LOWER
+                                                 else TRIPOD_SHIFT_M)
+        else:
+            self.dx, self.dy = np.zeros(4), np.zeros(4)
+        self.gp = gp
+        self.ramp_steps = int(round(gp.speed_ramp_s / spec.physics.dt_s))
+        self.stand_ramp = int(round(gp.stand_ramp_s / spec.physics.dt_s))
+        self.v_int = 0.0
+
+    def targets(self, k_gait: int | None, b) -> np.ndarray:
+        """The joint targets (12,) at gait step ``k_gait`` (``None``: standing) for the body state ``b``."""
+        spec, gp, dt = self.spec, self.gp, self.spec.physics.dt_s
         if k_gait is None or k_gait < 0:
             x, z = np.zeros(4), np.full(4, -gp.body_height_m)
         else:
-            t = k_gait * dt
-            v_cmd = spec.speed_mps * min(1.0, k_gait / max(ramp_steps, 1))
-            if k_gait >= ramp_steps and not spec.tripod:
-                v_int = float(np.clip(v_int + SPEED_KI_PER_S * (spec.speed_mps - b.forward_velocity_mps) * dt,
-                                      -spec.speed_mps, spec.speed_mps))
-            x, z = gt.foot_targets(gt.gait_phases(t, gait), gait, v_cmd + v_int, gp)
-        qd = gt.joint_targets(x + dx, z, b.pitch_rad, b.roll_rad, gp, y=dy)
+            v_cmd = spec.speed_mps * min(1.0, k_gait / max(self.ramp_steps, 1))
+            if k_gait >= self.ramp_steps and not spec.tripod:
+                self.v_int = float(np.clip(self.v_int + SPEED_KI_PER_S * (spec.speed_mps - b.forward_velocity_mps)
+                                           * dt, -spec.speed_mps, spec.speed_mps))
+            x, z = gt.foot_targets(gt.gait_phases(k_gait * dt, self.gait), self.gait, v_cmd + self.v_int, gp)
+        qd = gt.joint_targets(x + self.dx, z, b.pitch_rad, b.roll_rad, gp, y=self.dy)
         if spec.tripod:
-            qd[3 * lost_leg + 1] = gt.tucked_thigh_rad(lost_leg)
-            qd[3 * lost_leg + 2] = gt.TUCKED_CALF_RAD
+            qd[3 * self.lost_leg + 1] = gt.tucked_thigh_rad(self.lost_leg)
+            qd[3 * self.lost_leg + 2] = gt.TUCKED_CALF_RAD
         return qd
 
-    current = np.zeros(12)
-    total_steps = settle + n_steps
-    for k in range(-settle, n_steps):
+
+def _start_fault(spec: A1TrialSpec, robot: A1Robot, lost_leg: int | None, limit_scale: np.ndarray) -> None:
+    """The fault's step: a weak motor's current limit drops; a locked joint locks, a mid-run loss happens."""
+    if spec.fault is FaultKind.WEAK:
+        limit_scale[3 * lost_leg + JOINTS.index(spec.fault_joint)] = spec.weak_scale
+    elif spec.fault is FaultKind.LOCKED or spec.is_midrun:
+        robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
+
+
+def _integrate(spec: A1TrialSpec, plan: _A1Plan, robot: A1Robot, ctl: _A1Controller, stand_q: np.ndarray):
+    """Settle, then run the trial: ``(true, thigh_log, stats)``, the true (q, dq, current) of every logged row
+    (n_log, 4 legs, 3 joints, 3), the thigh angles (4,) of the gait's logged rows, the :class:`GaitStats`."""
+    dt = spec.physics.dt_s
+    limit_scale = np.ones(12)
+    strength = np.asarray(spec.motor_strength, dtype=float)
+    true = np.zeros((plan.n_log, 4, 3, 3))
+    thigh_log = []
+    stats = GaitStats(plan.gait_start, plan.gait_stop, ctl.ramp_steps, dt, FALLEN_UP_Z)
+    for k in range(-plan.settle, plan.n_steps):
         q, dq = robot.joint_state()
         b = robot.body_state()
-        if fault_step is not None and k == fault_step:
-            if spec.fault is FaultKind.WEAK:
-                limit_scale[fault_joint_k] = spec.weak_scale
-            elif spec.fault is FaultKind.LOCKED or spec.is_midrun:
-                robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
-        in_gait = gait_start <= k < gait_stop
-        qd = control(k - gait_start if in_gait else None, q, dq, b)
+        if k == plan.fault_step:
+            _start_fault(spec, robot, ctl.lost_leg, limit_scale)
+        in_gait = plan.gait_start <= k < plan.gait_stop
+        qd = ctl.targets(k - plan.gait_start if in_gait else None, b)
         if k < 0:  # settling: ease into the stance from the initial pose
-            qd = stand_q + (qd - stand_q) * min(1.0, (k + settle) / max(stand_ramp, 1))
-        tau_cmd = gt.servo(qd, q, dq, gp)
+            qd = stand_q + (qd - stand_q) * min(1.0, (k + plan.settle) / max(ctl.stand_ramp, 1))
+        tau_cmd = gt.servo(qd, q, dq, ctl.gp)
         current, torque = mot.motor_step(tau_cmd, dq, battery_v=spec.battery_v, current_limit_scale=limit_scale,
                                          strength=strength)
         robot.apply_torques(torque)
         robot.step()
         if k < 0:
             continue
-        if k == gait_start:
-            start_pos = b.position_m.copy()
-        if k == gait_stop:
-            end_pos = b.position_m.copy()
-        if k >= gait_start:
-            up_min = min(up_min, b.up_z)
-            if fell_at is None and b.up_z < FALLEN_UP_Z:
-                fell_at = (k - gait_start) * dt
-        if in_gait and k >= gait_start + ramp_steps:
-            speeds.append(b.forward_velocity_mps)
-        if in_gait:
-            cur_sq += (current.reshape(4, 3) ** 2).sum(axis=1)
-            cur_n += 3
-        if k % log_every == 0 and k // log_every < n_log:
-            row = k // log_every
-            true[row, :, :, 0] = q.reshape(4, 3)
-            true[row, :, :, 1] = dq.reshape(4, 3)
-            true[row, :, :, 2] = current.reshape(4, 3)
+        stats.observe(k, b, lambda: (current.reshape(4, 3) ** 2).sum(axis=1), 3)
+        if k % plan.log_every == 0 and k // plan.log_every < plan.n_log:
+            true[k // plan.log_every] = np.stack([q.reshape(4, 3), dq.reshape(4, 3), current.reshape(4, 3)], axis=-1)
             if in_gait:
                 thigh_log.append(q.reshape(4, 3)[:, 1])
-    if end_pos is None:
-        end_pos = robot.body_state().position_m.copy()
-    # Gait frequency from the signals: the dominant frequency of a healthy leg's thigh angle.
+    stats.finish(robot.body_state())
+    return true, thigh_log, stats
+
+
+def _gait_frequency(thigh_log: list, lost_leg: int | None) -> float:
+    """The gait frequency from the signals: the dominant frequency of a healthy leg's thigh angle (median)."""
     healthy = [k for k in range(4) if k != lost_leg]
     th = np.asarray(thigh_log)
-    freq = float(np.median([_dominant_frequency(th[:, k], LOG_RATE_HZ) for k in healthy])) if th.size else 0.0
-    t_ms, values = _sensors(spec, true)
-    comments = [f"limbwatch simulated Unitree A1 (pybullet_data/a1/a1.urdf), log {LOG_RATE_HZ:.0f} Hz, "
-                f"seed {spec.seed}, trial {spec.index}"]
-    csv = format_joint_csv(t_ms, values, JOINTS, comments=comments)
-    dist = float(np.hypot(*(end_pos[:2] - start_pos[:2]))) if start_pos is not None else 0.0
-    rms = np.sqrt(cur_sq / max(cur_n, 1))
-    return A1Run(spec=spec, csv=csv, upright=fell_at is None, forward_speed_mps=float(np.mean(speeds)) if speeds
-                 else 0.0, gait_frequency_hz=freq, distance_m=dist, steps=total_steps, fell_at_s=fell_at,
-                 rms_current_a={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(LEGS, rms, strict=True)})
+    return float(np.median([_dominant_frequency(th[:, k], LOG_RATE_HZ) for k in healthy])) if th.size else 0.0
 
 
 def _sensors(spec: A1TrialSpec, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
