@@ -8,7 +8,6 @@ files are identical whatever ``jobs`` or executor ran them.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
@@ -18,12 +17,13 @@ import numpy as np
 
 from limbwatch.dataset import write_manifest
 from limbwatch.errors import SimulationError
-from limbwatch.fsutil import atomic_write_bytes, atomic_write_text
+from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import ARRAY_ORDER, Condition
 from limbwatch.sim.cyclic import GaitKind
 from limbwatch.sim.engine import SensorNoise, TrialSpec, random_spec, run_trial
 from limbwatch.sim.gaits import Policy, StumpPose
 from limbwatch.sim.robot import Terrain
+from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
 from limbwatch.sim.serial import render_log
 from limbwatch.trial import Trial
 
@@ -280,19 +280,7 @@ def simulate_one(spec: TrialSpec, with_motors: bool = False) -> tuple[int, bytes
 
 
 def _run_local(specs: list[TrialSpec], jobs: int, with_motors: bool = False):
-    if jobs <= 1:
-        for spec in specs:
-            yield simulate_one(spec, with_motors)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-        # Longest first: better packing of the workers.
-        order = sorted(specs, key=lambda s: -s.gait_s)
-        futures = [ex.submit(simulate_one, s, with_motors) for s in order]
-        for f in as_completed(futures):
-            yield f.result()
+    return run_local(simulate_one, specs, jobs, with_motors)
 
 
 def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None, with_motors: bool = False):
@@ -336,33 +324,27 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
     by_index = {s.index: s for s in specs}
     bag = fmt == "rosbag2"
     results = _run_local(specs, jobs, bag) if executor == "local" else _run_ray(specs, jobs, address, bag)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), unit="trial", desc=f"simulate {preset}")
-    summaries: dict[int, dict] = {}
-    t0 = time.perf_counter()
-    try:
-        for index, data, summary, motors in results:
-            spec = by_index[index]
-            _write_trial(out / trial_relpath(spec, fmt), data, fmt, motors)
-            summaries[index] = summary
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
-    rows = []
-    for spec in specs:
-        s = summaries[spec.index]
-        rows.append({"file": trial_relpath(spec, fmt), "condition": spec.condition.name, "trial": spec.index,
-                     "speed_mps": f"{spec.speed_mps:.2f}", "distance_m": f"{s['distance_m']:.2f}",
-                     "policy": spec.policy_label, "fault_time_ms": spec.fault_time_ms})
-    write_manifest(out / "manifest.csv", rows)
+    summaries, wall = write_results(
+        results, lambda index, data, motors: _write_trial(out / trial_relpath(by_index[index], fmt), data, fmt, motors),
+        total=len(specs), desc=f"simulate {preset}", progress=progress)
+    write_manifest(out / "manifest.csv", _manifest_rows(specs, summaries, fmt))
     if any(spec.label is not None for spec in specs):
         _write_trials_sidecar(out / TRIALS_SIDECAR, specs, summaries, fmt)
+    report = _dataset_report(specs, summaries, preset=preset, seed=seed, clean=clean, lost_leg=lost_leg)
+    write_json(out / "validation.json", report, sort_keys=True)
+    write_json(out / "timing.json", timing_report(summaries, wall_s=wall, jobs=jobs, executor=executor, steps=True))
+    return out
+
+
+def _manifest_rows(specs: list[TrialSpec], summaries: dict[int, dict], fmt: str) -> list[dict]:
+    return [{"file": trial_relpath(spec, fmt), "condition": spec.condition.name, "trial": spec.index,
+             "speed_mps": f"{spec.speed_mps:.2f}", "distance_m": f"{summaries[spec.index]['distance_m']:.2f}",
+             "policy": spec.policy_label, "fault_time_ms": spec.fault_time_ms} for spec in specs]
+
+
+def _dataset_report(specs: list[TrialSpec], summaries: dict[int, dict], *, preset: str, seed: int, clean: bool,
+                    lost_leg: StumpPose | str | None) -> dict:
+    """``validation.json``: the validation summary, the run's settings, a zoo preset's per-gait summary."""
     report = validation_summary([summaries[s.index] for s in specs])
     report["preset"] = preset
     report["seed"] = seed
@@ -373,17 +355,7 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
         report["ok"] = bool(report["ok"] and all(z["ok"] for z in report["zoo"].values()))
     else:
         report["lost_leg"] = StumpPose(lost_leg if lost_leg is not None else StumpPose.STOW).value
-    atomic_write_text(out / "validation.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
-    # Timing is not part of the data (it would break byte-identical outputs): a separate file.
-    sim_s = sum(s["sim_s"] for s in summaries.values())
-    cpu_s = sum(s["wall_s"] for s in summaries.values())
-    timing = {"wall_s": round(wall, 2), "jobs": jobs, "executor": executor, "trials": len(specs),
-              "simulated_s": round(sim_s, 1), "worker_s": round(cpu_s, 1),
-              "real_time_factor_per_worker": round(sim_s / cpu_s, 3) if cpu_s else None,
-              "steps_per_s_per_worker": round(sum(s["steps"] for s in summaries.values()) / cpu_s)
-              if cpu_s else None}
-    atomic_write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
-    return out
+    return report
 
 
 #: Per-trial conditions of a zoo dataset beside the manifest (the manifest keeps the spec's columns).
@@ -394,18 +366,13 @@ SIDECAR_COLUMNS = ("file", "gait", "stepping", "controller", "stump_pose", "midr
 
 
 def _write_trials_sidecar(path: Path, specs: list[TrialSpec], summaries: dict[int, dict], fmt: str = "text") -> None:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(SIDECAR_COLUMNS)
+    rows = [SIDECAR_COLUMNS]
     for spec in specs:
         s = dict(summaries[spec.index], file=trial_relpath(spec, fmt))
         s["midrun"] = int(bool(s["midrun"]))
         s["upright"] = int(bool(s["upright"]))
-        w.writerow(["" if s.get(c) is None else s.get(c) for c in SIDECAR_COLUMNS])
-    atomic_write_text(path, buf.getvalue())
+        rows.append(["" if s.get(c) is None else s.get(c) for c in SIDECAR_COLUMNS])
+    write_csv(path, rows)
 
 
 #: The issue's thresholds.
@@ -442,13 +409,8 @@ def validation_summary(summaries: Iterable[dict]) -> dict:
     per = {k: _group_stats(groups[k]) for k in order if k in groups}
     checks = {}
     if "N" in per:
-        n = per["N"]
-        checks["intact_upright"] = {"value": n["upright_share"], "min": THRESHOLDS["intact_upright_share"],
-                                    "ok": n["upright_share"] >= THRESHOLDS["intact_upright_share"]}
-        ok = n["speed_ratio_mean"] is not None and abs(n["speed_ratio_mean"] - 1) <= THRESHOLDS[
-            "intact_speed_tolerance"]
-        checks["intact_speed"] = {"value": n["speed_ratio_mean"], "tolerance": THRESHOLDS["intact_speed_tolerance"],
-                                  "ok": bool(ok)}
+        checks.update(intact_checks(per["N"], upright_min=THRESHOLDS["intact_upright_share"],
+                                    speed_tolerance=THRESHOLDS["intact_speed_tolerance"]))
     for c in LOST_CONDITIONS:
         # The tripedal gait must stay up; a controller unaware of the loss (zoo trials) may fall.
         aware = [s for s in groups.get(c.name, []) if s.get("controller", "tripedal") == "tripedal"]
@@ -485,11 +447,8 @@ def zoo_summary(summaries: Iterable[dict]) -> dict:
         n = per.get("N")
         checks = {}
         if n is not None:
-            checks["intact_upright"] = {"value": n["upright_share"], "min": THRESHOLDS["intact_upright_share"],
-                                        "ok": n["upright_share"] >= THRESHOLDS["intact_upright_share"]}
-            ok = n["speed_ratio_mean"] is not None and abs(n["speed_ratio_mean"] - 1) <= ZOO_SPEED_TOLERANCE
-            checks["intact_speed"] = {"value": n["speed_ratio_mean"], "tolerance": ZOO_SPEED_TOLERANCE,
-                                      "ok": bool(ok)}
+            checks.update(intact_checks(n, upright_min=THRESHOLDS["intact_upright_share"],
+                                        speed_tolerance=ZOO_SPEED_TOLERANCE))
         out[gait] = {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values())}
     return out
 

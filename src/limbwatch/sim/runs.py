@@ -140,6 +140,16 @@ def write_results(results: Iterable[tuple], write: Callable[..., None], *, total
     return summaries, time.perf_counter() - t0
 
 
+def write_csv(path: Path, rows: Iterable[Iterable]) -> None:
+    """``rows`` (the header first) as a CSV with ``\n`` line ends, atomically."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
 def write_json(path: Path, obj: dict, *, sort_keys: bool = False) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=sort_keys) + "\n")
 

@@ -14,9 +14,6 @@ condition stays the limb, so the detectors and the Diagnoser read it unchanged.
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,11 +22,12 @@ import numpy as np
 
 from limbwatch.dataset import MANIFEST_COLUMNS
 from limbwatch.errors import SimulationError
-from limbwatch.fsutil import atomic_write_bytes, atomic_write_text
+from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import DISPLAY_ORDER, Limb
 from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
 from limbwatch.sim.a1.gait import Gait
 from limbwatch.sim.a1.robot import JOINTS, FaultKind
+from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
 
 A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot")
 FAULT_KINDS = (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED, FaultKind.WEAK)
@@ -120,30 +118,11 @@ def simulate_a1_one(spec: A1TrialSpec) -> tuple[int, bytes, dict]:
     return spec.index, run.csv, s
 
 
-def _results(specs: list[A1TrialSpec], jobs: int):
-    if jobs <= 1:
-        for s in specs:
-            yield simulate_a1_one(s)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-        futures = [ex.submit(simulate_a1_one, s) for s in sorted(specs, key=lambda s: -s.gait_s)]
-        for f in as_completed(futures):
-            yield f.result()
-
-
 def write_a1_manifest(path: Path, specs: list[A1TrialSpec], summaries: dict[int, dict]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(A1_MANIFEST_COLUMNS)
-    for s in specs:
-        m = summaries[s.index]
-        w.writerow([trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_mps:.2f}",
-                    f"{m['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
-                    "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait.value, "a1"])
-    atomic_write_text(path, buf.getvalue())
+    write_csv(path, [A1_MANIFEST_COLUMNS, *(
+        [trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_mps:.2f}",
+         f"{summaries[s.index]['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
+         "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait.value, "a1"] for s in specs)])
 
 
 def simulate_a1_dataset(out_dir, *, preset: str | A1Preset = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
@@ -153,33 +132,16 @@ def simulate_a1_dataset(out_dir, *, preset: str | A1Preset = "quick", seed: int 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     by_index = {s.index: s for s in specs}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), unit="trial", desc="simulate a1")
-    summaries: dict[int, dict] = {}
-    t0 = time.perf_counter()
-    try:
-        for index, data, summary in _results(specs, jobs):
-            atomic_write_bytes(out / trial_relpath(by_index[index]), data)
-            summaries[index] = summary
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
+    summaries, wall = write_results(
+        run_local(simulate_a1_one, specs, jobs),
+        lambda index, data: atomic_write_bytes(out / trial_relpath(by_index[index]), data),
+        total=len(specs), desc="simulate a1", progress=progress)
     write_a1_manifest(out / "manifest.csv", specs, summaries)
     report = a1_validation([summaries[s.index] for s in specs])
     report.update({"robot": "a1", "preset": preset if isinstance(preset, str) else preset.name, "seed": seed,
                    "clean": clean})
-    atomic_write_text(out / "validation.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
-    sim_s = sum(s["sim_s"] for s in summaries.values())
-    cpu_s = sum(s["wall_s"] for s in summaries.values())
-    timing = {"wall_s": round(wall, 2), "jobs": jobs, "trials": len(specs), "simulated_s": round(sim_s, 1),
-              "worker_s": round(cpu_s, 1), "real_time_factor_per_worker": round(sim_s / cpu_s, 3) if cpu_s else None}
-    atomic_write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
+    write_json(out / "validation.json", report, sort_keys=True)
+    write_json(out / "timing.json", timing_report(summaries, wall_s=wall, jobs=jobs))
     return out
 
 
@@ -206,13 +168,8 @@ def a1_validation(summaries: list[dict]) -> dict:
     intact = [s for s in summaries if not s["fault"]]
     checks = {}
     if intact:
-        g = _group(intact)
-        checks["intact_upright"] = {"value": g["upright_share"], "min": A1_THRESHOLDS["intact_upright_share"],
-                                    "ok": g["upright_share"] >= A1_THRESHOLDS["intact_upright_share"]}
-        ok = g["speed_ratio_mean"] is not None and abs(g["speed_ratio_mean"] - 1) <= A1_THRESHOLDS[
-            "intact_speed_tolerance"]
-        checks["intact_speed"] = {"value": g["speed_ratio_mean"], "tolerance": A1_THRESHOLDS["intact_speed_tolerance"],
-                                  "ok": bool(ok)}
+        checks.update(intact_checks(_group(intact), upright_min=A1_THRESHOLDS["intact_upright_share"],
+                                    speed_tolerance=A1_THRESHOLDS["intact_speed_tolerance"]))
     return {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
             "trials": [{k: v for k, v in s.items() if k != "wall_s"} for s in summaries]}
 
