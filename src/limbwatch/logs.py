@@ -196,11 +196,31 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
         pa.large_binary(), n_lines, [None, pa.py_buffer(offsets), pa.py_buffer(data)]
     )
     ok = pc.match_substring_regex(lines, _RECORD).to_numpy(zero_copy_only=False)
-    bad_idx = np.flatnonzero(~ok)
     good_idx = np.flatnonzero(ok)
+    _count_other_lines(data, offsets, ok, report, source, strict)
+    if good_idx.size == 0:
+        raise ParseError(f"no records in {n_lines} line(s){_encoding_hint(data)}", path=source,
+                         reason="empty")
+    table = _convert(data, offsets, ok, lines)
+    limb, time_ms, line_nos = table[:, 0], table[:, 1], good_idx + 1
+    keep, bad_reason = _valid_records(table)
+    _report_dropped(keep, bad_reason, line_nos, report, source, strict)
+    records = _limb_records(keep, limb, time_ms, table[:, 2:], line_nos)
+    report.records_kept = int(keep.sum())
+    if report.records_kept == 0:
+        raise ParseError(f"no valid records in {n_lines} line(s)", path=source, reason="empty")
+    return Trial(records=records, channels=LOG_V1_CHANNELS, source=source, report=report)
+
+
+def _count_other_lines(data: bytes, offsets: np.ndarray, ok: np.ndarray, report: ParseReport, source: str | None,
+                       strict: bool) -> None:
+    """Count the lines that are not records (``~ok``) in ``report``: blanks, comments and headers apart, the
+    others skipped by reason (``strict``: the first raises)."""
+    good_idx = np.flatnonzero(ok)
+    n_lines = len(offsets) - 1
     first_rec = int(good_idx[0]) + 1 if good_idx.size else n_lines + 1
     last_rec = int(good_idx[-1]) + 1 if good_idx.size else 0
-    for i in bad_idx:
+    for i in np.flatnonzero(~ok):
         line_no = int(i) + 1
         raw = data[offsets[i]:offsets[i + 1]]
         reason = _classify(raw, line_no, first_rec, last_rec)
@@ -215,27 +235,29 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
                 raise ParseError(f"line is not a record ({reason})", path=source, line=line_no,
                                  reason=reason)
             report.skip(reason, line_no)
-    if good_idx.size == 0:
-        raise ParseError(f"no records in {n_lines} line(s){_encoding_hint(data)}", path=source,
-                         reason="empty")
-    table = _convert(data, offsets, ok, lines)
-    limb = table[:, 0]
-    time_ms = table[:, 1]
-    values = table[:, 2:]
-    line_nos = good_idx + 1
 
-    keep = np.ones(good_idx.size, dtype=bool)
-    bad_reason = np.full(good_idx.size, "", dtype=object)
+
+def _valid_records(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(keep, bad_reason)`` of the record lines' fields ``table`` (n, 6): a record is dropped for a value that is
+    not finite (or beyond float32), a limb out of range, or its time out of order."""
+    limb = table[:, 0]
+    keep = np.ones(table.shape[0], dtype=bool)
+    bad_reason = np.full(table.shape[0], "", dtype=object)
     finite = (np.abs(table) <= MAX_ABS_VALUE).all(axis=1)  # NaN, infinity, or beyond float32
     bad_reason[~finite] = "non_finite"
     keep &= finite
     in_range = (limb >= 0) & (limb <= 3)
     bad_reason[keep & ~in_range] = "limb_out_of_range"
     keep &= in_range
-    # Time order, per limb: the fewest records are dropped so that the limb's remaining times
-    # never decrease (a longest non-decreasing run, the earliest records among equals). A record
-    # below the limb's previous kept record is ``time_backwards``; one above its next kept record
-    # (a garbled time stamp far ahead) is ``time_outlier``, and does not cost the records after it.
+    _drop_out_of_order(keep, bad_reason, limb, table[:, 1])
+    return keep, bad_reason
+
+
+def _drop_out_of_order(keep: np.ndarray, bad_reason: np.ndarray, limb: np.ndarray, time_ms: np.ndarray) -> None:
+    """Time order, per limb, in place: the fewest records are dropped so that the limb's remaining times
+    never decrease (a longest non-decreasing run, the earliest records among equals). A record
+    below the limb's previous kept record is ``time_backwards``; one above its next kept record
+    (a garbled time stamp far ahead) is ``time_outlier``, and does not cost the records after it."""
     for code in range(4):
         sel = np.flatnonzero(keep & (limb == code))
         if sel.size < 2:
@@ -251,18 +273,28 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
         bad_reason[sel[out[back]]] = "time_backwards"
         bad_reason[sel[out[~back]]] = "time_outlier"
         keep[sel[out]] = False
+
+
+def _report_dropped(keep: np.ndarray, bad_reason: np.ndarray, line_nos: np.ndarray, report: ParseReport,
+                    source: str | None, strict: bool) -> None:
+    """Count the dropped records by reason (the first five lines of each named; ``strict``: the first raises)."""
     dropped = np.flatnonzero(~keep)
-    if dropped.size:
-        if strict:
-            i = int(dropped[0])
-            raise ParseError(f"line is not a valid record ({bad_reason[i]})", path=source,
-                             line=int(line_nos[i]), reason=str(bad_reason[i]))
-        for reason in ("non_finite", "limb_out_of_range", "time_backwards", "time_outlier"):
-            sel = dropped[bad_reason[dropped] == reason]
-            for j in sel[:5]:
-                report.skip(reason, int(line_nos[j]))
-            if sel.size > 5:
-                report.skipped_by_reason[reason] += int(sel.size) - min(5, int(sel.size))
+    if not dropped.size:
+        return
+    if strict:
+        i = int(dropped[0])
+        raise ParseError(f"line is not a valid record ({bad_reason[i]})", path=source,
+                         line=int(line_nos[i]), reason=str(bad_reason[i]))
+    for reason in ("non_finite", "limb_out_of_range", "time_backwards", "time_outlier"):
+        sel = dropped[bad_reason[dropped] == reason]
+        for j in sel[:5]:
+            report.skip(reason, int(line_nos[j]))
+        if sel.size > 5:
+            report.skipped_by_reason[reason] += int(sel.size) - min(5, int(sel.size))
+
+
+def _limb_records(keep: np.ndarray, limb: np.ndarray, time_ms: np.ndarray, values: np.ndarray,
+                  line_nos: np.ndarray) -> dict[Limb, LimbRecords]:
     records: dict[Limb, LimbRecords] = {}
     for limb_enum in ARRAY_ORDER:
         sel = keep & (limb == limb_enum.code)
@@ -272,10 +304,7 @@ def _parse_bytes(data: bytes, source: str | None, strict: bool) -> Trial:
                 values=np.ascontiguousarray(values[sel]),
                 lines=line_nos[sel],
             )
-    report.records_kept = int(keep.sum())
-    if report.records_kept == 0:
-        raise ParseError(f"no valid records in {n_lines} line(s)", path=source, reason="empty")
-    return Trial(records=records, channels=LOG_V1_CHANNELS, source=source, report=report)
+    return records
 
 
 def _convert(data: bytes, offsets: np.ndarray, ok: np.ndarray, lines: pa.Array) -> np.ndarray:
