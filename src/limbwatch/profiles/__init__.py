@@ -125,92 +125,119 @@ def parse_profile(data: Mapping, *, path: str | Path | None = None) -> Profile:
     p = str(path) if path is not None else None
     _unknown(data, _TOP_KEYS, p, "")
     name = _str(data, "name", p, "")
-    rate = data.get("rate_hz")
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not rate > 0:
-        raise ProfileError("must be a positive number (Hz)", path=p, key="rate_hz")
-    joints = _table(data.get("joints", {}), p, "joints")
+    rate = _positive(data.get("rate_hz"), p, "rate_hz", "(Hz)")
+    per_role = _roles(_table(data.get("joints", {}), p, "joints"), p)
+    roles = tuple(per_role)
+    sources = tuple(s for r in roles for s in per_role[r])
+    channel_names = _unique_channels(sources, p)
+    maps = _limbs(_table(data.get("limbs", {}), p, "limbs"), roles, p)
+    motion = _motion(_table(data.get("motion", {}), p, "motion"), channel_names, p)
+    desc = data.get("description", "")
+    if not isinstance(desc, str):
+        raise ProfileError("must be a string", path=p, key="description")
+    return Profile(name=name, description=desc, rate_hz=rate, motion=motion, roles=roles, sources=sources,
+                   limbs=tuple(maps[lb] for lb in ARRAY_ORDER if lb in maps), path=p)
+
+
+def _positive(v, path, key: str, unit: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+        raise ProfileError(f"must be a positive number {unit}", path=path, key=key)
+    return float(v)
+
+
+def _roles(joints: Mapping, path) -> dict[str, list[ChannelSource]]:
+    """``[joints.<role>]``: each role's channels, in the profile's role order."""
     if not joints:
-        raise ProfileError("no joint roles defined", path=p, key="joints")
-    roles: list[str] = []
+        raise ProfileError("no joint roles defined", path=path, key="joints")
     per_role: dict[str, list[ChannelSource]] = {}
     for role, jd in joints.items():
         key = f"joints.{role}"
-        jd = _table(jd, p, key)
-        _unknown(jd, _JOINT_KEYS, p, key)
+        jd = _table(jd, path, key)
+        _unknown(jd, _JOINT_KEYS, path, key)
         chans = jd.get("channels")
         if not isinstance(chans, list) or not chans:
-            raise ProfileError("needs a non-empty list of channels", path=p, key=f"{key}.channels")
-        out = []
-        for i, cd in enumerate(chans):
-            ckey = f"{key}.channels[{i}]"
-            cd = _table(cd, p, ckey)
-            _unknown(cd, _CHANNEL_KEYS, p, ckey)
-            cname = _str(cd, "name", p, ckey)
-            field = _str(cd, "source", p, ckey)
-            if field not in SOURCES:
-                raise ProfileError(f"{field!r} is not a JointState field ({', '.join(SOURCES)})", path=p,
-                                   key=f"{ckey}.source")
-            unit = _str(cd, "unit", p, ckey)
-            trial_name = _str(cd, "as", p, ckey, required=False, default=f"{role}_{cname}")
-            out.append(ChannelSource(Channel(trial_name, unit, _str(cd, "description", p, ckey, required=False)),
-                                     role, field))
-        roles.append(role)
-        per_role[role] = out
-    sources = tuple(s for r in roles for s in per_role[r])
-    seen_ch: dict[str, str] = {}
+            raise ProfileError("needs a non-empty list of channels", path=path, key=f"{key}.channels")
+        per_role[role] = [_channel(role, cd, path, f"{key}.channels[{i}]") for i, cd in enumerate(chans)]
+    return per_role
+
+
+def _channel(role: str, cd, path, key: str) -> ChannelSource:
+    """One ``{ name, source, unit, as?, description? }`` of a role's channels."""
+    cd = _table(cd, path, key)
+    _unknown(cd, _CHANNEL_KEYS, path, key)
+    cname = _str(cd, "name", path, key)
+    field = _str(cd, "source", path, key)
+    if field not in SOURCES:
+        raise ProfileError(f"{field!r} is not a JointState field ({', '.join(SOURCES)})", path=path,
+                           key=f"{key}.source")
+    unit = _str(cd, "unit", path, key)
+    trial_name = _str(cd, "as", path, key, required=False, default=f"{role}_{cname}")
+    return ChannelSource(Channel(trial_name, unit, _str(cd, "description", path, key, required=False)), role, field)
+
+
+def _unique_channels(sources: tuple[ChannelSource, ...], path) -> tuple[str, ...]:
+    """The trial channels' names; a name given twice is refused."""
+    seen: dict[str, str] = {}
     for s in sources:
-        if s.channel.name in seen_ch:
-            raise ProfileError(f"channel name {s.channel.name!r} is given twice", path=p,
-                               key=f"joints.{s.role}")
-        seen_ch[s.channel.name] = s.role
-    limbs_t = _table(data.get("limbs", {}), p, "limbs")
+        if s.channel.name in seen:
+            raise ProfileError(f"channel name {s.channel.name!r} is given twice", path=path, key=f"joints.{s.role}")
+        seen[s.channel.name] = s.role
+    return tuple(seen)
+
+
+def _limbs(limbs_t: Mapping, roles: tuple[str, ...], path) -> dict[Limb, LimbMap]:
+    """``[limbs.<name>]``: each limb's :class:`Limb` and its joint of every role; a limb or a joint given twice
+    is refused."""
     if not limbs_t:
-        raise ProfileError("no limbs defined", path=p, key="limbs")
+        raise ProfileError("no limbs defined", path=path, key="limbs")
     maps: dict[Limb, LimbMap] = {}
     joint_owner: dict[str, str] = {}
     for lname, ld in limbs_t.items():
         key = f"limbs.{lname}"
-        ld = _table(ld, p, key)
-        _unknown(ld, _LIMB_KEYS, p, key)
+        ld = _table(ld, path, key)
+        _unknown(ld, _LIMB_KEYS, path, key)
         try:
-            limb = Limb.parse(_str(ld, "limb", p, key))
+            limb = Limb.parse(_str(ld, "limb", path, key))
         except ValueError as exc:
-            raise ProfileError(str(exc), path=p, key=f"{key}.limb") from None
+            raise ProfileError(str(exc), path=path, key=f"{key}.limb") from None
         if limb in maps:
-            raise ProfileError(f"{limb.name} is already the limb {maps[limb].name!r}", path=p, key=f"{key}.limb")
+            raise ProfileError(f"{limb.name} is already the limb {maps[limb].name!r}", path=path, key=f"{key}.limb")
         jt = ld.get("joints")
         if not isinstance(jt, Mapping) or not jt:
-            raise ProfileError("a limb needs at least one joint", path=p, key=f"{key}.joints")
-        for role, jname in jt.items():
-            jkey = f"{key}.joints.{role}"
-            if role not in per_role:
-                raise ProfileError(f"unknown joint {role!r} (the profile defines {', '.join(roles)})", path=p,
-                                   key=jkey)
-            if not isinstance(jname, str) or not jname.strip():
-                raise ProfileError("must be the joint's name in the log", path=p, key=jkey)
-            if jname in joint_owner:
-                raise ProfileError(f"joint {jname!r} is already in limb {joint_owner[jname]!r}", path=p, key=jkey)
-            joint_owner[jname] = lname
-        missing = [r for r in roles if r not in jt]
-        if missing:
-            raise ProfileError(f"lacks the joint(s) {', '.join(missing)} every limb has", path=p,
-                               key=f"{key}.joints")
+            raise ProfileError("a limb needs at least one joint", path=path, key=f"{key}.joints")
+        _check_limb_joints(lname, jt, roles, joint_owner, path, key)
         maps[limb] = LimbMap(lname, limb, tuple((r, str(jt[r]).strip()) for r in roles))
-    motion_t = _table(data.get("motion", {}), p, "motion")
-    _unknown(motion_t, _MOTION_KEYS, p, "motion")
-    mch = _str(motion_t, "channel", p, "motion")
-    if mch not in seen_ch:
-        raise ProfileError(f"{mch!r} is not one of the channels ({', '.join(seen_ch)})", path=p,
+    return maps
+
+
+def _check_limb_joints(lname: str, jt: Mapping, roles: tuple[str, ...], joint_owner: dict[str, str], path,
+                       key: str) -> None:
+    """A limb's joints: known roles, names not in another limb (``joint_owner``, updated), every role there."""
+    for role, jname in jt.items():
+        jkey = f"{key}.joints.{role}"
+        if role not in roles:
+            raise ProfileError(f"unknown joint {role!r} (the profile defines {', '.join(roles)})", path=path,
+                               key=jkey)
+        if not isinstance(jname, str) or not jname.strip():
+            raise ProfileError("must be the joint's name in the log", path=path, key=jkey)
+        if jname in joint_owner:
+            raise ProfileError(f"joint {jname!r} is already in limb {joint_owner[jname]!r}", path=path, key=jkey)
+        joint_owner[jname] = lname
+    missing = [r for r in roles if r not in jt]
+    if missing:
+        raise ProfileError(f"lacks the joint(s) {', '.join(missing)} every limb has", path=path,
+                           key=f"{key}.joints")
+
+
+def _motion(motion_t: Mapping, channel_names: tuple[str, ...], path) -> MotionSpec:
+    """``[motion]``: the channel and the RMS above which the robot is in motion."""
+    _unknown(motion_t, _MOTION_KEYS, path, "motion")
+    mch = _str(motion_t, "channel", path, "motion")
+    if mch not in channel_names:
+        raise ProfileError(f"{mch!r} is not one of the channels ({', '.join(channel_names)})", path=path,
                            key="motion.channel")
-    thr = motion_t.get("rms_threshold")
-    if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not thr > 0:
-        raise ProfileError("must be a positive number (in the channel's unit)", path=p, key="motion.rms_threshold")
-    desc = data.get("description", "")
-    if not isinstance(desc, str):
-        raise ProfileError("must be a string", path=p, key="description")
-    return Profile(name=name, description=desc, rate_hz=float(rate), motion=MotionSpec(mch, float(thr)),
-                   roles=tuple(roles), sources=sources,
-                   limbs=tuple(maps[lb] for lb in ARRAY_ORDER if lb in maps), path=p)
+    thr = _positive(motion_t.get("rms_threshold"), path, "motion.rms_threshold", "(in the channel's unit)")
+    return MotionSpec(mch, thr)
 
 
 def shipped_profiles() -> tuple[str, ...]:
