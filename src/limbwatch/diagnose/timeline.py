@@ -93,8 +93,6 @@ def _check(data: TimelineData) -> int:
 def timeline_figure(data: TimelineData):
     """The matplotlib figure of :func:`plot_timeline`."""
     plt = _plt()
-    from matplotlib.patches import Patch
-
     _check(data)
     t = np.asarray(data.time_s, dtype=np.float64)
     edges = _edges(t)
@@ -102,19 +100,36 @@ def timeline_figure(data: TimelineData):
     heights = [1.0] * nl + [1.3, 1.1, 0.35]
     fig, axes = plt.subplots(nl + 3, 1, figsize=(12, 1.15 * nl + 3.4), sharex=True,
                              gridspec_kw={"height_ratios": heights, "hspace": 0.12})
-    not_gate = _runs(~np.asarray(data.gate, dtype=bool))
+    not_gate = [(edges[a], edges[b]) for a, b in _runs(~np.asarray(data.gate, dtype=bool))]
+    _signal_panels(plt, axes[:nl], data, t)
+    _shade(axes[nl], not_gate)
+    _evidence_panel(axes[nl], data, t)
+    _shade(axes[nl + 1], not_gate)
+    _statistic_panel(axes[nl + 1], data, t)
+    _verdict_panel(plt, axes[nl + 2], data, edges)
+    if t.size:
+        axes[nl + 2].set_xlim(edges[0], edges[-1])
+    if data.title:
+        fig.suptitle(data.title, fontsize=11, y=0.995)
+    return fig
 
-    def shade(ax):
-        for a, b in not_gate:
-            ax.axvspan(edges[a], edges[b], color="#e2e2e2", lw=0, zorder=0)
 
-    def marks(ax):
-        if data.fault_time_s is not None:
-            ax.axvline(data.fault_time_s, color=FAULT_COLOUR, lw=1.6, ls="--", zorder=5)
-        if data.alarm_time_s is not None:
-            ax.axvline(data.alarm_time_s, color="k", lw=1.2, ls=":", zorder=5)
+def _shade(ax, spans: list[tuple[float, float]]) -> None:
+    """Grey spans where the ticks are not evidence."""
+    for a, b in spans:
+        ax.axvspan(a, b, color="#e2e2e2", lw=0, zorder=0)
 
-    # 1. signals, one row per limb
+
+def _marks(ax, data: TimelineData) -> None:
+    """The fault time and the first alarm as vertical lines."""
+    if data.fault_time_s is not None:
+        ax.axvline(data.fault_time_s, color=FAULT_COLOUR, lw=1.6, ls="--", zorder=5)
+    if data.alarm_time_s is not None:
+        ax.axvline(data.alarm_time_s, color="k", lw=1.2, ls=":", zorder=5)
+
+
+def _signal_panels(plt, axes, data: TimelineData, t: np.ndarray) -> None:
+    """1. per limb, its extension (left axis, the limb's colour) and its motor currents (right axis, grey)."""
     cur_lim = np.nanmax(np.abs(np.concatenate([data.current_alpha_a.ravel(), data.current_beta_a.ravel(),
                                                [0.0]])))
     ext = data.extension_m[np.isfinite(data.extension_m)]
@@ -136,15 +151,16 @@ def timeline_figure(data: TimelineData):
             tw.set_ylim(-1.1 * cur_lim, 1.1 * cur_lim)
         tw.set_ylabel("current (A)", fontsize=8)
         tw.tick_params(labelsize=8)
-        marks(ax)
+        _marks(ax, data)
     axes[0].legend(handles=[plt.Line2D([], [], color="k", lw=1.1, label="extension (limb colour, left axis)"),
                             plt.Line2D([], [], color="#7f7f7f", lw=0.8, label="motor current alpha (right axis)"),
                             plt.Line2D([], [], color="#7f7f7f", lw=0.8, ls="--",
                                        label="motor current beta (right axis)")],
                    loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, fontsize=8, frameon=False)
-    # 2. evidence
-    ax = axes[nl]
-    shade(ax)
+
+
+def _evidence_panel(ax, data: TimelineData, t: np.ndarray) -> None:
+    """2. each limb's evidence (intact standard deviations)."""
     for j, name in enumerate(data.limbs):
         col = data.evidence[:, j]
         if np.isfinite(col).any():
@@ -154,10 +170,11 @@ def timeline_figure(data: TimelineData):
     ax.tick_params(labelsize=8)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", fontsize=8, ncol=len(data.limbs), frameon=True)
-    marks(ax)
-    # 3. alarm statistic
-    ax = axes[nl + 1]
-    shade(ax)
+    _marks(ax, data)
+
+
+def _statistic_panel(ax, data: TimelineData, t: np.ndarray) -> None:
+    """3. the alarm statistic over its threshold, against 1."""
     ax.plot(t, data.statistic, color="k", lw=1.3, label="alarm statistic / h")
     ax.axhline(1.0, color=FAULT_COLOUR, lw=1.0, label="threshold (alarm above 1)")
     top = float(np.nanmax(np.concatenate([np.asarray(data.statistic, float), [1.0]])))
@@ -165,9 +182,11 @@ def timeline_figure(data: TimelineData):
     ax.set_ylabel("statistic / h", fontsize=8)
     ax.tick_params(labelsize=8)
     ax.legend(loc="upper left", fontsize=8, ncol=2)
-    marks(ax)
-    # 4. verdict band
-    ax = axes[nl + 2]
+    _marks(ax, data)
+
+
+def _verdict_panel(plt, ax, data: TimelineData, edges: np.ndarray) -> None:
+    """4. the verdict over time as a coloured band, with the figure's legend of verdicts and marks below."""
     verdict = np.asarray(data.verdict).astype(str)
     seen = []
     for v in dict.fromkeys(verdict.tolist()):
@@ -176,7 +195,17 @@ def timeline_figure(data: TimelineData):
         seen.append(v)
     ax.set_yticks([])
     ax.set_ylabel("verdict", fontsize=8, rotation=0, ha="right", va="center")
-    marks(ax)
+    _marks(ax, data)
+    handles = _verdict_legend(plt, data, seen)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -1.9), ncol=len(handles), fontsize=8,
+              frameon=False)
+    ax.set_xlabel("time since the start of the trial (s)", fontsize=9)
+    ax.tick_params(labelsize=8)
+
+
+def _verdict_legend(plt, data: TimelineData, seen: list[str]) -> list:
+    from matplotlib.patches import Patch
+
     order = ["N", *data.limbs, "unknown"]
     handles = [Patch(color=VERDICT_COLOURS.get(v, "#000000"), label="N (intact)" if v == "N" else
                      ("unknown" if v == "unknown" else f"{v} lost")) for v in order if v in seen]
@@ -185,15 +214,7 @@ def timeline_figure(data: TimelineData):
     if data.alarm_time_s is not None:
         handles.append(plt.Line2D([], [], color="k", lw=1.2, ls=":", label="first alarm"))
     handles.append(Patch(color="#e2e2e2", label="not evidence (rest, landing)"))
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -1.9), ncol=len(handles), fontsize=8,
-              frameon=False)
-    ax.set_xlabel("time since the start of the trial (s)", fontsize=9)
-    ax.tick_params(labelsize=8)
-    if t.size:
-        ax.set_xlim(edges[0], edges[-1])
-    if data.title:
-        fig.suptitle(data.title, fontsize=11, y=0.995)
-    return fig
+    return handles
 
 
 def plot_timeline(data: TimelineData) -> bytes:
