@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from limbwatch.errors import ParseError, SimulationError
+from limbwatch.errors import InputError, ParseError, SimulationError
 from limbwatch.jointcsv import format_joint_csv, is_joint_csv, parse_joint_csv
 from limbwatch.limbs import Limb
 from limbwatch.sim.a1 import motor as mot
@@ -89,7 +89,7 @@ def test_joint_csv_errors_name_the_line():
         parse_joint_csv(short.encode(), source="x.csv")
     header = "\n".join([lines[0], lines[1].replace("FR_hip_q_rad", "XX_hip_q_rad"), *lines[2:]])
     assert not is_joint_csv(header.encode())
-    with pytest.raises(ParseError, match=r":2: header column 'XX_hip_q_rad'"):
+    with pytest.raises(InputError, match=r":2: the CSV header fits no shipped profile"):
         parse_joint_csv(header.encode(), source="x.csv")
 
 

@@ -1,36 +1,39 @@
-"""JointState CSV: a 12-joint quadruped's joint log as one CSV, read into a :class:`~limbwatch.trial.Trial`.
+"""Joint CSVs: a robot's joint log as one CSV, read into a :class:`~limbwatch.trial.Trial` (the one reader of
+them: :func:`read_joint_csv` for a file, :func:`parse_joint_csv` for its bytes), and written.
 
-The format (what ``limbwatch simulate --robot a1`` writes; a ROS 2 ``sensor_msgs/JointState``
-topic exported one message per row looks the same):
+* UTF-8 text, comma-separated; lines starting with ``#`` before the header are comments.
+* The header: a time column (``time_ms``, the robot's clock in ms, or ``time_s``), then the
+  robot profile's columns ``<limb>_<channel>`` (:meth:`limbwatch.profiles.Profile.csv_columns`;
+  ``FR_hip_q``...). The profile is given, else the one shipped profile whose columns the header has.
+* One row per tick; a limb whose cells are all empty has no record there (a gap); a bad cell
+  skips that limb's record, counted by reason, or (``strict``) raises naming the line.
 
-* UTF-8 text, comma-separated, ``\\n`` line ends; lines starting with ``#`` are comments.
-* The first non-comment line is the header: ``time_ms`` (the robot's clock, ms; the
-  message stamp), then one column per joint and signal named
-  ``<LEG>_<joint>_<signal>``: ``LEG`` in ``FR, FL, RR, RL`` (Unitree's names; limbwatch's
-  limbs ``RF, LF, RB, LB``), ``joint`` any name without ``_`` (``hip``, ``thigh``, ``calf``),
-  ``signal`` one of ``q_rad`` (position), ``dq_radps`` (velocity), ``tau_Nm`` (effort),
-  ``current_A`` (motor current). Every leg must have the same joints and signals.
-* One row per tick (one message): all joints at once; a lost message is a missing row.
-  Time must not go backwards.
-
-The Trial has, per limb, the channels ``<joint>_<signal>`` in header order (for the A1:
-``hip_q_rad, hip_dq_radps, hip_tau_Nm, hip_current_A, thigh_..., calf_...``: 12 per limb).
-A bad file raises :class:`~limbwatch.errors.ParseError` naming file, line and problem.
+The JointState CSV the A1 simulator writes (:func:`format_joint_csv`) is one of them, read with
+the ``a1`` profile: ``time_ms`` then ``<LEG>_<joint>_<signal>``, ``LEG`` in ``FR, FL, RR, RL``
+(Unitree's names; limbwatch's limbs ``RF, LF, RB, LB``), ``joint`` in ``hip, thigh, calf``,
+``signal`` one of ``q_rad`` (position), ``dq_radps`` (velocity), ``tau_Nm`` (effort),
+``current_A`` (motor current): 12 channels per limb, ``hip_q_rad, hip_dq_radps, ...``.
+A bad file raises :class:`~limbwatch.errors.ParseError` (or ``InputError``) naming file, line and problem.
 """
 
 from __future__ import annotations
 
+import csv
 import io
-import warnings
+import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
-from limbwatch.errors import ParseError
+from limbwatch.errors import InputError, ParseError
 from limbwatch.limbs import Limb
-from limbwatch.trial import Channel, LimbRecords, MotionSpec, ParseReport, Trial
+from limbwatch.profiles import Profile, load_profile, shipped_profiles
+from limbwatch.trial import Channel, LimbRecords, ParseReport, Trial
 
 TIME_COLUMN = "time_ms"
+#: The time columns a joint CSV may start with, and their scale to ms.
+TIME_COLUMNS = {"time_ms": 1.0, "time_s": 1000.0}
 LEG_LIMB: dict[str, Limb] = {"FR": Limb.RF, "FL": Limb.LF, "RR": Limb.RB, "RL": Limb.LB}
 LIMB_LEG: dict[Limb, str] = {v: k for k, v in LEG_LIMB.items()}
 LEG_ORDER: tuple[str, ...] = ("FR", "FL", "RR", "RL")
@@ -61,145 +64,141 @@ def joint_channels(joints: Sequence[str]) -> tuple[Channel, ...]:
     return tuple(Channel(f"{j}_{s}", unit, f"{j} {desc}") for j in joints for s, (unit, desc) in SIGNALS.items())
 
 
-def _split_column(name: str, path: str | None, line: int) -> tuple[str, str, str]:
-    leg, _, rest = name.partition("_")
-    joint, _, signal = rest.partition("_")
-    if leg not in LEG_LIMB or not joint or signal not in SIGNALS:
-        raise ParseError(f"header column {name!r} is not <LEG>_<joint>_<signal> with LEG in "
-                         f"{', '.join(LEG_ORDER)} and signal in {', '.join(SIGNALS)}", path=path, line=line,
-                         reason="header")
-    return leg, joint, signal
-
-
-def parse_joint_csv(data: bytes, *, source: str | None = None) -> Trial:
-    """The Trial of a JointState CSV (see the module docstring)."""
+def parse_joint_csv(data: bytes, *, source: str | None = None, profile: str | Path | Profile | None = None,
+                    strict: bool = True) -> Trial:
+    """The Trial of a joint CSV's bytes (see :func:`read_joint_csv`); ``strict`` (the default here: the bytes
+    of a JointState CSV the simulator wrote, read through :func:`limbwatch.logs.parse_log_bytes`) raises at the
+    first bad row, naming its line."""
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ParseError(f"not UTF-8 text (byte {exc.start})", path=source, reason="encoding") from None
-    fast = _parse_fast(text, source)
-    if fast is not None:
-        return fast
-    return _parse_checked(text, source)
+    return _read_text(text, source, profile, strict)
 
 
-def _parse_fast(text: str, source: str | None) -> Trial | None:
-    """numpy's C reader for a well-formed file; ``None`` sends it to the line-by-line reader (for the error)."""
-    head = []
-    pos = 0
-    while True:  # comments and blank lines before the header
-        end = text.find("\n", pos)
-        line = text[pos:] if end < 0 else text[pos:end]
-        if line.strip() and not line.strip().startswith("#"):
-            break
-        if end < 0:
-            return None
-        head.append(line)
-        pos = end + 1
-    header_line = len(head) + 1
-    columns = [c.strip() for c in line.split(",")]
-    body = "" if end < 0 else text[end + 1:]
-    if columns[0] != TIME_COLUMN or "#" in body:
-        return None
+def read_joint_csv(path: str | Path, *, profile: str | Path | Profile | None = None, strict: bool = False) -> Trial:
+    """A CSV joint log: a time column (``time_ms`` or ``time_s``) and ``<limb>_<channel>`` columns (the profile's,
+    given or else the one shipped profile the header fits); a limb with every cell of a row empty has no record
+    there (a gap); a bad cell skips that limb's record, counted by reason (``strict``: raises)."""
+    p = Path(path)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            arr = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2)
-    except (ValueError, UserWarning):
-        return None
-    if arr.shape[0] == 0 or arr.shape[1] != len(columns) or not np.isfinite(arr).all():
-        return None
-    if np.any(np.diff(arr[:, 0]) < 0):
-        return None
-    n_blank_inside = body.count("\n\n")
-    if n_blank_inside:
-        return None  # line numbers would shift: the checked reader counts them
-    report = ParseReport(source=source, header_lines=1,
-                         comment_lines=sum(1 for h in head if h.strip().startswith("#")),
-                         blank_lines=sum(1 for h in head if not h.strip()))
-    report.lines_read = header_line + arr.shape[0]
-    lines_arr = header_line + 1 + np.arange(arr.shape[0], dtype=np.int64)
-    return _to_trial(arr, columns, header_line, lines_arr, report, source)
+        text = p.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError("not UTF-8 text", path=p) from None
+    except OSError as exc:
+        raise ParseError(f"cannot read: {exc.strerror or exc}", path=p, reason="io") from None
+    return _read_text(text, str(p), profile, strict)
 
 
-def _parse_checked(text: str, source: str | None) -> Trial:
-    lines = text.split("\n")
-    report = ParseReport(source=source)
-    header_line = None
-    rows: list[list[float]] = []
-    line_nos: list[int] = []
-    columns: list[str] = []
-    for n, raw in enumerate(lines, start=1):
-        line = raw.strip()
-        if not line:
-            report.blank_lines += 1 if n < len(lines) else 0
-            continue
-        if line.startswith("#"):
-            report.comment_lines += 1
-            continue
-        if header_line is None:
-            header_line = n
-            columns = [c.strip() for c in line.split(",")]
-            if columns[0] != TIME_COLUMN:
-                raise ParseError(f"the first column must be {TIME_COLUMN!r}, got {columns[0]!r}", path=source,
-                                 line=n, reason="header")
-            report.header_lines += 1
-            continue
-        fields = line.split(",")
-        if len(fields) != len(columns):
-            raise ParseError(f"{len(fields)} fields, the header has {len(columns)}", path=source, line=n,
-                             reason="field_count")
+def _read_text(text: str, source: str | None, profile: str | Path | Profile | None, strict: bool) -> Trial:
+    lines = text.splitlines()
+    start = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")), None)
+    if start is None:
+        raise ParseError("no records: the file is empty", path=source, reason="empty")
+    rows = csv.reader(io.StringIO("\n".join(lines[start:])))
+    header = [h.strip() for h in next(rows)]
+    tcol = header[0].lower()
+    if tcol not in TIME_COLUMNS:
+        raise InputError(f"the first column must be time_ms or time_s, not {header[0]!r}", path=source,
+                         line=start + 1)
+    prof = load_profile(profile) if profile is not None else detect_csv_profile(header, source, line=start + 1)
+    n_comments = sum(1 for ln in lines[:start] if ln.strip())
+    report = ParseReport(source=source, header_lines=1, comment_lines=n_comments,
+                         blank_lines=start - n_comments)
+    table = _LimbRows(_limb_columns(prof, header, source, start + 1), len(header), TIME_COLUMNS[tcol], report,
+                      source, strict)
+    n_lines = start + 1
+    for row in rows:
+        n_lines += 1
+        table.add(row, start + rows.line_num)
+    report.lines_read = n_lines
+    records = table.records(prof)
+    report.records_kept = sum(len(r) for r in records.values())
+    if not records:
+        raise ParseError(f"no valid records in {n_lines} line(s)", path=source, reason="empty")
+    return Trial(records=records, channels=prof.channels, source=source, report=report, motion=prof.motion,
+                 limb_names={m.limb: m.name for m in prof.limbs})
+
+
+def detect_csv_profile(header: list[str], path: str | Path | None, *, line: int = 1) -> Profile:
+    """The one shipped profile whose CSV columns the ``header`` has (else an error: give a profile)."""
+    cols = set(header)
+    fits = [n for n in shipped_profiles()
+            if all(set(load_profile(n).csv_columns(m.limb)) <= cols for m in load_profile(n).limbs)]
+    if len(fits) != 1:
+        raise InputError(f"the CSV header fits {'several' if fits else 'no'} shipped profile(s) "
+                         f"({', '.join(fits or shipped_profiles())}): give --profile", path=path, line=line)
+    return load_profile(fits[0])
+
+
+def _limb_columns(prof: Profile, header: list[str], path: str | None, line: int) -> list[list[int]]:
+    """Per limb of ``prof``, the header's indices of its channels' columns."""
+    col_idx = []
+    for m in prof.limbs:
+        idx = []
+        for c in prof.csv_columns(m.limb):
+            if c not in header:
+                raise InputError(f"no column {c!r} (profile {prof.name!r}, limb {m.name})", path=path, line=line)
+            idx.append(header.index(c))
+        col_idx.append(idx)
+    return col_idx
+
+
+class _LimbRows:
+    """The rows of a joint CSV gathered per limb: a row with a bad time is skipped whole, a limb's bad cells skip
+    only that limb's record (counted in ``report`` by reason; ``strict``: the first raises)."""
+
+    def __init__(self, col_idx: list[list[int]], n_cols: int, time_scale: float, report: ParseReport,
+                 source: str | None, strict: bool):
+        self.col_idx, self.n_cols, self.scale = col_idx, n_cols, time_scale
+        self.report, self.source, self.strict = report, source, strict
+        n = len(col_idx)
+        self.times: list[list[float]] = [[] for _ in range(n)]
+        self.vals: list[list[list[float]]] = [[] for _ in range(n)]
+        self.nums: list[list[int]] = [[] for _ in range(n)]
+        self.last = [-math.inf] * n
+
+    def _bad(self, reason: str, line_no: int, message: str) -> None:
+        if self.strict:
+            raise ParseError(message, path=self.source, line=line_no, reason=reason)
+        self.report.skip(reason, line_no)
+
+    def add(self, row: list[str], line_no: int) -> None:
+        if not any(c.strip() for c in row):
+            self.report.blank_lines += 1
+            return
+        if len(row) != self.n_cols:
+            return self._bad("field_count", line_no, f"{len(row)} fields, the header has {self.n_cols}")
         try:
-            vals = [float(f) for f in fields]
+            t = float(row[0]) * self.scale
         except ValueError:
-            bad = next(f for f in fields if not _is_float(f))
-            raise ParseError(f"{bad.strip()!r} is not a number", path=source, line=n,
-                             reason="malformed_number") from None
-        if not np.all(np.isfinite(vals)):
-            raise ParseError("a value is not finite", path=source, line=n, reason="non_finite")
-        if rows and vals[0] < rows[-1][0]:
-            raise ParseError(f"time goes backwards ({vals[0]} ms after {rows[-1][0]} ms)", path=source, line=n,
-                             reason="time_backwards")
-        rows.append(vals)
-        line_nos.append(n)
-    report.lines_read = len(lines) - (1 if lines and lines[-1] == "" else 0)
-    if header_line is None:
-        raise ParseError("no header line (time_ms,FR_hip_q_rad,...)", path=source, reason="header")
-    if not rows:
-        raise ParseError("no records", path=source, reason="empty")
-    arr = np.asarray(rows, dtype=np.float64)
-    return _to_trial(arr, columns, header_line, np.asarray(line_nos, dtype=np.int64), report, source)
+            return self._bad("malformed_number", line_no, f"{row[0].strip()!r} is not a number")
+        if not math.isfinite(t):
+            return self._bad("non_finite", line_no, "a value is not finite")
+        for j, idx in enumerate(self.col_idx):
+            self._add_limb(j, [row[i].strip() for i in idx], t, line_no)
 
+    def _add_limb(self, j: int, cells: list[str], t: float, line_no: int) -> None:
+        if not any(cells):
+            return  # a gap: no record of this limb here
+        try:
+            v = [float(c) for c in cells]
+        except ValueError:
+            bad = next(c for c in cells if not _is_float(c))
+            return self._bad("malformed_number", line_no, f"{bad!r} is not a number")
+        if not all(math.isfinite(x) for x in v):
+            return self._bad("non_finite", line_no, "a value is not finite")
+        if t < self.last[j]:
+            return self._bad("time_backwards", line_no, f"time goes backwards ({t} ms after {self.last[j]} ms)")
+        self.last[j] = t
+        self.times[j].append(t)
+        self.vals[j].append(v)
+        self.nums[j].append(line_no)
 
-def _to_trial(arr: np.ndarray, columns: list[str], header_line: int, lines_arr: np.ndarray, report: ParseReport,
-              source: str | None) -> Trial:
-    # Columns -> (leg, joint, signal); every leg the same joints and signals.
-    parts = [_split_column(c, source, header_line) for c in columns[1:]]
-    per_leg: dict[str, list[str]] = {}
-    for leg, joint, signal in parts:
-        per_leg.setdefault(leg, []).append(f"{joint}_{signal}")
-    names = next(iter(per_leg.values()))
-    for leg, chans in per_leg.items():
-        if chans != names:
-            raise ParseError(f"leg {leg} has the channels {chans}, the first leg {names}", path=source,
-                             line=header_line, reason="header")
-    channels = tuple(Channel(nm, SIGNALS[nm.split("_", 1)[1]][0], SIGNALS[nm.split("_", 1)[1]][1]) for nm in names)
-    records = {}
-    for leg in per_leg:
-        idx = [1 + i for i, (lg, _, _) in enumerate(parts) if lg == leg]
-        records[LEG_LIMB[leg]] = LimbRecords(arr[:, 0].copy(), arr[:, idx].copy(), lines_arr.copy())
-    report.records_kept = arr.shape[0] * len(records)
-    return Trial(records=records, channels=channels, source=source, report=report, motion=joint_motion(names))
-
-
-def joint_motion(names: Sequence[str]) -> MotionSpec:
-    """What tells that a joint-logged robot is in motion: the knee's (``calf``) joint velocity, else the
-    last joint's, above 0.5 rad/s RMS. A standing robot's joints are still up to sensor noise (a few
-    0.01 rad/s); a trotting or walking one's knee swings at several rad/s."""
-    dq = [n for n in names if n.endswith("_dq_radps")]
-    if not dq:
-        raise ParseError(f"no joint velocity channel (*_dq_radps) among {list(names)}", reason="header")
-    return MotionSpec("calf_dq_radps" if "calf_dq_radps" in dq else dq[-1], 0.5)
+    def records(self, prof: Profile) -> dict[Limb, LimbRecords]:
+        return {m.limb: LimbRecords(np.asarray(self.times[j]), np.asarray(self.vals[j], dtype=np.float64),
+                                    np.asarray(self.nums[j], np.int64))
+                for j, m in enumerate(prof.limbs) if self.times[j]}
 
 
 def _is_float(s: str) -> bool:
@@ -225,3 +224,27 @@ def format_joint_csv(time_ms: np.ndarray, values: np.ndarray, joints: Sequence[s
     buf.write(",".join(header) + "\n")
     np.savetxt(buf, flat, fmt=fmts, delimiter=",")
     return buf.getvalue().encode("utf-8")
+
+
+def write_joint_csv(trial: Trial, path: str | Path, *, profile: str | Path | Profile | None = None) -> None:
+    """Write ``trial`` as a joint CSV (``time_ms`` and ``<limb>_<channel>`` columns), atomically."""
+    from limbwatch.fsutil import atomic_write_text
+
+    prof = load_profile(profile)
+    header = ["time_ms"] + [c for m in prof.limbs for c in prof.csv_columns(m.limb)]
+    by_time: dict[float, dict[int, np.ndarray]] = {}
+    for j, m in enumerate(prof.limbs):
+        rec = trial.records.get(m.limb)
+        if rec is None:
+            continue
+        for k, t in enumerate(rec.time_ms.tolist()):
+            by_time.setdefault(t, {})[j] = rec.values[k]
+    C = len(prof.channels)
+    out = [",".join(header)]
+    for t in sorted(by_time):
+        cells = [repr(float(t))]
+        for j in range(len(prof.limbs)):
+            v = by_time[t].get(j)
+            cells.extend([""] * C if v is None else [repr(float(x)) for x in v])
+        out.append(",".join(cells))
+    atomic_write_text(path, "\n".join(out) + "\n")
