@@ -356,7 +356,7 @@ def parse_log_bytes(data: bytes, *, source: str | None = None, strict: bool = Fa
     """Like :func:`read_log`, on the bytes of a capture.
 
     A JointState CSV (a 12-joint robot's log, :mod:`limbwatch.jointcsv`) is recognised by
-    its header and read by that module (always strictly: it has no line-level recovery).
+    its header and read by that module's one joint-CSV reader, strictly (the first bad row raises).
     """
     from limbwatch.jointcsv import is_joint_csv, parse_joint_csv
 
