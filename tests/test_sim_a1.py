@@ -93,6 +93,32 @@ def test_joint_csv_errors_name_the_line():
         parse_joint_csv(header.encode(), source="x.csv")
 
 
+def test_one_joint_csv_reader_for_files_and_bytes(tmp_path):
+    """read_any (datasets) and parse_log_bytes (read_log, the cache) read a JointState CSV with the same reader:
+    the same Trial; a bad cell costs that limb's record (counted), or raises when read strictly."""
+    from limbwatch.logs import parse_log_bytes
+    from limbwatch.readers import read_any
+
+    data, _, v = _csv(rows=5)
+    (tmp_path / "a.csv").write_bytes(data)
+    a, b = read_any(tmp_path / "a.csv"), parse_log_bytes(data, source="a.csv")
+    assert a.channels == b.channels and a.limb_names == b.limb_names == {Limb.RF: "FR", Limb.LF: "FL",
+                                                                         Limb.RB: "RR", Limb.LB: "RL"}
+    for limb in a.records:
+        np.testing.assert_array_equal(a.records[limb].values, b.records[limb].values)
+        np.testing.assert_array_equal(a.records[limb].lines, b.records[limb].lines)
+    lines = data.decode().split("\n")
+    cells = lines[3].split(",")
+    cells[1] = "x"  # FR_hip_q_rad of the second row (line 4): the RF limb's record
+    (tmp_path / "bad.csv").write_text("\n".join([*lines[:3], ",".join(cells), *lines[4:]]))
+    t = read_any(tmp_path / "bad.csv")
+    assert t.report.skipped_by_reason["malformed_number"] == 1 and t.report.examples["malformed_number"] == [4]
+    assert len(t.records[Limb.RF]) == 4 and len(t.records[Limb.LF]) == 5
+    np.testing.assert_allclose(t.records[Limb.LF].values, np.round(v[:, 1, :], 3), atol=1e-4)
+    with pytest.raises(ParseError, match=r"bad\.csv:4: 'x' is not a number"):
+        parse_log_bytes((tmp_path / "bad.csv").read_bytes(), source="bad.csv")
+
+
 def test_spec_checks_its_fault():
     with pytest.raises(SimulationError):
         A1TrialSpec(0, 0, limb=Limb.RF)
