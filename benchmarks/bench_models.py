@@ -88,7 +88,7 @@ def _diagnosis(det, train, val, test) -> tuple[dict, float]:
     from limbwatch.diagnose.evaluate import diagnosis_report
 
     t = time.perf_counter()
-    diagnoser = Diagnoser(det).fit(val, train)
+    diagnoser = Diagnoser(det).fit(train, val=val)
     return diagnosis_report(det, test, diagnoser=diagnoser), time.perf_counter() - t
 
 

@@ -69,7 +69,7 @@ def _scorer(name: str, train, val, small: bool):
     cls = get_detector_class(name)
     cfg = cls.config_class(epochs=3) if small and "epochs" in cls.config_class.__dataclass_fields__ else None
     det = cls(cfg).fit(train, val)
-    return Diagnoser(det).fit(val, train)
+    return Diagnoser(det).fit(train, val=val)
 
 
 def _ticks(seconds: float) -> tuple[list[Tick], list[str]]:

@@ -72,7 +72,7 @@ def calibrated(tmp_path_factory):
     for name in registry.available():
         cls = registry.get_detector_class(name)
         det = cls(cls.quick_config(seed=0)).fit(train, val)
-        out[name] = Diagnoser(det, DiagnoserConfig(classifier="linear", calibration_folds=2)).fit(val, train)
+        out[name] = Diagnoser(det, DiagnoserConfig(classifier="linear", calibration_folds=2)).fit(train, val=val)
         assert out[name].detection_ == "learned"
     return out
 

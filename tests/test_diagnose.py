@@ -33,7 +33,7 @@ def synth(tmp_path_factory):
     tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
     cls = registry.get_detector_class("pca")
     det = cls(cls.quick_config(seed=0)).fit(tr, va)
-    return root, tr, va, te, det, Diagnoser(det).fit(va, tr)
+    return root, tr, va, te, det, Diagnoser(det).fit(tr, val=va)
 
 
 def _ticks(f):
@@ -167,7 +167,7 @@ def test_foreign_diagnoser_json_is_a_model_error(synth, saved_model, tmp_path):
     other_cls = registry.get_detector_class("pca")
     other = other_cls(other_cls.quick_config(seed=0)).fit(tr[: len(tr) // 2], va)  # another model
     ofolder = save_bundle(other, tmp_path / "other")
-    Diagnoser(other).fit(va, tr).save(ofolder)
+    Diagnoser(other).fit(tr, val=va).save(ofolder)
     assert (ofolder / "diagnoser.json").read_bytes() != (saved_model / "diagnoser.json").read_bytes()
     (saved_model / "diagnoser.json").write_bytes((ofolder / "diagnoser.json").read_bytes())
     with pytest.raises(ModelError, match=r"m/diagnoser\.json.*sha256 mismatch"):

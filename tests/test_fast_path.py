@@ -78,8 +78,8 @@ def test_batch_stream_and_the_numpy_reference_agree(fitted, kind):
     from limbwatch.diagnose._reference import NumpyReferenceDiagnoser
 
     det, tr, va, te = fitted
-    d = Diagnoser(det, DiagnoserConfig(classifier=kind)).fit(va, tr)
-    assert d.detection_ == "learned" and d.classifier_ == kind
+    d = Diagnoser(det, DiagnoserConfig(classifier=kind)).fit(tr, val=va)
+    assert d.detection_ == "learned" and d.classifier_.kind == kind
     ref = NumpyReferenceDiagnoser.of(d)
     # equality, not accuracy, is checked: any trial with a mid-run fault serves
     trials = [f for f in te + va + tr if f.info.is_midrun][:1] + [f for f in te if f.condition is Condition.N][:1]
@@ -97,17 +97,18 @@ def test_batch_stream_and_the_numpy_reference_agree(fitted, kind):
             conf.append(a.confidence)
             stat.append(d.statistic())
             assert a.verdict is b.verdict, k
-            assert d._gate.since_on == ref._gate.since_on and d._gate.pos == ref._gate.pos
+            ds, rs = d.stream_state, ref.stream_state
+            assert ds.gate.since_on == rs.gate.since_on and ds.gate.pos == rs.gate.pos
             np.testing.assert_allclose(a.confidence, b.confidence, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(d.E_, ref.E_, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(d.L_, ref.L_, rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(d.post_, ref.post_, rtol=0, atol=1e-12)
-            np.testing.assert_array_equal(d.n_flagged_, ref.n_flagged_)
+            np.testing.assert_allclose(ds.E, rs.E, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(ds.L, rs.L, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(ds.post, rs.post, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(ds.evidence.n_flagged, rs.evidence.n_flagged)
             assert list(a.per_limb) == list(b.per_limb)
             np.testing.assert_allclose([e.score for e in a.per_limb.values()],
                                        [e.score for e in b.per_limb.values()], rtol=0, atol=1e-12)  # NaN = NaN
             assert [e.flagged_share for e in a.per_limb.values()] == [e.flagged_share for e in b.per_limb.values()]
-            alarmed += d.alarmed_
+            alarmed += ds.alarmed
         np.testing.assert_array_equal(np.array(codes), batch.trace.verdict)
         np.testing.assert_array_equal(np.array(conf), batch.trace.confidence)
         np.testing.assert_array_equal(np.array(stat), batch.trace.statistic)

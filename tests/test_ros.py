@@ -447,7 +447,7 @@ def test_every_model_scores_nine_channels_per_limb(unitree_features, model):
     f = te[0]
     s = np.asarray(det.score_trial(f))
     assert s.shape == (f.grid.n_ticks, 4) and np.isfinite(s[f.motion]).any()
-    diag = Diagnoser(det)
+    diag = Diagnoser(det).fit()  # uncalibrated defaults
     a = diag.diagnose_trial(f)
     diag.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
     g = f.grid

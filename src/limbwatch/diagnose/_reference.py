@@ -11,15 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from limbwatch.diagnose.diagnoser import (
-    Diagnoser,
-    MotionGate,
-    _logsumexp,
-    _phi,
-    _windowed_rms,
-)
 from limbwatch.detect.base import Detector
-from limbwatch.limbs import ARRAY_ORDER
+from limbwatch.diagnose.classifier import logsumexp
+from limbwatch.diagnose.diagnoser import Diagnoser
+from limbwatch.diagnose.evidence import phi
+from limbwatch.diagnose.gate import MotionGate, _windowed_rms
 from limbwatch.verdict import Assessment, Tick, Verdict
 
 
@@ -36,23 +32,19 @@ class _NumpyGate(MotionGate):
         return self._bout(bool(self._raw(np.asarray(short), np.asarray(long))))
 
 
-
 class NumpyReferenceDiagnoser(Diagnoser):
     """The previous per-tick implementation over the learned state of a fitted :class:`Diagnoser`."""
+
+    gate_class = _NumpyGate
 
     @classmethod
     def of(cls, diag: Diagnoser, detector: Detector | None = None) -> NumpyReferenceDiagnoser:
         return cls.from_dict(detector if detector is not None else diag.detector, diag.to_dict())
 
-    def __init__(self, detector: Detector, config=None):
-        super().__init__(detector, config)
-        self._gate = _NumpyGate(self.config)
-        self.reset()
-
     def reset(self) -> None:
         super().reset()
         W = self.config.presence_window_ticks
-        self._pres_ring = np.zeros((W, 4), dtype=bool)
+        self._state.pres_ring = np.zeros((W, 4), dtype=bool)
 
     def z_of(self, scores: np.ndarray) -> np.ndarray:
         """Normalised log-scores, clipped to ``evidence_clip`` (NaN where unscored)."""
@@ -65,65 +57,80 @@ class NumpyReferenceDiagnoser(Diagnoser):
                  time_ms: float) -> tuple[Verdict, float]:
         """One tick of the rule; ``scores``/``z`` (4,) with NaN where unscored."""
         cfg = self.config
+        st = self._state
+        ev = st.evidence
+        lock = st.lock
         if gate:
             ok = np.isfinite(z)
             if ok.any():
                 zz = np.where(ok, z, 0.0)
-                self.E_ = np.where(ok, self.E_ + self._alpha * (zz - self.E_), self.E_)
-                self.n_upd_ += ok
+                ev.E = np.where(ok, ev.E + self._alpha * (zz - ev.E), ev.E)
+                ev.n_upd += ok
                 sc = np.where(ok, scores, 0.0)
-                self.sum_score_ += sc
-                self.n_scored_ += ok
-                self.n_flagged_ += ok & (sc > self._thr)
+                ev.sum_score += sc
+                ev.n_scored += ok
+                ev.n_flagged += ok & (sc > self._thr)
                 if self.detection_ == "learned":
-                    lg = self._logits(_phi(self.E_).reshape(-1))
-                    fl = lg[self._fault_rows]
-                    llr = float(np.clip(_logsumexp(fl) - lg[self._n_row], -cfg.llr_clip, cfg.llr_clip))
-                    self.L_ = min(max(self.L_ + llr - self.llr_k_, 0.0), 10.0 * self.h_)
+                    clf = self.classifier_
+                    lg = clf.logits(phi(ev.E).reshape(-1))
+                    fl = lg[clf.fault_rows]
+                    llr = float(np.clip(logsumexp(fl) - lg[clf.n_row], -cfg.llr_clip, cfg.llr_clip))
+                    st.L = min(max(st.L + llr - self.llr_k_, 0.0), 10.0 * self.h_)
                     p = np.exp(fl - fl.max())
                     post = np.zeros(4)
-                    post[self._fault_codes] = p / p.sum()
-                    self.post_ = post
-                    if not self.alarmed_ and self.L_ > self.h_:
-                        self.alarmed_ = True
+                    post[clf.fault_codes] = p / p.sum()
+                    st.post = post
+                    if not st.alarmed and st.L > self.h_:
+                        st.alarmed = True
                 else:
                     zc = np.clip(zz, -cfg.z_clip, cfg.z_clip)
-                    self.S_ = np.where(ok, np.minimum(np.maximum(self.S_ + zc - cfg.cusum_k, 0.0), 10.0 * self.h_),
-                                       self.S_)
+                    st.S = np.where(ok, np.minimum(np.maximum(st.S + zc - cfg.cusum_k, 0.0), 10.0 * self.h_), st.S)
                     act = self.active_
-                    e = np.where(act, self.E_[-1], -np.inf)
+                    e = np.where(act, ev.E[-1], -np.inf)
                     p = np.where(act, np.exp(e - e[act].max()), 0.0) if act.any() else np.zeros(4)
-                    self.post_ = p / p.sum() if p.sum() > 0 else p
-                    if not self.alarmed_ and float(self.S_.max()) > self.h_:
-                        self.alarmed_ = True
-        if not present_share_ok and self.locked_ is None:
+                    st.post = p / p.sum() if p.sum() > 0 else p
+                    if not st.alarmed and float(st.S.max()) > self.h_:
+                        st.alarmed = True
+        if not present_share_ok and lock.locked is None:
             v, conf = Verdict.UNKNOWN, 0.0
-        elif self.locked_ is not None:
-            v = self.locked_
+        elif lock.locked is not None:
+            v = lock.locked
             if gate:
-                self.locked_conf_ = max(self.locked_conf_, float(self.post_[v.limb.code]))
-            conf = self.locked_conf_
-        elif self.alarmed_:
+                lock.locked_conf = max(lock.locked_conf, float(st.post[v.limb.code]))
+            conf = lock.locked_conf
+        elif st.alarmed:
             v, conf = self._isolate()
             if gate:
-                if v is self._run_v and v is not Verdict.UNKNOWN:
-                    self._run_n += 1
+                if v is lock.run_v and v is not Verdict.UNKNOWN:
+                    lock.run_n += 1
                 else:
-                    self._run_v, self._run_n = v, 1
-                if v is not Verdict.UNKNOWN and self._run_n >= cfg.confirm_ticks:
-                    self.locked_, self.locked_conf_ = v, conf
-        elif not self.n_upd_[self.active_].any():
+                    lock.run_v, lock.run_n = v, 1
+                if v is not Verdict.UNKNOWN and lock.run_n >= cfg.confirm_ticks:
+                    lock.locked, lock.locked_conf = v, conf
+        elif not ev.n_upd[self.active_].any():
             v, conf = Verdict.N, 0.5
         else:
             v, conf = Verdict.N, 1.0 - 0.5 * min(self.statistic(), 1.0)
-        if v is not Verdict.N and self.alarm_time_ms_ is None:
-            self.alarm_time_ms_ = time_ms
-        self.last_verdict_ = v
+        if v is not Verdict.N and st.alarm_time_ms is None:
+            st.alarm_time_ms = time_ms
+        st.verdict = v
         return v, conf
+
+    def _isolate(self) -> tuple[Verdict, float]:
+        from limbwatch.limbs import ARRAY_ORDER
+
+        p = self._state.post
+        if not p.any():
+            return Verdict.UNKNOWN, 0.0
+        j = int(np.argmax(p))
+        if p[j] < self.config.unknown_below:
+            return Verdict.UNKNOWN, float(1.0 - p[j])
+        return Verdict.of(ARRAY_ORDER[j]), float(p[j])
 
     def update_one(self, tick: Tick) -> Assessment:
         """Score one tick and advance the rule; the current assessment."""
         scorer = self._stream_scorer()
+        st = self.stream_state
         vals = np.full((4, len(self._ch_idx)), np.nan)
         pres = np.zeros(4, dtype=bool)
         tv = np.asarray(tick.values, dtype=np.float64)
@@ -135,12 +142,12 @@ class NumpyReferenceDiagnoser(Diagnoser):
                 vals[lb.code] = row[self._ch_idx]
                 pres[lb.code] = bool(np.isfinite(vals[lb.code]).all())
                 vel[lb.code] = row[self._vel_idx] if pres[lb.code] else 0.0
-        gate = self._gate.step(vel, pres)
+        gate = st.gate.step(vel, pres)
         # presence
-        self._pres_ring[self._pres_pos] = pres
-        self._pres_pos = (self._pres_pos + 1) % self.config.presence_window_ticks
-        self._pres_n = min(self._pres_n + 1, self.config.presence_window_ticks)
-        share = self._pres_ring.sum(axis=0) / self._pres_n
+        st.pres_ring[st.pres_pos] = pres
+        st.pres_pos = (st.pres_pos + 1) % self.config.presence_window_ticks
+        st.pres_n = min(st.pres_n + 1, self.config.presence_window_ticks)
+        share = st.pres_ring.sum(axis=0) / st.pres_n
         ok_share = bool((share[self.active_] >= self.config.min_present_share).all()) if self.active_.any() \
             else False
         s = np.asarray(scorer.score_numpy(vals, pres, gate) if hasattr(scorer, "score_numpy") else

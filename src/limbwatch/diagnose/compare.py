@@ -78,7 +78,7 @@ def compare_models(data: str | Path, *, models: Sequence[str] = CANDIDATES, seed
         except ValueError as exc:
             raise InputError(f"cannot train {name!r}: {exc}", path=data) from None
         fit_s = time.perf_counter() - t0
-        diag = Diagnoser(det).fit(va, tr)
+        diag = Diagnoser(det).fit(tr, val=va)
         log(f"compare: {name}: fitted in {fit_s:.1f} s; diagnoser h {diag.h_:.1f}, isolation {diag.isolation_}")
         if save_dir is not None:
             from limbwatch.detect.bundle import save_bundle
@@ -89,7 +89,7 @@ def compare_models(data: str | Path, *, models: Sequence[str] = CANDIDATES, seed
             diag.save(out)
         if name == "paper":
             for lb in DISPLAY_ORDER:
-                alone = Diagnoser(det, DiagnoserConfig(use_limbs=(lb.name,))).fit(va, tr)
+                alone = Diagnoser(det, DiagnoserConfig(use_limbs=(lb.name,))).fit(tr, val=va)
                 rows.append(diagnosis_report(det, te, diagnoser=alone, fit_time_s=fit_s, name=f"paper[{lb.name}]"))
         rows.append(diagnosis_report(det, te, diagnoser=diag, fit_time_s=fit_s, name=name))
         log(f"compare: {name}: evaluated")

@@ -70,6 +70,104 @@ def _windows(f: TrialFeatures, z: np.ndarray) -> list[tuple[int, np.ndarray]]:
     return out
 
 
+class _Tally:
+    """The per-trial counts of :func:`diagnosis_report`, summed over the test trials."""
+
+    def __init__(self) -> None:
+        self.confusion = {r: {c: 0 for c in CONFUSION_COLUMNS} for r in CONFUSION_ROWS}
+        self.trials: list[dict] = []
+        self.diag_intact = [0, 0]  # [verdict N, total] on intact motion ticks
+        self.diag_fault = {lb: [0, 0] for lb in ARRAY_ORDER}
+        self.fa_count = 0
+        self.fa_trials: list[str] = []
+        self.intact_motion_ticks = 0
+        self.delays: list[int] = []
+        self.missed: list[str] = []
+        self.win: list[tuple[int, np.ndarray]] = []
+        self.rate = None
+        self.diag_s = 0.0
+
+    def add(self, diagnoser: Diagnoser, f: TrialFeatures) -> None:
+        n_idx = STATE_INDEX[Condition.N]
+        t1 = time.perf_counter()
+        scores, gate = diagnoser.trial_scores(f)
+        a = diagnoser.diagnose_scores(f, scores, gate)
+        alarms = diagnoser.alarm_ticks(f, scores, gate)
+        self.diag_s += time.perf_counter() - t1
+        self.rate = self.rate or f.grid.rate_hz
+        self.win.extend(_windows(f, diagnoser.z_of(scores)))
+        tr = a.trace
+        st = f.state
+        intact_m = f.motion & (st == n_idx)
+        self.diag_intact[0] += int((tr.verdict[intact_m] == _CODE[Verdict.N]).sum())
+        self.diag_intact[1] += int(intact_m.sum())
+        if f.condition is not None and not f.condition.is_intact:
+            lb = f.condition.limb
+            dm = f.motion & f.damaged
+            self.diag_fault[lb][0] += int((tr.verdict[dm] == _CODE[Verdict.of(lb)]).sum())
+            self.diag_fault[lb][1] += int(dm.sum())
+        self.intact_motion_ticks += int(intact_m.sum())
+        n_fa = sum(1 for k in alarms if st[k] == n_idx)
+        self.fa_count += n_fa
+        if n_fa:
+            self.fa_trials.append(f.name)
+        delay = self._delay(f, tr)
+        truth = "N" if f.condition is None or f.condition.is_intact else f.condition.value
+        if f.condition is not None:
+            self.confusion[truth][a.verdict.value] += 1
+        self.trials.append({"name": f.name, "truth": truth if f.condition is not None else None,
+                            "verdict": a.verdict.value, "confidence": a.confidence,
+                            "alarm_time_ms": a.alarm_time_ms, "false_alarms": n_fa, "delay_samples": delay})
+
+    def _delay(self, f: TrialFeatures, tr) -> int | None:
+        """Mid-run fault: ticks from the onset to the first verdict naming the lost limb (None: not one, or missed)."""
+        if not (f.info is not None and f.info.is_midrun and f.condition is not None and not f.condition.is_intact):
+            return None
+        onset = np.flatnonzero(f.damaged)
+        if not onset.size:
+            return None
+        o = int(onset[0])
+        hit = np.flatnonzero(tr.verdict[o:] == _CODE[Verdict.of(f.condition.limb)])
+        if hit.size:
+            self.delays.append(int(hit[0]))
+            return int(hit[0])
+        self.missed.append(f.name)
+        return None
+
+
+def _window_aucs(win: list[tuple[int, np.ndarray]], used: list[Limb]) -> dict[str, float | None]:
+    """Per used limb the window ROC-AUC intact vs that limb lost; ``any``: the largest, intact vs any loss."""
+    n_idx = STATE_INDEX[Condition.N]
+    wauc: dict[str, float | None] = {}
+    if win:
+        wst = np.array([w[0] for w in win])
+        wz = np.array([w[1] for w in win])
+        for lb in used:
+            wauc[lb.name] = _auc(wz[wst == n_idx, lb.code], wz[wst == STATE_INDEX[Condition.of(lb)], lb.code])
+        cols = [lb.code for lb in used]
+        sub = np.where(np.isfinite(wz[:, cols]), wz[:, cols], -np.inf) if cols else np.full((len(wz), 1), -np.inf)
+        anyscore = sub.max(axis=1)
+        anyscore[~np.isfinite(anyscore)] = np.nan
+        wauc["any"] = _auc(anyscore[wst == n_idx], anyscore[wst != n_idx])
+    return wauc
+
+
+def _pct(a, b):
+    return None if b == 0 else a / b
+
+
+def _delay_summary(t: _Tally, rate: float) -> dict:
+    d = np.asarray(t.delays, dtype=float)
+
+    def q(p):
+        return None if d.size == 0 else float(np.quantile(d, p))
+
+    return {"n_midrun": len(t.delays) + len(t.missed), "detected": len(t.delays), "missed": t.missed,
+            "median_samples": q(0.5), "p95_samples": q(0.95), "max_samples": None if not d.size else float(d.max()),
+            "median_s": None if q(0.5) is None else q(0.5) / rate,
+            "p95_s": None if q(0.95) is None else q(0.95) / rate, "rate_hz": rate}
+
+
 def diagnosis_report(detector: Detector, test_features: Sequence[TrialFeatures], *,
                      diagnoser_config: DiagnoserConfig | None = None, diagnoser: Diagnoser | None = None,
                      val_features: Sequence[TrialFeatures] | None = None, fit_time_s: float | None = None,
@@ -83,10 +181,7 @@ def diagnosis_report(detector: Detector, test_features: Sequence[TrialFeatures],
 
     feats = list(test_features)
     if diagnoser is None:
-        diagnoser = Diagnoser(detector, diagnoser_config)
-        if val_features:
-            diagnoser.fit(list(val_features))
-    n_idx = STATE_INDEX[Condition.N]
+        diagnoser = Diagnoser(detector, diagnoser_config).fit(val=list(val_features or ()))
     t0 = time.perf_counter()
     pooled = detector.pooled_scores(feats)
     score_s = time.perf_counter() - t0
@@ -94,84 +189,13 @@ def diagnosis_report(detector: Detector, test_features: Sequence[TrialFeatures],
     ev = evaluate_detector(detector, feats, pooled=pooled)
 
     used = [lb for lb in DISPLAY_ORDER if diagnoser.active_[lb.code]]
-    confusion = {r: {c: 0 for c in CONFUSION_COLUMNS} for r in CONFUSION_ROWS}
-    trials = []
-    diag_intact = [0, 0]  # [verdict N, total] on intact motion ticks
-    diag_fault = {lb: [0, 0] for lb in ARRAY_ORDER}
-    fa_count = 0
-    fa_trials: list[str] = []
-    intact_motion_ticks = 0
-    delays: list[int] = []
-    missed: list[str] = []
-    win: list[tuple[int, np.ndarray]] = []
-    rate = None
-    diag_s = 0.0
+    t = _Tally()
     for f in feats:
-        t1 = time.perf_counter()
-        scores, gate = diagnoser.trial_scores(f)
-        a = diagnoser._run(f, scores, gate)
-        re = diagnoser._run(f, scores, gate, rearm=True)
-        diag_s += time.perf_counter() - t1
-        rate = rate or f.grid.rate_hz
-        z = diagnoser.z_of(scores)
-        win.extend(_windows(f, z))
-        tr = a.trace
-        st = f.state
-        intact_m = f.motion & (st == n_idx)
-        diag_intact[0] += int((tr.verdict[intact_m] == _CODE[Verdict.N]).sum())
-        diag_intact[1] += int(intact_m.sum())
-        if f.condition is not None and not f.condition.is_intact:
-            lb = f.condition.limb
-            dm = f.motion & f.damaged
-            diag_fault[lb][0] += int((tr.verdict[dm] == _CODE[Verdict.of(lb)]).sum())
-            diag_fault[lb][1] += int(dm.sum())
-        intact_motion_ticks += int(intact_m.sum())
-        n_fa = sum(1 for k in diagnoser.alarms_ if st[k] == n_idx)
-        fa_count += n_fa
-        if n_fa:
-            fa_trials.append(f.name)
-        delay = None
-        if f.info is not None and f.info.is_midrun and f.condition is not None and not f.condition.is_intact:
-            onset = np.flatnonzero(f.damaged)
-            if onset.size:
-                o = int(onset[0])
-                hit = np.flatnonzero(tr.verdict[o:] == _CODE[Verdict.of(f.condition.limb)])
-                if hit.size:
-                    delay = int(hit[0])
-                    delays.append(delay)
-                else:
-                    missed.append(f.name)
-        truth = "N" if f.condition is None or f.condition.is_intact else f.condition.value
-        if f.condition is not None:
-            confusion[truth][a.verdict.value] += 1
-        trials.append({"name": f.name, "truth": truth if f.condition is not None else None,
-                       "verdict": a.verdict.value, "confidence": a.confidence,
-                       "alarm_time_ms": a.alarm_time_ms, "false_alarms": n_fa, "delay_samples": delay})
-    rate = rate or 60.0
-    labelled = [t for t in trials if t["truth"] is not None]
-    correct = sum(1 for t in labelled if t["truth"] == t["verdict"])
-
-    def pct(a, b):
-        return None if b == 0 else a / b
-
-    # window AUCs
-    wauc: dict[str, float | None] = {}
-    if win:
-        wst = np.array([w[0] for w in win])
-        wz = np.array([w[1] for w in win])
-        for lb in used:
-            wauc[lb.name] = _auc(wz[wst == n_idx, lb.code], wz[wst == STATE_INDEX[Condition.of(lb)], lb.code])
-        cols = [lb.code for lb in used]
-        sub = np.where(np.isfinite(wz[:, cols]), wz[:, cols], -np.inf) if cols else np.full((len(wz), 1), -np.inf)
-        anyscore = sub.max(axis=1)
-        anyscore[~np.isfinite(anyscore)] = np.nan
-        wauc["any"] = _auc(anyscore[wst == n_idx], anyscore[wst != n_idx])
-    hours = intact_motion_ticks / rate / 3600.0
-    d = np.asarray(delays, dtype=float)
-
-    def q(p):
-        return None if d.size == 0 else float(np.quantile(d, p))
-
+        t.add(diagnoser, f)
+    rate = t.rate or 60.0
+    labelled = [r for r in t.trials if r["truth"] is not None]
+    correct = sum(1 for r in labelled if r["truth"] == r["verdict"])
+    hours = t.intact_motion_ticks / rate / 3600.0
     return {
         "model": name or detector.name,
         "detector": detector.name,
@@ -184,23 +208,20 @@ def diagnosis_report(detector: Detector, test_features: Sequence[TrialFeatures],
                                     for k, r in ev["per_limb"].items() if Limb[k] in used},
                        "cross_table": {k: v for k, v in ev["cross_table"].items() if Limb[k] in used}},
         "per_sample_diagnosed": {
-            "tnr": pct(*diag_intact), "n_intact": diag_intact[1],
-            "tpr": {lb.name: pct(*diag_fault[lb]) for lb in DISPLAY_ORDER},
-            "n_damaged": {lb.name: diag_fault[lb][1] for lb in DISPLAY_ORDER}},
-        "window_auc": wauc,
-        "trial": {"accuracy": pct(correct, len(labelled)), "n": len(labelled), "correct": correct,
-                  "confusion": confusion, "rows": list(CONFUSION_ROWS), "columns": list(CONFUSION_COLUMNS),
-                  "wrong": [t for t in labelled if t["truth"] != t["verdict"]]},
-        "confusion_matrix": confusion,
-        "false_alarms": {"count": fa_count, "intact_motion_hours": hours,
-                         "per_hour": None if hours == 0 else fa_count / hours, "trials": fa_trials},
-        "delay": {"n_midrun": len(delays) + len(missed), "detected": len(delays), "missed": missed,
-                  "median_samples": q(0.5), "p95_samples": q(0.95), "max_samples": None if not d.size else float(d.max()),
-                  "median_s": None if q(0.5) is None else q(0.5) / rate,
-                  "p95_s": None if q(0.95) is None else q(0.95) / rate, "rate_hz": rate},
+            "tnr": _pct(*t.diag_intact), "n_intact": t.diag_intact[1],
+            "tpr": {lb.name: _pct(*t.diag_fault[lb]) for lb in DISPLAY_ORDER},
+            "n_damaged": {lb.name: t.diag_fault[lb][1] for lb in DISPLAY_ORDER}},
+        "window_auc": _window_aucs(t.win, used),
+        "trial": {"accuracy": _pct(correct, len(labelled)), "n": len(labelled), "correct": correct,
+                  "confusion": t.confusion, "rows": list(CONFUSION_ROWS), "columns": list(CONFUSION_COLUMNS),
+                  "wrong": [r for r in labelled if r["truth"] != r["verdict"]]},
+        "confusion_matrix": t.confusion,
+        "false_alarms": {"count": t.fa_count, "intact_motion_hours": hours,
+                         "per_hour": None if hours == 0 else t.fa_count / hours, "trials": t.fa_trials},
+        "delay": _delay_summary(t, rate),
         "timing": {"fit_s": fit_time_s, "score_us_per_tick": 1e6 * score_s / max(n_ticks_scored, 1),
-                   "diagnose_us_per_tick": 1e6 * diag_s / max(n_ticks_scored, 1)},
-        "trials": trials,
+                   "diagnose_us_per_tick": 1e6 * t.diag_s / max(n_ticks_scored, 1)},
+        "trials": t.trials,
     }
 
 

@@ -114,7 +114,7 @@ def fit_labelled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFea
 
     cls = get_detector_class(name)
     det = cls(_config(cls, seed, quick)).fit(list(fit), list(cal))
-    return det, Diagnoser(det, diagnoser).fit(list(cal), list(fit))
+    return det, Diagnoser(det, diagnoser).fit(list(fit), val=list(cal))
 
 
 def fit_unlabeled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFeatures], *, seed: int = 0,

@@ -104,7 +104,7 @@ def calibrate_intact(detector: Detector, intact: Sequence[TrialFeatures], *,
         raise ValueError("the intact-only calibration needs held-out intact trials")
     cfg = dataclasses.replace(config if config is not None else DiagnoserConfig(), detection="cusum_z",
                               cusum_h=None, unknown_below=cal.unknown_below)
-    diag = Diagnoser(detector, cfg).fit(intact)
+    diag = Diagnoser(detector, cfg).fit(val=intact)
     rate = intact[0].grid.rate_hz or 60.0
     traces = [cusum_max_trace(diag, f) for f in intact]
     gated = sum(int(g.sum()) for _, g in traces)

@@ -1,0 +1,84 @@
+"""The Diagnoser's settings (:class:`DiagnoserConfig`), read by every part of it.
+
+Saved in ``diagnoser.json`` through :mod:`limbwatch.configio` (tuples as lists).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from limbwatch.configio import config_from_dict, config_to_dict
+from limbwatch.errors import ModelError
+from limbwatch.limbs import Limb
+
+DIAGNOSER_JSON = "diagnoser.json"
+
+
+@dataclass(frozen=True)
+class DiagnoserConfig:
+    gate_window_s: float = 0.25
+    # None: the data's own motion threshold (Grid.motion, from the robot profile; the Minitaur's 0.1 m/s
+    # of extension velocity). The gate's channel is always the data's motion channel.
+    gate_velocity_rms_mps: float | None = None
+    steady_window_s: float = 1.0
+    # The 0.25 s RMS must stay >= 0.6 x the 1 s RMS: no evidence while the robot lands to stand
+    # (where the unsteady signals raised false alarms; docs/diagnosis.md). 0: off.
+    steady_ratio: float = 0.6
+    rest_ticks: int = 30
+    warmup_ticks: int = 0
+    evidence_clip: float = 60.0  # z is clipped to +-this before the EWMAs
+    spans_ticks: tuple[int, ...] = (5, 30)
+    detection: str = "auto"  # "auto" | "learned" | "cusum_z"
+    llr_k: float | None = None  # CUSUM reference of the learned llr; None: chosen by fit() from LLR_K_GRID
+    llr_clip: float = 10.0  # one tick adds at most this to the learned CUSUM
+    calibration_folds: int = 4  # h from out-of-fold log-likelihood ratios (folds of trials)
+    z_clip: float = 12.0  # cusum_z: one wild sample adds at most z_clip - cusum_k
+    cusum_k: float = 2.5  # cusum_z reference, in intact standard deviations
+    cusum_h: float | None = None  # None: calibrated by fit()
+    h_margin: float = 1.5
+    h_min: float = 8.0
+    unknown_below: float = 0.5
+    confirm_ticks: int = 15  # a limb named on this many gated ticks in a row is locked in until reset()
+    min_present_share: float = 0.5
+    presence_window_ticks: int = 60
+    use_limbs: tuple[str, ...] | None = None  # restrict the evidence to these limbs (e.g. one model alone)
+    classifier: str = "auto"  # "linear" (multinomial logistic regression) | "mlp" (one hidden ReLU layer)
+    # | "auto": the one with fewer missed faults, better isolation, shorter delays, out of fold
+    classifier_c: float = 1.0  # linear: inverse regularisation
+    mlp_hidden: int = 16
+    mlp_alpha: float = 1e-3
+    mlp_epochs: int = 60
+    max_classifier_ticks: int = 40_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.classifier not in ("auto", "mlp", "linear"):
+            raise ValueError("classifier must be 'auto', 'mlp' or 'linear'")
+        if self.detection not in ("auto", "learned", "cusum_z"):
+            raise ValueError("detection must be 'auto', 'learned' or 'cusum_z'")
+        if not self.spans_ticks or min(*self.spans_ticks, self.presence_window_ticks, self.confirm_ticks) < 1:
+            raise ValueError("spans, presence_window_ticks and confirm_ticks must be >= 1")
+        if not 0 <= self.min_present_share <= 1 or not 0 <= self.unknown_below <= 1:
+            raise ValueError("min_present_share and unknown_below must be in [0, 1]")
+        if self.use_limbs is not None:
+            for n in self.use_limbs:
+                Limb.parse(n)
+
+    @property
+    def n_features(self) -> int:
+        """The length of the evidence feature vector: 4 limbs x the EWMA spans."""
+        return 4 * len(self.spans_ticks)
+
+    def to_dict(self) -> dict:
+        return config_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> DiagnoserConfig:
+        """The settings of a ``diagnoser.json``; unknown or bad ones are a :class:`ModelError`."""
+        if not isinstance(d, Mapping):
+            raise ModelError(f"{DIAGNOSER_JSON}: expected an object, got {type(d).__name__}")
+        return config_from_dict(cls, d, where=DIAGNOSER_JSON)
+
+
+__all__ = ["DIAGNOSER_JSON", "DiagnoserConfig"]

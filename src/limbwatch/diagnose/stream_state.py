@@ -1,0 +1,60 @@
+"""One stream's state in the Diagnoser: everything :meth:`Diagnoser.reset` forgets.
+
+The evidence (EWMAs and score sums), the sequential test's statistics (``L`` learned,
+``S`` per limb for ``cusum_z``), the isolation posterior, the alarm, the presence ring,
+the motion gate's ring, the isolation lock, the current verdict and the per-tick input
+buffers. None of it is fitted: a fresh :class:`StreamState` per stream (or per trial in batch).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from limbwatch.diagnose.config import DiagnoserConfig
+from limbwatch.diagnose.evidence import EvidenceState
+from limbwatch.diagnose.gate import MotionGate
+from limbwatch.diagnose.isolation import IsolationLock
+from limbwatch.verdict import Verdict
+
+
+class StreamState:
+    """The per-stream state of a :class:`~limbwatch.diagnose.diagnoser.Diagnoser` (see the module doc)."""
+
+    def __init__(self, config: DiagnoserConfig, gate: MotionGate):
+        self.evidence = EvidenceState(len(config.spans_ticks))
+        self.S = np.zeros(4)  # cusum_z: per-limb statistic
+        self.L = 0.0  # learned: the CUSUM of the llr
+        self.post = np.zeros(4)  # the isolation posterior after the last gated tick
+        self.alarmed = False
+        self.alarm_time_ms: float | None = None
+        W = config.presence_window_ticks
+        self.pres_ring = np.zeros((W, 4), dtype=np.int64)  # 1 where the limb had a record, last W ticks
+        self.pres_count = np.zeros(4, dtype=np.int64)  # the ring's column sums
+        self.pres_pos = 0
+        self.pres_n = 0
+        self.gate = gate
+        self.lock = IsolationLock(config.confirm_ticks, config.unknown_below)
+        self.verdict = Verdict.N
+        self.alarms: list[int] = []  # batch with re-arming: the ticks of the alarms
+        # the per-tick input buffers, sized on the first tick: values (4, C), presence, velocity
+        self.vals: np.ndarray | None = None
+        self.pres: np.ndarray | None = None
+        self.vel: np.ndarray | None = None
+        self.limbs: tuple | None = None  # the layout of the last tick's rows, and its limb codes
+        self.codes: np.ndarray | None = None
+
+    @property
+    def E(self) -> np.ndarray:
+        """The EWMAs of z (spans, 4)."""
+        return self.evidence.E
+
+    def rearm(self) -> None:
+        """After an alarm in batch with re-arming: the statistics, the alarm and the lock start again."""
+        self.S[:] = 0.0
+        self.L = 0.0
+        self.alarmed = False
+        self.verdict = Verdict.N
+        self.lock.release()
+
+
+__all__ = ["StreamState"]
