@@ -36,6 +36,12 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    at fewer than ``min_present_share`` of the last ``presence_window_ticks`` ticks (a
    silent limb is missing data, never called lost on that ground), or the trial has
    no scorable sample.
+
+The parts, each in its own module and testable alone: :mod:`.gate` (1), :mod:`.normaliser` (2),
+:mod:`.evidence` (3), :mod:`.classifier` and :mod:`.sequential` (4), :mod:`.isolation` (5, 6), fitted
+together by :mod:`.calibration`; one stream's state is a :class:`~.stream_state.StreamState`.
+:class:`Diagnoser` is the facade that holds the fitted parts (``normaliser_``, ``classifier_``,
+``sequential_``, only after :meth:`Diagnoser.fit`) and runs the rule tick by tick.
 """
 
 from __future__ import annotations
