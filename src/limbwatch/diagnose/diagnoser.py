@@ -442,14 +442,19 @@ class Diagnoser:
                              f"limbwatch version? refit it)") from None
         try:
             st = d["state"]
-            norm, clf, detection, h, k = _parts_of(st, config)
+            norm, clf_state, detection, h, k = _parts_of(st, config)
             report = dict(st.get("fit_report", {}))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
-        learned_ok = clf is not None and Verdict.N in clf.classes_ and len(clf.classes_) >= 2 \
-            and Verdict.UNKNOWN not in clf.classes_
+        classes = clf_state[0] if clf_state is not None else []
+        learned_ok = clf_state is not None and Verdict.N in classes and len(classes) >= 2 \
+            and Verdict.UNKNOWN not in classes
         if detection not in ("learned", "cusum_z") or not (h > 0) or (detection == "learned" and not learned_ok):
             raise ModelError(f"{where}: inconsistent diagnoser state")
+        try:
+            clf = EvidenceClassifier.from_state(*clf_state) if clf_state is not None else None
+        except (AttributeError, ValueError) as exc:
+            raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
         return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report)
 
     def save(self, folder: str | Path) -> Path:
@@ -461,7 +466,8 @@ class Diagnoser:
 
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):
-    """The fitted parts saved in a ``diagnoser.json`` state: (normaliser, classifier or None, detection, h, k)."""
+    """The fitted parts saved in a ``diagnoser.json`` state: (normaliser, the classifier's state or None,
+    detection, h, k)."""
     norm = LogScoreNormaliser.from_state(_vec(st["mu"]), _vec(st["sd"]), _vec(st["eps"]),
                                          np.asarray(st["active"], dtype=bool).reshape(4), config.evidence_clip)
     h, k, detection = float(st["h"]), float(st["llr_k"]), str(st["detection"])
@@ -475,9 +481,7 @@ def _parts_of(st: Mapping, config: DiagnoserConfig):
     coef = None if st["coef"] is None else _mat(st["coef"], (len(classes), width))
     intercept = None if st["intercept"] is None else _mat(st["intercept"], (len(classes),))
     feat_mean, feat_scale = _mat(st["feat_mean"], (nf,)), _mat(st["feat_scale"], (nf,))
-    clf = None
-    if coef is not None and intercept is not None:
-        clf = EvidenceClassifier.from_state(classes, coef, intercept, feat_mean, feat_scale, hidden)
+    clf = None if coef is None or intercept is None else (classes, coef, intercept, feat_mean, feat_scale, hidden)
     return norm, clf, detection, h, k
 
 
