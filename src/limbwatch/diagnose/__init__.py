@@ -1,8 +1,9 @@
 """Diagnosis: from a detector's per-limb scores to a verdict (N, the lost limb, or unknown).
 
 :class:`Diagnoser` (batch over a trial, or tick by tick as a
-:class:`limbwatch.verdict.StreamScorer`), the evaluation (:mod:`.evaluate`), the
-comparison of models (:mod:`.compare`) and the ``limbwatch diagnose`` command.
+:class:`limbwatch.verdict.StreamScorer`), the evaluation (:mod:`.evaluate`) and the unlabeled
+calibration (:mod:`.unlabeled`). The model folder, the comparison of models and the ``limbwatch
+diagnose`` command are in :mod:`limbwatch.workflow` (the default models: :mod:`limbwatch.workflow.defaults`).
 """
 
 from limbwatch.diagnose.diagnoser import (
@@ -16,12 +17,5 @@ from limbwatch.diagnose.diagnoser import (
     load_diagnoser,
 )
 
-#: The model ``limbwatch train`` should use by default: the best of the comparison (docs/diagnosis.md).
-DEFAULT_MODEL = "iforest"
-#: The model of ``limbwatch train --intact-only`` (no fault labels) unless ``--model`` says otherwise: the
-#: model the unlabeled protocol chose without the held-out gait for each of the four gaits of ``zoo``
-#: (docs/generalisation.md); ``iforest`` stays the labelled default (chosen for all four there too).
-DEFAULT_INTACT_ONLY_MODEL = "winstats"
-
-__all__ = ["DEFAULT_INTACT_ONLY_MODEL", "DEFAULT_MODEL", "DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig",
+__all__ = ["DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig",
            "TrialAssessment", "VerdictTrace", "attach_diagnoser", "is_calibrated", "load_diagnoser"]

@@ -37,6 +37,8 @@ from limbwatch.stream.clock import ManualClock
 from limbwatch.stream.monitor import Event, Monitor
 from limbwatch.trial import LOG_V1_CHANNELS
 from limbwatch.verdict import Gait, StreamScorer, Tick, Verdict, recovery_gait
+from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
+from limbwatch.workflow.model import Model
 
 MODES = ("switch", "none", "oracle")
 SAMPLE_MS = 1000.0 / 60.0
@@ -252,7 +254,7 @@ class ClosedLoopResult:
 
 def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = None,
              policy: SwitchPolicy | None = None) -> ClosedLoopResult:
-    from limbwatch.sim import run_trial
+    from limbwatch.sim import run_trial  # the simulator loads on first use (PyBullet)
 
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
@@ -314,11 +316,9 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
 
 def _worker(args) -> list[dict]:
     model, spec, modes, policy, uncalibrated = args
-    from limbwatch.diagnose import load_diagnoser
-
     out = []
     for mode in modes:
-        scorer = load_diagnoser(Path(model), uncalibrated=uncalibrated)
+        scorer = Model.load(Path(model), uncalibrated=uncalibrated).diagnoser
         out.append(_run_one(spec, scorer, mode, policy=policy).to_dict())
     return out
 
@@ -346,10 +346,8 @@ def run_closed_loop(model: str | Path, specs: Sequence, *, modes: Sequence[str] 
                     policy: SwitchPolicy | None = None, progress=None, uncalibrated: bool = False) -> list[dict]:
     """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order.
     The model's Diagnoser is loaded (and checked) once here first, so a bad model fails before any run."""
-    from limbwatch.diagnose import load_diagnoser
-
     model = Path(model)
-    load_diagnoser(model, uncalibrated=uncalibrated)
+    Model.load(model, uncalibrated=uncalibrated)
     policy = policy if policy is not None else SwitchPolicy()
     tasks = [(str(model), s, tuple(modes), policy, bool(uncalibrated)) for s in specs]
     results: list[dict] = []
@@ -501,8 +499,6 @@ def run_from_args(args) -> int:
         policy = dataclasses.replace(policy, caution_speed_scale=float(caution))
     uncalibrated = bool(getattr(args, "uncalibrated", False))
     if uncalibrated:
-        from limbwatch.diagnose.cli import UNCALIBRATED_NOTE
-
         print(f"closed loop: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
     results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
                               policy=policy, progress=progress, uncalibrated=uncalibrated)

@@ -53,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--format", choices=("text", "rosbag2"), default="text", dest="out_format",
                    help="text: serial gait logs (default); rosbag2: one rosbag2 bag (MCAP storage) per trial "
                    "with a sensor_msgs/msg/JointState topic /joint_states holding the same records")
-    from limbwatch.stream.closed_loop import add_arguments as _closed_loop_arguments  # issue 6
+    from limbwatch.workflow.closed_loop import add_arguments as _closed_loop_arguments  # issue 6
 
     _closed_loop_arguments(p)
     p.set_defaults(func=_run)
@@ -92,8 +92,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.preset not in PRESETS:
         raise SimulationError(f"the minitaur has the presets {', '.join(PRESETS)}, not {args.preset!r}")
 
-    if args.closed_loop is not None:  # issue 6: the monitor in the loop (limbwatch.stream.closed_loop)
-        from limbwatch.stream.closed_loop import run_from_args
+    if args.closed_loop is not None:  # issue 6: the monitor in the loop (limbwatch.workflow.closed_loop)
+        from limbwatch.workflow.closed_loop import run_from_args
 
         return run_from_args(args)
     if args.out is None and args.preview is None:

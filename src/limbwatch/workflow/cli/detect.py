@@ -7,10 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL  # chosen by the comparisons (docs/)
 from limbwatch.errors import InputError
 from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import DISPLAY_ORDER
+from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL  # chosen by the comparisons (docs/)
 
 
 def _models_and_data(paths: list[str], parser_name: str) -> tuple[list[str], str]:
@@ -87,7 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from limbwatch.detect.pipeline import train_model
+    from limbwatch.workflow.model import train_model
 
     if args.epochs is not None and args.epochs < 1:
         raise InputError("--epochs must be >= 1")
@@ -103,7 +103,7 @@ def _run_train(args: argparse.Namespace) -> int:
             intact_only = True if labeled and all(i.condition.is_intact for i in labeled) else None
         model = DEFAULT_INTACT_ONLY_MODEL if intact_only else DEFAULT_MODEL
     if model == "auto":
-        from limbwatch.diagnose.protocol import auto_model
+        from limbwatch.workflow.protocol import auto_model
 
         model, intact_only = auto_model(args.data, seed=args.seed, intact_only=intact_only,
                                         false_alarms_per_hour=args.false_alarms_per_hour)
@@ -122,7 +122,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _run_evaluate(args: argparse.Namespace) -> int:
     from limbwatch.detect.evaluate import render_table
-    from limbwatch.detect.pipeline import comparison_json, comparison_table, evaluate_models
+    from limbwatch.workflow.evaluation import comparison_json, comparison_table, evaluate_models
 
     models, data = _models_and_data(args.paths, "evaluate")
     evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
@@ -151,8 +151,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 
 
 def _run_report(args: argparse.Namespace) -> int:
-    from limbwatch.detect.pipeline import evaluate_models
-    from limbwatch.detect.report import write_report
+    from limbwatch.workflow.evaluation import evaluate_models
+    from limbwatch.workflow.report import write_report
 
     models, data = _models_and_data(args.paths, "report")
     evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)

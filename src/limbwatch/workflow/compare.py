@@ -4,7 +4,8 @@ Rows: the study's four per-limb autoencoders each alone (``paper[LF]`` ...: the
 Diagnoser restricted to that limb's evidence, so its verdict is N or that limb),
 their combination by the Diagnoser (``paper``: the study's ensemble question), and
 ``dense16``, ``conv1d``, ``pca``, ``iforest``. Each model is fitted on the training
-trials (thresholds on validation), its Diagnoser calibrated on validation + training,
+trials (thresholds on validation), its Diagnoser calibrated on validation + training
+(:meth:`limbwatch.workflow.Model.fit_features`, the code path of ``train`` too),
 and everything measured on the test trials (:func:`limbwatch.diagnose.evaluate.diagnosis_report`).
 
 The best model (for ``--model``'s default) is the full model with, in order: the most
@@ -14,32 +15,25 @@ highest smallest per-sample verdict TPR.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from limbwatch.dataset import load_dataset
+from limbwatch.detect.features import dataset_features
 from limbwatch.diagnose.diagnoser import Diagnoser, DiagnoserConfig
 from limbwatch.diagnose.evaluate import diagnosis_report
 from limbwatch.errors import InputError
-from limbwatch.fsutil import atomic_write_text
 from limbwatch.limbs import DISPLAY_ORDER
+from limbwatch.splits import split_trials
+from limbwatch.workflow.model import Model
 
 CANDIDATES = ("paper", "dense16", "conv1d", "winstats", "pca", "iforest")
 
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def _config(cls, seed: int, quick: bool):
-    cfg = cls.quick_config(seed=seed) if quick else cls.config_class()
-    if "seed" in {f.name for f in dataclasses.fields(cfg)}:
-        cfg = dataclasses.replace(cfg, seed=seed)
-    return cfg
 
 
 def rank_key(r: dict) -> tuple:
@@ -53,11 +47,6 @@ def rank_key(r: dict) -> tuple:
 def compare_models(data: str | Path, *, models: Sequence[str] = CANDIDATES, seed: int = 0, quick: bool = False,
                    save_dir: str | Path | None = None, log: Callable[[str], None] = _log) -> dict:
     """Train every model in ``models`` on DATA's by-trial split (``seed``) and measure each on its test part."""
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect.features import dataset_features
-    from limbwatch.detect.registry import get_detector_class
-    from limbwatch.splits import split_trials
-
     data = Path(data)
     ds = load_dataset(data)
     labeled = ds.labeled()
@@ -70,23 +59,12 @@ def compare_models(data: str | Path, *, models: Sequence[str] = CANDIDATES, seed
         f"loaded in {time.perf_counter() - t0:.1f} s")
     rows = []
     for name in models:
-        cls = get_detector_class(name)
-        det = cls(_config(cls, seed, quick))
-        t0 = time.perf_counter()
-        try:
-            det.fit(tr, va)
-        except ValueError as exc:
-            raise InputError(f"cannot train {name!r}: {exc}", path=data) from None
-        fit_s = time.perf_counter() - t0
-        diag = Diagnoser(det).fit(va, tr)
+        m = Model.fit_features(tr, va, model=name, seed=seed, quick=quick, where=data)
+        det, diag, fit_s = m.detector, m.diagnoser, m.timing["fit_s"]
         log(f"compare: {name}: fitted in {fit_s:.1f} s; diagnoser h {diag.h_:.1f}, isolation {diag.isolation_}")
         if save_dir is not None:
-            from limbwatch.detect.bundle import save_bundle
-
-            out = Path(save_dir) / name
-            save_bundle(det, out, data={"root": str(data.resolve()), "split_seed": int(seed),
-                                        "note": "written by limbwatch compare"})
-            diag.save(out)
+            m.data = {"root": str(data.resolve()), "split_seed": int(seed), "note": "written by limbwatch compare"}
+            m.save(Path(save_dir) / name)
         if name == "paper":
             for lb in DISPLAY_ORDER:
                 alone = Diagnoser(det, DiagnoserConfig(use_limbs=(lb.name,))).fit(va, tr)
@@ -151,62 +129,4 @@ def format_comparison(res: dict) -> str:
     return "\n".join(L)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "compare", help="train every candidate model on one by-trial split and compare their diagnosis",
-        description="Split DATA by trial (60:20:20, stratified, seeded), fit each model on the training trials "
-        "(thresholds and the Diagnoser's calibration on validation), and print side by side on the test "
-        "trials: per-sample TNR/TPR per limb (the study's measure and by verdict), window ROC-AUC, trial "
-        "verdict accuracy and confusion matrix, false alarms per hour, detection delay, fit and scoring time. "
-        "The paper's per-limb models appear each alone and combined (the study's ensemble question).")
-    p.add_argument("data", metavar="DATA", help="dataset folder (manifest.csv or condition folders)")
-    p.add_argument("--models", default=None,
-                   help=f"comma-separated model names (default {','.join(CANDIDATES)}; with --holdout the "
-                        "candidates of the model choice, default those of train --model auto)")
-    p.add_argument("--holdout", metavar="COLUMN", default=None,
-                   help="leave one group out by this manifest column (policy: the gait): per held-out group, "
-                        "the model is chosen without it, then measured labelled, unlabeled and zero-shot "
-                        "(docs/generalisation.md)")
-    p.add_argument("--protocols", default="labelled,unlabeled,zero-shot",
-                   help="with --holdout: which protocols (default labelled,unlabeled,zero-shot)")
-    p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
-                   help="with --holdout: the unlabeled alarm's false-alarm target per hour (default 1)")
-    p.add_argument("--folds", type=int, default=3, metavar="K",
-                   help="with --holdout: folds of trials within each other gait for the model choice (default 3)")
-    p.add_argument("--json", metavar="OUT", help="also write the full results as JSON")
-    p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
-    p.add_argument("--quick", action="store_true", help="small, fast model configs (smoke runs)")
-    p.add_argument("--save", metavar="DIR", help="also write each model's bundle (+ diagnoser.json) to DIR/NAME")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from limbwatch.detect.registry import available
-
-    if args.holdout:
-        from limbwatch.diagnose.protocol import AUTO_CANDIDATES, format_holdout, holdout_compare
-
-        models = AUTO_CANDIDATES if args.models is None else [m.strip() for m in args.models.split(",") if m.strip()]
-        bad = [m for m in models if m not in available()]
-        if bad or not models:
-            raise InputError(f"unknown model(s) {bad}; available: {', '.join(available())}")
-        if not args.false_alarms_per_hour > 0:
-            raise InputError("--false-alarms-per-hour must be > 0")
-        if args.folds < 2:
-            raise InputError("--folds must be >= 2")
-        res = holdout_compare(args.data, by=args.holdout, candidates=models, seed=args.seed, quick=args.quick,
-                              false_alarms_per_hour=args.false_alarms_per_hour, folds=args.folds,
-                              protocols=[p.strip() for p in args.protocols.split(",") if p.strip()])
-        print(format_holdout(res))
-        if args.json:
-            atomic_write_text(Path(args.json), json.dumps(res, indent=1, default=float) + "\n")
-        return 0
-    models = [m.strip() for m in (args.models or ",".join(CANDIDATES)).split(",") if m.strip()]
-    bad = [m for m in models if m not in available()]
-    if bad or not models:
-        raise InputError(f"unknown model(s) {bad}; available: {', '.join(available())}")
-    res = compare_models(args.data, models=models, seed=args.seed, quick=args.quick, save_dir=args.save)
-    print(format_comparison(res))
-    if args.json:
-        atomic_write_text(Path(args.json), json.dumps(res, indent=1, default=float) + "\n")
-    return 0
+__all__ = ["CANDIDATES", "compare_models", "format_comparison", "rank_key"]

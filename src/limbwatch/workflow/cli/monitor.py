@@ -11,6 +11,7 @@ from pathlib import Path
 from limbwatch.errors import InputError, ModelError
 from limbwatch.fsutil import LineAppender
 from limbwatch.verdict import StreamScorer
+from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,9 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def build_scorer(model: str | Path, *, uncalibrated: bool = False) -> StreamScorer:
     """The streaming scorer of a model folder: its :class:`~limbwatch.diagnose.Diagnoser`
     (``uncalibrated=True``: the uncalibrated defaults instead of its diagnoser.json)."""
-    from limbwatch.diagnose import load_diagnoser
+    from limbwatch.workflow.model import Model
 
-    return load_diagnoser(Path(model), uncalibrated=uncalibrated)
+    return Model.load(Path(model), uncalibrated=uncalibrated).diagnoser
 
 
 def _source(args: argparse.Namespace, clock):
@@ -77,24 +78,19 @@ def _sigterm(signum, frame):  # pragma: no cover - exercised by the subprocess t
 
 
 def _run(args: argparse.Namespace) -> int:
-    from limbwatch.stream.assembler import AssemblerConfig
     from limbwatch.stream.clock import MonotonicClock
-    from limbwatch.stream.monitor import Monitor, MonitorConfig
+    from limbwatch.workflow.model import Model
 
     if not Path(args.model).exists():
         raise ModelError(f"{args.model}: no such model folder")
     clock = MonotonicClock()
     source = _source(args, clock)
-    scorer = build_scorer(args.model, uncalibrated=args.uncalibrated)
+    model = Model.load(Path(args.model), uncalibrated=args.uncalibrated)
     if args.uncalibrated:
-        from limbwatch.diagnose.cli import UNCALIBRATED_NOTE
-
         print(UNCALIBRATED_NOTE, flush=True)
         print(f"limbwatch monitor: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
-    monitor = Monitor(scorer, clock=clock, config=MonitorConfig(assembler=AssemblerConfig(rate_hz=args.rate_hz)))
-    from limbwatch.stream.joints import adapt_monitor  # issue 12: joint sources, --diagnostics-mcap
-
-    monitor, diag = adapt_monitor(monitor, source, scorer, args)
+    # issue 12: a joint source's monitor reads its layout; --diagnostics-mcap
+    monitor, diag = model._monitor(source, clock=clock, rate_hz=args.rate_hz, options=args)
     # One whole line per event, on disk before the next; a full disk is an OutputError (exit 1)
     # that leaves the events before it intact. A path that cannot be opened is bad usage (2).
     out = LineAppender(args.jsonl, what="event") if args.jsonl else None

@@ -1,4 +1,4 @@
-"""``limbwatch diagnose MODEL FILE...`` and ``limbwatch compare DATA``."""
+"""``limbwatch diagnose MODEL FILE...``: the verdict of each gait log."""
 
 from __future__ import annotations
 
@@ -10,10 +10,7 @@ from pathlib import Path
 
 from limbwatch.errors import LimbwatchError
 from limbwatch.limbs import DISPLAY_ORDER
-
-#: Said (stdout and stderr) whenever a command runs with ``--uncalibrated``.
-UNCALIBRATED_NOTE = ("note: --uncalibrated: the Diagnoser is uncalibrated (default normalisation and CUSUM "
-                     "threshold, not the model's diagnoser.json): verdicts are not the calibrated model's")
+from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,9 +36,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--uncalibrated", action="store_true",
                    help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
     p.set_defaults(func=_run_diagnose)
-    from limbwatch.diagnose import compare
-
-    compare.register(sub)
 
 
 def _num(v: float) -> float | None:
@@ -71,6 +65,7 @@ def diagnose_file(diagnoser, path: Path, plot: Path | None = None, diagnostics=N
     """The ``--json`` object of one file; with ``plot``, its timeline is written there (PNG, atomic); with
     ``diagnostics``, its DiagnosticArray messages go there."""
     from limbwatch.detect.features import trial_features
+    from limbwatch.diagnose.diagnoser import is_calibrated
     from limbwatch.readers import read_any
 
     trial = read_any(path)
@@ -97,8 +92,6 @@ def diagnose_file(diagnoser, path: Path, plot: Path | None = None, diagnostics=N
         ev = a.per_limb.get(lb)
         per_limb[lb.name] = {"score": None if ev is None else _num(ev.score),
                              "flagged_share": None if ev is None else _num(ev.flagged_share)}
-    from limbwatch.diagnose.diagnoser import is_calibrated
-
     out = {"file": str(path), "verdict": a.verdict.value, "confidence": round(float(a.confidence), 4),
            "calibrated": is_calibrated(diagnoser),
            "alarm_time_ms": _num(a.alarm_time_ms) if a.alarm_time_ms is not None else None,
@@ -132,10 +125,10 @@ def plot_paths(files: list[str], out: Path) -> list[Path]:
 
 
 def _run_diagnose(args: argparse.Namespace) -> int:
-    from limbwatch.diagnose.diagnoser import load_diagnoser
+    from limbwatch.workflow.model import Model
 
     plots = plot_paths(args.files, args.plot) if args.plot is not None else [None] * len(args.files)
-    diagnoser = load_diagnoser(Path(args.model), uncalibrated=args.uncalibrated)
+    diagnoser = Model.load(Path(args.model), uncalibrated=args.uncalibrated).diagnoser
     if args.uncalibrated:
         print(UNCALIBRATED_NOTE, file=sys.stderr, flush=True)
     if args.plot is not None and args.plot.suffix.lower() != ".png":

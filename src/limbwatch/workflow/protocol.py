@@ -39,34 +39,30 @@ Deterministic for a seed.
 from __future__ import annotations
 
 import copy
-import zlib
-import dataclasses
 import sys
 import time
+import zlib
 from collections import defaultdict
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
-from limbwatch.dataset import TrialInfo
-from limbwatch.detect.features import TrialFeatures
+from limbwatch.dataset import TrialInfo, load_dataset
+from limbwatch.detect.features import TrialFeatures, dataset_features
+from limbwatch.diagnose.diagnoser import DiagnoserConfig
+from limbwatch.diagnose.evaluate import diagnosis_report
 from limbwatch.errors import InputError
-from limbwatch.limbs import Condition
+from limbwatch.splits import split_trials
+from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
+from limbwatch.workflow.model import Model
 
 #: The candidates of ``--model auto`` and of the holdout's model choice: cheap, NumPy-scored models
 #: (the torch autoencoders are left out by default: minutes per fit, and never ahead in ``compare``).
 AUTO_CANDIDATES = ("iforest", "winstats", "window-maha", "window-iforest")
 PROTOCOLS = ("labelled", "unlabeled", "zero-shot")
 #: The Diagnoser of the candidates while a model is being chosen (many fits; the chosen one gets the default).
-
-
-def _selection_diagnoser():
-    from limbwatch.diagnose.diagnoser import DiagnoserConfig
-
-    return DiagnoserConfig(classifier="linear")
-
-
-SELECTION_DIAGNOSER = _selection_diagnoser()
+SELECTION_DIAGNOSER = DiagnoserConfig(classifier="linear")
 
 
 def _log(msg: str) -> None:
@@ -98,45 +94,29 @@ def group_of(info: TrialInfo, by: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------ fitting
-def _config(cls, seed: int, quick: bool):
-    cfg = cls.quick_config(seed=seed) if quick else cls.config_class()
-    if "seed" in {f.name for f in dataclasses.fields(cfg)}:
-        cfg = dataclasses.replace(cfg, seed=seed)
-    return cfg
-
-
 def fit_labelled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFeatures], *, seed: int = 0,
                  quick: bool = False, diagnoser=None):
     """(detector, Diagnoser): the detector on ``fit``'s intact samples, the Diagnoser (``diagnoser``: a
-    :class:`DiagnoserConfig`, default settings when None) on ``cal`` + ``fit``."""
-    from limbwatch.detect.registry import get_detector_class
-    from limbwatch.diagnose.diagnoser import Diagnoser
-
-    cls = get_detector_class(name)
-    det = cls(_config(cls, seed, quick)).fit(list(fit), list(cal))
-    return det, Diagnoser(det, diagnoser).fit(list(cal), list(fit))
+    :class:`DiagnoserConfig`, default settings when None) on ``cal`` + ``fit`` (:meth:`Model.fit_features`)."""
+    m = Model.fit_features(fit, cal, model=name, seed=seed, quick=quick, diagnoser=diagnoser)
+    return m.detector, m.diagnoser
 
 
 def fit_unlabeled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFeatures], *, seed: int = 0,
                   quick: bool = False, false_alarms_per_hour: float = 1.0):
     """(detector, Diagnoser) from intact trials only: the detector on ``fit``, the alarm on ``cal``."""
-    from limbwatch.detect.registry import get_detector_class
-    from limbwatch.diagnose.unlabeled import IntactCalibration, calibrate_intact
-
     fit = [f for f in fit if f.condition is not None and f.condition.is_intact]
     cal = [f for f in cal if f.condition is not None and f.condition.is_intact]
     if not fit or not cal:
         raise ValueError("the unlabeled protocol needs intact trials to fit and others to calibrate on")
-    cls = get_detector_class(name)
-    det = cls(_config(cls, seed, quick)).fit(fit, cal)
-    return det, calibrate_intact(det, cal, calibration=IntactCalibration(false_alarms_per_hour))
+    m = Model.fit_features(fit, cal, model=name, seed=seed, quick=quick, intact_only=True,
+                           false_alarms_per_hour=false_alarms_per_hour)
+    return m.detector, m.diagnoser
 
 
 # ------------------------------------------------------------------------------------------ measures
 def summarise(det, diag, test: Sequence[TrialFeatures]) -> dict:
     """The protocol's measures on ``test`` (see the module doc)."""
-    from limbwatch.diagnose.evaluate import diagnosis_report
-
     r = diagnosis_report(det, list(test), diagnoser=diag)
     by_name = {f.name: f for f in test}
     lost = {"n": 0, "flagged": 0, "right": 0, "wrong": 0, "unknown": 0}
@@ -325,22 +305,9 @@ def describe(s: dict, mode: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------ holdout
-def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
-                    quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
-                    diagnoser=None, chooser: Callable = None, folds: int = 3,
-                    log: Callable[[str], None] = _log) -> dict:
-    """Leave one gait out (see the module doc). JSON-able; deterministic for a seed.
-
-    ``diagnoser``: the :class:`DiagnoserConfig` of the labelled fits on the held-out gait (default
-    settings when None); ``chooser``: the model choice (default :func:`choose_model`)."""
-    chooser = chooser or choose_model
-    cache: dict = {}  # a gait's within-gait folds are the same whichever other gait is held out
-    from pathlib import Path
-
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect.features import dataset_features
-
-    data = Path(data)
+def _load_groups(data: Path, by: str, protocols: Sequence[str]) -> tuple[list[TrialInfo], list[str], Callable]:
+    """(labelled trials sorted by path, the groups of ``by``, a loader of the features); the checks of the
+    holdout's input."""
     ds = load_dataset(data)
     labeled = sorted(ds.labeled(), key=lambda i: str(i.path))
     if not labeled:
@@ -352,101 +319,133 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
     bad = [p for p in protocols if p not in PROTOCOLS]
     if bad:
         raise InputError(f"unknown protocol(s) {bad}; choose from {', '.join(PROTOCOLS)}")
+    return labeled, gaits, lambda: dict(zip(labeled, dataset_features(ds, labeled), strict=True))
+
+
+def _holdout_parts(proto: str, own: list[TrialInfo], others: list[TrialInfo], seed: int) -> tuple[list, list, list]:
+    """(fit, calibration, test) trials of one protocol on the held-out group ``own`` (see the module doc)."""
+    if proto == "labelled":
+        train, test = stratified_halves(own, 0.5, seed)
+        fit, cal = stratified_halves(train, 0.6, seed + 1)
+    elif proto == "unlabeled":
+        intact = [i for i in own if i.condition.is_intact]
+        train, _ = stratified_halves(intact, 0.5, seed)
+        test = [i for i in own if i not in train]
+        fit, cal = stratified_halves(train, 0.5, seed + 1)
+    else:
+        test = own
+        fit, cal = stratified_halves(others, 0.7, seed + 1)
+    return fit, cal, test
+
+
+def _holdout_row(g: str, proto: str, choice: dict, feats: dict, own: list, others: list, *, by: str, seed: int,
+                 quick: bool, false_alarms_per_hour: float, diagnoser, log: Callable[[str], None]) -> dict:
+    """One (held-out group, protocol) row: the chosen model fitted without the test trials, then measured."""
+    name = choice["best"]
+    fit, cal, test = _holdout_parts(proto, own, others, seed)
+    ff, fc = [feats[i] for i in fit], [feats[i] for i in cal]
+    try:
+        if proto == "unlabeled":
+            det, diag = fit_unlabeled(name, ff, fc, seed=seed, quick=quick, false_alarms_per_hour=false_alarms_per_hour)
+        else:
+            det, diag = fit_labelled(name, ff, fc, seed=seed, quick=quick, diagnoser=diagnoser)
+    except ValueError as exc:
+        log(f"holdout: {g} / {proto}: cannot fit {name}: {exc}")
+        return {"holdout": g, "protocol": proto, "model": name, "error": str(exc)}
+    s = summarise(det, diag, [feats[i] for i in test])
+    log(f"holdout: {g} / {proto} ({name}): {describe(s, 'unlabeled' if proto == 'unlabeled' else 'labelled')}")
+    return {"holdout": g, "protocol": proto, "model": name,
+            "model_chosen_by": choice["scheme"] + " on the other " + by + "s",
+            "choice": [{k: r.get(k) for k in ("model", "key", "error")} for r in choice["table"]],
+            "fitted_on": sorted(feats[i].name for i in fit) + sorted(feats[i].name for i in cal),
+            "tested_on": sorted(feats[i].name for i in test), **s}
+
+
+def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
+                    quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
+                    diagnoser=None, chooser: Callable = None, folds: int = 3,
+                    log: Callable[[str], None] = _log) -> dict:
+    """Leave one gait out (see the module doc). JSON-able; deterministic for a seed.
+
+    ``diagnoser``: the :class:`DiagnoserConfig` of the labelled fits on the held-out gait (default
+    settings when None); ``chooser``: the model choice (default :func:`choose_model`)."""
+    chooser = chooser or choose_model
+    cache: dict = {}  # a gait's within-gait folds are the same whichever other gait is held out
+    data = Path(data)
+    labeled, gaits, load = _load_groups(data, by, protocols)
     t0 = time.perf_counter()
-    feats = dict(zip(labeled, dataset_features(ds, labeled), strict=True))
+    feats = load()
     log(f"holdout: {len(labeled)} trials, {by}s {', '.join(gaits)}; loaded in {time.perf_counter() - t0:.1f} s")
+    modes = [m for m in ("labelled", "unlabeled")  # chosen by the same protocol, within each other gait
+             if (m == "labelled" and {"labelled", "zero-shot"} & set(protocols))
+             or (m == "unlabeled" and "unlabeled" in protocols)]
     rows = []
     for g in gaits:
         own = [i for i in labeled if group_of(i, by) == g]
         others = [i for i in labeled if group_of(i, by) != g]
         of = {i: feats[i] for i in others}
         log(f"holdout: {by} {g}: choosing the models on the other {len(others)} trials")
-        choice = {}
-        for mode in ("labelled", "unlabeled"):  # chosen by the same protocol, within each other gait
-            if mode == "labelled" and not {"labelled", "zero-shot"} & set(protocols) or \
-                    mode == "unlabeled" and "unlabeled" not in protocols:
-                continue
-            choice[mode] = chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=by, scheme="within", folds=folds,
-                                   false_alarms_per_hour=false_alarms_per_hour, cache=cache, log=log)
+        choice = {mode: chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=by, scheme="within",
+                                folds=folds, false_alarms_per_hour=false_alarms_per_hour, cache=cache, log=log)
+                  for mode in modes}
         for proto in protocols:
-            choice[proto] = choice["unlabeled" if proto == "unlabeled" else "labelled"]
-        for proto in protocols:
-            mode = "unlabeled" if proto == "unlabeled" else "labelled"
-            name = choice[proto]["best"]
-            try:
-                if proto == "labelled":
-                    train, test = stratified_halves(own, 0.5, seed)
-                    fit, cal = stratified_halves(train, 0.6, seed + 1)
-                    det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                             quick=quick, diagnoser=diagnoser)
-                elif proto == "unlabeled":
-                    intact = [i for i in own if i.condition.is_intact]
-                    train, _ = stratified_halves(intact, 0.5, seed)
-                    test = [i for i in own if i not in train]
-                    fit, cal = stratified_halves(train, 0.5, seed + 1)
-                    det, diag = fit_unlabeled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                              quick=quick, false_alarms_per_hour=false_alarms_per_hour)
-                else:
-                    test = own
-                    fit, cal = stratified_halves(others, 0.7, seed + 1)
-                    det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                             quick=quick, diagnoser=diagnoser)
-            except ValueError as exc:
-                rows.append({"holdout": g, "protocol": proto, "model": name, "error": str(exc)})
-                log(f"holdout: {g} / {proto}: cannot fit {name}: {exc}")
-                continue
-            s = summarise(det, diag, [feats[i] for i in test])
-            rows.append({"holdout": g, "protocol": proto, "model": name,
-                         "model_chosen_by": choice[proto]["scheme"] + " on the other " + by + "s",
-                         "choice": [{k: r.get(k) for k in ("model", "key", "error")} for r in choice[proto]["table"]],
-                         "fitted_on": sorted(feats[i].name for i in fit) + sorted(feats[i].name for i in cal),
-                         "tested_on": sorted(feats[i].name for i in test), **s})
-            log(f"holdout: {g} / {proto} ({name}): {describe(s, mode)}")
+            rows.append(_holdout_row(g, proto, choice["unlabeled" if proto == "unlabeled" else "labelled"], feats,
+                                     own, others, by=by, seed=seed, quick=quick,
+                                     false_alarms_per_hour=false_alarms_per_hour, diagnoser=diagnoser, log=log))
     return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick, "folds": folds,
             "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
             "rows": rows}
 
 
-def format_holdout(res: dict) -> str:
-    L = [f"leave one {res['by']} out on {res['data']} (seed {res['seed']}; unlabeled alarm target "
-         f"{res['false_alarms_per_hour_target']:g} false alarm/h; model chosen without the held-out {res['by']})",
-         "",
-         f"{'held out':12s}{'protocol':11s}{'model':15s}{'verdicts':>10s}{'lost flagged':>14s}"
-         f"{'named/wrong/unk':>17s}{'mid-run caught':>16s}{'delay med/max s':>17s}{'FA':>5s}{'FA/h':>9s}{'h':>8s}"]
+_LEGEND = ("verdicts: trial verdicts right (N, the lost limb); lost flagged: whole-trial losses with a verdict "
+           "other than N; named/wrong/unk: their verdict names the lost limb / another limb / unknown; "
+           "mid-run caught: an alarm after the fault; FA: alarms on intact motion (CUSUM re-armed), per hour.")
+
+
+def holdout_table(res: dict, *, markdown: bool = False) -> str:
+    """The leave-one-gait-out table: fixed-width text (the CLI) or Markdown (README, docs)."""
+    dash, sep, fa_fmt = ("–", " / ", "{:.0f}") if markdown else ("-", "/", "{:.1f}")
+    if markdown:
+        L = ["| held-out gait | protocol | model (chosen without it) | trial verdicts right | intact/lost right "
+             "| lost limbs flagged | named right / wrong / unknown | mid-run caught (named) | delay median / max s "
+             "| false alarms (per h of intact motion) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    else:
+        L = [f"leave one {res['by']} out on {res['data']} (seed {res['seed']}; unlabeled alarm target "
+             f"{res['false_alarms_per_hour_target']:g} false alarm/h; model chosen without the held-out {res['by']})",
+             "",
+             f"{'held out':12s}{'protocol':11s}{'model':15s}{'verdicts':>10s}{'lost flagged':>14s}"
+             f"{'named/wrong/unk':>17s}{'mid-run caught':>16s}{'delay med/max s':>17s}{'FA':>5s}{'FA/h':>9s}{'h':>8s}"]
     for r in res["rows"]:
         if "error" in r:
-            L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}  error: {r['error']}")
+            L.append(f"| {r['holdout']} | {r['protocol']} | {r['model']} | error: {r['error']} | | | | | |" if markdown
+                     else f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}  error: {r['error']}")
             continue
         lo, md = r["lost"], r["midrun"]
-        dl = "-" if md["median_delay_s"] is None else f"{md['median_delay_s']:.2f}/{md['max_delay_s']:.2f}"
-        fah = "-" if r["false_alarms_per_hour"] is None else f"{r['false_alarms_per_hour']:.1f}"
-        L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}{r['trial_right']:>5d}/{r['n_trials']:<4d}"
-                 f"{lo['flagged']:>9d}/{lo['n']:<4d}{lo['right']:>9d}/{lo['wrong']}/{lo['unknown']:<4d}"
-                 f"{md['caught']:>11d}/{md['n']:<4d}{dl:>17s}{r['false_alarms']:>5d}{fah:>9s}{r['h']:>8.1f}")
-    L.append("")
-    L.append("verdicts: trial verdicts right (N, the lost limb); lost flagged: whole-trial losses with a verdict "
-             "other than N; named/wrong/unk: their verdict names the lost limb / another limb / unknown; "
-             "mid-run caught: an alarm after the fault; FA: alarms on intact motion (CUSUM re-armed), per hour.")
+        dl = dash if md["median_delay_s"] is None else f"{md['median_delay_s']:.2f}{sep}{md['max_delay_s']:.2f}"
+        fah = dash if r["false_alarms_per_hour"] is None else fa_fmt.format(r["false_alarms_per_hour"])
+        if markdown:
+            L.append(f"| {r['holdout']} | {r['protocol']} | `{r['model']}` | {r['trial_right']}/{r['n_trials']} "
+                     f"| {detection_right(r)}/{r['n_trials']} | {lo['flagged']}/{lo['n']} | {lo['right']} / "
+                     f"{lo['wrong']} / {lo['unknown']} | {md['caught']}/{md['n']} ({md['named']}) | {dl} "
+                     f"| {r['false_alarms']} ({fah}) |")
+        else:
+            L.append(f"{r['holdout']:12s}{r['protocol']:11s}{r['model']:15s}{r['trial_right']:>5d}/{r['n_trials']:<4d}"
+                     f"{lo['flagged']:>9d}/{lo['n']:<4d}{lo['right']:>9d}/{lo['wrong']}/{lo['unknown']:<4d}"
+                     f"{md['caught']:>11d}/{md['n']:<4d}{dl:>17s}{r['false_alarms']:>5d}{fah:>9s}{r['h']:>8.1f}")
+    if not markdown:
+        L += ["", _LEGEND]
     return "\n".join(L)
+
+
+def format_holdout(res: dict) -> str:
+    """:func:`holdout_table` as text."""
+    return holdout_table(res)
 
 
 def markdown_holdout(res: dict) -> str:
-    """The leave-one-gait-out table as Markdown (README, docs)."""
-    L = ["| held-out gait | protocol | model (chosen without it) | trial verdicts right | intact/lost right "
-         "| lost limbs flagged | named right / wrong / unknown | mid-run caught (named) | delay median / max s "
-         "| false alarms (per h of intact motion) |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in res["rows"]:
-        if "error" in r:
-            L.append(f"| {r['holdout']} | {r['protocol']} | {r['model']} | error: {r['error']} | | | | | |")
-            continue
-        lo, md = r["lost"], r["midrun"]
-        dl = "–" if md["median_delay_s"] is None else f"{md['median_delay_s']:.2f} / {md['max_delay_s']:.2f}"
-        fah = "–" if r["false_alarms_per_hour"] is None else f"{r['false_alarms_per_hour']:.0f}"
-        L.append(f"| {r['holdout']} | {r['protocol']} | `{r['model']}` | {r['trial_right']}/{r['n_trials']} "
-                 f"| {detection_right(r)}/{r['n_trials']} | {lo['flagged']}/{lo['n']} | {lo['right']} / {lo['wrong']} / {lo['unknown']} "
-                 f"| {md['caught']}/{md['n']} ({md['named']}) | {dl} | {r['false_alarms']} ({fah}) |")
-    return "\n".join(L)
+    """:func:`holdout_table` as Markdown."""
+    return holdout_table(res, markdown=True)
 
 
 def format_choice(res: dict) -> str:
@@ -459,8 +458,6 @@ def format_choice(res: dict) -> str:
     return "\n".join(L)
 
 
-__all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "choose_model", "fit_labelled", "fit_unlabeled", "format_choice",
-           "format_holdout", "holdout_compare", "markdown_holdout", "stratified_halves", "summarise"]
 
 
 def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_alarms_per_hour: float = 1.0,
@@ -469,12 +466,6 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
     """``train --model auto``: the candidate chosen out of fold on DATA's training + validation trials
     (never its test split, which ``evaluate`` reports on); prints the table and why. Returns
     (model name, intact_only)."""
-    from pathlib import Path
-
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect.features import dataset_features
-    from limbwatch.splits import split_trials
-
     data = Path(data)
     ds = load_dataset(data)
     labeled = ds.labeled()
@@ -485,8 +476,6 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
     sp = split_trials(labeled, seed=seed)
     pool = [i for i in (*sp.train, *sp.val) if not intact_only or i.condition.is_intact]
     mode = "unlabeled" if intact_only else "labelled"
-    from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
-
     first = DEFAULT_INTACT_ONLY_MODEL if intact_only else DEFAULT_MODEL  # ties go to the table's choice
     candidates = tuple(sorted(candidates, key=lambda c: c != first))
     feats = dict(zip(pool, dataset_features(ds, pool), strict=True))
@@ -497,3 +486,8 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
         out("note: no fault trial to test on, so the candidates differ only by their false alarms; "
             f"ties go to {candidates[0]}, the leave-one-gait-out choice (docs/generalisation.md)")
     return res["best"], bool(intact_only)
+
+
+__all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "auto_model", "choose_model", "fit_labelled", "fit_unlabeled",
+           "format_choice", "format_holdout", "holdout_compare", "holdout_table", "markdown_holdout",
+           "stratified_halves", "summarise"]

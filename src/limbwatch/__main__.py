@@ -1,0 +1,7 @@
+"""``python -m limbwatch``: the ``limbwatch`` command."""
+
+import sys
+
+from limbwatch.workflow.cli import main
+
+sys.exit(main())
