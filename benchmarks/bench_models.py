@@ -69,7 +69,7 @@ def _candidates(small: bool) -> list[tuple[str, object, str]]:
     """(label, factory, note) for limbwatch's models, then the peers."""
     out = []
     try:
-        from limbwatch.diagnose import DEFAULT_MODEL
+        from limbwatch.workflow.defaults import DEFAULT_MODEL
     except ImportError:
         DEFAULT_MODEL = "paper"
     names = [DEFAULT_MODEL] + (["paper"] if DEFAULT_MODEL != "paper" else [])

@@ -118,7 +118,7 @@ def run(small: bool = False) -> list[Section]:
 
 
 def _run(small: bool) -> list[Section]:
-    from limbwatch.diagnose import DEFAULT_MODEL
+    from limbwatch.workflow.defaults import DEFAULT_MODEL
     from limbwatch.stream import IterSource, ManualClock, Monitor
 
     sec = Section("Online monitor: per-tick latency and replay throughput (one core)")

@@ -46,8 +46,8 @@ def artifacts_dir() -> Path:
 def default_model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The default model (with its calibrated Diagnoser) trained by ``train_model`` on the shared `quick`
     data, split seed 0: its test split (one whole-trial loss per limb, one intact trial) is held out."""
-    from limbwatch.detect.pipeline import train_model
-    from limbwatch.diagnose import DEFAULT_MODEL
+    from limbwatch.workflow.model import train_model
+    from limbwatch.workflow.defaults import DEFAULT_MODEL
 
     out = tmp_path_factory.mktemp("default_model") / DEFAULT_MODEL
     train_model(quick_dataset, out, model=DEFAULT_MODEL, seed=0, log=lambda m: None)

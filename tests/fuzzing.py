@@ -227,7 +227,7 @@ def check_inspect_row(trial: Trial) -> dict | None:
 
 def check_diagnose(diagnoser, path: Path) -> dict | None:
     """``diagnose``'s object for one file: a verdict with finite numbers, or an InputError naming the file."""
-    from limbwatch.diagnose.cli import diagnose_file
+    from limbwatch.workflow.cli.diagnose import diagnose_file
     from limbwatch.verdict import Verdict
 
     try:

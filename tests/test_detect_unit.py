@@ -123,7 +123,7 @@ def test_same_seed_same_weights_file(data, tmp_path):
 
 
 def test_training_without_fault_trials(tmp_path):
-    from limbwatch.detect.pipeline import train_model
+    from limbwatch.workflow.model import train_model
 
     root = write_synthetic_dataset(tmp_path / "intact", seed=4, trials_per_condition={Condition.N: 6},
                                    duration_s=10.0)
@@ -241,7 +241,8 @@ def test_onnx_matches_numpy(paper, data, tmp_path):
 
 # ------------------------------------------------------------------------------ which data evaluate accepts
 def test_evaluating_training_trials_of_another_dataset_is_refused(data, tmp_path):
-    from limbwatch.detect.pipeline import select_trials, train_model
+    from limbwatch.workflow.evaluation import select_trials
+    from limbwatch.workflow.model import train_model
 
     root, _ = data
     bundle = train_model(root, tmp_path / "m", seed=0, epochs=2, log=lambda s: None)

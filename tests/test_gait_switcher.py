@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from limbwatch.limbs import ARRAY_ORDER, Limb
-from limbwatch.stream.closed_loop import GaitSwitcher, SwitchPolicy
+from limbwatch.workflow.closed_loop import GaitSwitcher, SwitchPolicy
 from limbwatch.verdict import Gait, Tick, Verdict
 
 DT = 1000.0 / 60.0

@@ -12,7 +12,7 @@ from limbwatch.cli import main
 from limbwatch.dataset import load_dataset
 from limbwatch.detect._synthetic import write_synthetic_dataset
 from limbwatch.detect.features import dataset_features
-from limbwatch.diagnose import protocol
+from limbwatch.workflow import protocol
 from limbwatch.diagnose.diagnoser import DiagnoserConfig
 from limbwatch.limbs import Condition
 
@@ -96,7 +96,7 @@ def test_choose_model_ranks_out_of_fold_and_says_why(two_gaits):
 
 
 def test_model_auto_prints_the_choice_made_off_the_test_split(two_gaits, capsys, monkeypatch):
-    import limbwatch.diagnose.protocol as p
+    import limbwatch.workflow.protocol as p
 
     calls = {}
     real = p.choose_model
@@ -154,11 +154,11 @@ def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path,
     least 90 % of the unseen lost-limb trials (the issue's detection bar) and more than the per-sample
     default (``iforest``, the issue's baseline: 10/100 on foreign gaits) trained the same way, with at
     most one of the six unseen intact trials alarmed (the issue's window model: 1 in 35)."""
-    from limbwatch.detect.pipeline import train_model
+    from limbwatch.workflow.model import train_model
 
     train, test = intact_and_faults
     share = {}
-    from limbwatch.diagnose import DEFAULT_INTACT_ONLY_MODEL
+    from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL
 
     # the CLI on an intact-only folder: intact-only training and its default model, without being told
     assert main(["train", str(train), "--out", str(tmp_path / "default")]) == 0

@@ -25,7 +25,7 @@ def synth(tmp_path_factory):
     from limbwatch.dataset import load_dataset
     from limbwatch.detect._synthetic import write_synthetic_dataset
     from limbwatch.detect.features import dataset_features
-    from limbwatch.detect.pipeline import train_model
+    from limbwatch.workflow.model import train_model
     from limbwatch.splits import split_trials
 
     base = tmp_path_factory.mktemp("timeline")
@@ -221,10 +221,11 @@ def test_diagnose_plot_png_with_several_files_is_a_usage_error(synth, tmp_path, 
 
 
 def test_report_of_iforest_has_timelines_and_no_reconstruction(synth, tmp_path):
-    from limbwatch.detect.pipeline import evaluate_models
+    from limbwatch.workflow.evaluation import evaluate_models
+    from limbwatch.workflow.report import write_report
 
     evals = evaluate_models([synth.model], synth.root, log=lambda m: None)
-    html = report.write_report(evals, tmp_path / "rep", timelines_per_condition=1).read_text()
+    html = write_report(evals, tmp_path / "rep", timelines_per_condition=1).read_text()
     folder = tmp_path / "rep" / synth.model.name
     timelines = sorted(folder.glob("timeline_*.png"))
     conds = {f.condition.value for f in evals[0].features}
@@ -238,7 +239,7 @@ def test_a_lone_file_takes_its_fault_time_from_the_manifest_of_its_dataset(tmp_p
     """Condition sub-folders (the simulator's layout): the manifest is one folder up."""
     from limbwatch.dataset import write_manifest
     from limbwatch.detect._synthetic import synthetic_trial
-    from limbwatch.diagnose.cli import info_for_file
+    from limbwatch.workflow.cli.diagnose import info_for_file
     from limbwatch.logs import write_log
 
     (tmp_path / "LF").mkdir()
@@ -252,7 +253,7 @@ def test_a_lone_file_takes_its_fault_time_from_the_manifest_of_its_dataset(tmp_p
 
 
 def test_plot_paths_one_png_or_a_folder_with_one_image_per_file(tmp_path):
-    from limbwatch.diagnose.cli import plot_paths
+    from limbwatch.workflow.cli.diagnose import plot_paths
     from limbwatch.errors import InputError
 
     assert plot_paths(["a/x.txt"], tmp_path / "t.png") == [tmp_path / "t.png"]

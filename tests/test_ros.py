@@ -253,8 +253,8 @@ def test_simulate_writes_the_text_logs_records_as_a_bag(tmp_path):
 @pytest.fixture(scope="module")
 def quick_pair(quick_dataset, tmp_path_factory):
     """The quick dataset as text logs and as rosbag2 bags (what --format rosbag2 writes), and a default model."""
-    from limbwatch.detect.pipeline import train_model
-    from limbwatch.diagnose import DEFAULT_MODEL
+    from limbwatch.workflow.model import train_model
+    from limbwatch.workflow.defaults import DEFAULT_MODEL
 
     root = tmp_path_factory.mktemp("quickbags")
     bags = root / "bags"

@@ -433,7 +433,7 @@ def test_a_gap_of_the_whole_stream_is_not_a_silent_limb():
 
 
 def test_gait_switcher_switches_to_the_tripod_of_a_verdict_that_holds():
-    from limbwatch.stream.closed_loop import GaitSwitcher
+    from limbwatch.workflow.closed_loop import GaitSwitcher
 
     class Control:
         def __init__(self):

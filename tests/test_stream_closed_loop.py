@@ -29,7 +29,7 @@ def short_runs(model: Path) -> dict:
     """The quick preset's mid-run trials of seed 1 (one per lost limb, gait cut to 6 s), with the legacy
     switcher and with the staged response (:class:`SwitchPolicy` defaults, with the caution step on)."""
     from limbwatch.diagnose import load_diagnoser
-    from limbwatch.stream.closed_loop import SwitchPolicy, _run_one, closed_loop_specs
+    from limbwatch.workflow.closed_loop import SwitchPolicy, _run_one, closed_loop_specs
 
     specs = closed_loop_specs("quick", seed=1, per_limb=1)  # not the training seed
     assert sorted(s.lost_limb.name for s in specs) == sorted(lb.name for lb in Limb)
@@ -42,7 +42,7 @@ def short_runs(model: Path) -> dict:
 
 
 def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(short_runs):
-    from limbwatch.stream.closed_loop import render_table
+    from limbwatch.workflow.closed_loop import render_table
 
     results = []
     for r in short_runs["legacy"]:
@@ -63,7 +63,7 @@ def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(short_runs)
 
 
 def test_staged_response_cautions_at_the_alarm_and_folds_only_the_lost_leg(short_runs):
-    from limbwatch.stream.closed_loop import SwitchPolicy, render_table, summary
+    from limbwatch.workflow.closed_loop import SwitchPolicy, render_table, summary
 
     pol = SwitchPolicy(caution_speed_scale=0.5)
     results = [r.to_dict() for r in short_runs["staged"]]
