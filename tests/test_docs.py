@@ -52,3 +52,38 @@ def test_the_log_format_doc_holds_the_spec_and_says_whose_it_is():
 
     for reason in SKIP_REASONS:  # every reason the reader counts is explained
         assert f"| `{reason}` |" in ours
+
+
+def _readme_recipe() -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"<!-- recipe: tests/test_docs.py runs this block[^>]*-->\s*```python\n(.*?)```", text, re.S)
+    assert m, "README's Library section starts with the recipe block"
+    return m.group(1)
+
+
+def test_the_readme_recipe_is_about_ten_lines():
+    lines = [ln for ln in _readme_recipe().splitlines() if ln.strip() and not ln.startswith("import ")]
+    assert len(lines) <= 12, lines
+
+
+def test_the_readme_recipe_runs(quick_dataset, tmp_path, monkeypatch, capsys):
+    """read -> train -> save -> load -> diagnose -> monitor, as README shows it, on the tests' `quick` data
+    (the same preset and seed as README's ``data/quick``); LF/trial_005 is in the test split (seed 0)."""
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "quick").symlink_to(quick_dataset, target_is_directory=True)
+    monkeypatch.chdir(tmp_path)
+    ns: dict = {}
+    exec(compile(_readme_recipe(), "README.md (Library)", "exec"), ns)
+    import limbwatch as lw
+    from limbwatch.detect.bundle import read_bundle_json
+
+    assert {p.name for p in (tmp_path / "model").iterdir()} >= {"bundle.json", "weights.safetensors",
+                                                                  "diagnoser.json"}
+    meta = read_bundle_json(tmp_path / "model")
+    assert "LF/trial_005.txt" in {p["file"] for p in meta["data"]["parts"]["test"]}  # held out from training
+    assert isinstance(ns["model"], lw.Model) and ns["model"].calibrated
+    assert ns["result"].verdict is lw.Verdict.LF  # the lost limb, named on a trial the model never saw
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("LF ")  # the recipe's print
+    changes = [ln.split("verdict ")[1].split()[0] for ln in lines[1:] if " verdict " in ln]
+    assert changes and changes[-1] == "LF"  # the monitor, tick by tick, ends on the same limb
