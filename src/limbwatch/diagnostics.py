@@ -16,6 +16,10 @@ One message per snapshot, stamped with the log's (controller) time: one
 Written with ``mcap_ros2`` (schema encoding ``ros2msg``, message encoding ``cdr``), so
 Foxglove opens it; the file is built beside ``OUT`` and renamed onto it when closed
 (:class:`DiagnosticsMcap`), so a reader never sees a half-written file at ``OUT``.
+
+Layer: diagnose (it writes the Diagnoser's verdicts and reads its trace codes); the
+``diagnose`` command and :mod:`limbwatch.stream.joints` (``monitor --diagnostics-mcap``) use
+it, and it imports nothing above ``diagnose`` (``tests/test_layering.py``).
 """
 
 from __future__ import annotations

@@ -12,7 +12,20 @@ the core modules (``limbs``, ``trial``, ``logs``, ``readers``, ``dataset``, ``sp
 * :mod:`.defaults`: the default models.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
-from limbwatch.workflow.model import Model, read_diagnoser, train_model
+
+_LAZY = {"Model": "limbwatch.workflow.model", "read_diagnoser": "limbwatch.workflow.model",
+         "train_model": "limbwatch.workflow.model"}
 
 __all__ = ["DEFAULT_INTACT_ONLY_MODEL", "DEFAULT_MODEL", "Model", "read_diagnoser", "train_model"]
+
+
+def __getattr__(name: str) -> Any:  # the model (and the Diagnoser's kernels) load on first use
+    if name not in _LAZY:
+        raise AttributeError(f"module 'limbwatch.workflow' has no attribute {name!r}")
+    return getattr(importlib.import_module(_LAZY[name]), name)

@@ -38,7 +38,6 @@ from limbwatch.stream.monitor import Event, Monitor
 from limbwatch.trial import LOG_V1_CHANNELS
 from limbwatch.verdict import Gait, StreamScorer, Tick, Verdict, recovery_gait
 from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
-from limbwatch.workflow.model import Model
 
 MODES = ("switch", "none", "oracle")
 SAMPLE_MS = 1000.0 / 60.0
@@ -315,6 +314,8 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
 
 
 def _worker(args) -> list[dict]:
+    from limbwatch.workflow.model import Model
+
     model, spec, modes, policy, uncalibrated = args
     out = []
     for mode in modes:
@@ -346,6 +347,8 @@ def run_closed_loop(model: str | Path, specs: Sequence, *, modes: Sequence[str] 
                     policy: SwitchPolicy | None = None, progress=None, uncalibrated: bool = False) -> list[dict]:
     """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order.
     The model's Diagnoser is loaded (and checked) once here first, so a bad model fails before any run."""
+    from limbwatch.workflow.model import Model
+
     model = Path(model)
     Model.load(model, uncalibrated=uncalibrated)
     policy = policy if policy is not None else SwitchPolicy()

@@ -27,9 +27,9 @@ from limbwatch.diagnose.evaluate import diagnosis_report
 from limbwatch.errors import InputError
 from limbwatch.limbs import DISPLAY_ORDER
 from limbwatch.splits import split_trials
+from limbwatch.workflow.defaults import CANDIDATES
 from limbwatch.workflow.model import Model
 
-CANDIDATES = ("paper", "dense16", "conv1d", "winstats", "pca", "iforest")
 
 
 def _log(msg: str) -> None:

@@ -54,12 +54,9 @@ from limbwatch.diagnose.diagnoser import DiagnoserConfig
 from limbwatch.diagnose.evaluate import diagnosis_report
 from limbwatch.errors import InputError
 from limbwatch.splits import split_trials
-from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
+from limbwatch.workflow.defaults import AUTO_CANDIDATES, DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
 from limbwatch.workflow.model import Model
 
-#: The candidates of ``--model auto`` and of the holdout's model choice: cheap, NumPy-scored models
-#: (the torch autoencoders are left out by default: minutes per fit, and never ahead in ``compare``).
-AUTO_CANDIDATES = ("iforest", "winstats", "window-maha", "window-iforest")
 PROTOCOLS = ("labelled", "unlabeled", "zero-shot")
 #: The Diagnoser of the candidates while a model is being chosen (many fits; the chosen one gets the default).
 SELECTION_DIAGNOSER = DiagnoserConfig(classifier="linear")

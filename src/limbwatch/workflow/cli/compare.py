@@ -8,7 +8,7 @@ from pathlib import Path
 
 from limbwatch.errors import InputError
 from limbwatch.fsutil import atomic_write_text
-from limbwatch.workflow.compare import CANDIDATES
+from limbwatch.workflow.defaults import AUTO_CANDIDATES, CANDIDATES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +44,7 @@ def _run(args: argparse.Namespace) -> int:
     from limbwatch.detect.registry import available
 
     if args.holdout:
-        from limbwatch.workflow.protocol import AUTO_CANDIDATES, format_holdout, holdout_compare
+        from limbwatch.workflow.protocol import format_holdout, holdout_compare
 
         models = AUTO_CANDIDATES if args.models is None else [m.strip() for m in args.models.split(",") if m.strip()]
         bad = [m for m in models if m not in available()]
