@@ -179,3 +179,14 @@ def test_intact_only_training_uses_no_fault_trial(data, tmp_path):
 def test_bad_settings_name_the_model(data):
     with pytest.raises(InputError, match="model 'pca' has no epochs setting"):
         Model.train(data, model="pca", epochs=3, log=lambda m: None)
+
+
+def test_python_dash_m_limbwatch_is_the_command():
+    import subprocess
+    import sys
+
+    from limbwatch import __version__
+
+    for entry in (["-m", "limbwatch"], ["-m", "limbwatch.cli"]):
+        out = subprocess.run([sys.executable, *entry, "--version"], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0 and out.stdout.strip() == f"limbwatch {__version__}", (entry, out.stderr)
