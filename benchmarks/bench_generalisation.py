@@ -42,21 +42,14 @@ def zoo_dataset(small: bool) -> Path | None:
     return path
 
 
-def _holdout():
-    try:
-        from limbwatch.workflow.protocol import holdout_compare, markdown_holdout
-    except ImportError:
-        from limbwatch.diagnose.protocol import holdout_compare, markdown_holdout
-    return holdout_compare, markdown_holdout
-
-
 def run(small: bool = False) -> list[Section]:
     sec = Section("Generalisation: leave one gait out on the zoo (issue 11)")
     data = zoo_dataset(small)
     if data is None:
         sec.notes.append("Skipped in the small run: no zoo data (`make bench` simulates it).")
         return [sec]
-    holdout_compare, markdown_holdout = _holdout()
+    from limbwatch.workflow.protocol import holdout_compare, holdout_table
+
     t0 = time.perf_counter()
     res = holdout_compare(data, by="policy", candidates=CANDIDATES, seed=SEED,
                           log=lambda m: print("  " + m, file=sys.stderr, flush=True))
@@ -80,6 +73,6 @@ def run(small: bool = False) -> list[Section]:
                      f"candidates {', '.join(CANDIDATES)}, seed {SEED}; "
                      f"`limbwatch compare {data.name} --holdout policy --models {','.join(CANDIDATES)}`.")
     sec.notes.append("Goals (issue 11): " + GOALS)
-    sec.notes.append(markdown_holdout(res))
+    sec.notes.append(holdout_table(res, markdown=True))
     return [sec]
 
