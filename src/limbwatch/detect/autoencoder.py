@@ -22,9 +22,11 @@ import numpy as np
 
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures, channel_indices, pool_limb
+from limbwatch.detect.nn import numpy_forward, torch_deterministic, train_epochs
 from limbwatch.detect.registry import register
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.seeding import derive_seed
 
 
 @dataclass(frozen=True)
@@ -57,22 +59,6 @@ class PaperConfig:
         """Widths from input to output: C, 8, 4, 2, 4, 8, C."""
         h = list(self.hidden_sizes)
         return [n_channels, *h, *h[-2::-1], n_channels]
-
-
-def limb_seed(seed: int, limb: Limb) -> int:
-    """The seed of one limb's model, derived from the run's seed."""
-    return int(np.random.SeedSequence([int(seed), limb.code]).generate_state(1)[0] & 0x7FFFFFFF)
-
-
-def numpy_forward(weights: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray, final_relu: bool) -> np.ndarray:
-    """The autoencoder on NumPy. ``weights``: per layer ``(W (out, in), b (out,))`` as torch stores them."""
-    h = x
-    last = len(weights) - 1
-    for k, (w, b) in enumerate(weights):
-        h = h @ w.T + b
-        if k < last or final_relu:
-            np.maximum(h, 0, out=h)
-    return h
 
 
 class LimbAutoencoder:
@@ -184,6 +170,33 @@ def steps_per_epoch(n_max: int, batch_size: int, min_steps: int) -> int:
     return max(1, min_steps, -(-n_max // batch_size))
 
 
+def _stacked_forward(Ws: list, bs: list, x, final_relu: bool, sel=None):
+    """The stacked autoencoders on ``x`` (M, n, C) (``torch.baddbmm``); ``sel``: only those models."""
+    import torch
+
+    h = x
+    last = len(Ws) - 1
+    for k in range(len(Ws)):
+        h = torch.baddbmm(bs[k] if sel is None else bs[k][sel], h, Ws[k] if sel is None else Ws[k][sel])
+        if k < last or final_relu:
+            h = torch.relu(h)
+    return h
+
+
+def _epoch_batches(torch, xt: list, n: list[int], bsz: list[int], steps: int, owner_t, gen):
+    """One gather per data set and epoch: (M, steps, bmax, C) shuffled batches and their (M, steps, bmax) masks."""
+    D, C, bmax = len(xt), int(xt[0].shape[1]), max(bsz)
+    xe = torch.zeros(D, steps * bmax, C)
+    me = torch.zeros(D, steps * bmax)
+    for d in range(D):
+        perm = torch.randperm(n[d], generator=gen)
+        rows = torch.arange(n[d])
+        slot = (rows // bsz[d]) * bmax + rows % bsz[d]
+        xe[d, slot] = xt[d][perm]
+        me[d, slot] = 1.0
+    return xe.view(D, steps, bmax, C)[owner_t], me.view(D, steps, bmax)[owner_t]
+
+
 def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, *, epochs: int,
                    batch_size: int, min_steps: int, learning_rate: float, patience: int, final_relu: bool, seed: int):
     """Train ``len(owner)`` independent autoencoders at once, model ``m`` on the data ``owner[m]``.
@@ -193,19 +206,17 @@ def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, 
     Adam (element-wise) updates each independently of the others (the shuffles come from
     one seeded generator, so a model's batches depend on the seed, not on the other models). Every data set gets
     the same number of steps per epoch, ``S = max(min_steps, ceil(max n / batch_size))``, its batch
-    size ``ceil(n / S)`` (at most ``batch_size``). Returns per model: the weights of
+    size ``ceil(n / S)`` (at most ``batch_size``). The epochs, best-epoch keeping and early stopping
+    are :func:`limbwatch.detect.nn.train_epochs`'. Returns per model: the weights of
     its best epoch (lowest validation loss, or training loss without validation data),
     per-epoch losses, the best epoch, the epochs run, and the batch size of its data.
     """
     import torch
 
-    D = len(xs_train)
     M = len(owner)
     n = [int(x.shape[0]) for x in xs_train]
-    C = int(xs_train[0].shape[1])
     steps = steps_per_epoch(max(n), batch_size, min_steps)
     bsz = [max(1, -(-ni // steps)) for ni in n]
-    bmax = max(bsz)
     owner_t = torch.tensor(owner, dtype=torch.long)
     n_layers = len(inits[0])
     Ws = [torch.nn.Parameter(torch.from_numpy(np.stack([inits[m][k][0].T for m in range(M)])).contiguous())
@@ -217,150 +228,121 @@ def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, 
     xt = [torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)) for x in xs_train]
     xv = [None if x is None or len(x) == 0 else torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
           for x in xs_val]
-    last = n_layers - 1
-
-    def forward(x):
-        h = x
-        for k in range(n_layers):
-            h = torch.baddbmm(bs[k], h, Ws[k])
-            if k < last or final_relu:
-                h = torch.relu(h)
-        return h
-
     n_m = torch.tensor([n[owner[m]] for m in range(M)], dtype=torch.float64)
-    train_loss = [[] for _ in range(M)]
-    val_loss = [[] for _ in range(M)]
-    best = [float("inf")] * M
-    best_epoch = [-1] * M
-    best_params: list = [None] * M
-    bad = [0] * M
-    for epoch in range(epochs):
-        # One gather per data set and epoch: (D, steps, bmax, C) batches and their masks.
-        xe = torch.zeros(D, steps * bmax, C)
-        me = torch.zeros(D, steps * bmax)
-        for d in range(D):
-            perm = torch.randperm(n[d], generator=gen)
-            rows = torch.arange(n[d])
-            slot = (rows // bsz[d]) * bmax + rows % bsz[d]
-            xe[d, slot] = xt[d][perm]
-            me[d, slot] = 1.0
-        xe = xe.view(D, steps, bmax, C)[owner_t]
-        me = me.view(D, steps, bmax)[owner_t]
+
+    def run_epoch() -> list[float]:
+        xe, me = _epoch_batches(torch, xt, n, bsz, steps, owner_t, gen)
         cnt_all = me.sum(dim=2).clamp_min(1.0)  # (M, steps)
         total = torch.zeros(M, dtype=torch.float64)
         for s in range(steps):
             xm = xe[:, s]
-            mm = me[:, s]
             cnt = cnt_all[:, s]
-            err = ((forward(xm) - xm) ** 2).mean(dim=2) * mm
+            err = ((_stacked_forward(Ws, bs, xm, final_relu) - xm) ** 2).mean(dim=2) * me[:, s]
             per_model = err.sum(dim=1) / cnt
             opt.zero_grad(set_to_none=True)
             per_model.sum().backward()
             opt.step()
             total += per_model.detach().double() * cnt.double()
-        epoch_train = (total / n_m).tolist()
+        return (total / n_m).tolist()
+
+    def val_losses() -> list[float | None]:
+        out: list[float | None] = [None] * M
         with torch.no_grad():
-            for m in range(M):
-                train_loss[m].append(float(epoch_train[m]))
-            for d in range(D):
+            for d in range(len(xt)):
                 models = [m for m in range(M) if owner[m] == d]
                 if xv[d] is None:
                     continue
                 sel = torch.tensor(models, dtype=torch.long)
-                h = xv[d].unsqueeze(0).expand(len(models), -1, -1)
-                for k in range(n_layers):
-                    h = torch.baddbmm(bs[k][sel], h, Ws[k][sel])
-                    if k < last or final_relu:
-                        h = torch.relu(h)
+                h = _stacked_forward(Ws, bs, xv[d].unsqueeze(0).expand(len(models), -1, -1), final_relu, sel)
                 vl = ((h - xv[d].unsqueeze(0)) ** 2).mean(dim=(1, 2))
                 for j, m in enumerate(models):
-                    val_loss[m].append(float(vl[j]))
-        for m in range(M):
-            monitor = val_loss[m][-1] if val_loss[m] else train_loss[m][-1]
-            if best_params[m] is None or monitor < best[m] * (1 - 1e-4):
-                best[m], best_epoch[m], bad[m] = monitor, epoch, 0
-                best_params[m] = [(Ws[k][m].detach().T.contiguous().numpy().copy(),
-                                   bs[k][m, 0].detach().numpy().copy()) for k in range(n_layers)]
-            else:
-                bad[m] += 1
-        if patience and all(b >= patience for b in bad):
-            break
-    return [{"weights": best_params[m], "train_loss": train_loss[m], "val_loss": val_loss[m],
-             "best_epoch": best_epoch[m], "best_loss": best[m], "epochs_run": len(train_loss[m]),
-             "batch_size": bsz[owner[m]], "steps_per_epoch": steps} for m in range(M)]
+                    out[m] = float(vl[j])
+        return out
+
+    def snapshot(m: int) -> list:
+        return [(Ws[k][m].detach().T.contiguous().numpy().copy(), bs[k][m, 0].detach().numpy().copy())
+                for k in range(n_layers)]
+
+    res = train_epochs(run_epoch, val_losses, snapshot, n_models=M, epochs=epochs, patience=patience)
+    for m, r in enumerate(res):
+        r["weights"] = r.pop("state")
+        r["batch_size"], r["steps_per_epoch"] = bsz[owner[m]], steps
+    return res
+
+
+def _scale_inputs(models: list[LimbAutoencoder], xs_train: list, xs_val: list) -> tuple[list, list]:
+    """Fit each model's scaler on its training samples; the scaled training and validation samples."""
+    scaled_t, scaled_v = [], []
+    for model, x, v in zip(models, xs_train, xs_val, strict=True):
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] < 2:
+            raise ValueError(f"need at least 2 training samples, got shape {x.shape}")
+        model._set_scaler(x)
+        model.n_train_ = int(x.shape[0])
+        model.n_val_ = 0 if v is None else int(len(v))
+        scaled_t.append(model.transform(x))
+        scaled_v.append(None if v is None or len(v) == 0 else model.transform(v))
+    return scaled_t, scaled_v
+
+
+def _choose_candidates(cfg: PaperConfig, models: list[LimbAutoencoder], sizes: list[int],
+                       scaled_t: list, scaled_v: list) -> tuple[list, list]:
+    """Step 2 of :func:`fit_autoencoders`: per model, the initial weights that go on, and
+    (index of the chosen candidate, every candidate's loss)."""
+    K = max(1, cfg.n_init)
+    rng = np.random.default_rng(cfg.seed)
+    sub_t, sub_v = [], []
+    for x, v in zip(scaled_t, scaled_v, strict=True):
+        k = min(len(x), cfg.init_samples)
+        sub_t.append(x[np.sort(rng.choice(len(x), k, replace=False))] if k < len(x) else x)
+        if v is None:
+            sub_v.append(None)
+        else:
+            k = min(len(v), cfg.init_samples)
+            sub_v.append(v[np.sort(rng.choice(len(v), k, replace=False))] if k < len(v) else v)
+    owner = [d for d in range(len(models)) for _ in range(K)]
+    inits = [_init_weights(sizes, cfg.init, derive_seed(models[d].seed, c), scaled_t[d].mean(axis=0))
+             for d in range(len(models)) for c in range(K)]
+    if not (K > 1 and cfg.init_steps > 0):
+        return [inits[d * K] for d in range(len(models))], [(0, []) for _ in models]
+    steps = steps_per_epoch(max(len(x) for x in sub_t), cfg.batch_size, cfg.min_steps_per_epoch)
+    init_epochs = max(1, -(-cfg.init_steps // steps))
+    res = _train_batched(sub_t, sub_v, owner, inits, epochs=init_epochs, batch_size=cfg.batch_size,
+                         min_steps=cfg.min_steps_per_epoch, learning_rate=cfg.learning_rate, patience=0,
+                         final_relu=cfg.final_activation == "relu", seed=cfg.seed + 1)
+    chosen, cand_losses = [], []
+    for d in range(len(models)):
+        losses = [res[d * K + c]["best_loss"] for c in range(K)]
+        c = int(np.argmin(losses))
+        chosen.append(res[d * K + c]["weights"])
+        cand_losses.append((c, losses))
+    return chosen, cand_losses
 
 
 def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
                      xs_val: list[np.ndarray | None]) -> None:
     """Fit several limb autoencoders (one per data set) together; each as if alone. Deterministic.
 
-    1. Scale each data set with its own ``MinMaxScaler`` (training samples only).
+    1. Scale each data set with its own MinMax scaler (training samples only).
     2. *Candidates*: ``n_init`` initialisations per model, each trained ``init_steps`` Adam steps on at
        most ``init_samples`` training samples; the one with the lowest validation loss
        (on at most ``init_samples`` validation samples) goes on. This guards the 2-unit
        ReLU bottleneck against dead starts; it changes neither the architecture nor the loss.
     3. *Training*: the chosen candidate, a fresh Adam, up to ``epochs`` epochs, early stopping.
     """
-    import torch
-
     if not models:
         return
     cfg = models[0].config
-    prev_threads = torch.get_num_threads()
-    prev_det = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(cfg.torch_threads)
-    torch.use_deterministic_algorithms(True)
-    try:
-        scaled_t, scaled_v = [], []
-        for model, x, v in zip(models, xs_train, xs_val, strict=True):
-            x = np.asarray(x, dtype=np.float64)
-            if x.ndim != 2 or x.shape[0] < 2:
-                raise ValueError(f"need at least 2 training samples, got shape {x.shape}")
-            model._set_scaler(x)
-            model.n_train_ = int(x.shape[0])
-            model.n_val_ = 0 if v is None else int(len(v))
-            scaled_t.append(model.transform(x))
-            scaled_v.append(None if v is None or len(v) == 0 else model.transform(v))
+    with torch_deterministic(cfg.torch_threads):
+        scaled_t, scaled_v = _scale_inputs(models, xs_train, xs_val)
         sizes = [cfg.layer_sizes(m.n_channels_) for m in models]
         if any(s != sizes[0] for s in sizes):
             raise ValueError("the limb models of one fit must have the same channels")
-        final_relu = cfg.final_activation == "relu"
-        # 2. candidates
-        K = max(1, cfg.n_init)
-        rng = np.random.default_rng(cfg.seed)
-        sub_t, sub_v = [], []
-        for x, v in zip(scaled_t, scaled_v, strict=True):
-            k = min(len(x), cfg.init_samples)
-            sub_t.append(x[np.sort(rng.choice(len(x), k, replace=False))] if k < len(x) else x)
-            if v is None:
-                sub_v.append(None)
-            else:
-                k = min(len(v), cfg.init_samples)
-                sub_v.append(v[np.sort(rng.choice(len(v), k, replace=False))] if k < len(v) else v)
-        owner = [d for d in range(len(models)) for _ in range(K)]
-        inits = [_init_weights(sizes[0], cfg.init, limb_seed_k(models[d].seed, c), scaled_t[d].mean(axis=0))
-                 for d in range(len(models)) for c in range(K)]
-        if K > 1 and cfg.init_steps > 0:
-            steps = steps_per_epoch(max(len(x) for x in sub_t), cfg.batch_size, cfg.min_steps_per_epoch)
-            init_epochs = max(1, -(-cfg.init_steps // steps))
-            res = _train_batched(sub_t, sub_v, owner, inits, epochs=init_epochs, batch_size=cfg.batch_size,
-                                 min_steps=cfg.min_steps_per_epoch,
-                                 learning_rate=cfg.learning_rate, patience=0, final_relu=final_relu,
-                                 seed=cfg.seed + 1)
-            chosen, cand_losses = [], []
-            for d in range(len(models)):
-                losses = [res[d * K + c]["best_loss"] for c in range(K)]
-                c = int(np.argmin(losses))
-                chosen.append(res[d * K + c]["weights"])
-                cand_losses.append((c, losses))
-        else:
-            chosen = [inits[d * K] for d in range(len(models))]
-            cand_losses = [(0, []) for _ in models]
-        # 3. training
+        chosen, cand_losses = _choose_candidates(cfg, models, sizes[0], scaled_t, scaled_v)
         res = _train_batched(scaled_t, scaled_v, list(range(len(models))), chosen, epochs=cfg.epochs,
                              batch_size=cfg.batch_size, min_steps=cfg.min_steps_per_epoch,
-                             learning_rate=cfg.learning_rate,
-                             patience=cfg.early_stopping_patience_epochs, final_relu=final_relu, seed=cfg.seed)
+                             learning_rate=cfg.learning_rate, patience=cfg.early_stopping_patience_epochs,
+                             final_relu=cfg.final_activation == "relu", seed=cfg.seed)
         for model, r, (c, losses) in zip(models, res, cand_losses, strict=True):
             model.weights_ = [(w.astype(np.float32), b.astype(np.float32)) for w, b in r["weights"]]
             model.train_loss_ = r["train_loss"]
@@ -370,13 +352,16 @@ def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
             model.batch_size_ = int(r["batch_size"])
             model.candidate_ = c
             model.candidate_losses_ = [float(v) for v in losses]
-    finally:
-        torch.set_num_threads(prev_threads)
-        torch.use_deterministic_algorithms(prev_det)
+
+
+def limb_seed(seed: int, limb: Limb) -> int:
+    """The seed of one limb's model, derived from the run's seed (:func:`limbwatch.seeding.derive_seed`)."""
+    return derive_seed(seed, limb.code)
 
 
 def limb_seed_k(seed: int, candidate: int) -> int:
-    return int(np.random.SeedSequence([int(seed), int(candidate)]).generate_state(1)[0] & 0x7FFFFFFF)
+    """The seed of one candidate initialisation (:func:`limbwatch.seeding.derive_seed`)."""
+    return derive_seed(seed, candidate)
 
 
 @register
@@ -402,7 +387,7 @@ class PaperDetector(Detector):
             xs_t.append(tr.values[tr.state == n_idx])
             va = pool_limb(val, limb, self.channels_) if val else None
             xs_v.append(va.values[va.state == n_idx] if va is not None else None)
-            self.models_[limb] = LimbAutoencoder(self.config, limb_seed(self.config.seed, limb))
+            self.models_[limb] = LimbAutoencoder(self.config, derive_seed(self.config.seed, limb.code))
         fit_autoencoders(list(self.models_.values()), xs_t, xs_v)
 
     def _channel_idx(self, f: TrialFeatures) -> list[int]:

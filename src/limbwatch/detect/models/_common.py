@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures, channel_indices
+from limbwatch.detect.nn import numpy_forward, seeded_module, train_module  # noqa: F401  (one loop, one forward)
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 
@@ -95,89 +96,8 @@ class MinMax:
 
 
 def dense_forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
-    """MLP on NumPy: ReLU after every layer but the last. Weights in torch layout (out, in)."""
-    h = x
-    last = len(layers) - 1
-    for k, (w, b) in enumerate(layers):
-        h = h @ w.T + b
-        if k < last:
-            np.maximum(h, 0, out=h)
-    return h
-
-
-def train_module(module, x_train: np.ndarray, x_val: np.ndarray | None, *, epochs: int, batch_size: int,
-                 learning_rate: float, patience: int, seed: int, threads: int = 1,
-                 loss_weight: np.ndarray | None = None) -> dict:
-    """Train an autoencoder ``module`` (target = input) with Adam; deterministic for a seed on CPU.
-
-    Returns ``{"state": {name: ndarray}, "train_loss": [...], "val_loss": [...], "best_epoch": int}``
-    with the state of the best epoch (lowest validation loss, else training loss).
-    """
-    import torch
-
-    prev_threads = torch.get_num_threads()
-    prev_det = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(threads)
-    torch.use_deterministic_algorithms(True)
-    try:
-        gen = torch.Generator().manual_seed(int(seed) + 1)
-        xt = torch.from_numpy(np.ascontiguousarray(x_train, dtype=np.float32))
-        xv = None if x_val is None or len(x_val) == 0 else torch.from_numpy(
-            np.ascontiguousarray(x_val, dtype=np.float32))
-        wt = None if loss_weight is None else torch.from_numpy(np.asarray(loss_weight, dtype=np.float32))
-        opt = torch.optim.Adam(module.parameters(), lr=learning_rate)
-        n = xt.shape[0]
-
-        def loss_of(x):
-            d = (module(x) - x) ** 2
-            if wt is not None:
-                d = d * wt
-            return d.mean()
-
-        best, best_epoch, bad = float("inf"), -1, 0
-        best_state = None
-        tr_hist, va_hist = [], []
-        for epoch in range(epochs):
-            module.train()
-            perm = torch.randperm(n, generator=gen)
-            total = 0.0
-            for s in range(0, n, batch_size):
-                xb = xt[perm[s:s + batch_size]]
-                loss = loss_of(xb)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * xb.shape[0]
-            tr_hist.append(total / max(n, 1))
-            module.eval()
-            with torch.no_grad():
-                if xv is not None:
-                    vl = 0.0
-                    for s in range(0, xv.shape[0], 8192):
-                        xb = xv[s:s + 8192]
-                        vl += float(loss_of(xb)) * xb.shape[0]
-                    va_hist.append(vl / xv.shape[0])
-            monitor = va_hist[-1] if va_hist else tr_hist[-1]
-            if best_state is None or monitor < best * (1 - 1e-4):
-                best, best_epoch, bad = monitor, epoch, 0
-                best_state = {k: v.detach().clone().numpy().copy() for k, v in module.state_dict().items()}
-            else:
-                bad += 1
-                if patience and bad >= patience:
-                    break
-        return {"state": best_state, "train_loss": tr_hist, "val_loss": va_hist, "best_epoch": best_epoch}
-    finally:
-        torch.set_num_threads(prev_threads)
-        torch.use_deterministic_algorithms(prev_det)
-
-
-def seeded_module(factory, seed: int):
-    """Build a torch module with a fixed seed for its initialisation (restoring the global RNG)."""
-    import torch
-
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(int(seed))
-        return factory()
+    """MLP on NumPy: ReLU after every layer but the last (:func:`limbwatch.detect.nn.numpy_forward`)."""
+    return numpy_forward(layers, x, final_relu=False)
 
 
 def subsample(n: int, k: int, seed: int) -> np.ndarray:

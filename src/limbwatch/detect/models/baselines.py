@@ -34,6 +34,7 @@ from limbwatch.detect.models._common import (
 )
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
+from limbwatch.seeding import derive_seed
 
 
 # ---------------------------------------------------------------------------------------------- PCA
@@ -233,7 +234,7 @@ class IForestDetector(Detector):
             if len(x) < 2:
                 raise ValueError(f"iforest: no intact training samples of {lb.name}")
             x = x[subsample(len(x), cfg.max_train_samples, cfg.seed)]
-            seed = int(np.random.SeedSequence([cfg.seed, lb.code]).generate_state(1)[0] & 0x7FFFFFFF)
+            seed = derive_seed(cfg.seed, lb.code)
             clf = IForest(n_estimators=cfg.n_estimators, max_samples=min(cfg.max_samples, len(x)),
                           random_state=seed, n_jobs=1).fit(x)
             self.forests_[lb] = _Forest.from_sklearn(clf.detector_)

@@ -29,6 +29,7 @@ from limbwatch.detect.models._common import N_IDX, get_array, subsample
 from limbwatch.detect.windows import WindowFeatureConfig, WindowStream, n_features, window_features
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
+from limbwatch.seeding import derive_seed
 
 
 @dataclass(frozen=True)
@@ -230,7 +231,7 @@ class WindowDetector(Detector):
                 raise ValueError(f"{self.name}: too few intact training windows of {lb.name} ({len(x)}); "
                                  f"the windows are {cfg.window_ticks} ticks long")
             x = x[subsample(len(x), cfg.max_train_windows, cfg.seed)]
-            seed = int(np.random.SeedSequence([cfg.seed, lb.code]).generate_state(1)[0] & 0x7FFFFFFF)
+            seed = derive_seed(cfg.seed, lb.code)
             self.scorers_[lb] = SCORERS[self.scorer](cfg, seed).fit(x)
 
     def score_trial(self, features: TrialFeatures) -> np.ndarray:
