@@ -105,7 +105,7 @@ def _run(small: bool) -> list[Section]:
 
     def numpy_all():
         for lb in det.limbs_:
-            det.models_[lb].score(x[lb])
+            det.models_[lb].anomaly_score(x[lb])
 
     total = n * len(det.limbs_)
     t = timeit(numpy_all, repeats=5)
@@ -146,7 +146,7 @@ def _run(small: bool) -> list[Section]:
 
         torch.set_num_threads(1)
         mods = {lb: det.models_[lb].to_torch() for lb in det.limbs_}
-        xt = {lb: torch.from_numpy(det.models_[lb].transform(x[lb])) for lb in det.limbs_}
+        xt = {lb: torch.from_numpy(det.models_[lb].scale(x[lb])) for lb in det.limbs_}
 
         def torch_all():
             with torch.no_grad():

@@ -89,7 +89,7 @@ def test_numpy_matches_torch(paper, data):
         x = np.concatenate([f.limb_values(lb) for f in test])
         span = m.data_max_ - m.data_min_
         x = np.concatenate([x, m.data_min_ - 0.5 * span + rng.random((500, x.shape[1])) * 2 * span])
-        np.testing.assert_allclose(m.score(x), m.torch_score(x), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(m.anomaly_score(x), m.torch_score(x), rtol=0, atol=1e-6)
         xs, rec = m.reconstruct(x)
         assert xs.dtype == np.float32 and rec.shape == x.shape
 
@@ -98,7 +98,7 @@ def test_score_one_matches_batch(paper, data):
     _, (_, _, test) = data
     x = test[0].limb_values(Limb.RB)[:5]
     m = paper.models_[Limb.RB]
-    np.testing.assert_allclose([m.score_one(v) for v in x], m.score(x), rtol=1e-5)  # float32 BLAS order
+    np.testing.assert_allclose([m.score_one(v) for v in x], m.anomaly_score(x), rtol=1e-5)  # float32 BLAS order
 
 
 def test_training_history_and_architecture(paper):

@@ -1,8 +1,8 @@
 """The study's detector (``--model paper``): one small autoencoder per limb.
 
 Per limb, input: that limb's channels (extension, velocity, current alpha, current
-beta in log format v1) at each in-motion tick, scaled to [0, 1] by scikit-learn's
-``MinMaxScaler`` fitted on the training samples only. Encoder C -> 8 -> 4 -> 2,
+beta in log format v1) at each in-motion tick, scaled to [0, 1] by limbwatch's
+``MinMaxScaler`` (in scikit-learn's arithmetic) fitted on the training samples only. Encoder C -> 8 -> 4 -> 2,
 decoder 2 -> 4 -> 8 -> C, ReLU after every layer (the published text puts one on
 the last layer too; ``final_activation="none"`` drops it). Loss: MSE. Adam, seeded,
 mini-batches in plain tensors; early stopping on the validation loss (intact
@@ -20,12 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbwatch.detect.base import Detector
-from limbwatch.detect.features import STATE_INDEX, TrialFeatures, channel_indices, pool_limb
+from limbwatch.detect.estimator import MinMaxScaler, OutlierScorer
+from limbwatch.detect.features import TrialFeatures, channel_indices
 from limbwatch.detect.nn import numpy_forward, torch_deterministic, train_epochs
+from limbwatch.detect.perlimb import LimbDetector
+from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.detect.registry import register
 from limbwatch.errors import ModelError
-from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.limbs import Limb
 from limbwatch.seeding import derive_seed
 
 
@@ -61,44 +63,70 @@ class PaperConfig:
         return [n_channels, *h, *h[-2::-1], n_channels]
 
 
-class LimbAutoencoder:
-    """One limb's scaler + autoencoder. ``fit(X)`` -> self; ``score(X)`` (n,) reconstruction errors."""
+class LimbAutoencoder(OutlierScorer):
+    """One limb's scaler + autoencoder, a scikit-learn outlier estimator (:mod:`limbwatch.detect.estimator`).
 
-    def __init__(self, config: PaperConfig = PaperConfig(), seed: int = 0):
+    ``config``: the :class:`PaperConfig` (``None``: the default); ``seed``: this model's own seed
+    (its initialisations; the run's seed ``config.seed`` drives the shuffles). ``fit(X, X_val=None)``
+    -> self (``X_val``: validation samples for early stopping and the choice of initialisation);
+    ``anomaly_score(X)`` (n,) reconstruction errors; ``score_samples`` their negation.
+    """
+
+    def __init__(self, config: PaperConfig | None = None, seed: int = 0, contamination: float | None = 0.1):
         self.config = config
         self.seed = seed
+        self.contamination = contamination
+
+    def _cfg(self) -> PaperConfig:
+        return self.config if self.config is not None else PaperConfig()
 
     # ------------------------------------------------------------------ scaling
-    def transform(self, x: np.ndarray) -> np.ndarray:
-        """MinMax-scaled samples, float32 (``x * scale_ + min_``, as scikit-learn)."""
-        x = np.asarray(x, dtype=np.float64)
-        return (x * self.scaler_scale_ + self.scaler_min_).astype(np.float32)
+    def scale(self, x: np.ndarray) -> np.ndarray:
+        """MinMax-scaled samples, float32 (``x * scale_ + min_``, scikit-learn's arithmetic)."""
+        return self.scaler_._transform(x)
+
+    @property
+    def scaler_min_(self) -> np.ndarray:
+        return self.scaler_.min_
+
+    @property
+    def scaler_scale_(self) -> np.ndarray:
+        return self.scaler_.scale_
+
+    @property
+    def data_min_(self) -> np.ndarray:
+        return self.scaler_.data_min_
+
+    @property
+    def data_max_(self) -> np.ndarray:
+        return self.scaler_.data_max_
 
     def reconstruct(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(scaled input, reconstruction), both float32."""
-        xs = self.transform(x)
-        return xs, numpy_forward(self.weights_, xs, self.config.final_activation == "relu")
+        xs = self.scale(x)
+        return xs, numpy_forward(self.weights_, xs, self._cfg().final_activation == "relu")
 
-    def score(self, x: np.ndarray) -> np.ndarray:
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
         """Reconstruction error per sample: mean over channels of the squared error (float64)."""
         xs, r = self.reconstruct(x)
         d = r - xs
         return np.mean(d * d, axis=1, dtype=np.float32).astype(np.float64)
 
     def score_one(self, x: np.ndarray) -> float:
-        """The score of one sample (streaming use)."""
-        return float(self.score(np.asarray(x, dtype=np.float64).reshape(1, -1))[0])
+        """The anomaly score of one sample (streaming use)."""
+        return float(self._anomaly(np.asarray(x, dtype=np.float64).reshape(1, -1))[0])
 
     # ------------------------------------------------------------------ torch
     def _torch_module(self):
         import torch
         from torch import nn
 
-        sizes = self.config.layer_sizes(self.n_channels_)
+        cfg = self._cfg()
+        sizes = cfg.layer_sizes(self.n_channels_)
         layers: list = []
         for k in range(len(sizes) - 1):
             layers.append(nn.Linear(sizes[k], sizes[k + 1]))
-            if k < len(sizes) - 2 or self.config.final_activation == "relu":
+            if k < len(sizes) - 2 or cfg.final_activation == "relu":
                 layers.append(nn.ReLU())
         return nn.Sequential(*layers), torch
 
@@ -119,23 +147,29 @@ class LimbAutoencoder:
 
         module = self.to_torch()
         with torch.no_grad():
-            xs = torch.from_numpy(self.transform(x))
+            xs = torch.from_numpy(self.scale(x))
             return ((module(xs) - xs) ** 2).mean(dim=1).double().numpy()
 
-    def fit(self, x_train: np.ndarray, x_val: np.ndarray | None = None) -> LimbAutoencoder:
+    def _fit(self, X: np.ndarray, X_val: np.ndarray | None = None) -> None:
         """Fit the scaler and the autoencoder of one limb (see :func:`fit_autoencoders`)."""
-        fit_autoencoders([self], [x_train], [x_val])
-        return self
+        fit_autoencoders([self], [X], [X_val])
 
     def _set_scaler(self, x_train: np.ndarray) -> None:
-        from sklearn.preprocessing import MinMaxScaler
-
-        scaler = MinMaxScaler().fit(x_train)
+        self.scaler_ = MinMaxScaler(centre_first=False, min_range=_SKLEARN_MIN_RANGE).fit(x_train)
         self.n_channels_ = int(x_train.shape[1])
-        self.scaler_min_ = scaler.min_.astype(np.float64)
-        self.scaler_scale_ = scaler.scale_.astype(np.float64)
-        self.data_min_ = scaler.data_min_.astype(np.float64)
-        self.data_max_ = scaler.data_max_.astype(np.float64)
+        self.n_features_in_ = self.n_channels_
+
+    def _load_scaler(self, data_min, data_max, scaler_min, scaler_scale) -> None:
+        """A loaded model's scaler: the saved ``min_`` and ``scale_`` as they are."""
+        sc = MinMaxScaler(centre_first=False, min_range=_SKLEARN_MIN_RANGE)
+        sc.data_min_, sc.data_max_ = np.asarray(data_min, np.float64), np.asarray(data_max, np.float64)
+        sc.min_, sc.scale_ = scaler_min, scaler_scale
+        sc.n_features_in_ = self.n_features_in_ = int(np.size(scaler_min))
+        self.scaler_ = sc
+
+
+#: scikit-learn's ``MinMaxScaler`` treats a range below 10 machine epsilons as constant (scale 1)
+_SKLEARN_MIN_RANGE = 10 * np.finfo(np.float64).eps
 
 
 def _init_weights(sizes: list[int], init: str, seed: int,
@@ -280,8 +314,8 @@ def _scale_inputs(models: list[LimbAutoencoder], xs_train: list, xs_val: list) -
         model._set_scaler(x)
         model.n_train_ = int(x.shape[0])
         model.n_val_ = 0 if v is None else int(len(v))
-        scaled_t.append(model.transform(x))
-        scaled_v.append(None if v is None or len(v) == 0 else model.transform(v))
+        scaled_t.append(model.scale(x))
+        scaled_v.append(None if v is None or len(v) == 0 else model.scale(v))
     return scaled_t, scaled_v
 
 
@@ -332,7 +366,7 @@ def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
     """
     if not models:
         return
-    cfg = models[0].config
+    cfg = models[0]._cfg()
     with torch_deterministic(cfg.torch_threads):
         scaled_t, scaled_v = _scale_inputs(models, xs_train, xs_val)
         sizes = [cfg.layer_sizes(m.n_channels_) for m in models]
@@ -365,60 +399,48 @@ def limb_seed_k(seed: int, candidate: int) -> int:
 
 
 @register
-class PaperDetector(Detector):
-    """The published method: four independent per-limb autoencoders."""
+class PaperDetector(LimbDetector):
+    """The published method: four independent per-limb autoencoders (:class:`LimbAutoencoder`)."""
 
     name = "paper"
     config_class = PaperConfig
     reconstructs = True
     score_name = "reconstruction loss"
     score_unit = "MSE of the limb's MinMax-scaled channels"
+    fit_uses_val = True
+
+    def __init__(self, config: PaperConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> PaperConfig:
         return PaperConfig(epochs=8, n_init=4, init_steps=100, seed=seed)
 
-    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        n_idx = STATE_INDEX[Condition.N]
-        self.models_: dict[Limb, LimbAutoencoder] = {}
-        xs_t, xs_v = [], []
-        for limb in self.limbs_:
-            tr = pool_limb(train, limb, self.channels_)
-            xs_t.append(tr.values[tr.state == n_idx])
-            va = pool_limb(val, limb, self.channels_) if val else None
-            xs_v.append(va.values[va.state == n_idx] if va is not None else None)
-            self.models_[limb] = LimbAutoencoder(self.config, derive_seed(self.config.seed, limb.code))
-        fit_autoencoders(list(self.models_.values()), xs_t, xs_v)
+    def _limb_estimator(self, limb: Limb) -> LimbAutoencoder:
+        return LimbAutoencoder(self.config, derive_seed(self.config.seed, limb.code), contamination=None)
+
+    def _check_samples(self, limb: Limb, x: np.ndarray | None) -> np.ndarray:
+        return x if x is not None else np.zeros((0, len(self.channels_)))  # fit_autoencoders says what is wrong
+
+    def _fit_estimators(self, estimators: dict, xs: dict, xvs: dict) -> None:
+        fit_autoencoders(list(estimators.values()), [xs[lb] for lb in estimators], [xvs[lb] for lb in estimators])
 
     def _channel_idx(self, f: TrialFeatures) -> list[int]:
         return channel_indices(f.grid, self.channels_, where=f.name)
 
-    def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        idx = None
-        for limb, model in self.models_.items():
-            m = f.limb_mask(limb)
-            if not m.any():
-                continue
-            if idx is None:
-                idx = self._channel_idx(f)
-            out[m, limb.code] = model.score(f.grid.values[m, f.grid.limb_index(limb)][:, idx])
-        return out
-
-    def score(self, limb: Limb, x: np.ndarray) -> np.ndarray:
+    def limb_scores(self, limb: Limb, x: np.ndarray) -> np.ndarray:
         """Batch scores of raw samples ``x`` (n, C) of ``limb``."""
-        return self.models_[limb].score(x)
+        return self.estimators_[limb]._anomaly(x)
 
     def score_one(self, limb: Limb, x: np.ndarray) -> float:
-        return self.models_[limb].score_one(x)
+        return self.estimators_[limb].score_one(x)
 
     def reconstruct_trial(self, features: TrialFeatures, limb: Limb):
         """(ticks, scaled input (n, C), reconstruction (n, C)) of ``limb``'s samples in a trial."""
         m = features.limb_mask(limb)
         ticks = np.flatnonzero(m)
         x = features.grid.values[ticks, features.grid.limb_index(limb)][:, self._channel_idx(features)]
-        xs, r = self.models_[limb].reconstruct(x)
+        xs, r = self.estimators_[limb].reconstruct(x)
         return ticks, xs, r
 
     def training_history(self) -> dict[Limb, dict[str, list[float]]]:
@@ -428,7 +450,7 @@ class PaperDetector(Detector):
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         meta: dict = {}
         arrays: dict[str, np.ndarray] = {}
-        for limb, m in self.models_.items():
+        for limb, m in self.estimators_.items():
             meta[limb.name] = {
                 "seed": m.seed, "n_channels": m.n_channels_, "n_train": m.n_train_, "n_val": m.n_val_,
                 "epochs_run": m.epochs_run_, "best_epoch": m.best_epoch_, "batch_size": m.batch_size_,
@@ -444,12 +466,12 @@ class PaperDetector(Detector):
         return meta, arrays
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
-        self.models_ = {}
+        self.estimators_ = {}
         n_layers = len(self.config.layer_sizes(len(self.channels_))) - 1
         for limb in self.limbs_:
             try:
                 lm = meta[limb.name]
-                m = LimbAutoencoder(self.config, int(lm["seed"]))
+                m = LimbAutoencoder(self.config, int(lm["seed"]), contamination=None)
                 m.n_channels_ = int(lm["n_channels"])
                 m.n_train_, m.n_val_ = int(lm["n_train"]), int(lm["n_val"])
                 m.epochs_run_, m.best_epoch_ = int(lm["epochs_run"]), int(lm["best_epoch"])
@@ -458,8 +480,8 @@ class PaperDetector(Detector):
                 m.candidate_losses_ = [float(v) for v in lm["candidate_losses"]]
                 m.train_loss_ = [float(v) for v in lm["train_loss"]]
                 m.val_loss_ = [float(v) for v in lm["val_loss"]]
-                m.data_min_ = np.asarray(lm["scaler_data_min"], dtype=np.float64)
-                m.data_max_ = np.asarray(lm["scaler_data_max"], dtype=np.float64)
+                data_min = np.asarray(lm["scaler_data_min"], dtype=np.float64)
+                data_max = np.asarray(lm["scaler_data_max"], dtype=np.float64)
             except (KeyError, TypeError, ValueError) as exc:
                 raise ModelError(f"bundle.json: the {limb.name} model's metadata is incomplete ({exc!r})") from None
             sizes = self.config.layer_sizes(m.n_channels_)
@@ -472,9 +494,10 @@ class PaperDetector(Detector):
                 b = _array(arrays, f"{limb.name}.layer{k}.bias", (sizes[k + 1],), np.float32)
                 weights.append((w, b))
             m.weights_ = weights
-            m.scaler_min_ = _array(arrays, f"{limb.name}.scaler.min", (m.n_channels_,), np.float64)
-            m.scaler_scale_ = _array(arrays, f"{limb.name}.scaler.scale", (m.n_channels_,), np.float64)
-            self.models_[limb] = m
+            m._load_scaler(data_min, data_max,
+                           _array(arrays, f"{limb.name}.scaler.min", (m.n_channels_,), np.float64),
+                           _array(arrays, f"{limb.name}.scaler.scale", (m.n_channels_,), np.float64))
+            self.estimators_[limb] = m
 
 
 def _array(arrays: Mapping[str, np.ndarray], key: str, shape: tuple[int, ...], dtype) -> np.ndarray:

@@ -8,6 +8,8 @@
   :data:`limbwatch.limbs.ARRAY_ORDER`: the score of each (tick, limb), higher = more
   anomalous, NaN where the model has no sample. A model over windows or over all
   limbs at once fits the same shape.
+* ``stream_scorer()`` returns the per-tick scorer
+  (:class:`~limbwatch.detect.estimator.StreamScorer`) every detector implements.
 * The base class owns the thresholds: per limb, ``mean + x * std`` of the training
   scores, ``x`` by the rule. A subclass implements ``_fit``, ``score_trial`` and
   ``_state`` / ``_load_state`` (JSON-able metadata + named NumPy arrays; no pickle).
@@ -16,12 +18,14 @@
 from __future__ import annotations
 
 import dataclasses
-import typing
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
+from sklearn.base import BaseEstimator
+
+from limbwatch.configio import config_from_dict, config_to_dict  # noqa: F401  (re-exported: the one serialiser)
 
 from limbwatch.detect.features import (
     STATE_INDEX,
@@ -30,36 +34,17 @@ from limbwatch.detect.features import (
     limbs_with_samples,
 )
 from limbwatch.detect.threshold import ThresholdChoice, ThresholdRule, choose_threshold
+from limbwatch.detect.estimator import StreamScorer
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 
 
-def config_to_dict(config: Any) -> dict:
-    d = dataclasses.asdict(config)
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+class Detector(BaseEstimator, ABC):
+    """Base class: per-limb scores, per-limb thresholds, a per-tick scorer.
 
-
-def config_from_dict(cls: type, d: Mapping[str, Any], *, where: str = "config") -> Any:
-    if not isinstance(d, Mapping):
-        raise ModelError(f"{where}: expected an object, got {type(d).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        raise ModelError(f"{where}: unknown settings {unknown} for {cls.__name__}")
-    hints = typing.get_type_hints(cls)
-    kw = {}
-    for k, v in d.items():
-        if isinstance(v, list) and typing.get_origin(hints.get(k)) is tuple:
-            v = tuple(v)
-        kw[k] = v
-    try:
-        return cls(**kw)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{where}: {exc}") from None
-
-
-class Detector(ABC):
-    """Base class: per-limb scores, per-limb thresholds."""
+    A scikit-learn ``BaseEstimator``: its settings (``config``, ``threshold_rule``) are
+    constructor parameters, so ``get_params`` / ``set_params`` / :func:`sklearn.base.clone` work.
+    """
 
     name: ClassVar[str] = ""
     config_class: ClassVar[type]
@@ -102,6 +87,7 @@ class Detector(ABC):
         if not self.limbs_:
             raise ValueError("no training samples: is the robot ever in motion in the training trials?")
         self._fit(train, val)
+        rule = self.threshold_rule if self.threshold_rule is not None else ThresholdRule()
         self.thresholds_: dict[Limb, ThresholdChoice] = {}
         tr = self.pooled_scores(train)
         va = self.pooled_scores(val)
@@ -112,8 +98,12 @@ class Detector(ABC):
                 s_tr[st_tr == STATE_INDEX[Condition.N]],
                 s_va[st_va == STATE_INDEX[Condition.N]],
                 s_va[st_va == STATE_INDEX[Condition.of(limb)]],
-                self.threshold_rule)
+                rule)
+        self._after_thresholds()
         return self
+
+    def _after_thresholds(self) -> None:
+        """Called once the thresholds are set (fitted or loaded)."""
 
     @abstractmethod
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
@@ -123,6 +113,11 @@ class Detector(ABC):
     @abstractmethod
     def score_trial(self, features: TrialFeatures) -> np.ndarray:
         """``(T, 4)`` scores, NaN where the model has no sample."""
+
+    @abstractmethod
+    def stream_scorer(self) -> StreamScorer:
+        """The per-tick scorer (:class:`~limbwatch.detect.estimator.StreamScorer`): tick by tick, the
+        numbers ``score_trial`` gives for a whole trial."""
 
     def flag_trial(self, features: TrialFeatures) -> np.ndarray:
         """``(T, 4)`` bool: the score exceeds that limb's threshold (False where unscored)."""
@@ -183,6 +178,7 @@ class Detector(ABC):
         if set(det.thresholds_) != set(det.limbs_):
             raise ModelError("bundle.json: thresholds and limbs disagree")
         det._load_state(meta, arrays)
+        det._after_thresholds()
         return det
 
     @abstractmethod

@@ -112,7 +112,7 @@ def export_onnx(detector: Detector, out: str | Path, *, n_check: int = 2048) -> 
     raw = model.SerializeToString()
     x = check_samples(detector, n_check)
     score, _ = onnx_scores(raw, x)
-    ref = np.stack([detector.models_[lb].score(x[:, j]) for j, lb in enumerate(detector.limbs_)], axis=1)
+    ref = np.stack([detector.models_[lb].anomaly_score(x[:, j]) for j, lb in enumerate(detector.limbs_)], axis=1)
     err = float(np.max(np.abs(score - ref)))
     scale = float(max(1e-12, np.max(np.abs(ref))))
     if not err <= TOLERANCE * max(1.0, scale):

@@ -22,9 +22,12 @@ The whole (x, TNR, TPR) curve on the validation split is kept.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from limbwatch.configio import config_from_dict, config_to_dict
+from limbwatch.errors import ModelError
 
 
 @dataclass(frozen=True)
@@ -52,11 +55,11 @@ class ThresholdRule:
         return np.round(self.x_min + self.x_step * np.arange(n), 10)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> ThresholdRule:
-        return cls(**d)
+        return _from_dict(cls, d, "threshold rule")
 
 
 @dataclass(frozen=True)
@@ -76,14 +79,20 @@ class ThresholdChoice:
     curve_tpr: tuple[float | None, ...] = field(default=())
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> ThresholdChoice:
-        d = dict(d)
-        for k in ("curve_x", "curve_tnr", "curve_tpr"):
-            d[k] = tuple(d.get(k, ()))
-        return cls(**d)
+        return _from_dict(cls, d, "threshold")
+
+
+def _from_dict(cls: type, d: dict, where: str):
+    """:func:`limbwatch.configio.config_from_dict`, a bad value as a ``ValueError`` (the bundle
+    loader names the file)."""
+    try:
+        return config_from_dict(cls, d, where=where)
+    except ModelError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def share_above(scores: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
