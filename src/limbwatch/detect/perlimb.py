@@ -123,17 +123,18 @@ class LimbDetector(Detector):
             return m, None
         return m, f.grid.values[m, f.grid.limb_index(limb)][:, inputs.idx()]
 
-    def _pooled(self, feats, limb: Limb) -> np.ndarray | None:
-        """The intact samples of ``limb`` over ``feats``, in trial and tick order."""
-        xs = []
+    def _pooled(self, feats, limbs) -> dict:
+        """Per limb: its intact samples over ``feats`` in trial and tick order (``None``: it has none)."""
+        xs: dict = {lb: [] for lb in limbs}
         for f in feats:
             inputs = self._trial_inputs(f, True)
             if inputs is None:
                 continue
-            m, x = self._limb_samples(f, limb, inputs)
-            if x is not None:
-                xs.append(x[f.state[m] == N_IDX])
-        return np.concatenate(xs) if xs else None
+            for lb in limbs:
+                m, x = self._limb_samples(f, lb, inputs)
+                if x is not None:
+                    xs[lb].append(x[f.state[m] == N_IDX])
+        return {lb: (np.concatenate(v) if v else None) for lb, v in xs.items()}
 
     # ------------------------------------------------------------------ fitting
     def _limb_estimator(self, limb: Limb):
@@ -154,23 +155,20 @@ class LimbDetector(Detector):
 
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
         cap = self._max_train_samples()
+        pooled = self._pooled(train, self.limbs_)
+        pooled_val = self._pooled(val, self.limbs_) if self.fit_uses_val and val else {}
         ests, xs, xvs = {}, {}, {}
         for lb in self.limbs_:
-            x = self._check_samples(lb, self._pooled(train, lb))
+            x = self._check_samples(lb, pooled[lb])
             if cap is not None:
                 x = x[subsample(len(x), *cap)]
             xs[lb] = x
             if self.fit_uses_val:
-                xvs[lb] = self._pooled_val(val, lb)
+                xvs[lb] = None if not val else (pooled_val[lb] if pooled_val[lb] is not None
+                                                else np.zeros((0, len(self.channels_))))
             ests[lb] = self._limb_estimator(lb)
         self._fit_estimators(ests, xs, xvs)
         self.estimators_ = ests
-
-    def _pooled_val(self, val, lb):
-        if not val:
-            return None
-        x = self._pooled(val, lb)
-        return x if x is not None else np.zeros((0, len(self.channels_)))
 
     def _after_thresholds(self) -> None:
         """Each limb's estimator's ``offset_`` becomes minus its threshold: its ``predict`` is the detector's flag."""

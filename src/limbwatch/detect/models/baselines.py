@@ -22,16 +22,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from limbwatch.detect.base import Detector
-from limbwatch.detect.features import TrialFeatures, channel_indices, pool_limb
+from limbwatch.detect.estimator import OutlierScorer, standardiser
+from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import (
     JointTickStream,
-    joint_score_trial,
-    N_IDX,
     get_array,
     intact_motion_ticks,
     joint_inputs,
+    joint_score_trial,
     subsample,
 )
+from limbwatch.detect.perlimb import LimbDetector, PerLimbStream
+from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
 from limbwatch.seeding import derive_seed
@@ -70,9 +72,7 @@ class PCADetector(Detector):
         if len(x) < 3:
             raise ValueError("pca needs intact training ticks with every limb present")
         x = x[subsample(len(x), cfg.max_train_samples, cfg.seed)]
-        self.mean_ = x.mean(axis=0)
-        sd = x.std(axis=0)
-        self.scale_ = np.where(sd > 1e-12, 1.0 / np.where(sd > 1e-12, sd, 1.0), 1.0)
+        self.mean_, self.scale_ = standardiser(x, 1e-12)
         z = (x - self.mean_) * self.scale_
         _, s, vt = np.linalg.svd(z, full_matrices=False)
         var = s**2 / max(len(z) - 1, 1)
@@ -211,76 +211,98 @@ class _Forest:
         return 2.0 ** (-depth.mean(axis=0) / self.denom)
 
 
-class IForestDetector(Detector):
-    """Per-limb isolation forests (PyOD ``IForest``), scored by the compiled walk."""
+class IsolationForestScorer(OutlierScorer):
+    """PyOD's ``IForest`` (scikit-learn's IsolationForest) fitted, its trees kept as arrays
+    (:class:`_Forest`, no pickle) and walked by the compiled kernels. A scikit-learn outlier
+    estimator; ``anomaly_score`` is ``2 ** (-mean path length / c(max_samples))``."""
+
+    name = "iforest"
+    score_name = "isolation score"
+    score_unit = "2^(-mean path length / c), 0 to 1"
+    _PARTS = (("feature", np.int32), ("threshold", np.float64), ("left", np.int32), ("right", np.int32),
+              ("leaf_adj", np.float64))
+
+    def __init__(self, n_estimators: int = 100, max_samples: int = 256, random_state: int | None = 0,
+                 contamination: float | None = 0.1):
+        self.n_estimators = n_estimators
+        self.max_samples = max_samples
+        self.random_state = random_state
+        self.contamination = contamination
+
+    def _fit(self, X: np.ndarray) -> None:
+        from pyod.models.iforest import IForest
+
+        clf = IForest(n_estimators=self.n_estimators, max_samples=min(self.max_samples, len(X)),
+                      random_state=self.random_state, n_jobs=1).fit(X)
+        self.forest_ = _Forest.from_sklearn(clf.detector_)
+
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
+        return self.forest_.score(x)
+
+    def state(self) -> tuple[dict, dict]:
+        fo = self.forest_
+        return ({"max_samples": fo.max_samples, "shape": list(fo.feature.shape)},
+                {k: getattr(fo, k) for k, _ in self._PARTS})
+
+    def load(self, meta: Mapping, arrays: Mapping, d: int, where: str = "iforest") -> IsolationForestScorer:
+        try:
+            shape = tuple(int(v) for v in meta["shape"])
+            ms = int(meta["max_samples"])
+        except (KeyError, TypeError, ValueError):
+            raise ModelError(f"bundle.json: {where}: the forest's metadata is missing") from None
+        p = {k: get_array(arrays, k, shape, dt) for k, dt in self._PARTS}
+        if p["feature"].max() >= d or max(p["left"].max(), p["right"].max()) >= shape[1] \
+                or min(p["left"].min(), p["right"].min()) < 0:
+            raise ModelError(f"weights: {where}: the trees index outside their arrays")
+        self.forest_ = _Forest(p["feature"], p["threshold"], p["left"], p["right"], p["leaf_adj"], ms)
+        self.n_features_in_ = int(d)
+        return self
+
+
+class IForestDetector(LimbDetector):
+    """Per-limb isolation forests (:class:`IsolationForestScorer`), scored by the compiled walk."""
 
     name = "iforest"
     config_class = IForestConfig
     score_name = "isolation score"
     score_unit = "2^(-mean path length / c), 0 to 1"
 
+    def __init__(self, config: IForestConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
+
     @classmethod
     def quick_config(cls, seed: int = 0) -> IForestConfig:
         return IForestConfig(n_estimators=50, max_train_samples=20_000, seed=seed)
 
-    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        from pyod.models.iforest import IForest
-
+    def _limb_estimator(self, limb) -> IsolationForestScorer:
         cfg = self.config
-        self.forests_: dict = {}
-        for lb in self.limbs_:
-            s = pool_limb(train, lb, self.channels_)
-            x = s.values[s.state == N_IDX]
-            if len(x) < 2:
-                raise ValueError(f"iforest: no intact training samples of {lb.name}")
-            x = x[subsample(len(x), cfg.max_train_samples, cfg.seed)]
-            seed = derive_seed(cfg.seed, lb.code)
-            clf = IForest(n_estimators=cfg.n_estimators, max_samples=min(cfg.max_samples, len(x)),
-                          random_state=seed, n_jobs=1).fit(x)
-            self.forests_[lb] = _Forest.from_sklearn(clf.detector_)
+        return IsolationForestScorer(cfg.n_estimators, cfg.max_samples, derive_seed(cfg.seed, limb.code),
+                                     contamination=None)
 
-    def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        idx = None
-        for lb, forest in self.forests_.items():
-            m = f.limb_mask(lb)
-            if not m.any():
-                continue
-            if idx is None:
-                idx = channel_indices(f.grid, self.channels_, where=f.name)
-            out[m, lb.code] = forest.score(f.grid.values[m, f.grid.limb_index(lb)][:, idx])
-        return out
+    def _max_train_samples(self) -> tuple[int, int]:
+        return self.config.max_train_samples, self.config.seed
+
+    @property
+    def forests_(self) -> dict:
+        return {lb: est.forest_ for lb, est in self.estimators_.items()}
 
     def stream_scorer(self) -> _ForestStream:
         return _ForestStream(self.forests_)
 
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         meta, arrays = {}, {}
-        for lb, fo in self.forests_.items():
-            meta[lb.name] = {"max_samples": fo.max_samples, "shape": list(fo.feature.shape)}
-            for k in ("feature", "threshold", "left", "right", "leaf_adj"):
-                arrays[f"{lb.name}.{k}"] = getattr(fo, k)
+        for lb, est in self.estimators_.items():
+            m, a = est.state()
+            meta[lb.name] = m
+            arrays.update({f"{lb.name}.{k}": v for k, v in a.items()})
         return meta, arrays
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
-        self.forests_ = {}
+        self.estimators_ = {}
         for lb in self.limbs_:
-            try:
-                m = meta[lb.name]
-                shape = tuple(int(v) for v in m["shape"])
-                ms = int(m["max_samples"])
-            except (KeyError, TypeError, ValueError):
-                raise ModelError(f"bundle.json: iforest: the {lb.name} forest's metadata is missing") from None
-            parts = {k: get_array(arrays, f"{lb.name}.{k}", shape, dt) for k, dt in
-                     (("feature", np.int32), ("threshold", np.float64), ("left", np.int32),
-                      ("right", np.int32), ("leaf_adj", np.float64))}
-            n_nodes = shape[1]
-            if parts["feature"].max() >= len(self.channels_) or parts["left"].max() >= n_nodes \
-                    or parts["right"].max() >= n_nodes or min(parts["left"].min(), parts["right"].min()) < 0:
-                raise ModelError(f"weights: iforest: the {lb.name} trees index outside their arrays")
-            self.forests_[lb] = _Forest(parts["feature"], parts["threshold"], parts["left"], parts["right"],
-                                        parts["leaf_adj"], ms)
+            sub = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(lb.name + ".")}
+            self.estimators_[lb] = IsolationForestScorer(contamination=None).load(
+                meta.get(lb.name, {}), sub, len(self.channels_), where=f"iforest: {lb.name}")
 
 
 class _ForestStream:
@@ -365,20 +387,5 @@ class _ForestStream:
         return out
 
 
-class _PerLimbStream:
-    """Per-tick scoring of a per-sample, per-limb model: ``fns[code](x (1, C)) -> (1,)``."""
-
-    def __init__(self, fns: Mapping[int, object]):
-        self.fns = dict(fns)
-
-    def reset(self) -> None:
-        pass
-
-    def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
-        out = np.full(len(ARRAY_ORDER), np.nan)
-        if not gate:
-            return out
-        for c, fn in self.fns.items():
-            if present[c]:
-                out[c] = fn(values[c:c + 1])[0]
-        return out
+#: the public name is :class:`limbwatch.detect.perlimb.PerLimbStream` (this alias stays for diagnose/)
+_PerLimbStream = PerLimbStream

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbwatch.detect.base import Detector
-from limbwatch.detect.features import TrialFeatures
-from limbwatch.detect.models._common import TickBuffer, causal_hold, get_array, intact_motion_ticks, subsample
-from limbwatch.detect.features import channel_indices
+from limbwatch.detect.features import TrialFeatures, channel_indices
+from limbwatch.detect.models._common import TickBuffer, causal_hold
+from limbwatch.detect.models.window import MahalanobisScorer
+from limbwatch.detect.perlimb import LimbDetector
+from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.limbs import ARRAY_ORDER
 
 
@@ -68,72 +69,65 @@ def _limb_windows(f: TrialFeatures, limb, channels, w: int, max_hold: int) -> tu
     return out, valid
 
 
-class WinStatsDetector(Detector):
-    """Per limb: Mahalanobis distance of trailing-window means and standard deviations to the intact ones."""
+class _Trial:
+    """A trial as winstats reads it (the windows are computed per limb)."""
+
+    def __init__(self, f: TrialFeatures):
+        self.f = f
+
+
+class WinStatsDetector(LimbDetector):
+    """Per limb: Mahalanobis distance of trailing-window means and standard deviations to the intact ones
+    (:class:`~limbwatch.detect.models.window.MahalanobisScorer`, unclipped)."""
 
     name = "winstats"
     config_class = WinStatsConfig
     score_name = "window-statistics distance"
     score_unit = "squared Mahalanobis distance per feature"
 
+    def __init__(self, config: WinStatsConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
+
     @classmethod
     def quick_config(cls, seed: int = 0) -> WinStatsConfig:
         return WinStatsConfig(max_train_windows=20_000, seed=seed)
 
-    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        cfg = self.config
-        self.mean_, self.scale_, self.prec_ = {}, {}, {}
-        for lb in self.limbs_:
-            xs = []
-            for f in train:
-                x, ok = _limb_windows(f, lb, self.channels_, cfg.window_ticks, cfg.max_hold_ticks)
-                xs.append(x[ok & intact_motion_ticks(f) & f.limb_mask(lb)])
-            x = np.concatenate(xs) if xs else np.zeros((0, 2 * len(self.channels_)))
-            if len(x) < 3:
-                raise ValueError(f"winstats: too few intact training windows of {lb.name}")
-            x = x[subsample(len(x), cfg.max_train_windows, cfg.seed)]
-            mu = x.mean(axis=0)
-            sd = x.std(axis=0)
-            sc = np.where(sd > 1e-12, 1.0 / np.where(sd > 1e-12, sd, 1.0), 1.0)
-            zz = (x - mu) * sc
-            cov = np.cov(zz, rowvar=False)
-            cov = (1 - cfg.shrinkage) * cov + cfg.shrinkage * np.eye(cov.shape[0])
-            self.mean_[lb], self.scale_[lb] = mu, sc
-            self.prec_[lb] = np.linalg.inv(cov)
+    def _trial_inputs(self, f: TrialFeatures, training: bool) -> _Trial:
+        return _Trial(f)
 
-    def _dist(self, lb, x: np.ndarray) -> np.ndarray:
-        zz = (x - self.mean_[lb]) * self.scale_[lb]
-        return np.einsum("ij,jk,ik->i", zz, self.prec_[lb], zz) / zz.shape[1]
-
-    def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
+    def _limb_samples(self, f: TrialFeatures, limb, inputs: _Trial):
         cfg = self.config
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        for lb in self.limbs_:
-            x, ok = _limb_windows(f, lb, self.channels_, cfg.window_ticks, cfg.max_hold_ticks)
-            m = ok & f.limb_mask(lb)
-            if m.any():
-                out[m, lb.code] = self._dist(lb, x[m])
-        return out
+        x, ok = _limb_windows(f, limb, self.channels_, cfg.window_ticks, cfg.max_hold_ticks)
+        m = ok & f.limb_mask(limb)
+        return m, (x[m] if m.any() else None)
+
+    def _check_samples(self, limb, x):
+        if x is None or len(x) < 3:
+            raise ValueError(f"winstats: too few intact training windows of {limb.name}")
+        return x
+
+    def _max_train_samples(self) -> tuple[int, int]:
+        return self.config.max_train_windows, self.config.seed
+
+    def _limb_estimator(self, limb) -> MahalanobisScorer:
+        return MahalanobisScorer(shrinkage=self.config.shrinkage, feature_clip=0.0, min_std=1e-12,
+                                 contamination=None)
 
     def stream_scorer(self) -> _WinStatsStream:
         return _WinStatsStream(self)
 
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         arrays = {}
-        for lb in self.limbs_:
-            arrays[f"{lb.name}.mean"] = self.mean_[lb]
-            arrays[f"{lb.name}.scale"] = self.scale_[lb]
-            arrays[f"{lb.name}.precision"] = self.prec_[lb]
+        for lb, est in self.estimators_.items():
+            arrays.update({f"{lb.name}.{k}": v for k, v in est.state()[1].items()})
         return {}, arrays
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
         d = 2 * len(self.channels_)
-        self.mean_, self.scale_, self.prec_ = {}, {}, {}
+        self.estimators_ = {}
         for lb in self.limbs_:
-            self.mean_[lb] = get_array(arrays, f"{lb.name}.mean", (d,), np.float64)
-            self.scale_[lb] = get_array(arrays, f"{lb.name}.scale", (d,), np.float64)
-            self.prec_[lb] = get_array(arrays, f"{lb.name}.precision", (d, d), np.float64)
+            sub = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(lb.name + ".")}
+            self.estimators_[lb] = self._limb_estimator(lb).load({}, sub, d)
 
 
 class _WinStatsStream:
@@ -160,5 +154,5 @@ class _WinStatsStream:
                 continue
             x = vals[:, j, :]
             feat = np.concatenate([x.mean(axis=0), x.std(axis=0)]).reshape(1, 2 * C)
-            out[lb.code] = self.det._dist(lb, feat)[0]
+            out[lb.code] = self.det.estimators_[lb]._anomaly(feat)[0]
         return out

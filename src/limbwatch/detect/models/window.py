@@ -10,7 +10,8 @@ other limbs) is scored against the intact training windows of that limb by
   subspace keeping ``variance_kept`` of the variance;
 * ``iforest``: PyOD's IsolationForest (scikit-learn's), scored in NumPy like ``iforest``.
 
-The scorer is a small class with ``fit(x) / score(x) / state() / load(meta, arrays)``;
+The scorer is a scikit-learn outlier estimator (:mod:`limbwatch.detect.estimator`) with
+``state() / load(meta, arrays, d)`` for the bundle;
 :data:`SCORERS` maps its name to it, and :func:`window_detector_class` makes a
 registered detector of any transformer + scorer pair. Causal; the stream scorer gives
 the batch numbers (``tests/test_window.py``).
@@ -23,9 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbwatch.detect.base import Detector
+from limbwatch.detect.estimator import OutlierScorer, standardiser
 from limbwatch.detect.features import TrialFeatures
-from limbwatch.detect.models._common import N_IDX, get_array, subsample
+from limbwatch.detect.models._common import get_array
+from limbwatch.detect.models.baselines import IsolationForestScorer
+from limbwatch.detect.perlimb import LimbDetector
+from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.detect.windows import WindowFeatureConfig, WindowStream, n_features, window_features
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
@@ -61,151 +65,142 @@ class WindowConfig:
                                    self.min_share, self.max_hold_ticks)
 
 
-def _z(x: np.ndarray, mean: np.ndarray, scale: np.ndarray, clip: float) -> np.ndarray:
-    """Standardised features, clipped to +-``clip``: a feature nearly constant on intact windows (a
-    correlation of two legs in lockstep) cannot outweigh all the others by orders of magnitude."""
-    z = (x - mean) * scale
-    return np.clip(z, -clip, clip) if clip > 0 else z
+class MahalanobisScorer(OutlierScorer):
+    """Squared Mahalanobis distance per feature of standardised (clipped) features to the training
+    ones, covariance shrunk by ``shrinkage`` towards the identity. A scikit-learn outlier estimator.
 
+    ``feature_clip``: standardised features clipped to +-this (0: off), so that a feature nearly
+    constant on intact windows (a correlation of two legs in lockstep) cannot outweigh all the
+    others by orders of magnitude; ``min_std``: a feature with a smaller spread is not scaled.
+    """
 
-def _standardiser(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    mu = x.mean(axis=0)
-    sd = x.std(axis=0)
-    return mu, np.where(sd > 1e-9, 1.0 / np.where(sd > 1e-9, sd, 1.0), 1.0)
-
-
-class _StandardisedScorer:
-    """What the Mahalanobis and PCA scorers share: standardised, clipped features, and their mean/scale state."""
-
-    def __init__(self, cfg: WindowConfig, seed: int = 0):
-        self.cfg = cfg
-
-    def _fit_z(self, x: np.ndarray) -> np.ndarray:
-        self.mean, self.scale = _standardiser(x)
-        return self._z(x)
-
-    def _z(self, x: np.ndarray) -> np.ndarray:
-        return _z(x, self.mean, self.scale, self.cfg.feature_clip)
-
-    def _load_standardiser(self, arrays: Mapping, d: int) -> None:
-        self.mean = get_array(arrays, "mean", (d,), np.float64)
-        self.scale = get_array(arrays, "scale", (d,), np.float64)
-
-
-class MahalanobisScorer(_StandardisedScorer):
     name = "maha"
     score_name = "window-feature distance"
     score_unit = "squared Mahalanobis distance per feature"
 
-    def fit(self, x: np.ndarray) -> MahalanobisScorer:
-        z = self._fit_z(x)
-        cov = np.atleast_2d(np.cov(z, rowvar=False))
-        cov = (1 - self.cfg.shrinkage) * cov + self.cfg.shrinkage * np.eye(cov.shape[0])
-        self.prec = np.linalg.inv(cov)
-        return self
+    def __init__(self, shrinkage: float = 0.05, feature_clip: float = 10.0, min_std: float = 1e-9,
+                 contamination: float | None = 0.1):
+        self.shrinkage = shrinkage
+        self.feature_clip = feature_clip
+        self.min_std = min_std
+        self.contamination = contamination
 
-    def score(self, x: np.ndarray) -> np.ndarray:
+    @classmethod
+    def from_config(cls, cfg: WindowConfig, seed: int = 0) -> MahalanobisScorer:
+        return cls(shrinkage=cfg.shrinkage, feature_clip=cfg.feature_clip, contamination=None)
+
+    def _z(self, x: np.ndarray) -> np.ndarray:
+        z = (x - self.mean_) * self.scale_
+        return np.clip(z, -self.feature_clip, self.feature_clip) if self.feature_clip > 0 else z
+
+    def _fit(self, X: np.ndarray) -> None:
+        self.mean_, self.scale_ = standardiser(X, self.min_std)
+        z = self._z(X)
+        cov = np.atleast_2d(np.cov(z, rowvar=False))
+        cov = (1 - self.shrinkage) * cov + self.shrinkage * np.eye(cov.shape[0])
+        self.precision_ = np.linalg.inv(cov)
+
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
         z = self._z(x)
-        return np.einsum("ij,jk,ik->i", z, self.prec, z) / z.shape[1]
+        return np.einsum("ij,jk,ik->i", z, self.precision_, z) / z.shape[1]
 
     def state(self) -> tuple[dict, dict]:
-        return {}, {"mean": self.mean, "scale": self.scale, "precision": self.prec}
+        return {}, {"mean": self.mean_, "scale": self.scale_, "precision": self.precision_}
 
     def load(self, meta: Mapping, arrays: Mapping, d: int) -> MahalanobisScorer:
-        self._load_standardiser(arrays, d)
-        self.prec = get_array(arrays, "precision", (d, d), np.float64)
+        self.mean_ = get_array(arrays, "mean", (d,), np.float64)
+        self.scale_ = get_array(arrays, "scale", (d,), np.float64)
+        self.precision_ = get_array(arrays, "precision", (d, d), np.float64)
+        self.n_features_in_ = int(d)
         return self
 
 
-class PCAScorer(_StandardisedScorer):
+class PCAScorer(OutlierScorer):
+    """Mean squared residual of standardised (clipped) features off the principal subspace keeping
+    ``variance_kept`` of the variance (at most all components but one). A scikit-learn outlier estimator."""
+
     name = "pca"
     score_name = "window-feature PCA residual"
     score_unit = "mean squared residual of the standardised features"
 
-    def fit(self, x: np.ndarray) -> PCAScorer:
-        z = self._fit_z(x)
+    def __init__(self, variance_kept: float = 0.95, feature_clip: float = 10.0, min_std: float = 1e-9,
+                 contamination: float | None = 0.1):
+        self.variance_kept = variance_kept
+        self.feature_clip = feature_clip
+        self.min_std = min_std
+        self.contamination = contamination
+
+    @classmethod
+    def from_config(cls, cfg: WindowConfig, seed: int = 0) -> PCAScorer:
+        return cls(variance_kept=cfg.variance_kept, feature_clip=cfg.feature_clip, contamination=None)
+
+    _z = MahalanobisScorer._z
+
+    def _fit(self, X: np.ndarray) -> None:
+        self.mean_, self.scale_ = standardiser(X, self.min_std)
+        z = self._z(X)
         _, s, vt = np.linalg.svd(z, full_matrices=False)
         var = s ** 2
         frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
-        k = int(min(np.searchsorted(frac, self.cfg.variance_kept - 1e-12) + 1, max(vt.shape[0] - 1, 1)))
+        k = int(min(np.searchsorted(frac, self.variance_kept - 1e-12) + 1, max(vt.shape[0] - 1, 1)))
         comps = vt[:k]
         signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
-        self.components = comps * signs[:, None]
-        return self
+        self.components_ = comps * signs[:, None]
 
-    def score(self, x: np.ndarray) -> np.ndarray:
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
         z = self._z(x)
-        r = z - (z @ self.components.T) @ self.components
+        r = z - (z @ self.components_.T) @ self.components_
         return (r * r).mean(axis=1)
 
     def state(self) -> tuple[dict, dict]:
-        return {"n_components": int(self.components.shape[0])}, {
-            "mean": self.mean, "scale": self.scale, "components": self.components}
+        return {"n_components": int(self.components_.shape[0])}, {
+            "mean": self.mean_, "scale": self.scale_, "components": self.components_}
 
     def load(self, meta: Mapping, arrays: Mapping, d: int) -> PCAScorer:
         try:
             k = int(meta["n_components"])
         except (KeyError, TypeError, ValueError):
             raise ModelError("bundle.json: window-pca: n_components missing") from None
-        self._load_standardiser(arrays, d)
-        self.components = get_array(arrays, "components", (k, d), np.float64)
+        self.mean_ = get_array(arrays, "mean", (d,), np.float64)
+        self.scale_ = get_array(arrays, "scale", (d,), np.float64)
+        self.components_ = get_array(arrays, "components", (k, d), np.float64)
+        self.n_features_in_ = int(d)
         return self
 
 
-class IForestScorer:
-    name = "iforest"
+class IForestScorer(IsolationForestScorer):
+    """:class:`~limbwatch.detect.models.baselines.IsolationForestScorer` on window features."""
+
     score_name = "window-feature isolation score"
-    score_unit = "2^(-mean path length / c), 0 to 1"
-    _PARTS = (("feature", np.int32), ("threshold", np.float64), ("left", np.int32), ("right", np.int32),
-              ("leaf_adj", np.float64))
 
-    def __init__(self, cfg: WindowConfig, seed: int = 0):
-        self.cfg = cfg
-        self.seed = seed
+    @classmethod
+    def from_config(cls, cfg: WindowConfig, seed: int = 0) -> IForestScorer:
+        return cls(n_estimators=cfg.n_estimators, max_samples=cfg.max_samples, random_state=seed,
+                   contamination=None)
 
-    def fit(self, x: np.ndarray) -> IForestScorer:
-        from pyod.models.iforest import IForest
-
-        from limbwatch.detect.models.baselines import _Forest
-
-        clf = IForest(n_estimators=self.cfg.n_estimators, max_samples=min(self.cfg.max_samples, len(x)),
-                      random_state=self.seed, n_jobs=1).fit(x)
-        self.forest = _Forest.from_sklearn(clf.detector_)
-        return self
-
-    def score(self, x: np.ndarray) -> np.ndarray:
-        return self.forest.score(x)
-
-    def state(self) -> tuple[dict, dict]:
-        fo = self.forest
-        return ({"max_samples": fo.max_samples, "shape": list(fo.feature.shape)},
-                {k: getattr(fo, k) for k, _ in self._PARTS})
-
-    def load(self, meta: Mapping, arrays: Mapping, d: int) -> IForestScorer:
-        from limbwatch.detect.models.baselines import _Forest
-
-        try:
-            shape = tuple(int(v) for v in meta["shape"])
-            ms = int(meta["max_samples"])
-        except (KeyError, TypeError, ValueError):
-            raise ModelError("bundle.json: window-iforest: the forest's metadata is missing") from None
-        p = {k: get_array(arrays, k, shape, dt) for k, dt in self._PARTS}
-        if p["feature"].max() >= d or max(p["left"].max(), p["right"].max()) >= shape[1] \
-                or min(p["left"].min(), p["right"].min()) < 0:
-            raise ModelError("weights: window-iforest: the trees index outside their arrays")
-        self.forest = _Forest(p["feature"], p["threshold"], p["left"], p["right"], p["leaf_adj"], ms)
-        return self
+    def load(self, meta: Mapping, arrays: Mapping, d: int, where: str = "window-iforest") -> IForestScorer:
+        return super().load(meta, arrays, d, where)
 
 
 SCORERS: dict[str, type] = {"maha": MahalanobisScorer, "pca": PCAScorer, "iforest": IForestScorer}
 
 
-class WindowDetector(Detector):
+class _WindowInputs:
+    """A trial's window features (T, L, F), computed once for all its limbs."""
+
+    def __init__(self, X: np.ndarray):
+        self.X = X
+
+
+class WindowDetector(LimbDetector):
     """Per limb: a scorer on that limb's trailing-window features, fitted on its intact training windows."""
 
     name = "window"
     config_class = WindowConfig
     scorer: str = "maha"
+
+    def __init__(self, config: WindowConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> WindowConfig:
@@ -214,44 +209,39 @@ class WindowDetector(Detector):
     def _n_feat(self) -> int:
         return n_features(self.config.features, self.channels_, len(self.limbs_))
 
-    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        cfg = self.config
-        fc = cfg.features
-        xs: dict = {lb: [] for lb in self.limbs_}
-        for f in train:
-            X = window_features(f, fc, self.channels_, self.limbs_)
-            intact = f.state == N_IDX
-            for j, lb in enumerate(self.limbs_):
-                m = f.limb_mask(lb) & intact & np.isfinite(X[:, j]).all(axis=1)
-                xs[lb].append(X[m, j])
-        self.scorers_ = {}
-        for lb in self.limbs_:
-            x = np.concatenate(xs[lb]) if xs[lb] else np.zeros((0, self._n_feat()))
-            if len(x) < max(10, x.shape[1] + 2):
-                raise ValueError(f"{self.name}: too few intact training windows of {lb.name} ({len(x)}); "
-                                 f"the windows are {cfg.window_ticks} ticks long")
-            x = x[subsample(len(x), cfg.max_train_windows, cfg.seed)]
-            seed = derive_seed(cfg.seed, lb.code)
-            self.scorers_[lb] = SCORERS[self.scorer](cfg, seed).fit(x)
+    def _trial_inputs(self, f: TrialFeatures, training: bool) -> _WindowInputs | None:
+        if not training and not all(lb in f.grid.limbs for lb in self.limbs_):
+            return None  # the cross-limb relations need every limb the model knows
+        return _WindowInputs(window_features(f, self.config.features, self.channels_, self.limbs_))
 
-    def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        if not all(lb in f.grid.limbs for lb in self.limbs_):
-            return out  # the cross-limb relations need every limb the model knows
-        X = window_features(f, self.config.features, self.channels_, self.limbs_)
-        for j, lb in enumerate(self.limbs_):
-            m = f.limb_mask(lb) & np.isfinite(X[:, j]).all(axis=1)
-            if m.any():
-                out[m, lb.code] = self.scorers_[lb].score(X[m, j])
-        return out
+    def _limb_samples(self, f: TrialFeatures, limb, inputs: _WindowInputs):
+        j = self.limbs_.index(limb)
+        m = f.limb_mask(limb) & np.isfinite(inputs.X[:, j]).all(axis=1)
+        return m, (inputs.X[m, j] if m.any() else None)
+
+    def _check_samples(self, limb, x):
+        n = 0 if x is None else len(x)
+        if n < max(10, self._n_feat() + 2):
+            raise ValueError(f"{self.name}: too few intact training windows of {limb.name} ({n}); "
+                             f"the windows are {self.config.window_ticks} ticks long")
+        return x
+
+    def _max_train_samples(self) -> tuple[int, int]:
+        return self.config.max_train_windows, self.config.seed
+
+    def _limb_estimator(self, limb):
+        return SCORERS[self.scorer].from_config(self.config, derive_seed(self.config.seed, limb.code))
+
+    @property
+    def scorers_(self) -> dict:
+        return self.estimators_
 
     def stream_scorer(self) -> _WindowDetStream:
         return _WindowDetStream(self)
 
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         meta, arrays = {"scorer": self.scorer}, {}
-        for lb, sc in self.scorers_.items():
+        for lb, sc in self.estimators_.items():
             m, a = sc.state()
             meta[lb.name] = m
             arrays.update({f"{lb.name}.{k}": v for k, v in a.items()})
@@ -261,10 +251,10 @@ class WindowDetector(Detector):
         if meta.get("scorer") != self.scorer:
             raise ModelError(f"bundle.json: {self.name}: scorer {meta.get('scorer')!r}, expected {self.scorer!r}")
         d = self._n_feat()
-        self.scorers_ = {}
+        self.estimators_ = {}
         for lb in self.limbs_:
             sub = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(lb.name + ".")}
-            self.scorers_[lb] = SCORERS[self.scorer](self.config).load(meta.get(lb.name, {}), sub, d)
+            self.estimators_[lb] = SCORERS[self.scorer].from_config(self.config).load(meta.get(lb.name, {}), sub, d)
 
 
 class _WindowDetStream:
@@ -285,7 +275,7 @@ class _WindowDetStream:
             return out
         for j, lb in enumerate(self.det.limbs_):
             if present[lb.code] and np.isfinite(X[j]).all():
-                out[lb.code] = self.det.scorers_[lb].score(X[j:j + 1])[0]
+                out[lb.code] = self.det.estimators_[lb]._anomaly(X[j:j + 1])[0]
         return out
 
 
