@@ -153,6 +153,12 @@ class MinMaxScaler(TransformerMixin, BaseEstimator):
     def __call__(self, X) -> np.ndarray:
         return self._transform(X)
 
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = True  # NaN passes through (ignored when fitting), as scikit-learn's
+        tags.transformer_tags.preserves_dtype = ["float64"] if self.dtype == "float64" else []
+        return tags
+
 
 def standardiser(x: np.ndarray, min_std: float) -> tuple[np.ndarray, np.ndarray]:
     """limbwatch's one standardiser: ``(mean, 1 / std)`` per feature of ``x``, scale 1 where the

@@ -23,7 +23,8 @@ cross-limb relations need ``min_share`` of ticks with every limb available. A ve
 with any unavailable part is NaN (no score): nothing is invented.
 
 Pure functions: :func:`window_features` on a whole trial, and :class:`WindowStream`
-tick by tick, which give the same numbers (both call :func:`_features_of_windows`).
+tick by tick, which give the same numbers (both call :func:`_features_of_windows`);
+:class:`WindowFeatures` is the same as a scikit-learn transformer (``Pipeline``-ready).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.utils.validation import check_is_fitted, validate_data
 
 from limbwatch.detect.features import TrialFeatures, channel_indices
 from limbwatch.limbs import ARRAY_ORDER, Limb
@@ -178,17 +181,15 @@ def _held_inputs(f: TrialFeatures, limbs: Sequence[Limb], channels: Sequence[str
     return causal_hold(vals, pres, max_hold)
 
 
-def window_features(f: TrialFeatures, cfg: WindowFeatureConfig, channels: Sequence[str],
-                    limbs: Sequence[Limb] = ARRAY_ORDER) -> np.ndarray:
-    """Features of every tick of a trial: (T, len(limbs), F); NaN before the first full window and where
-    data is missing (see the module doc)."""
+def _held_window_features(vals: np.ndarray, avail: np.ndarray, cfg: WindowFeatureConfig,
+                          channels: Sequence[str]) -> np.ndarray:
+    """Features (T, L, F) of held values (T, L, C) with availability (T, L); NaN where incomplete."""
     lay = layout(channels)
-    T = f.grid.n_ticks
+    T, L = avail.shape
     W = cfg.window_ticks
-    out = np.full((T, len(limbs), n_features(cfg, channels, len(limbs))), np.nan)
+    out = np.full((T, L, n_features(cfg, channels, L)), np.nan)
     if T < W:
         return out
-    vals, avail = _held_inputs(f, limbs, channels, cfg.max_hold_ticks)
     xv = np.lib.stride_tricks.sliding_window_view(vals, W, axis=0)  # (T-W+1, L, C, W)
     av = np.lib.stride_tricks.sliding_window_view(avail, W, axis=0)  # (T-W+1, L, W)
     for s in range(0, T - W + 1, _CHUNK):
@@ -197,6 +198,88 @@ def window_features(f: TrialFeatures, cfg: WindowFeatureConfig, channels: Sequen
         aw = np.ascontiguousarray(np.moveaxis(av[s:e], 2, 1))  # (n, W, L)
         out[s + W - 1:e + W - 1] = _features_of_windows(xw, aw, cfg, lay)
     return out
+
+
+def window_features(f: TrialFeatures, cfg: WindowFeatureConfig, channels: Sequence[str],
+                    limbs: Sequence[Limb] = ARRAY_ORDER) -> np.ndarray:
+    """Features of every tick of a trial: (T, len(limbs), F); NaN before the first full window and where
+    data is missing (see the module doc)."""
+    if f.grid.n_ticks < cfg.window_ticks:
+        return np.full((f.grid.n_ticks, len(limbs), n_features(cfg, channels, len(limbs))), np.nan)
+    vals, avail = _held_inputs(f, limbs, channels, cfg.max_hold_ticks)
+    return _held_window_features(vals, avail, cfg, channels)
+
+
+def tick_matrix(f: TrialFeatures, channels: Sequence[str], limbs: Sequence[Limb] = ARRAY_ORDER) -> np.ndarray:
+    """A trial's ticks as rows (T, L*C), limb-major, NaN where a limb has no record: the input of
+    :class:`WindowFeatures`."""
+    g = f.grid
+    idx = channel_indices(g, channels, where=f.name)
+    out = np.full((g.n_ticks, len(limbs), len(idx)), np.nan)
+    for j, lb in enumerate(limbs):
+        if lb in g.limbs:
+            k = g.limb_index(lb)
+            v = g.values[:, k][:, idx]
+            out[:, j, :] = np.where(g.present[:, k][:, None], v, np.nan)
+    return out.reshape(g.n_ticks, -1)
+
+
+class WindowFeatures(TransformerMixin, BaseEstimator):
+    """The window features as a scikit-learn transformer, for a ``Pipeline``.
+
+    ``X``: one stream of ticks in time order, (T, L*C) limb-major (:func:`tick_matrix`), NaN
+    where a limb has no record. ``transform(X)``: the features of limb ``limb`` (index into the
+    L limbs), (T, F), or of every limb, (T, L*F), when ``limb`` is ``None``. Rows whose window is
+    incomplete are NaN (``incomplete="nan"``, one row per tick) or left out (``"drop"``, what an
+    estimator after it in a ``Pipeline`` can fit on). The same numbers as :func:`window_features`.
+    Stateless: ``fit`` only checks the width.
+    """
+
+    def __init__(self, channels: tuple[str, ...] = ("position_m", "velocity_mps"), n_limbs: int = 4,
+                 limb: int | None = None, window_ticks: int = 60, stats: tuple[str, ...] = STATS,
+                 load_share: bool = True, phase: bool = True, min_share: float = 0.8, max_hold_ticks: int = 3,
+                 incomplete: str = "nan"):
+        self.channels = channels
+        self.n_limbs = n_limbs
+        self.limb = limb
+        self.window_ticks = window_ticks
+        self.stats = stats
+        self.load_share = load_share
+        self.phase = phase
+        self.min_share = min_share
+        self.max_hold_ticks = max_hold_ticks
+        self.incomplete = incomplete
+
+    def config(self) -> WindowFeatureConfig:
+        return WindowFeatureConfig(self.window_ticks, tuple(self.stats), self.load_share, self.phase,
+                                   self.min_share, self.max_hold_ticks)
+
+    def fit(self, X, y=None) -> WindowFeatures:
+        X = validate_data(self, X, dtype=np.float64, ensure_all_finite="allow-nan")
+        if X.shape[1] != self.n_limbs * len(self.channels):
+            raise ValueError(f"X has {X.shape[1]} columns, expected n_limbs * len(channels) = "
+                             f"{self.n_limbs * len(self.channels)}")
+        if self.incomplete not in ("nan", "drop"):
+            raise ValueError(f"incomplete must be 'nan' or 'drop', got {self.incomplete!r}")
+        self.config()  # validates
+        return self
+
+    def transform(self, X) -> np.ndarray:
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=np.float64, ensure_all_finite="allow-nan", reset=False)
+        from limbwatch.detect.models._common import causal_hold
+
+        T = X.shape[0]
+        vals = X.reshape(T, self.n_limbs, len(self.channels))
+        vals, avail = causal_hold(vals, np.isfinite(vals).all(axis=2), self.max_hold_ticks)
+        F = _held_window_features(vals, avail, self.config(), self.channels)
+        out = F.reshape(T, -1) if self.limb is None else F[:, self.limb, :]
+        return out[np.isfinite(out).all(axis=1)] if self.incomplete == "drop" else out
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = True
+        return tags
 
 
 class WindowStream:

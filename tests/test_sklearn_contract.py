@@ -1,0 +1,199 @@
+"""Detectors speak scikit-learn (issue 16): the sample-level estimators pass scikit-learn's own
+estimator checks, every detector clones, a PyOD or scikit-learn estimator in a Pipeline drops in
+as a limb detector, the window features are a Pipeline transformer, and every detector has the
+one per-tick protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.ensemble import IsolationForest
+from sklearn.pipeline import make_pipeline
+from sklearn.utils.estimator_checks import parametrize_with_checks
+from sklearn.utils.validation import check_is_fitted
+
+from limbwatch.detect import registry
+from limbwatch.detect.autoencoder import LimbAutoencoder, PaperConfig
+from limbwatch.detect.estimator import MinMaxScaler, OutlierScorer, StreamScorer
+from limbwatch.detect.models.baselines import IsolationForestScorer
+from limbwatch.detect.models.window import MahalanobisScorer, PCAScorer
+from limbwatch.detect.perlimb import PerLimbDetector, PerLimbStream, anomaly_scores
+from limbwatch.detect.windows import WindowFeatureConfig, WindowFeatures, tick_matrix, window_features
+from limbwatch.limbs import ARRAY_ORDER, Condition
+
+# A small training budget: scikit-learn's checks fit each estimator dozens of times on toy data.
+_TINY_AE = PaperConfig(epochs=2, n_init=1, init_steps=0, min_steps_per_epoch=2, batch_size=64)
+
+# Checks that cannot apply, each with the reason (scikit-learn reports them as xfail): none so far.
+def _expected_failures(est) -> dict:
+    return {}
+
+
+@parametrize_with_checks([LimbAutoencoder(_TINY_AE, seed=0), MahalanobisScorer(), PCAScorer(),
+                          IsolationForestScorer(n_estimators=20), MinMaxScaler(dtype="float64")],
+                         expected_failed_checks=_expected_failures)
+def test_scikit_learn_estimator_checks(estimator, check):
+    check(estimator)
+
+
+@pytest.fixture(scope="module")
+def split(tmp_path_factory):
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+    from limbwatch.detect.features import dataset_features
+    from limbwatch.splits import split_trials
+
+    root = write_synthetic_dataset(tmp_path_factory.mktemp("sk") / "data", seed=5,
+                                   trials_per_condition={Condition.N: 4, Condition.LF: 2, Condition.RF: 2,
+                                                         Condition.LB: 2, Condition.RB: 2}, duration_s=8.0)
+    ds = load_dataset(root)
+    sp = split_trials(ds.labeled(), seed=0)
+    return tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+
+
+def test_sample_estimators_follow_the_outlier_conventions():
+    rng = np.random.default_rng(0)
+    b = rng.normal(size=(400, 2))
+    x = np.column_stack([b[:, 0], b[:, 1], b.sum(axis=1), b[:, 0] - b[:, 1]]) + 0.05 * rng.normal(size=(400, 4))
+    off = x[:50].copy()
+    off[:, 2] += 6.0  # breaks the relation of the channels and leaves their range
+    probe = np.vstack([x[:50], off])  # 50 like the training data, 50 far off
+    for est in (MahalanobisScorer(), PCAScorer(), IsolationForestScorer(n_estimators=50)):
+        with pytest.raises(Exception):
+            check_is_fitted(est)
+        assert est.fit(x) is est
+        check_is_fitted(est)
+        s = est.score_samples(probe)
+        np.testing.assert_array_equal(est.anomaly_score(probe), -s)  # the negation is exact
+        # higher = more normal: nearly every far sample scores below nearly every ordinary one
+        assert (s[50:, None] < s[None, :50]).mean() > 0.9
+        np.testing.assert_allclose(est.decision_function(probe), s - est.offset_)
+        np.testing.assert_array_equal(est.predict(probe), np.where(s >= est.offset_, 1, -1))
+        # the contamination quantile: about 10 % of the training samples are called outliers
+        assert 0.05 < (est.predict(x) == -1).mean() < 0.15
+
+
+@pytest.mark.parametrize("name", registry.available())
+def test_every_detector_clones_and_sets_params(name):
+    cls = registry.get_detector_class(name)
+    det = cls(cls.quick_config(seed=3))
+    c = clone(det)
+    assert type(c) is cls and c is not det
+    assert c.get_params()["config"] == det.config
+    cfg2 = cls.quick_config(seed=4)
+    assert c.set_params(config=cfg2).config == cfg2 and det.config == cls.quick_config(seed=3)
+    assert not c.is_fitted()
+
+
+def test_fitted_detector_clone_is_unfitted_and_refits_the_same(split):
+    cls = registry.get_detector_class("iforest")
+    det = cls(cls.quick_config(seed=2)).fit(split[0], split[1])
+    c = clone(det)
+    assert not c.is_fitted()
+    c.fit(split[0], split[1])
+    np.testing.assert_array_equal(c.score_trial(split[2][0]), det.score_trial(split[2][0]))
+    assert c.threshold_ == det.threshold_
+
+
+def test_pyod_estimator_in_a_pipeline_drops_in(split):
+    from pyod.models.iforest import IForest
+
+    train, val, test = split
+    det = PerLimbDetector(make_pipeline(MinMaxScaler(), IForest(n_estimators=30, random_state=0)),
+                          max_train_samples=3000, random_state=0).fit(train, val)
+    assert set(det.estimators_) == set(det.limbs_) and len({id(e) for e in det.estimators_.values()}) == 4
+    c = clone(det)
+    assert c.get_params()["estimator__iforest__n_estimators"] == 30 and not c.is_fitted()
+    # the wrapper's scores are PyOD's decision_function on the limb's scaled samples (higher = more outlying)
+    f = test[0]
+    lb = det.limbs_[0]
+    m = f.limb_mask(lb)
+    x = f.grid.values[m, f.grid.limb_index(lb)]
+    est = det.estimators_[lb]
+    np.testing.assert_array_equal(det.score_trial(f)[m, lb.code], est.decision_function(x))
+    # thresholds as every detector's, and the per-tick protocol gives the batch numbers
+    assert set(det.threshold_) == set(det.limbs_)
+    s = det.stream_scorer()
+    assert isinstance(s, StreamScorer)
+    t = int(np.flatnonzero(m)[3])
+    vals = np.full((4, x.shape[1]), np.nan)
+    vals[[lb2.code for lb2 in f.grid.limbs]] = f.grid.values[t]
+    row = s.score(vals, np.isin(np.arange(4), [lb2.code for lb2 in f.grid.limbs]), True)
+    np.testing.assert_allclose(row[lb.code], det.score_trial(f)[t, lb.code])
+    # lost limbs stand out: the faulty limb's samples score above its intact ones on the test trials
+    pooled = det.pooled_scores(test)
+    for limb in det.limbs_:
+        sc, st = pooled[limb]
+        fault = st == np.int8(list(Condition).index(Condition.of(limb)))
+        intact = st == 0
+        if fault.any():
+            assert np.median(sc[fault]) > np.median(sc[intact])
+
+
+def test_scikit_learn_isolation_forest_drops_in_with_per_limb_seeds(split):
+    train, val, test = split
+    det = PerLimbDetector(IsolationForest(n_estimators=30), max_train_samples=2000, seed_per_limb=True,
+                          random_state=7).fit(train, val)
+    seeds = {lb: e.random_state for lb, e in det.estimators_.items()}
+    assert len(set(seeds.values())) == len(seeds)  # one seed per limb, derived
+    assert anomaly_scores(det.estimators_[det.limbs_[0]], np.zeros((1, 4))).shape == (1,)
+    f = test[0]
+    lb = det.limbs_[1]
+    m = f.limb_mask(lb)
+    np.testing.assert_array_equal(det.score_trial(f)[m, lb.code],
+                                  -det.estimators_[lb].score_samples(f.grid.values[m, f.grid.limb_index(lb)]))
+
+
+def test_window_features_transformer_in_a_pipeline(split):
+    train, _, test = split
+    channels = tuple(c.name for c in train[0].grid.channels)
+    f = train[0]
+    cfg = WindowFeatureConfig(window_ticks=30)
+    X = tick_matrix(f, channels)
+    wf = WindowFeatures(channels=channels, window_ticks=30).fit(X)
+    F = wf.transform(X)
+    ref = window_features(f, cfg, channels)
+    np.testing.assert_array_equal(F, ref.reshape(len(X), -1))
+    # one limb's complete windows feed a scorer in a Pipeline
+    pipe = make_pipeline(WindowFeatures(channels=channels, window_ticks=30, limb=2, incomplete="drop"),
+                         MahalanobisScorer())
+    pipe.fit(X)
+    rows = np.isfinite(ref[:, 2]).all(axis=1)
+    direct = MahalanobisScorer().fit(ref[rows, 2])
+    np.testing.assert_allclose(pipe.score_samples(tick_matrix(test[0], channels)),
+                               direct.score_samples(ref_rows(test[0], cfg, channels, 2)))
+    c = clone(pipe)
+    assert c.get_params()["windowfeatures__limb"] == 2
+
+
+def ref_rows(f, cfg, channels, j):
+    F = window_features(f, cfg, channels)[:, j]
+    return F[np.isfinite(F).all(axis=1)]
+
+
+@pytest.mark.parametrize("name", registry.available())
+def test_every_detector_has_the_stream_protocol(name, split):
+    cls = registry.get_detector_class(name)
+    det = cls(cls.quick_config(seed=1)).fit(split[0], split[1])
+    s = det.stream_scorer()
+    assert isinstance(s, StreamScorer)
+    s.reset()
+    row = s.score(np.zeros((4, len(det.channels_))), np.ones(4, bool), False)
+    assert row.shape == (len(ARRAY_ORDER),)
+
+
+def test_paper_limb_models_are_outlier_scorers_and_the_alias_stays(split):
+    from limbwatch.detect.models.baselines import _PerLimbStream
+
+    assert _PerLimbStream is PerLimbStream
+    cls = registry.get_detector_class("paper")
+    det = cls(cls.quick_config(seed=1)).fit(split[0], split[1])
+    assert isinstance(det.stream_scorer(), PerLimbStream)
+    for lb, m in det.models_.items():
+        assert isinstance(m, OutlierScorer)
+        # inside the detector, offset_ is minus the threshold: predict is the detector's flag
+        f = split[2][0]
+        mask = f.limb_mask(lb)
+        x = f.grid.values[mask, f.grid.limb_index(lb)]
+        np.testing.assert_array_equal(m.predict(x) == -1, det.flag_trial(f)[mask, lb.code])
