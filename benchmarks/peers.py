@@ -1,10 +1,13 @@
 """The peers a user would pick instead of limbwatch, as detectors on limbwatch's features.
 
 Real installs of PyOD and river (the ``bench`` extra), not re-implementations: each
-peer is wrapped in the :class:`~limbwatch.detect.base.Detector` interface so that it
-sees exactly the samples limbwatch's models see (per limb, in motion, the limb's
-channels scaled to [0, 1] by a MinMaxScaler fitted on the intact training samples),
-and gets its threshold by the same ``mean + x * std`` rule on the same splits.
+peer is a scikit-learn ``Pipeline`` (limbwatch's ``MinMaxScaler``, then the estimator) in
+:class:`~limbwatch.detect.perlimb.PerLimbDetector`, the wrapper that turns any outlier
+estimator into a limb detector, so that it sees exactly the samples limbwatch's models see
+(per limb, in motion, the limb's channels scaled to [0, 1] on the intact training samples),
+and gets its threshold by the same ``mean + x * std`` rule on the same splits. What is left
+here: the peers' settings, the restarts of the PyOD AutoEncoder, and a scikit-learn face for
+river's streaming HalfSpaceTrees.
 
 Peers are benchmark-only: they are not registered and cannot be saved in a bundle.
 Training sets are subsampled (``max_train_samples``, seeded) where a peer's fit
@@ -24,15 +27,14 @@ to the 30 epochs).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from sklearn.base import BaseEstimator, clone
+from sklearn.pipeline import make_pipeline
 
-from limbwatch.detect.base import Detector
-from limbwatch.detect.features import TrialFeatures, channel_indices, pool_limb
-from limbwatch.errors import ModelError
-from limbwatch.limbs import ARRAY_ORDER, Limb
+from limbwatch.detect.estimator import MinMaxScaler
+from limbwatch.detect.perlimb import PerLimbDetector
 
 
 @dataclass(frozen=True)
@@ -45,7 +47,7 @@ class PeerConfig:
     restart_steps: int = 300  # as limbwatch's PaperConfig.init_steps
 
 
-def _make_pyod(name: str, params: Mapping, seed: int):
+def _make_pyod(name: str, params: dict, seed: int):
     if name == "AutoEncoder":
         from pyod.models.auto_encoder import AutoEncoder as cls
         return cls(random_state=seed, verbose=0, **params)
@@ -67,95 +69,76 @@ def _make_pyod(name: str, params: Mapping, seed: int):
     raise ValueError(f"unknown PyOD peer {name!r}")
 
 
-class _PerLimbPeer(Detector):
-    """Shared: per-limb scaler + one estimator per limb; subclasses fit/score the estimator."""
+class BestOfRestarts(BaseEstimator):
+    """Restarts as limbwatch's paper model does them: each candidate seed ``random_state + k`` trains
+    for about ``restart_steps`` Adam steps (whole epochs), the one with the lowest mean training
+    reconstruction error goes on to the full epochs. PyOD rebuilds the network on fit(), so the
+    winner is retrained from its own seed: the same initialisation and, seeded, the same first epochs."""
 
-    config_class = PeerConfig
+    def __init__(self, estimator=None, restarts: int = 8, restart_steps: int = 300):
+        self.estimator = estimator
+        self.restarts = restarts
+        self.restart_steps = restart_steps
 
-    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        rng = np.random.default_rng(self.config.seed)
-        self.lo_: dict[Limb, np.ndarray] = {}
-        self.span_: dict[Limb, np.ndarray] = {}
-        self.models_: dict[Limb, object] = {}
-        self.n_train_: dict[Limb, int] = {}
-        for limb in self.limbs_:
-            pool = pool_limb(train, limb, self.channels_)
-            x = pool.values[pool.intact]
-            if x.shape[0] > self.config.max_train_samples:
-                x = x[np.sort(rng.choice(x.shape[0], self.config.max_train_samples, replace=False))]
-            lo, hi = x.min(axis=0), x.max(axis=0)
-            span = np.where(hi > lo, hi - lo, 1.0)
-            self.lo_[limb], self.span_[limb] = lo, span
-            self.n_train_[limb] = int(x.shape[0])
-            self.models_[limb] = self._fit_one((x - lo) / span, limb)
+    def fit(self, X, y=None) -> BestOfRestarts:
+        seed = int(self.estimator.random_state)
+        steps_per_epoch = max(1, X.shape[0] // int(self.estimator.batch_size))
+        short = max(1, -(-self.restart_steps // steps_per_epoch))
+        losses = []
+        for k in range(self.restarts):
+            est = clone(self.estimator).set_params(random_state=seed + k, epoch_num=short).fit(X)
+            losses.append(float(np.mean(est.decision_function(X))))
+        self.seed_ = seed + int(np.argmin(losses))
+        self.estimator_ = clone(self.estimator).set_params(random_state=self.seed_).fit(X)
+        return self
 
-    def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        out = np.full((features.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        idx = channel_indices(features.grid, self.channels_, where=features.name)
-        for limb in self.limbs_:
-            m = features.limb_mask(limb)
-            if not m.any():
-                continue
-            x = features.grid.values[m, features.grid.limb_index(limb)][:, idx]
-            x = (x - self.lo_[limb]) / self.span_[limb]
-            out[m, limb.code] = self._score_one_limb(self.models_[limb], x)
-        return out
-
-    def _state(self):
-        raise ModelError(f"{self.name} is a benchmark peer; it cannot be saved in a bundle")
-
-    def _load_state(self, meta, arrays):
-        raise ModelError(f"{self.name} is a benchmark peer; it cannot be loaded from a bundle")
+    def decision_function(self, X) -> np.ndarray:
+        return self.estimator_.decision_function(X)
 
 
-class PyODPeer(_PerLimbPeer):
-    """One PyOD estimator per limb; the score is its ``decision_function`` (higher = more outlying)."""
+class RiverHST(BaseEstimator):
+    """river's HalfSpaceTrees, a streaming detector, with a scikit-learn face: ``fit`` is
+    ``learn_one`` on the training samples in time order, ``decision_function`` is ``score_one`` per
+    sample (higher = more anomalous; scoring does not learn, so the test is fair). Inputs in [0, 1]."""
 
-    def __init__(self, config: PeerConfig | None = None, threshold_rule=None):
-        super().__init__(config, threshold_rule)
-        self.name = f"pyod.{self.config.estimator}"
+    def __init__(self, n_trees: int = 10, height: int = 8, window_size: int = 250, seed: int = 0):
+        self.n_trees = n_trees
+        self.height = height
+        self.window_size = window_size
+        self.seed = seed
 
-    def _fit_one(self, x: np.ndarray, limb: Limb):
-        params = dict(self.config.params)
-        seed = self.config.seed
-        if self.config.restarts > 1:
-            # Restarts as limbwatch's paper model does them: each candidate initialisation trains for about
-            # restart_steps Adam steps (whole epochs), the one with the lowest mean training reconstruction
-            # error goes on to the full epochs. PyOD rebuilds the network on fit(), so the winner is
-            # retrained from its own seed: the same initialisation and, seeded, the same first epochs.
-            steps_per_epoch = max(1, x.shape[0] // int(params.get("batch_size", 32)))
-            short = dict(params, epoch_num=max(1, -(-self.config.restart_steps // steps_per_epoch)))
-            losses = []
-            for k in range(self.config.restarts):
-                est = _make_pyod(self.config.estimator, short, seed + k)
-                est.fit(x)
-                losses.append(float(np.mean(est.decision_function(x))))
-            seed = seed + int(np.argmin(losses))
-        est = _make_pyod(self.config.estimator, params, seed)
-        est.fit(x)
-        return est
-
-    def _score_one_limb(self, est, x: np.ndarray) -> np.ndarray:
-        return np.asarray(est.decision_function(x), dtype=np.float64)
-
-
-class RiverHSTPeer(_PerLimbPeer):
-    """river's HalfSpaceTrees, a streaming detector: ``learn_one`` on the training samples in
-    time order, then ``score_one`` per sample (scoring does not learn, so the test is fair)."""
-
-    name = "river.HalfSpaceTrees"
-
-    def _fit_one(self, x: np.ndarray, limb: Limb):
+    def fit(self, X, y=None) -> RiverHST:
         from river.anomaly import HalfSpaceTrees
 
-        p = dict(self.config.params)
-        hst = HalfSpaceTrees(seed=self.config.seed, limits={k: (0.0, 1.0) for k in range(x.shape[1])}, **p)
-        for row in x:
-            hst.learn_one(dict(enumerate(row.tolist())))
-        return hst
+        self.hst_ = HalfSpaceTrees(seed=self.seed, limits={k: (0.0, 1.0) for k in range(X.shape[1])},
+                                   n_trees=self.n_trees, height=self.height, window_size=self.window_size)
+        for row in X:
+            self.hst_.learn_one(dict(enumerate(row.tolist())))
+        return self
 
-    def _score_one_limb(self, hst, x: np.ndarray) -> np.ndarray:
-        return np.array([hst.score_one(dict(enumerate(row.tolist()))) for row in x], dtype=np.float64)
+    def decision_function(self, X) -> np.ndarray:
+        return np.array([self.hst_.score_one(dict(enumerate(row.tolist()))) for row in X], dtype=np.float64)
+
+
+def peer_estimator(cfg: PeerConfig):
+    """The peer's estimator (unfitted), before the scaler."""
+    params = dict(cfg.params)
+    if cfg.estimator == "HalfSpaceTrees":
+        return RiverHST(seed=cfg.seed, **params)
+    est = _make_pyod(cfg.estimator, params, cfg.seed)
+    if cfg.restarts > 1:
+        return BestOfRestarts(est, cfg.restarts, cfg.restart_steps)
+    return est
+
+
+def peer_detector(label: str, cfg: PeerConfig) -> PerLimbDetector:
+    """The peer as a limb detector: scaler + estimator per limb, scores read as ``decision_function``
+    (higher = more outlying, PyOD's and river's convention), at most ``max_train_samples`` per limb."""
+    det = PerLimbDetector(make_pipeline(MinMaxScaler(dtype="float64"), peer_estimator(cfg)),
+                          score_with="decision_function", max_train_samples=cfg.max_train_samples,
+                          random_state=cfg.seed)
+    det.name = label
+    return det
 
 
 @dataclass(frozen=True)
@@ -164,7 +147,6 @@ class PeerSpec:
     make: object  # () -> Detector
     note: str = ""
     kwargs: dict = field(default_factory=dict)
-
 
 def peer_specs(seed: int, small: bool) -> list[PeerSpec]:
     """The peers of the benchmark, with the settings they run at."""
@@ -175,24 +157,24 @@ def peer_specs(seed: int, small: bool) -> list[PeerSpec]:
     # batch norm, dropout 0.2, standardised inputs). contamination only sets PyOD's own threshold, unused here.
     ae_params = (("hidden_neuron_list", [8, 4, 2]), ("epoch_num", 30), ("batch_size", 512))
     specs = [
-        ("pyod.AutoEncoder", PyODPeer, PeerConfig("AutoEncoder", ae_params, cap_fast, seed, restarts=8),
+        ("pyod.AutoEncoder", PeerConfig("AutoEncoder", ae_params, cap_fast, seed, restarts=8),
          "hidden [8, 4, 2] (4-8-4-2-4-8-4, bottleneck 2 < 4 inputs), 30 epochs, batch 512, 8 restarts of "
          "300 steps (the best goes on), as the study model; PyOD defaults otherwise (lr 1e-3, batch norm, "
          "dropout 0.2)"),
-        ("pyod.IForest", PyODPeer, PeerConfig("IForest", (("n_estimators", 100),), cap_fast, seed),
+        ("pyod.IForest", PeerConfig("IForest", (("n_estimators", 100),), cap_fast, seed),
          "100 trees (PyOD default)"),
-        ("pyod.OCSVM", PyODPeer, PeerConfig("OCSVM", (("nu", 0.05),), cap_slow, seed),
+        ("pyod.OCSVM", PeerConfig("OCSVM", (("nu", 0.05),), cap_slow, seed),
          "rbf (PyOD default); nu 0.05 instead of 0.5: nu bounds the share of training outliers, and the "
          "training samples are all intact"),
-        ("pyod.LOF", PyODPeer, PeerConfig("LOF", (("n_neighbors", 20),), cap_slow, seed),
+        ("pyod.LOF", PeerConfig("LOF", (("n_neighbors", 20),), cap_slow, seed),
          "20 neighbours (PyOD default)"),
-        ("pyod.ECOD", PyODPeer, PeerConfig("ECOD", (), cap_fast, seed), "PyOD defaults"),
-        ("pyod.PCA", PyODPeer, PeerConfig("PCA", (), cap_fast, seed),
+        ("pyod.ECOD", PeerConfig("ECOD", (), cap_fast, seed), "PyOD defaults"),
+        ("pyod.PCA", PeerConfig("PCA", (), cap_fast, seed),
          "weighted projection distance (PyOD defaults)"),
-        ("river.HalfSpaceTrees", RiverHSTPeer,
+        ("river.HalfSpaceTrees",
          PeerConfig("HalfSpaceTrees", (("n_trees", 10), ("height", 8), ("window_size", 250)),
                     5_000 if small else 20_000, seed), "10 trees, height 8, window 250 (river defaults), streaming"),
     ]
-    return [PeerSpec(label, (lambda c=cls, cfg=cfg: c(cfg)),
+    return [PeerSpec(label, (lambda label=label, cfg=cfg: peer_detector(label, cfg)),
                      note="; ".join(x for x in (note, f"train cap {cfg.max_train_samples}/limb") if x))
-            for label, cls, cfg, note in specs]
+            for label, cfg, note in specs]

@@ -197,3 +197,39 @@ def test_paper_limb_models_are_outlier_scorers_and_the_alias_stays(split):
         mask = f.limb_mask(lb)
         x = f.grid.values[mask, f.grid.limb_index(lb)]
         np.testing.assert_array_equal(m.predict(x) == -1, det.flag_trial(f)[mask, lb.code])
+
+
+def _faulty_limbs_stand_out(det, test) -> None:
+    pooled = det.pooled_scores(test)
+    for limb in det.limbs_:
+        sc, st = pooled[limb]
+        fault = st == np.int8(list(Condition).index(Condition.of(limb)))
+        if fault.any():
+            assert np.median(sc[fault]) > np.median(sc[st == 0]), limb
+
+
+@pytest.mark.parametrize("label", ["pyod.IForest", "pyod.ECOD", "river.HalfSpaceTrees"])
+def test_benchmark_peers_are_pipelines_in_the_per_limb_wrapper(label, split):
+    from benchmarks.peers import peer_specs
+
+    train, val, test = split
+    spec = next(s for s in peer_specs(0, small=True) if s.label == label)
+    det = spec.make()
+    assert isinstance(det, PerLimbDetector) and det.name == label
+    det.fit(train, val)
+    assert set(det.threshold_) == set(det.limbs_)
+    _faulty_limbs_stand_out(det, test)
+
+
+def test_benchmark_autoencoder_restarts_keep_the_best_seed():
+    from pyod.models.auto_encoder import AutoEncoder
+
+    from benchmarks.peers import BestOfRestarts
+
+    x = np.random.default_rng(0).random((300, 4))
+    ae = AutoEncoder(random_state=5, verbose=0, hidden_neuron_list=[8, 4, 2], epoch_num=2, batch_size=64)
+    best = BestOfRestarts(ae, restarts=3, restart_steps=5).fit(x)
+    losses = [float(np.mean(clone(ae).set_params(random_state=5 + k, epoch_num=1).fit(x).decision_function(x)))
+              for k in range(3)]
+    assert best.seed_ == 5 + int(np.argmin(losses))
+    assert best.estimator_.epoch_num == 2 and best.decision_function(x).shape == (300,)
