@@ -78,23 +78,6 @@ def intact_motion_ticks(f: TrialFeatures) -> np.ndarray:
     return f.motion & (f.state == N_IDX)
 
 
-class MinMax:
-    """Per-feature [0, 1] scaling fitted on training data (constant features get scale 1)."""
-
-    def __init__(self, lo: np.ndarray, hi: np.ndarray):
-        self.lo = np.asarray(lo, dtype=np.float64)
-        self.hi = np.asarray(hi, dtype=np.float64)
-        span = self.hi - self.lo
-        self.scale = np.where(span > 1e-12, 1.0 / np.where(span > 1e-12, span, 1.0), 1.0)
-
-    @classmethod
-    def fit(cls, x: np.ndarray) -> MinMax:
-        return cls(np.nanmin(x, axis=0), np.nanmax(x, axis=0))
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        return ((np.asarray(x, dtype=np.float64) - self.lo) * self.scale).astype(np.float32)
-
-
 def dense_forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
     """MLP on NumPy: ReLU after every layer but the last (:func:`limbwatch.detect.nn.numpy_forward`)."""
     return numpy_forward(layers, x, final_relu=False)

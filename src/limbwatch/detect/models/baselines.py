@@ -53,14 +53,52 @@ class PCAConfig:
             raise ValueError("need 0 < variance_kept <= 1 and max_components >= 1")
 
 
+class PCAReconstruction(OutlierScorer):
+    """PCA reconstruction error of standardised features: the fewest components explaining
+    ``variance_kept`` of the variance (at most ``max_components``). A scikit-learn outlier estimator;
+    ``reconstruction_errors(X)`` gives the squared error of every feature, ``anomaly_score`` their mean."""
+
+    def __init__(self, variance_kept: float = 0.95, max_components: int = 12, min_std: float = 1e-12,
+                 contamination: float | None = 0.1):
+        self.variance_kept = variance_kept
+        self.max_components = max_components
+        self.min_std = min_std
+        self.contamination = contamination
+
+    def _fit(self, X: np.ndarray) -> None:
+        self.mean_, self.scale_ = standardiser(X, self.min_std)
+        z = (X - self.mean_) * self.scale_
+        _, s, vt = np.linalg.svd(z, full_matrices=False)
+        var = s**2 / max(len(z) - 1, 1)
+        frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
+        k = int(min(np.searchsorted(frac, self.variance_kept - 1e-12) + 1, self.max_components, vt.shape[0]))
+        comps = vt[:k]
+        # sign convention: the largest |loading| of each component is positive (deterministic output)
+        signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
+        self.components_ = comps * signs[:, None]
+        self.explained_variance_ratio_ = (var / var.sum())[:k] if var.sum() > 0 else np.zeros(k)
+
+    def reconstruction_errors(self, x: np.ndarray) -> np.ndarray:
+        """(n, D) squared reconstruction error of each standardised feature (no validation)."""
+        z = (x - self.mean_) * self.scale_
+        r = (z @ self.components_.T) @ self.components_
+        return (r - z) ** 2
+
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
+        return self.reconstruction_errors(x).mean(axis=1)
+
+
 class PCADetector(Detector):
-    """PCA reconstruction over all limbs' channels; per-limb reconstruction error."""
+    """PCA reconstruction over all limbs' channels (:class:`PCAReconstruction`); per-limb reconstruction error."""
 
     name = "pca"
     config_class = PCAConfig
     score_name = "PCA reconstruction error"
     score_unit = "MSE of the limb's standardised channels"
     per_limb_models = False
+
+    def __init__(self, config: PCAConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
 
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
         cfg = self.config
@@ -72,22 +110,10 @@ class PCADetector(Detector):
         if len(x) < 3:
             raise ValueError("pca needs intact training ticks with every limb present")
         x = x[subsample(len(x), cfg.max_train_samples, cfg.seed)]
-        self.mean_, self.scale_ = standardiser(x, 1e-12)
-        z = (x - self.mean_) * self.scale_
-        _, s, vt = np.linalg.svd(z, full_matrices=False)
-        var = s**2 / max(len(z) - 1, 1)
-        frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
-        k = int(min(np.searchsorted(frac, cfg.variance_kept - 1e-12) + 1, cfg.max_components, vt.shape[0]))
-        comps = vt[:k]
-        # sign convention: the largest |loading| of each component is positive (deterministic output)
-        signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
-        self.components_ = comps * signs[:, None]
-        self.explained_variance_ratio_ = (var / var.sum())[:k] if var.sum() > 0 else np.zeros(k)
+        self.estimator_ = PCAReconstruction(cfg.variance_kept, cfg.max_components, contamination=None).fit(x)
 
     def _limb_errors(self, x: np.ndarray) -> np.ndarray:
-        z = (x - self.mean_) * self.scale_
-        r = (z @ self.components_.T) @ self.components_
-        d = (r - z) ** 2
+        d = self.estimator_.reconstruction_errors(x)
         return d.reshape(len(x), len(self.limbs_), len(self.channels_)).mean(axis=2)
 
     def score_trial(self, features: TrialFeatures) -> np.ndarray:
@@ -97,9 +123,10 @@ class PCADetector(Detector):
         return JointTickStream(self)
 
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
-        return ({"n_components": int(self.components_.shape[0]),
-                 "explained_variance_ratio": [float(v) for v in self.explained_variance_ratio_]},
-                {"mean": self.mean_, "scale": self.scale_, "components": self.components_})
+        e = self.estimator_
+        return ({"n_components": int(e.components_.shape[0]),
+                 "explained_variance_ratio": [float(v) for v in e.explained_variance_ratio_]},
+                {"mean": e.mean_, "scale": e.scale_, "components": e.components_})
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
         d = len(self.limbs_) * len(self.channels_)
@@ -107,10 +134,13 @@ class PCADetector(Detector):
             k = int(meta["n_components"])
         except (KeyError, TypeError, ValueError):
             raise ModelError("bundle.json: pca: n_components missing") from None
-        self.mean_ = get_array(arrays, "mean", (d,), np.float64)
-        self.scale_ = get_array(arrays, "scale", (d,), np.float64)
-        self.components_ = get_array(arrays, "components", (k, d), np.float64)
-        self.explained_variance_ratio_ = np.asarray(meta.get("explained_variance_ratio", [0.0] * k), float)
+        e = PCAReconstruction(self.config.variance_kept, self.config.max_components, contamination=None)
+        e.mean_ = get_array(arrays, "mean", (d,), np.float64)
+        e.scale_ = get_array(arrays, "scale", (d,), np.float64)
+        e.components_ = get_array(arrays, "components", (k, d), np.float64)
+        e.explained_variance_ratio_ = np.asarray(meta.get("explained_variance_ratio", [0.0] * k), float)
+        e.n_features_in_ = d
+        self.estimator_ = e
 
 
 @dataclass(frozen=True)

@@ -21,18 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from limbwatch.detect.base import Detector
+from limbwatch.detect.estimator import MinMaxScaler, OutlierScorer
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import (
-    MinMax,
     TickBuffer,
     dense_forward,
     get_array,
     intact_motion_ticks,
     joint_inputs,
-    seeded_module,
     subsample,
-    train_module,
 )
+from limbwatch.detect.nn import seeded_module, train_module
+from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.limbs import ARRAY_ORDER
 
 
@@ -86,8 +86,115 @@ def _valid_ends(ok: np.ndarray, w: int) -> np.ndarray:
     return out
 
 
+class Conv1dAutoencoder(OutlierScorer):
+    """A 1-D convolutional autoencoder of windows: two strided ``Conv1d`` layers (ReLU), a dense
+    bottleneck, dense layers back to the whole window; MSE, Adam, early stopping
+    (:func:`limbwatch.detect.nn.train_module`). A scikit-learn outlier estimator over flattened
+    windows: ``X`` (n, window_ticks * D), each row a window of D channels, tick-major, already
+    scaled. ``reconstruct_windows(xw (n, W, D))`` is the NumPy forward pass (im2col);
+    ``anomaly_score`` the mean squared error over the window."""
+
+    def __init__(self, window_ticks: int = 24, conv_channels: tuple[int, ...] = (32, 32), kernel_size: int = 5,
+                 stride: int = 2, latent_size: int = 16, decoder_hidden: int = 64, epochs: int = 25,
+                 batch_size: int = 256, learning_rate: float = 2e-3, early_stopping_patience_epochs: int = 4,
+                 seed: int = 0, torch_threads: int = 1, contamination: float | None = 0.1):
+        self.window_ticks = window_ticks
+        self.conv_channels = conv_channels
+        self.kernel_size = kernel_size
+        self.stride = stride
+        self.latent_size = latent_size
+        self.decoder_hidden = decoder_hidden
+        self.epochs = epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.early_stopping_patience_epochs = early_stopping_patience_epochs
+        self.seed = seed
+        self.torch_threads = torch_threads
+        self.contamination = contamination
+
+    def _lengths(self) -> list[int]:
+        n = [self.window_ticks]
+        for _ in self.conv_channels:
+            n.append((n[-1] - self.kernel_size) // self.stride + 1)
+        return n
+
+    def _windows(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float32)
+        if X.ndim == 3:
+            return X
+        W = self.window_ticks
+        if X.shape[1] % W or self._lengths()[-1] < 1:
+            raise ValueError(f"{X.shape[1]} features are not windows of {W} ticks the convolutions fit in")
+        return X.reshape(len(X), W, X.shape[1] // W)
+
+    def _fit(self, X: np.ndarray, X_val: np.ndarray | None = None) -> None:
+        import torch
+        from torch import nn
+
+        wt = self._windows(X)
+        wv = None if X_val is None else self._windows(X_val)
+        d, W, lens = wt.shape[2], self.window_ticks, self._lengths()
+        conv_channels, k, stride = tuple(self.conv_channels), self.kernel_size, self.stride
+        latent, hidden = self.latent_size, self.decoder_hidden
+
+        class Net(nn.Module):
+            def __init__(self):
+                super().__init__()
+                convs, c_in = [], d
+                for c in conv_channels:
+                    convs.append(nn.Conv1d(c_in, c, k, stride=stride))
+                    c_in = c
+                self.convs = nn.ModuleList(convs)
+                self.enc = nn.Linear(c_in * lens[-1], latent)
+                self.dec1 = nn.Linear(latent, hidden)
+                self.dec2 = nn.Linear(hidden, d * W)
+
+            def forward(self, x):  # x: (N, W, D)
+                h = x.transpose(1, 2)
+                for conv in self.convs:
+                    h = torch.relu(conv(h))
+                h = torch.relu(self.enc(h.flatten(1)))
+                h = torch.relu(self.dec1(h))
+                return self.dec2(h).view(x.shape[0], d, W).transpose(1, 2)
+
+        module = seeded_module(Net, self.seed)
+        res = train_module(module, wt, wv, epochs=self.epochs, batch_size=self.batch_size,
+                           learning_rate=self.learning_rate, patience=self.early_stopping_patience_epochs,
+                           seed=self.seed, threads=self.torch_threads)
+        st = res["state"]
+        self.convs_ = [(st[f"convs.{i}.weight"].astype(np.float32), st[f"convs.{i}.bias"].astype(np.float32))
+                       for i in range(len(conv_channels))]
+        self.dense_ = [(st[f"{n}.weight"].astype(np.float32), st[f"{n}.bias"].astype(np.float32))
+                       for n in ("enc", "dec1", "dec2")]
+        self.train_loss_, self.val_loss_ = res["train_loss"], res["val_loss"]
+        self.best_epoch_ = int(res["best_epoch"])
+
+    def reconstruct_windows(self, xw: np.ndarray) -> np.ndarray:
+        """Reconstruction (n, W, D) of scaled windows ``xw`` (n, W, D) float32 (NumPy, im2col)."""
+        n, W, D = xw.shape
+        h = xw
+        k, s = self.kernel_size, self.stride
+        for w, b in self.convs_:  # w: (Cout, Cin, k)
+            L_in = h.shape[1]
+            L_out = (L_in - k) // s + 1
+            idx = s * np.arange(L_out)[:, None] + np.arange(k)[None, :]
+            patches = h[:, idx, :]  # (n, L_out, k, Cin)
+            wm = w.transpose(2, 1, 0).reshape(k * w.shape[1], w.shape[0])
+            h = patches.reshape(n, L_out, k * w.shape[1]) @ wm + b
+            np.maximum(h, 0, out=h)
+        flat = h.transpose(0, 2, 1).reshape(n, -1)  # channel-major, as torch's flatten
+        out = dense_forward(self.dense_, flat)
+        return out.reshape(n, D, W).transpose(0, 2, 1)
+
+    def _anomaly(self, X: np.ndarray) -> np.ndarray:
+        xw = self._windows(X)
+        d = (self.reconstruct_windows(xw) - xw) ** 2
+        return d.reshape(len(xw), -1).mean(axis=1, dtype=np.float32).astype(np.float64)
+
+
 class Conv1dDetector(Detector):
-    """A causal windowed convolutional autoencoder over all limbs; per-limb recent reconstruction error."""
+    """A causal windowed convolutional autoencoder over all limbs (:class:`Conv1dAutoencoder`);
+    per-limb recent reconstruction error."""
 
     name = "conv1d"
     config_class = Conv1dConfig
@@ -96,9 +203,18 @@ class Conv1dDetector(Detector):
     score_unit = "MSE of the limb's MinMax-scaled channels, latest ticks of the window"
     per_limb_models = False
 
+    def __init__(self, config: Conv1dConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
+
     @classmethod
     def quick_config(cls, seed: int = 0) -> Conv1dConfig:
         return Conv1dConfig(epochs=5, max_train_windows=8_000, seed=seed)
+
+    def _estimator(self) -> Conv1dAutoencoder:
+        cfg = self.config
+        return Conv1dAutoencoder(cfg.window_ticks, cfg.conv_channels, cfg.kernel_size, cfg.stride, cfg.latent_size,
+                                 cfg.decoder_hidden, cfg.epochs, cfg.batch_size, cfg.learning_rate,
+                                 cfg.early_stopping_patience_epochs, cfg.seed, cfg.torch_threads, contamination=None)
 
     # ------------------------------------------------------------------ fit
     def _collect(self, feats: list[TrialFeatures], k: int, seed: int) -> np.ndarray:
@@ -122,9 +238,6 @@ class Conv1dDetector(Detector):
         return np.concatenate(out)
 
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        import torch
-        from torch import nn
-
         cfg = self.config
         xs = []
         for f in train:
@@ -133,68 +246,19 @@ class Conv1dDetector(Detector):
         allx = np.concatenate(xs) if xs else np.zeros((0, 1))
         if len(allx) < cfg.window_ticks:
             raise ValueError("conv1d needs intact training ticks with every limb present")
-        self.scaler_ = MinMax.fit(allx)
+        self.scaler_ = MinMaxScaler().fit(allx)
         wt = self._collect(train, cfg.max_train_windows, cfg.seed)
         wv = self._collect(val, 20_000, cfg.seed + 7) if val else None
         if len(wt) < 2:
             raise ValueError("conv1d needs at least 2 intact training windows")
-        d = wt.shape[2]
-        lens = cfg.conv_lengths()
-
-        class Net(nn.Module):
-            def __init__(self):
-                super().__init__()
-                convs, c_in = [], d
-                for c in cfg.conv_channels:
-                    convs.append(nn.Conv1d(c_in, c, cfg.kernel_size, stride=cfg.stride))
-                    c_in = c
-                self.convs = nn.ModuleList(convs)
-                self.enc = nn.Linear(c_in * lens[-1], cfg.latent_size)
-                self.dec1 = nn.Linear(cfg.latent_size, cfg.decoder_hidden)
-                self.dec2 = nn.Linear(cfg.decoder_hidden, d * cfg.window_ticks)
-
-            def forward(self, x):  # x: (N, W, D)
-                h = x.transpose(1, 2)
-                for conv in self.convs:
-                    h = torch.relu(conv(h))
-                h = torch.relu(self.enc(h.flatten(1)))
-                h = torch.relu(self.dec1(h))
-                return self.dec2(h).view(x.shape[0], d, cfg.window_ticks).transpose(1, 2)
-
-        module = seeded_module(Net, cfg.seed)
-        res = train_module(module, wt, wv, epochs=cfg.epochs, batch_size=cfg.batch_size,
-                           learning_rate=cfg.learning_rate, patience=cfg.early_stopping_patience_epochs,
-                           seed=cfg.seed, threads=cfg.torch_threads)
-        st = res["state"]
-        self.convs_ = [(st[f"convs.{i}.weight"].astype(np.float32), st[f"convs.{i}.bias"].astype(np.float32))
-                       for i in range(len(cfg.conv_channels))]
-        self.dense_ = [(st[f"{n}.weight"].astype(np.float32), st[f"{n}.bias"].astype(np.float32))
-                       for n in ("enc", "dec1", "dec2")]
-        self.train_loss_, self.val_loss_ = res["train_loss"], res["val_loss"]
-        self.best_epoch_ = int(res["best_epoch"])
+        flat = wt.shape[1] * wt.shape[2]
+        self.estimator_ = self._estimator().fit(wt.reshape(len(wt), flat),
+                                                X_val=None if wv is None else wv.reshape(len(wv), flat))
 
     # ------------------------------------------------------------------ NumPy forward
-    def _forward(self, xw: np.ndarray) -> np.ndarray:
-        """Reconstruction (n, W, D) of scaled windows ``xw`` (n, W, D) float32."""
-        cfg = self.config
-        n, W, D = xw.shape
-        h = xw
-        k, s = cfg.kernel_size, cfg.stride
-        for w, b in self.convs_:  # w: (Cout, Cin, k)
-            L_in = h.shape[1]
-            L_out = (L_in - k) // s + 1
-            idx = s * np.arange(L_out)[:, None] + np.arange(k)[None, :]
-            patches = h[:, idx, :]  # (n, L_out, k, Cin)
-            wm = w.transpose(2, 1, 0).reshape(k * w.shape[1], w.shape[0])
-            h = patches.reshape(n, L_out, k * w.shape[1]) @ wm + b
-            np.maximum(h, 0, out=h)
-        flat = h.transpose(0, 2, 1).reshape(n, -1)  # channel-major, as torch's flatten
-        out = dense_forward(self.dense_, flat)
-        return out.reshape(n, D, W).transpose(0, 2, 1)
-
     def _limb_errors(self, xw: np.ndarray) -> np.ndarray:
         """(n, L) per-limb error over the last ``score_last_ticks`` of scaled windows (n, W, D)."""
-        r = self._forward(xw)
+        r = self.estimator_.reconstruct_windows(xw)
         q = self.config.score_last_ticks
         d = (r[:, -q:, :] - xw[:, -q:, :]) ** 2
         C = len(self.channels_)
@@ -221,36 +285,41 @@ class Conv1dDetector(Detector):
         return _ConvStream(self)
 
     def training_history(self) -> dict:
-        return {"all": {"train": list(self.train_loss_), "val": list(self.val_loss_)}}
+        e = self.estimator_
+        return {"all": {"train": list(e.train_loss_), "val": list(e.val_loss_)}}
 
     # ------------------------------------------------------------------ state
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        e = self.estimator_
         arrays = {"scaler.lo": self.scaler_.lo, "scaler.hi": self.scaler_.hi}
-        for i, (w, b) in enumerate(self.convs_):
+        for i, (w, b) in enumerate(e.convs_):
             arrays[f"conv{i}.weight"], arrays[f"conv{i}.bias"] = w, b
-        for n, (w, b) in zip(("enc", "dec1", "dec2"), self.dense_, strict=True):
+        for n, (w, b) in zip(("enc", "dec1", "dec2"), e.dense_, strict=True):
             arrays[f"{n}.weight"], arrays[f"{n}.bias"] = w, b
-        return {"train_loss": self.train_loss_, "val_loss": self.val_loss_, "best_epoch": self.best_epoch_}, arrays
+        return {"train_loss": e.train_loss_, "val_loss": e.val_loss_, "best_epoch": e.best_epoch_}, arrays
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
         cfg = self.config
         d = len(self.limbs_) * len(self.channels_)
-        self.scaler_ = MinMax(get_array(arrays, "scaler.lo", (d,), np.float64),
-                              get_array(arrays, "scaler.hi", (d,), np.float64))
+        self.scaler_ = MinMaxScaler()._set(get_array(arrays, "scaler.lo", (d,), np.float64),
+                                           get_array(arrays, "scaler.hi", (d,), np.float64))
+        e = self._estimator()
         c_in = d
-        self.convs_ = []
+        e.convs_ = []
         for i, c in enumerate(cfg.conv_channels):
-            self.convs_.append((get_array(arrays, f"conv{i}.weight", (c, c_in, cfg.kernel_size)),
-                                get_array(arrays, f"conv{i}.bias", (c,))))
+            e.convs_.append((get_array(arrays, f"conv{i}.weight", (c, c_in, cfg.kernel_size)),
+                             get_array(arrays, f"conv{i}.bias", (c,))))
             c_in = c
         flat = c_in * cfg.conv_lengths()[-1]
         shapes = {"enc": (cfg.latent_size, flat), "dec1": (cfg.decoder_hidden, cfg.latent_size),
                   "dec2": (d * cfg.window_ticks, cfg.decoder_hidden)}
-        self.dense_ = [(get_array(arrays, f"{n}.weight", shp), get_array(arrays, f"{n}.bias", (shp[0],)))
-                       for n, shp in shapes.items()]
-        self.train_loss_ = [float(v) for v in meta.get("train_loss", [])]
-        self.val_loss_ = [float(v) for v in meta.get("val_loss", [])]
-        self.best_epoch_ = int(meta.get("best_epoch", -1))
+        e.dense_ = [(get_array(arrays, f"{n}.weight", shp), get_array(arrays, f"{n}.bias", (shp[0],)))
+                    for n, shp in shapes.items()]
+        e.train_loss_ = [float(v) for v in meta.get("train_loss", [])]
+        e.val_loss_ = [float(v) for v in meta.get("val_loss", [])]
+        e.best_epoch_ = int(meta.get("best_epoch", -1))
+        e.n_features_in_ = d * cfg.window_ticks
+        self.estimator_ = e
 
 
 class _ConvStream:

@@ -18,19 +18,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from limbwatch.detect.base import Detector
+from limbwatch.detect.estimator import MinMaxScaler, OutlierScorer
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import (
     JointTickStream,
-    joint_score_trial,
-    MinMax,
     dense_forward,
     get_array,
     intact_motion_ticks,
     joint_inputs,
-    seeded_module,
+    joint_score_trial,
     subsample,
-    train_module,
 )
+from limbwatch.detect.nn import seeded_module, train_module
+from limbwatch.detect.threshold import ThresholdRule
 
 
 @dataclass(frozen=True)
@@ -52,12 +52,75 @@ class Dense16Config:
             raise ValueError("epochs and batch_size must be >= 1 and learning_rate > 0")
 
     def layer_sizes(self, d: int) -> list[int]:
-        h = list(self.hidden_sizes)
-        return [d, *h, *h[-2::-1], d]
+        return _mirror(d, self.hidden_sizes)
+
+
+def _mirror(d: int, hidden: tuple[int, ...]) -> list[int]:
+    h = list(hidden)
+    return [d, *h, *h[-2::-1], d]
+
+
+class DenseAutoencoder(OutlierScorer):
+    """An MLP autoencoder (ReLU inside, linear output) on MinMax-scaled features, trained with Adam
+    and early stopping (:func:`limbwatch.detect.nn.train_module`). A scikit-learn outlier estimator:
+    ``fit(X, X_val=None)`` (at most ``max_train_samples`` / ``max_val_samples``, seeded),
+    ``reconstruction_errors(X)`` (n, D) squared errors, ``anomaly_score`` their mean."""
+
+    def __init__(self, hidden_sizes: tuple[int, ...] = (32, 16, 6), epochs: int = 40, batch_size: int = 512,
+                 learning_rate: float = 2e-3, early_stopping_patience_epochs: int = 5,
+                 max_train_samples: int = 200_000, max_val_samples: int = 50_000, seed: int = 0,
+                 torch_threads: int = 1, contamination: float | None = 0.1):
+        self.hidden_sizes = hidden_sizes
+        self.epochs = epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.early_stopping_patience_epochs = early_stopping_patience_epochs
+        self.max_train_samples = max_train_samples
+        self.max_val_samples = max_val_samples
+        self.seed = seed
+        self.torch_threads = torch_threads
+        self.contamination = contamination
+
+    def _fit(self, X: np.ndarray, X_val: np.ndarray | None = None) -> None:
+        from torch import nn
+
+        self.scaler_ = MinMaxScaler().fit(X)
+        xt = self.scaler_(X[subsample(len(X), self.max_train_samples, self.seed)])
+        xv = None if X_val is None or len(X_val) == 0 else self.scaler_(
+            np.asarray(X_val)[subsample(len(X_val), self.max_val_samples, self.seed + 7)])
+        sizes = _mirror(xt.shape[1], tuple(self.hidden_sizes))
+
+        def factory():
+            layers = []
+            for k in range(len(sizes) - 1):
+                layers.append(nn.Linear(sizes[k], sizes[k + 1]))
+                if k < len(sizes) - 2:
+                    layers.append(nn.ReLU())
+            return nn.Sequential(*layers)
+
+        module = seeded_module(factory, self.seed)
+        res = train_module(module, xt, xv, epochs=self.epochs, batch_size=self.batch_size,
+                           learning_rate=self.learning_rate, patience=self.early_stopping_patience_epochs,
+                           seed=self.seed, threads=self.torch_threads)
+        linear_ids = [i for i, m in enumerate(module) if isinstance(m, nn.Linear)]
+        st = res["state"]
+        self.layers_ = [(st[f"{i}.weight"].astype(np.float32), st[f"{i}.bias"].astype(np.float32))
+                        for i in linear_ids]
+        self.train_loss_, self.val_loss_ = res["train_loss"], res["val_loss"]
+        self.best_epoch_ = int(res["best_epoch"])
+
+    def reconstruction_errors(self, x: np.ndarray) -> np.ndarray:
+        """(n, D) float32 squared reconstruction errors of raw samples (no validation)."""
+        xs = self.scaler_(x)
+        r = dense_forward(self.layers_, xs)
+        return (r - xs) ** 2
+
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
+        return self.reconstruction_errors(x).mean(axis=1, dtype=np.float32).astype(np.float64)
 
 
 class Dense16Detector(Detector):
-    """One MLP autoencoder over all limbs' channels; per-limb reconstruction error."""
+    """One MLP autoencoder over all limbs' channels (:class:`DenseAutoencoder`); per-limb reconstruction error."""
 
     name = "dense16"
     config_class = Dense16Config
@@ -66,9 +129,18 @@ class Dense16Detector(Detector):
     score_unit = "MSE of the limb's MinMax-scaled channels, one model over 16"
     per_limb_models = False
 
+    def __init__(self, config: Dense16Config | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
+
     @classmethod
     def quick_config(cls, seed: int = 0) -> Dense16Config:
         return Dense16Config(epochs=15, max_train_samples=20_000, seed=seed)
+
+    def _estimator(self) -> DenseAutoencoder:
+        cfg = self.config
+        return DenseAutoencoder(cfg.hidden_sizes, cfg.epochs, cfg.batch_size, cfg.learning_rate,
+                                cfg.early_stopping_patience_epochs, cfg.max_train_samples, 50_000, cfg.seed,
+                                cfg.torch_threads, contamination=None)
 
     # ------------------------------------------------------------------ fit
     def _collect(self, feats: list[TrialFeatures]) -> np.ndarray:
@@ -81,44 +153,16 @@ class Dense16Detector(Detector):
         return np.concatenate(xs) if xs else np.zeros((0, d))
 
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        import torch
-        from torch import nn
-
-        cfg = self.config
         xt = self._collect(train)
         if len(xt) < 2:
             raise ValueError("dense16 needs at least 2 intact training ticks with every limb present")
         xv = self._collect(val) if val else None
-        self.scaler_ = MinMax.fit(xt)
-        xt = self.scaler_(xt[subsample(len(xt), cfg.max_train_samples, cfg.seed)])
-        xv = None if xv is None or len(xv) == 0 else self.scaler_(xv[subsample(len(xv), 50_000, cfg.seed + 7)])
-        sizes = cfg.layer_sizes(xt.shape[1])
-
-        def factory():
-            layers = []
-            for k in range(len(sizes) - 1):
-                layers.append(nn.Linear(sizes[k], sizes[k + 1]))
-                if k < len(sizes) - 2:
-                    layers.append(nn.ReLU())
-            return nn.Sequential(*layers)
-
-        module = seeded_module(factory, cfg.seed)
-        res = train_module(module, xt, xv, epochs=cfg.epochs, batch_size=cfg.batch_size,
-                           learning_rate=cfg.learning_rate, patience=cfg.early_stopping_patience_epochs,
-                           seed=cfg.seed, threads=cfg.torch_threads)
-        linear_ids = [i for i, m in enumerate(module) if isinstance(m, torch.nn.Linear)]
-        st = res["state"]
-        self.layers_ = [(st[f"{i}.weight"].astype(np.float32), st[f"{i}.bias"].astype(np.float32))
-                        for i in linear_ids]
-        self.train_loss_, self.val_loss_ = res["train_loss"], res["val_loss"]
-        self.best_epoch_ = int(res["best_epoch"])
+        self.estimator_ = self._estimator().fit(xt, X_val=xv)
 
     # ------------------------------------------------------------------ score
     def _limb_errors(self, x: np.ndarray) -> np.ndarray:
         """(n, L) per-limb mean squared error of raw joint inputs ``x`` (n, L*C)."""
-        xs = self.scaler_(x)
-        r = dense_forward(self.layers_, xs)
-        d = (r - xs) ** 2
+        d = self.estimator_.reconstruction_errors(x)
         C = len(self.channels_)
         return d.reshape(len(x), len(self.limbs_), C).mean(axis=2, dtype=np.float32).astype(np.float64)
 
@@ -129,24 +173,29 @@ class Dense16Detector(Detector):
         return JointTickStream(self)
 
     def training_history(self) -> dict:
-        return {"all": {"train": list(self.train_loss_), "val": list(self.val_loss_)}}
+        e = self.estimator_
+        return {"all": {"train": list(e.train_loss_), "val": list(e.val_loss_)}}
 
     # ------------------------------------------------------------------ state
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
-        arrays = {"scaler.lo": self.scaler_.lo, "scaler.hi": self.scaler_.hi}
-        for k, (w, b) in enumerate(self.layers_):
+        e = self.estimator_
+        arrays = {"scaler.lo": e.scaler_.lo, "scaler.hi": e.scaler_.hi}
+        for k, (w, b) in enumerate(e.layers_):
             arrays[f"layer{k}.weight"] = w
             arrays[f"layer{k}.bias"] = b
-        meta = {"train_loss": self.train_loss_, "val_loss": self.val_loss_, "best_epoch": self.best_epoch_}
+        meta = {"train_loss": e.train_loss_, "val_loss": e.val_loss_, "best_epoch": e.best_epoch_}
         return meta, arrays
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
         d = len(self.limbs_) * len(self.channels_)
         sizes = self.config.layer_sizes(d)
-        self.scaler_ = MinMax(get_array(arrays, "scaler.lo", (d,), np.float64),
-                              get_array(arrays, "scaler.hi", (d,), np.float64))
-        self.layers_ = [(get_array(arrays, f"layer{k}.weight", (sizes[k + 1], sizes[k])),
-                         get_array(arrays, f"layer{k}.bias", (sizes[k + 1],))) for k in range(len(sizes) - 1)]
-        self.train_loss_ = [float(v) for v in meta.get("train_loss", [])]
-        self.val_loss_ = [float(v) for v in meta.get("val_loss", [])]
-        self.best_epoch_ = int(meta.get("best_epoch", -1))
+        e = self._estimator()
+        e.scaler_ = MinMaxScaler()._set(get_array(arrays, "scaler.lo", (d,), np.float64),
+                                        get_array(arrays, "scaler.hi", (d,), np.float64))
+        e.layers_ = [(get_array(arrays, f"layer{k}.weight", (sizes[k + 1], sizes[k])),
+                      get_array(arrays, f"layer{k}.bias", (sizes[k + 1],))) for k in range(len(sizes) - 1)]
+        e.train_loss_ = [float(v) for v in meta.get("train_loss", [])]
+        e.val_loss_ = [float(v) for v in meta.get("val_loss", [])]
+        e.best_epoch_ = int(meta.get("best_epoch", -1))
+        e.n_features_in_ = d
+        self.estimator_ = e
