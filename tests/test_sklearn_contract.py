@@ -16,7 +16,9 @@ from sklearn.utils.validation import check_is_fitted
 from limbwatch.detect import registry
 from limbwatch.detect.autoencoder import LimbAutoencoder, PaperConfig
 from limbwatch.detect.estimator import MinMaxScaler, OutlierScorer, StreamScorer
-from limbwatch.detect.models.baselines import IsolationForestScorer
+from limbwatch.detect.models.baselines import IsolationForestScorer, PCAReconstruction
+from limbwatch.detect.models.conv import Conv1dAutoencoder
+from limbwatch.detect.models.dense import DenseAutoencoder
 from limbwatch.detect.models.window import MahalanobisScorer, PCAScorer
 from limbwatch.detect.perlimb import PerLimbDetector, PerLimbStream, anomaly_scores
 from limbwatch.detect.windows import WindowFeatureConfig, WindowFeatures, tick_matrix, window_features
@@ -31,7 +33,13 @@ def _expected_failures(est) -> dict:
 
 
 @parametrize_with_checks([LimbAutoencoder(_TINY_AE, seed=0), MahalanobisScorer(), PCAScorer(),
-                          IsolationForestScorer(n_estimators=20), MinMaxScaler(dtype="float64")],
+                          IsolationForestScorer(n_estimators=20), MinMaxScaler(dtype="float64"),
+                          # variance_kept 0.5: the checks' data have 2 features, and a PCA keeping both
+                          # reconstructs everything (all scores 0, no outlier to predict)
+                          PCAReconstruction(variance_kept=0.5), DenseAutoencoder((4, 2), epochs=2, batch_size=32),
+                          # one-tick windows: the checks' data have any number of features, a row is a window
+                          Conv1dAutoencoder(window_ticks=1, conv_channels=(2,), kernel_size=1, stride=1,
+                                            latent_size=2, decoder_hidden=4, epochs=2, batch_size=32)],
                          expected_failed_checks=_expected_failures)
 def test_scikit_learn_estimator_checks(estimator, check):
     check(estimator)
