@@ -388,16 +388,6 @@ def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
             model.candidate_losses_ = [float(v) for v in losses]
 
 
-def limb_seed(seed: int, limb: Limb) -> int:
-    """The seed of one limb's model, derived from the run's seed (:func:`limbwatch.seeding.derive_seed`)."""
-    return derive_seed(seed, limb.code)
-
-
-def limb_seed_k(seed: int, candidate: int) -> int:
-    """The seed of one candidate initialisation (:func:`limbwatch.seeding.derive_seed`)."""
-    return derive_seed(seed, candidate)
-
-
 @register
 class PaperDetector(LimbDetector):
     """The published method: four independent per-limb autoencoders (:class:`LimbAutoencoder`)."""
