@@ -1,8 +1,8 @@
 """The study's detector (``--model paper``): one small autoencoder per limb.
 
 Per limb, input: that limb's channels (extension, velocity, current alpha, current
-beta in log format v1) at each in-motion tick, scaled to [0, 1] by scikit-learn's
-``MinMaxScaler`` fitted on the training samples only. Encoder C -> 8 -> 4 -> 2,
+beta in log format v1) at each in-motion tick, scaled to [0, 1] by limbwatch's
+``MinMaxScaler`` (in scikit-learn's arithmetic) fitted on the training samples only. Encoder C -> 8 -> 4 -> 2,
 decoder 2 -> 4 -> 8 -> C, ReLU after every layer (the published text puts one on
 the last layer too; ``final_activation="none"`` drops it). Loss: MSE. Adam, seeded,
 mini-batches in plain tensors; early stopping on the validation loss (intact
@@ -20,11 +20,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbwatch.detect.base import Detector
-from limbwatch.detect.features import STATE_INDEX, TrialFeatures, channel_indices, pool_limb
+from limbwatch.detect.estimator import MinMaxScaler, OutlierScorer
+from limbwatch.detect.features import TrialFeatures, channel_indices
+from limbwatch.detect.nn import numpy_forward, torch_deterministic, train_epochs
+from limbwatch.detect.perlimb import LimbDetector
+from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.detect.registry import register
 from limbwatch.errors import ModelError
-from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.limbs import Limb
+from limbwatch.seeding import derive_seed
 
 
 @dataclass(frozen=True)
@@ -59,60 +63,70 @@ class PaperConfig:
         return [n_channels, *h, *h[-2::-1], n_channels]
 
 
-def limb_seed(seed: int, limb: Limb) -> int:
-    """The seed of one limb's model, derived from the run's seed."""
-    return int(np.random.SeedSequence([int(seed), limb.code]).generate_state(1)[0] & 0x7FFFFFFF)
+class LimbAutoencoder(OutlierScorer):
+    """One limb's scaler + autoencoder, a scikit-learn outlier estimator (:mod:`limbwatch.detect.estimator`).
 
+    ``config``: the :class:`PaperConfig` (``None``: the default); ``seed``: this model's own seed
+    (its initialisations; the run's seed ``config.seed`` drives the shuffles). ``fit(X, X_val=None)``
+    -> self (``X_val``: validation samples for early stopping and the choice of initialisation);
+    ``anomaly_score(X)`` (n,) reconstruction errors; ``score_samples`` their negation.
+    """
 
-def numpy_forward(weights: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray, final_relu: bool) -> np.ndarray:
-    """The autoencoder on NumPy. ``weights``: per layer ``(W (out, in), b (out,))`` as torch stores them."""
-    h = x
-    last = len(weights) - 1
-    for k, (w, b) in enumerate(weights):
-        h = h @ w.T + b
-        if k < last or final_relu:
-            np.maximum(h, 0, out=h)
-    return h
-
-
-class LimbAutoencoder:
-    """One limb's scaler + autoencoder. ``fit(X)`` -> self; ``score(X)`` (n,) reconstruction errors."""
-
-    def __init__(self, config: PaperConfig = PaperConfig(), seed: int = 0):
+    def __init__(self, config: PaperConfig | None = None, seed: int = 0, contamination: float | None = 0.1):
         self.config = config
         self.seed = seed
+        self.contamination = contamination
+
+    def _cfg(self) -> PaperConfig:
+        return self.config if self.config is not None else PaperConfig()
 
     # ------------------------------------------------------------------ scaling
-    def transform(self, x: np.ndarray) -> np.ndarray:
-        """MinMax-scaled samples, float32 (``x * scale_ + min_``, as scikit-learn)."""
-        x = np.asarray(x, dtype=np.float64)
-        return (x * self.scaler_scale_ + self.scaler_min_).astype(np.float32)
+    def scale(self, x: np.ndarray) -> np.ndarray:
+        """MinMax-scaled samples, float32 (``x * scale_ + min_``, scikit-learn's arithmetic)."""
+        return self.scaler_._transform(x)
+
+    @property
+    def scaler_min_(self) -> np.ndarray:
+        return self.scaler_.min_
+
+    @property
+    def scaler_scale_(self) -> np.ndarray:
+        return self.scaler_.scale_
+
+    @property
+    def data_min_(self) -> np.ndarray:
+        return self.scaler_.data_min_
+
+    @property
+    def data_max_(self) -> np.ndarray:
+        return self.scaler_.data_max_
 
     def reconstruct(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(scaled input, reconstruction), both float32."""
-        xs = self.transform(x)
-        return xs, numpy_forward(self.weights_, xs, self.config.final_activation == "relu")
+        xs = self.scale(x)
+        return xs, numpy_forward(self.weights_, xs, self._cfg().final_activation == "relu")
 
-    def score(self, x: np.ndarray) -> np.ndarray:
+    def _anomaly(self, x: np.ndarray) -> np.ndarray:
         """Reconstruction error per sample: mean over channels of the squared error (float64)."""
         xs, r = self.reconstruct(x)
         d = r - xs
         return np.mean(d * d, axis=1, dtype=np.float32).astype(np.float64)
 
     def score_one(self, x: np.ndarray) -> float:
-        """The score of one sample (streaming use)."""
-        return float(self.score(np.asarray(x, dtype=np.float64).reshape(1, -1))[0])
+        """The anomaly score of one sample (streaming use)."""
+        return float(self._anomaly(np.asarray(x, dtype=np.float64).reshape(1, -1))[0])
 
     # ------------------------------------------------------------------ torch
     def _torch_module(self):
         import torch
         from torch import nn
 
-        sizes = self.config.layer_sizes(self.n_channels_)
+        cfg = self._cfg()
+        sizes = cfg.layer_sizes(self.n_channels_)
         layers: list = []
         for k in range(len(sizes) - 1):
             layers.append(nn.Linear(sizes[k], sizes[k + 1]))
-            if k < len(sizes) - 2 or self.config.final_activation == "relu":
+            if k < len(sizes) - 2 or cfg.final_activation == "relu":
                 layers.append(nn.ReLU())
         return nn.Sequential(*layers), torch
 
@@ -133,23 +147,29 @@ class LimbAutoencoder:
 
         module = self.to_torch()
         with torch.no_grad():
-            xs = torch.from_numpy(self.transform(x))
+            xs = torch.from_numpy(self.scale(x))
             return ((module(xs) - xs) ** 2).mean(dim=1).double().numpy()
 
-    def fit(self, x_train: np.ndarray, x_val: np.ndarray | None = None) -> LimbAutoencoder:
+    def _fit(self, X: np.ndarray, X_val: np.ndarray | None = None) -> None:
         """Fit the scaler and the autoencoder of one limb (see :func:`fit_autoencoders`)."""
-        fit_autoencoders([self], [x_train], [x_val])
-        return self
+        fit_autoencoders([self], [X], [X_val])
 
     def _set_scaler(self, x_train: np.ndarray) -> None:
-        from sklearn.preprocessing import MinMaxScaler
-
-        scaler = MinMaxScaler().fit(x_train)
+        self.scaler_ = MinMaxScaler(centre_first=False, min_range=_SKLEARN_MIN_RANGE).fit(x_train)
         self.n_channels_ = int(x_train.shape[1])
-        self.scaler_min_ = scaler.min_.astype(np.float64)
-        self.scaler_scale_ = scaler.scale_.astype(np.float64)
-        self.data_min_ = scaler.data_min_.astype(np.float64)
-        self.data_max_ = scaler.data_max_.astype(np.float64)
+        self.n_features_in_ = self.n_channels_
+
+    def _load_scaler(self, data_min, data_max, scaler_min, scaler_scale) -> None:
+        """A loaded model's scaler: the saved ``min_`` and ``scale_`` as they are."""
+        sc = MinMaxScaler(centre_first=False, min_range=_SKLEARN_MIN_RANGE)
+        sc.data_min_, sc.data_max_ = np.asarray(data_min, np.float64), np.asarray(data_max, np.float64)
+        sc.min_, sc.scale_ = scaler_min, scaler_scale
+        sc.n_features_in_ = self.n_features_in_ = int(np.size(scaler_min))
+        self.scaler_ = sc
+
+
+#: scikit-learn's ``MinMaxScaler`` treats a range below 10 machine epsilons as constant (scale 1)
+_SKLEARN_MIN_RANGE = 10 * np.finfo(np.float64).eps
 
 
 def _init_weights(sizes: list[int], init: str, seed: int,
@@ -184,6 +204,33 @@ def steps_per_epoch(n_max: int, batch_size: int, min_steps: int) -> int:
     return max(1, min_steps, -(-n_max // batch_size))
 
 
+def _stacked_forward(Ws: list, bs: list, x, final_relu: bool, sel=None):
+    """The stacked autoencoders on ``x`` (M, n, C) (``torch.baddbmm``); ``sel``: only those models."""
+    import torch
+
+    h = x
+    last = len(Ws) - 1
+    for k in range(len(Ws)):
+        h = torch.baddbmm(bs[k] if sel is None else bs[k][sel], h, Ws[k] if sel is None else Ws[k][sel])
+        if k < last or final_relu:
+            h = torch.relu(h)
+    return h
+
+
+def _epoch_batches(torch, xt: list, n: list[int], bsz: list[int], steps: int, owner_t, gen):
+    """One gather per data set and epoch: (M, steps, bmax, C) shuffled batches and their (M, steps, bmax) masks."""
+    D, C, bmax = len(xt), int(xt[0].shape[1]), max(bsz)
+    xe = torch.zeros(D, steps * bmax, C)
+    me = torch.zeros(D, steps * bmax)
+    for d in range(D):
+        perm = torch.randperm(n[d], generator=gen)
+        rows = torch.arange(n[d])
+        slot = (rows // bsz[d]) * bmax + rows % bsz[d]
+        xe[d, slot] = xt[d][perm]
+        me[d, slot] = 1.0
+    return xe.view(D, steps, bmax, C)[owner_t], me.view(D, steps, bmax)[owner_t]
+
+
 def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, *, epochs: int,
                    batch_size: int, min_steps: int, learning_rate: float, patience: int, final_relu: bool, seed: int):
     """Train ``len(owner)`` independent autoencoders at once, model ``m`` on the data ``owner[m]``.
@@ -193,19 +240,17 @@ def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, 
     Adam (element-wise) updates each independently of the others (the shuffles come from
     one seeded generator, so a model's batches depend on the seed, not on the other models). Every data set gets
     the same number of steps per epoch, ``S = max(min_steps, ceil(max n / batch_size))``, its batch
-    size ``ceil(n / S)`` (at most ``batch_size``). Returns per model: the weights of
+    size ``ceil(n / S)`` (at most ``batch_size``). The epochs, best-epoch keeping and early stopping
+    are :func:`limbwatch.detect.nn.train_epochs`'. Returns per model: the weights of
     its best epoch (lowest validation loss, or training loss without validation data),
     per-epoch losses, the best epoch, the epochs run, and the batch size of its data.
     """
     import torch
 
-    D = len(xs_train)
     M = len(owner)
     n = [int(x.shape[0]) for x in xs_train]
-    C = int(xs_train[0].shape[1])
     steps = steps_per_epoch(max(n), batch_size, min_steps)
     bsz = [max(1, -(-ni // steps)) for ni in n]
-    bmax = max(bsz)
     owner_t = torch.tensor(owner, dtype=torch.long)
     n_layers = len(inits[0])
     Ws = [torch.nn.Parameter(torch.from_numpy(np.stack([inits[m][k][0].T for m in range(M)])).contiguous())
@@ -217,150 +262,121 @@ def _train_batched(xs_train: list, xs_val: list, owner: list[int], inits: list, 
     xt = [torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)) for x in xs_train]
     xv = [None if x is None or len(x) == 0 else torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
           for x in xs_val]
-    last = n_layers - 1
-
-    def forward(x):
-        h = x
-        for k in range(n_layers):
-            h = torch.baddbmm(bs[k], h, Ws[k])
-            if k < last or final_relu:
-                h = torch.relu(h)
-        return h
-
     n_m = torch.tensor([n[owner[m]] for m in range(M)], dtype=torch.float64)
-    train_loss = [[] for _ in range(M)]
-    val_loss = [[] for _ in range(M)]
-    best = [float("inf")] * M
-    best_epoch = [-1] * M
-    best_params: list = [None] * M
-    bad = [0] * M
-    for epoch in range(epochs):
-        # One gather per data set and epoch: (D, steps, bmax, C) batches and their masks.
-        xe = torch.zeros(D, steps * bmax, C)
-        me = torch.zeros(D, steps * bmax)
-        for d in range(D):
-            perm = torch.randperm(n[d], generator=gen)
-            rows = torch.arange(n[d])
-            slot = (rows // bsz[d]) * bmax + rows % bsz[d]
-            xe[d, slot] = xt[d][perm]
-            me[d, slot] = 1.0
-        xe = xe.view(D, steps, bmax, C)[owner_t]
-        me = me.view(D, steps, bmax)[owner_t]
+
+    def run_epoch() -> list[float]:
+        xe, me = _epoch_batches(torch, xt, n, bsz, steps, owner_t, gen)
         cnt_all = me.sum(dim=2).clamp_min(1.0)  # (M, steps)
         total = torch.zeros(M, dtype=torch.float64)
         for s in range(steps):
             xm = xe[:, s]
-            mm = me[:, s]
             cnt = cnt_all[:, s]
-            err = ((forward(xm) - xm) ** 2).mean(dim=2) * mm
+            err = ((_stacked_forward(Ws, bs, xm, final_relu) - xm) ** 2).mean(dim=2) * me[:, s]
             per_model = err.sum(dim=1) / cnt
             opt.zero_grad(set_to_none=True)
             per_model.sum().backward()
             opt.step()
             total += per_model.detach().double() * cnt.double()
-        epoch_train = (total / n_m).tolist()
+        return (total / n_m).tolist()
+
+    def val_losses() -> list[float | None]:
+        out: list[float | None] = [None] * M
         with torch.no_grad():
-            for m in range(M):
-                train_loss[m].append(float(epoch_train[m]))
-            for d in range(D):
+            for d in range(len(xt)):
                 models = [m for m in range(M) if owner[m] == d]
                 if xv[d] is None:
                     continue
                 sel = torch.tensor(models, dtype=torch.long)
-                h = xv[d].unsqueeze(0).expand(len(models), -1, -1)
-                for k in range(n_layers):
-                    h = torch.baddbmm(bs[k][sel], h, Ws[k][sel])
-                    if k < last or final_relu:
-                        h = torch.relu(h)
+                h = _stacked_forward(Ws, bs, xv[d].unsqueeze(0).expand(len(models), -1, -1), final_relu, sel)
                 vl = ((h - xv[d].unsqueeze(0)) ** 2).mean(dim=(1, 2))
                 for j, m in enumerate(models):
-                    val_loss[m].append(float(vl[j]))
-        for m in range(M):
-            monitor = val_loss[m][-1] if val_loss[m] else train_loss[m][-1]
-            if best_params[m] is None or monitor < best[m] * (1 - 1e-4):
-                best[m], best_epoch[m], bad[m] = monitor, epoch, 0
-                best_params[m] = [(Ws[k][m].detach().T.contiguous().numpy().copy(),
-                                   bs[k][m, 0].detach().numpy().copy()) for k in range(n_layers)]
-            else:
-                bad[m] += 1
-        if patience and all(b >= patience for b in bad):
-            break
-    return [{"weights": best_params[m], "train_loss": train_loss[m], "val_loss": val_loss[m],
-             "best_epoch": best_epoch[m], "best_loss": best[m], "epochs_run": len(train_loss[m]),
-             "batch_size": bsz[owner[m]], "steps_per_epoch": steps} for m in range(M)]
+                    out[m] = float(vl[j])
+        return out
+
+    def snapshot(m: int) -> list:
+        return [(Ws[k][m].detach().T.contiguous().numpy().copy(), bs[k][m, 0].detach().numpy().copy())
+                for k in range(n_layers)]
+
+    res = train_epochs(run_epoch, val_losses, snapshot, n_models=M, epochs=epochs, patience=patience)
+    for m, r in enumerate(res):
+        r["weights"] = r.pop("state")
+        r["batch_size"], r["steps_per_epoch"] = bsz[owner[m]], steps
+    return res
+
+
+def _scale_inputs(models: list[LimbAutoencoder], xs_train: list, xs_val: list) -> tuple[list, list]:
+    """Fit each model's scaler on its training samples; the scaled training and validation samples."""
+    scaled_t, scaled_v = [], []
+    for model, x, v in zip(models, xs_train, xs_val, strict=True):
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] < 2:
+            raise ValueError(f"need at least 2 training samples, got shape {x.shape}")
+        model._set_scaler(x)
+        model.n_train_ = int(x.shape[0])
+        model.n_val_ = 0 if v is None else int(len(v))
+        scaled_t.append(model.scale(x))
+        scaled_v.append(None if v is None or len(v) == 0 else model.scale(v))
+    return scaled_t, scaled_v
+
+
+def _choose_candidates(cfg: PaperConfig, models: list[LimbAutoencoder], sizes: list[int],
+                       scaled_t: list, scaled_v: list) -> tuple[list, list]:
+    """Step 2 of :func:`fit_autoencoders`: per model, the initial weights that go on, and
+    (index of the chosen candidate, every candidate's loss)."""
+    K = max(1, cfg.n_init)
+    rng = np.random.default_rng(cfg.seed)
+    sub_t, sub_v = [], []
+    for x, v in zip(scaled_t, scaled_v, strict=True):
+        k = min(len(x), cfg.init_samples)
+        sub_t.append(x[np.sort(rng.choice(len(x), k, replace=False))] if k < len(x) else x)
+        if v is None:
+            sub_v.append(None)
+        else:
+            k = min(len(v), cfg.init_samples)
+            sub_v.append(v[np.sort(rng.choice(len(v), k, replace=False))] if k < len(v) else v)
+    owner = [d for d in range(len(models)) for _ in range(K)]
+    inits = [_init_weights(sizes, cfg.init, derive_seed(models[d].seed, c), scaled_t[d].mean(axis=0))
+             for d in range(len(models)) for c in range(K)]
+    if not (K > 1 and cfg.init_steps > 0):
+        return [inits[d * K] for d in range(len(models))], [(0, []) for _ in models]
+    steps = steps_per_epoch(max(len(x) for x in sub_t), cfg.batch_size, cfg.min_steps_per_epoch)
+    init_epochs = max(1, -(-cfg.init_steps // steps))
+    res = _train_batched(sub_t, sub_v, owner, inits, epochs=init_epochs, batch_size=cfg.batch_size,
+                         min_steps=cfg.min_steps_per_epoch, learning_rate=cfg.learning_rate, patience=0,
+                         final_relu=cfg.final_activation == "relu", seed=cfg.seed + 1)
+    chosen, cand_losses = [], []
+    for d in range(len(models)):
+        losses = [res[d * K + c]["best_loss"] for c in range(K)]
+        c = int(np.argmin(losses))
+        chosen.append(res[d * K + c]["weights"])
+        cand_losses.append((c, losses))
+    return chosen, cand_losses
 
 
 def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
                      xs_val: list[np.ndarray | None]) -> None:
     """Fit several limb autoencoders (one per data set) together; each as if alone. Deterministic.
 
-    1. Scale each data set with its own ``MinMaxScaler`` (training samples only).
+    1. Scale each data set with its own MinMax scaler (training samples only).
     2. *Candidates*: ``n_init`` initialisations per model, each trained ``init_steps`` Adam steps on at
        most ``init_samples`` training samples; the one with the lowest validation loss
        (on at most ``init_samples`` validation samples) goes on. This guards the 2-unit
        ReLU bottleneck against dead starts; it changes neither the architecture nor the loss.
     3. *Training*: the chosen candidate, a fresh Adam, up to ``epochs`` epochs, early stopping.
     """
-    import torch
-
     if not models:
         return
-    cfg = models[0].config
-    prev_threads = torch.get_num_threads()
-    prev_det = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(cfg.torch_threads)
-    torch.use_deterministic_algorithms(True)
-    try:
-        scaled_t, scaled_v = [], []
-        for model, x, v in zip(models, xs_train, xs_val, strict=True):
-            x = np.asarray(x, dtype=np.float64)
-            if x.ndim != 2 or x.shape[0] < 2:
-                raise ValueError(f"need at least 2 training samples, got shape {x.shape}")
-            model._set_scaler(x)
-            model.n_train_ = int(x.shape[0])
-            model.n_val_ = 0 if v is None else int(len(v))
-            scaled_t.append(model.transform(x))
-            scaled_v.append(None if v is None or len(v) == 0 else model.transform(v))
+    cfg = models[0]._cfg()
+    with torch_deterministic(cfg.torch_threads):
+        scaled_t, scaled_v = _scale_inputs(models, xs_train, xs_val)
         sizes = [cfg.layer_sizes(m.n_channels_) for m in models]
         if any(s != sizes[0] for s in sizes):
             raise ValueError("the limb models of one fit must have the same channels")
-        final_relu = cfg.final_activation == "relu"
-        # 2. candidates
-        K = max(1, cfg.n_init)
-        rng = np.random.default_rng(cfg.seed)
-        sub_t, sub_v = [], []
-        for x, v in zip(scaled_t, scaled_v, strict=True):
-            k = min(len(x), cfg.init_samples)
-            sub_t.append(x[np.sort(rng.choice(len(x), k, replace=False))] if k < len(x) else x)
-            if v is None:
-                sub_v.append(None)
-            else:
-                k = min(len(v), cfg.init_samples)
-                sub_v.append(v[np.sort(rng.choice(len(v), k, replace=False))] if k < len(v) else v)
-        owner = [d for d in range(len(models)) for _ in range(K)]
-        inits = [_init_weights(sizes[0], cfg.init, limb_seed_k(models[d].seed, c), scaled_t[d].mean(axis=0))
-                 for d in range(len(models)) for c in range(K)]
-        if K > 1 and cfg.init_steps > 0:
-            steps = steps_per_epoch(max(len(x) for x in sub_t), cfg.batch_size, cfg.min_steps_per_epoch)
-            init_epochs = max(1, -(-cfg.init_steps // steps))
-            res = _train_batched(sub_t, sub_v, owner, inits, epochs=init_epochs, batch_size=cfg.batch_size,
-                                 min_steps=cfg.min_steps_per_epoch,
-                                 learning_rate=cfg.learning_rate, patience=0, final_relu=final_relu,
-                                 seed=cfg.seed + 1)
-            chosen, cand_losses = [], []
-            for d in range(len(models)):
-                losses = [res[d * K + c]["best_loss"] for c in range(K)]
-                c = int(np.argmin(losses))
-                chosen.append(res[d * K + c]["weights"])
-                cand_losses.append((c, losses))
-        else:
-            chosen = [inits[d * K] for d in range(len(models))]
-            cand_losses = [(0, []) for _ in models]
-        # 3. training
+        chosen, cand_losses = _choose_candidates(cfg, models, sizes[0], scaled_t, scaled_v)
         res = _train_batched(scaled_t, scaled_v, list(range(len(models))), chosen, epochs=cfg.epochs,
                              batch_size=cfg.batch_size, min_steps=cfg.min_steps_per_epoch,
-                             learning_rate=cfg.learning_rate,
-                             patience=cfg.early_stopping_patience_epochs, final_relu=final_relu, seed=cfg.seed)
+                             learning_rate=cfg.learning_rate, patience=cfg.early_stopping_patience_epochs,
+                             final_relu=cfg.final_activation == "relu", seed=cfg.seed)
         for model, r, (c, losses) in zip(models, res, cand_losses, strict=True):
             model.weights_ = [(w.astype(np.float32), b.astype(np.float32)) for w, b in r["weights"]]
             model.train_loss_ = r["train_loss"]
@@ -370,70 +386,51 @@ def fit_autoencoders(models: list[LimbAutoencoder], xs_train: list[np.ndarray],
             model.batch_size_ = int(r["batch_size"])
             model.candidate_ = c
             model.candidate_losses_ = [float(v) for v in losses]
-    finally:
-        torch.set_num_threads(prev_threads)
-        torch.use_deterministic_algorithms(prev_det)
-
-
-def limb_seed_k(seed: int, candidate: int) -> int:
-    return int(np.random.SeedSequence([int(seed), int(candidate)]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
 @register
-class PaperDetector(Detector):
-    """The published method: four independent per-limb autoencoders."""
+class PaperDetector(LimbDetector):
+    """The published method: four independent per-limb autoencoders (:class:`LimbAutoencoder`)."""
 
     name = "paper"
     config_class = PaperConfig
     reconstructs = True
     score_name = "reconstruction loss"
     score_unit = "MSE of the limb's MinMax-scaled channels"
+    fit_uses_val = True
+
+    def __init__(self, config: PaperConfig | None = None, threshold_rule: ThresholdRule | None = None):
+        super().__init__(config, threshold_rule)
 
     @classmethod
     def quick_config(cls, seed: int = 0) -> PaperConfig:
         return PaperConfig(epochs=8, n_init=4, init_steps=100, seed=seed)
 
-    def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:
-        n_idx = STATE_INDEX[Condition.N]
-        self.models_: dict[Limb, LimbAutoencoder] = {}
-        xs_t, xs_v = [], []
-        for limb in self.limbs_:
-            tr = pool_limb(train, limb, self.channels_)
-            xs_t.append(tr.values[tr.state == n_idx])
-            va = pool_limb(val, limb, self.channels_) if val else None
-            xs_v.append(va.values[va.state == n_idx] if va is not None else None)
-            self.models_[limb] = LimbAutoencoder(self.config, limb_seed(self.config.seed, limb))
-        fit_autoencoders(list(self.models_.values()), xs_t, xs_v)
+    def _limb_estimator(self, limb: Limb) -> LimbAutoencoder:
+        return LimbAutoencoder(self.config, derive_seed(self.config.seed, limb.code), contamination=None)
+
+    def _check_samples(self, limb: Limb, x: np.ndarray | None) -> np.ndarray:
+        return x if x is not None else np.zeros((0, len(self.channels_)))  # fit_autoencoders says what is wrong
+
+    def _fit_estimators(self, estimators: dict, xs: dict, xvs: dict) -> None:
+        fit_autoencoders(list(estimators.values()), [xs[lb] for lb in estimators], [xvs[lb] for lb in estimators])
 
     def _channel_idx(self, f: TrialFeatures) -> list[int]:
         return channel_indices(f.grid, self.channels_, where=f.name)
 
-    def score_trial(self, features: TrialFeatures) -> np.ndarray:
-        f = features
-        out = np.full((f.grid.n_ticks, len(ARRAY_ORDER)), np.nan)
-        idx = None
-        for limb, model in self.models_.items():
-            m = f.limb_mask(limb)
-            if not m.any():
-                continue
-            if idx is None:
-                idx = self._channel_idx(f)
-            out[m, limb.code] = model.score(f.grid.values[m, f.grid.limb_index(limb)][:, idx])
-        return out
-
-    def score(self, limb: Limb, x: np.ndarray) -> np.ndarray:
+    def limb_scores(self, limb: Limb, x: np.ndarray) -> np.ndarray:
         """Batch scores of raw samples ``x`` (n, C) of ``limb``."""
-        return self.models_[limb].score(x)
+        return self.estimators_[limb]._anomaly(x)
 
     def score_one(self, limb: Limb, x: np.ndarray) -> float:
-        return self.models_[limb].score_one(x)
+        return self.estimators_[limb].score_one(x)
 
     def reconstruct_trial(self, features: TrialFeatures, limb: Limb):
         """(ticks, scaled input (n, C), reconstruction (n, C)) of ``limb``'s samples in a trial."""
         m = features.limb_mask(limb)
         ticks = np.flatnonzero(m)
         x = features.grid.values[ticks, features.grid.limb_index(limb)][:, self._channel_idx(features)]
-        xs, r = self.models_[limb].reconstruct(x)
+        xs, r = self.estimators_[limb].reconstruct(x)
         return ticks, xs, r
 
     def training_history(self) -> dict[Limb, dict[str, list[float]]]:
@@ -443,7 +440,7 @@ class PaperDetector(Detector):
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:
         meta: dict = {}
         arrays: dict[str, np.ndarray] = {}
-        for limb, m in self.models_.items():
+        for limb, m in self.estimators_.items():
             meta[limb.name] = {
                 "seed": m.seed, "n_channels": m.n_channels_, "n_train": m.n_train_, "n_val": m.n_val_,
                 "epochs_run": m.epochs_run_, "best_epoch": m.best_epoch_, "batch_size": m.batch_size_,
@@ -459,12 +456,12 @@ class PaperDetector(Detector):
         return meta, arrays
 
     def _load_state(self, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
-        self.models_ = {}
+        self.estimators_ = {}
         n_layers = len(self.config.layer_sizes(len(self.channels_))) - 1
         for limb in self.limbs_:
             try:
                 lm = meta[limb.name]
-                m = LimbAutoencoder(self.config, int(lm["seed"]))
+                m = LimbAutoencoder(self.config, int(lm["seed"]), contamination=None)
                 m.n_channels_ = int(lm["n_channels"])
                 m.n_train_, m.n_val_ = int(lm["n_train"]), int(lm["n_val"])
                 m.epochs_run_, m.best_epoch_ = int(lm["epochs_run"]), int(lm["best_epoch"])
@@ -473,8 +470,8 @@ class PaperDetector(Detector):
                 m.candidate_losses_ = [float(v) for v in lm["candidate_losses"]]
                 m.train_loss_ = [float(v) for v in lm["train_loss"]]
                 m.val_loss_ = [float(v) for v in lm["val_loss"]]
-                m.data_min_ = np.asarray(lm["scaler_data_min"], dtype=np.float64)
-                m.data_max_ = np.asarray(lm["scaler_data_max"], dtype=np.float64)
+                data_min = np.asarray(lm["scaler_data_min"], dtype=np.float64)
+                data_max = np.asarray(lm["scaler_data_max"], dtype=np.float64)
             except (KeyError, TypeError, ValueError) as exc:
                 raise ModelError(f"bundle.json: the {limb.name} model's metadata is incomplete ({exc!r})") from None
             sizes = self.config.layer_sizes(m.n_channels_)
@@ -487,9 +484,10 @@ class PaperDetector(Detector):
                 b = _array(arrays, f"{limb.name}.layer{k}.bias", (sizes[k + 1],), np.float32)
                 weights.append((w, b))
             m.weights_ = weights
-            m.scaler_min_ = _array(arrays, f"{limb.name}.scaler.min", (m.n_channels_,), np.float64)
-            m.scaler_scale_ = _array(arrays, f"{limb.name}.scaler.scale", (m.n_channels_,), np.float64)
-            self.models_[limb] = m
+            m._load_scaler(data_min, data_max,
+                           _array(arrays, f"{limb.name}.scaler.min", (m.n_channels_,), np.float64),
+                           _array(arrays, f"{limb.name}.scaler.scale", (m.n_channels_,), np.float64))
+            self.estimators_[limb] = m
 
 
 def _array(arrays: Mapping[str, np.ndarray], key: str, shape: tuple[int, ...], dtype) -> np.ndarray:
