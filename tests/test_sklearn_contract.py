@@ -191,10 +191,7 @@ def test_every_detector_has_the_stream_protocol(name, split):
     assert row.shape == (len(ARRAY_ORDER),)
 
 
-def test_paper_limb_models_are_outlier_scorers_and_the_alias_stays(split):
-    from limbwatch.detect.models.baselines import _PerLimbStream
-
-    assert _PerLimbStream is PerLimbStream
+def test_paper_limb_models_are_outlier_scorers(split):
     cls = registry.get_detector_class("paper")
     det = cls(cls.quick_config(seed=1)).fit(split[0], split[1])
     assert isinstance(det.stream_scorer(), PerLimbStream)

@@ -500,15 +500,8 @@ def _vec(v) -> np.ndarray:
 
 
 def stream_scorer_for(detector: Detector):
-    """An object with ``reset()`` and ``score(values (4, C), present (4,), gate) -> (4,)`` for ``detector``."""
-    if hasattr(detector, "stream_scorer"):
-        return detector.stream_scorer()
-    models = getattr(detector, "models_", None)
-    if isinstance(models, Mapping) and all(hasattr(m, "score") for m in models.values()):
-        from limbwatch.detect.models.baselines import _PerLimbStream
-
-        return _PerLimbStream({lb.code: m.score for lb, m in models.items()})
-    raise ModelError(f"model {detector.name!r} has no streaming scorer")
+    """The detector's per-tick scorer (every detector declares one: :meth:`Detector.stream_scorer`)."""
+    return detector.stream_scorer()
 
 
 def attach_diagnoser(folder: str | Path, detector: Detector, val: Sequence[TrialFeatures],

@@ -418,4 +418,3 @@ class _ForestStream:
 
 
 #: the public name is :class:`limbwatch.detect.perlimb.PerLimbStream` (this alias stays for diagnose/)
-_PerLimbStream = PerLimbStream
