@@ -9,7 +9,8 @@ import pytest
 
 from limbwatch.detect import registry
 from limbwatch.detect.features import trial_features
-from limbwatch.diagnose import Diagnoser, load_diagnoser
+from limbwatch.diagnose import Diagnoser
+from limbwatch.workflow.model import read_diagnoser, write_diagnoser
 from limbwatch.diagnose.diagnoser import _CODE
 from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
 from limbwatch.limbs import Condition, Limb
@@ -96,8 +97,8 @@ def test_diagnoser_json_round_trip(synth, tmp_path):
 
     *_, te, det, diag = synth
     save_bundle(det, tmp_path / "m")
-    diag.save(tmp_path / "m")
-    again = load_diagnoser(tmp_path / "m")
+    write_diagnoser(tmp_path / "m", diag)
+    again = read_diagnoser(tmp_path / "m")
     f = te[0]
     np.testing.assert_array_equal(again.diagnose_trial(f).trace.verdict, diag.diagnose_trial(f).trace.verdict)
     assert again.h_ == diag.h_ and again.classes_ == diag.classes_
@@ -110,7 +111,7 @@ def saved_model(synth, tmp_path):
 
     *_, det, diag = synth
     folder = save_bundle(det, tmp_path / "m")
-    diag.save(folder)
+    write_diagnoser(folder, diag)
     return folder
 
 
@@ -133,7 +134,7 @@ def test_tampered_diagnoser_json_is_a_model_error(saved_model):
     d["state"]["h"] *= 1000
     path.write_text(json.dumps(d, indent=1, sort_keys=True) + "\n")
     with pytest.raises(ModelError, match=r"diagnoser\.json.*sha256 mismatch"):
-        load_diagnoser(saved_model)
+        read_diagnoser(saved_model)
 
 
 def test_missing_diagnoser_json_is_a_model_error_and_uncalibrated_only_on_request(saved_model, synth):
@@ -142,8 +143,8 @@ def test_missing_diagnoser_json_is_a_model_error_and_uncalibrated_only_on_reques
 
     (saved_model / "diagnoser.json").unlink()
     with pytest.raises(ModelError, match=r"diagnoser\.json: missing"):
-        load_diagnoser(saved_model)
-    unc = load_diagnoser(saved_model, uncalibrated=True)
+        read_diagnoser(saved_model)
+    unc = read_diagnoser(saved_model, uncalibrated=True)
     assert not is_calibrated(unc) and unc.detection_ == "cusum_z"
     assert is_calibrated(synth[-1])
 
@@ -154,8 +155,8 @@ def test_bundle_without_a_diagnoser_is_refused_unless_uncalibrated(synth, tmp_pa
 
     folder = save_bundle(synth[-2], tmp_path / "bare")
     with pytest.raises(ModelError, match=r"bare/diagnoser\.json: missing.*--uncalibrated"):
-        load_diagnoser(folder)
-    assert load_diagnoser(folder, uncalibrated=True).fit_report_ == {"calibrated": False}
+        read_diagnoser(folder)
+    assert read_diagnoser(folder, uncalibrated=True).fit_report_ == {"calibrated": False}
 
 
 def test_foreign_diagnoser_json_is_a_model_error(synth, saved_model, tmp_path):
@@ -167,15 +168,15 @@ def test_foreign_diagnoser_json_is_a_model_error(synth, saved_model, tmp_path):
     other_cls = registry.get_detector_class("pca")
     other = other_cls(other_cls.quick_config(seed=0)).fit(tr[: len(tr) // 2], va)  # another model
     ofolder = save_bundle(other, tmp_path / "other")
-    Diagnoser(other).fit(tr, val=va).save(ofolder)
+    write_diagnoser(ofolder, Diagnoser(other).fit(tr, val=va))
     assert (ofolder / "diagnoser.json").read_bytes() != (saved_model / "diagnoser.json").read_bytes()
     (saved_model / "diagnoser.json").write_bytes((ofolder / "diagnoser.json").read_bytes())
     with pytest.raises(ModelError, match=r"m/diagnoser\.json.*sha256 mismatch"):
-        load_diagnoser(saved_model)
+        read_diagnoser(saved_model)
     bare = save_bundle(det, tmp_path / "bare")
     (bare / "diagnoser.json").write_bytes((ofolder / "diagnoser.json").read_bytes())
     with pytest.raises(ModelError, match=r"bare/diagnoser\.json: not listed"):
-        load_diagnoser(bare)
+        read_diagnoser(bare)
 
 
 def test_cli_uncalibrated_is_said_and_otherwise_exit_3(saved_model, synth, capsys):

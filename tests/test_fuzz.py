@@ -97,9 +97,9 @@ def test_fuzz_reader_grid_and_inspect_row(data):
 
 @pytest.fixture(scope="module")
 def diagnoser(tiny_model):
-    from limbwatch.diagnose import load_diagnoser
+    from limbwatch.workflow.model import read_diagnoser
 
-    return load_diagnoser(tiny_model)
+    return read_diagnoser(tiny_model)
 
 
 @_fuzz(40)

@@ -132,9 +132,9 @@ def intact_and_faults(tmp_path_factory):
 
 def _alarm_outcomes(model_dir, test_root):
     from limbwatch.detect.bundle import load_bundle
-    from limbwatch.diagnose.diagnoser import load_diagnoser
+    from limbwatch.workflow.model import read_diagnoser
 
-    diag = load_diagnoser(model_dir, load_bundle(model_dir).detector)
+    diag = read_diagnoser(model_dir, load_bundle(model_dir).detector)
     ds = load_dataset(test_root)
     flagged = lost = fa = intact = 0
     for f in dataset_features(ds, ds.labeled()):

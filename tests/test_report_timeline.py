@@ -161,9 +161,9 @@ def test_plot_timeline_rejects_arrays_of_the_wrong_shape():
 
 
 def test_trial_timeline_of_a_midrun_fault(synth):
-    from limbwatch.diagnose import load_diagnoser
+    from limbwatch.workflow.model import read_diagnoser
 
-    diag = load_diagnoser(synth.model)
+    diag = read_diagnoser(synth.model)
     f = next(f for f in synth.test + synth.val if f.info.is_midrun)
     a, d = trial_timeline(diag, f)
     g = f.grid

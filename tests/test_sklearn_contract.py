@@ -42,7 +42,17 @@ def _expected_failures(est) -> dict:
                                             latent_size=2, decoder_hidden=4, epochs=2, batch_size=32)],
                          expected_failed_checks=_expected_failures)
 def test_scikit_learn_estimator_checks(estimator, check):
-    check(estimator)
+    """Every check runs. Two kinds skip themselves inside scikit-learn, for inputs limbwatch does not take:
+    pandas DataFrames (pandas is not a limbwatch dependency; the estimators take NumPy arrays) and the
+    array API (``SCIPY_ARRAY_API``; the estimators are NumPy-only). Those are asserted to be exactly that
+    skip, so a check that skips for any other reason, or starts to run, is not hidden."""
+    from unittest import SkipTest
+
+    try:
+        check(estimator)
+    except SkipTest as exc:
+        msg = str(exc)
+        assert "pandas is not installed" in msg or "SCIPY_ARRAY_API is not set" in msg, msg
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,7 @@ def model(default_model: Path) -> Path:
 def short_runs(model: Path) -> dict:
     """The quick preset's mid-run trials of seed 1 (one per lost limb, gait cut to 6 s), with the legacy
     switcher and with the staged response (:class:`SwitchPolicy` defaults, with the caution step on)."""
-    from limbwatch.diagnose import load_diagnoser
+    from limbwatch.workflow.model import read_diagnoser
     from limbwatch.workflow.closed_loop import SwitchPolicy, _run_one, closed_loop_specs
 
     specs = closed_loop_specs("quick", seed=1, per_limb=1)  # not the training seed
@@ -37,7 +37,7 @@ def short_runs(model: Path) -> dict:
     for spec in specs:
         short = dataclasses.replace(spec, gait_s=6.0, fault_time_s=2.5, stand_before_s=1.0, stand_after_s=1.0)
         for name, pol in (("legacy", SwitchPolicy.legacy()), ("staged", SwitchPolicy(caution_speed_scale=0.5))):
-            out[name].append(_run_one(short, load_diagnoser(model), "switch", policy=pol))
+            out[name].append(_run_one(short, read_diagnoser(model), "switch", policy=pol))
     return out
 
 

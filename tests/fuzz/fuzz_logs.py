@@ -33,9 +33,9 @@ import fuzzing  # noqa: E402
 _TMP = Path(tempfile.mkdtemp(prefix="limbwatch-fuzz-"))
 _DIAGNOSER = None
 if os.environ.get("LIMBWATCH_FUZZ_MODEL"):
-    from limbwatch.diagnose import load_diagnoser
+    from limbwatch.workflow.model import read_diagnoser
 
-    _DIAGNOSER = load_diagnoser(Path(os.environ["LIMBWATCH_FUZZ_MODEL"]))
+    _DIAGNOSER = read_diagnoser(Path(os.environ["LIMBWATCH_FUZZ_MODEL"]))
 
 
 def test_one_input(data: bytes) -> None:

@@ -12,10 +12,8 @@ from limbwatch.diagnose.diagnoser import (
     DiagnoserConfig,
     TrialAssessment,
     VerdictTrace,
-    attach_diagnoser,
     is_calibrated,
-    load_diagnoser,
 )
 
 __all__ = ["DIAGNOSER_JSON", "Diagnoser", "DiagnoserConfig",
-           "TrialAssessment", "VerdictTrace", "attach_diagnoser", "is_calibrated", "load_diagnoser"]
+           "TrialAssessment", "VerdictTrace", "is_calibrated"]

@@ -457,13 +457,6 @@ class Diagnoser:
             raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
         return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report)
 
-    def save(self, folder: str | Path) -> Path:
-        """Write ``diagnoser.json`` into a bundle folder (atomic) and list its sha256 in ``bundle.json``."""
-        from limbwatch.detect.bundle import attach_file
-
-        text = json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
-        return attach_file(folder, DIAGNOSER_JSON, text.encode("utf-8"))
-
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):
     """The fitted parts saved in a ``diagnoser.json`` state: (normaliser, the classifier's state or None,
@@ -504,45 +497,11 @@ def stream_scorer_for(detector: Detector):
     return detector.stream_scorer()
 
 
-def attach_diagnoser(folder: str | Path, detector: Detector, val: Sequence[TrialFeatures],
-                     train: Sequence[TrialFeatures] = (), config: DiagnoserConfig | None = None) -> Diagnoser:
-    """Fit a Diagnoser for ``detector`` (calibrated on ``val`` + ``train``) and write it into the bundle ``folder``."""
-    diag = Diagnoser(detector, config).fit(train, val=val)
-    diag.save(folder)
-    return diag
-
-
-def load_diagnoser(folder: str | Path, detector: Detector | None = None, *,
-                   uncalibrated: bool = False) -> Diagnoser:
-    """The Diagnoser of a bundle folder, from its ``diagnoser.json`` (checked against the sha256 that
-    ``bundle.json`` lists for it).
-
-    A bundle without one, or whose ``diagnoser.json`` is missing, altered or not its own, is a
-    :class:`ModelError` naming the file. ``uncalibrated=True`` (the CLI's ``--uncalibrated``) asks for
-    the uncalibrated defaults instead (``fit_report_["calibrated"]`` is False) and ignores the file."""
-    from limbwatch.detect.bundle import BUNDLE_JSON, load_bundle, read_bundle_json, read_listed_file
-
-    folder = Path(folder)
-    det = detector if detector is not None else load_bundle(folder).detector
-    if uncalibrated:
-        return Diagnoser(det).fit()
-    path = folder / DIAGNOSER_JSON
-    raw = read_listed_file(folder, DIAGNOSER_JSON, read_bundle_json(folder))
-    if raw is None:
-        raise ModelError(f"{path}: missing: {folder / BUNDLE_JSON} lists no calibrated Diagnoser for this model; "
-                         f"retrain it (`limbwatch train`), or pass --uncalibrated to judge with uncalibrated defaults")
-    try:
-        d = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelError(f"{path}: not valid JSON ({exc})") from None
-    return Diagnoser.from_dict(det, d, where=str(path))
-
-
 def is_calibrated(diagnoser: Diagnoser) -> bool:
-    """False for the uncalibrated defaults (``load_diagnoser(..., uncalibrated=True)``)."""
+    """False for the uncalibrated defaults (``Diagnoser(detector).fit()``: no trials)."""
     return diagnoser.fit_report_.get("calibrated", True) is not False
 
 
 __all__ = ["DIAGNOSER_JSON", "LLR_K_GRID", "Diagnoser", "DiagnoserConfig", "TRACE_VERDICTS", "TrialAssessment",
-           "MotionGate", "VerdictTrace", "attach_diagnoser", "is_calibrated", "load_diagnoser", "motion_gate",
+           "MotionGate", "VerdictTrace", "is_calibrated", "motion_gate",
            "stream_scorer_for"]

@@ -49,6 +49,12 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def write_diagnoser(folder: str | Path, diagnoser: Diagnoser) -> Path:
+    """Write ``diagnoser.json`` into a model folder (atomic) and list its sha256 in ``bundle.json``."""
+    text = json.dumps(diagnoser.to_dict(), indent=1, sort_keys=True) + "\n"
+    return attach_file(folder, DIAGNOSER_JSON, text.encode("utf-8"))
+
+
 def read_diagnoser(folder: str | Path, detector: Detector | None = None, *, uncalibrated: bool = False,
                    meta: dict | None = None) -> Diagnoser:
     """The Diagnoser of a model folder, from its ``diagnoser.json`` (checked against the sha256 that
@@ -164,8 +170,7 @@ class Model:
                              f"(train or load a calibrated one)")
         folder = Path(folder)
         save_bundle(self.detector, folder, data=self.data)
-        text = json.dumps(self.diagnoser.to_dict(), indent=1, sort_keys=True) + "\n"
-        attach_file(folder, DIAGNOSER_JSON, text.encode("utf-8"))
+        write_diagnoser(folder, self.diagnoser)
         self.path = folder
         return folder
 
