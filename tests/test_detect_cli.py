@@ -227,3 +227,18 @@ def test_timeline_screenshot_in_chromium_is_not_blank(trained, report_dir, tmp_p
     # the limb colours of the timeline are on screen (LF blue, RF orange, LB green, RB purple)
     for rgb in ((0x1f, 0x77, 0xb4), (0xff, 0x7f, 0x0e), (0x2c, 0xa0, 0x2c), (0x94, 0x67, 0xbd)):
         assert (np.abs(img - rgb).sum(axis=2) < 40).sum() > 200, f"limb colour {rgb} missing"
+
+
+@pytest.mark.parametrize("model", ["dense16", "conv1d"])
+def test_evaluate_a_model_that_trains_one_network_for_every_limb(model, tmp_path, capsys):
+    """dense16 and conv1d keep one training history for all limbs (key ``all``); evaluate crashed on it."""
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+    from limbwatch.limbs import Condition
+
+    data = write_synthetic_dataset(tmp_path / "data", seed=3, duration_s=8.0, trials_per_condition={
+        Condition.N: 4, Condition.LF: 1, Condition.RF: 1, Condition.LB: 1, Condition.RB: 1})
+    assert main(["train", str(data), "--model", model, "--epochs", "2", "--out", str(tmp_path / "m")]) == 0
+    js = tmp_path / "eval.json"
+    assert main(["evaluate", str(tmp_path / "m"), str(data), "--json", str(js)]) == 0
+    epochs = json.loads(js.read_text())["training"]["epochs"]
+    assert epochs == {"all": 2}

@@ -167,8 +167,9 @@ def evaluate_models(model_paths: Sequence[str | Path], data: str | Path, *, spli
 
 
 def _epochs(bundle: Bundle) -> dict | None:
+    """Epochs run per limb (``"all"`` for the models that train one network on every limb: dense16, conv1d)."""
     hist = bundle.detector.training_history()
-    return {lb.name: len(h.get("train", [])) for lb, h in hist.items()} if hist else None
+    return {getattr(lb, "name", str(lb)): len(h.get("train", [])) for lb, h in hist.items()} if hist else None
 
 
 def comparison_table(evals: Sequence[Evaluation]) -> str:
