@@ -36,21 +36,10 @@ def simulate_midrun_trials(out, *, seed: int, per_limb: int = 2, gait_s: float =
     """Mid-run lost-limb trials only (the quadrupedal controller keeps pronking after the loss: no switch),
     short, with serial artefacts, written as a dataset folder (files + manifest.csv). ``seed`` other than
     the shared ``quick`` data's 0 gives trials no model trained on ``quick`` has seen."""
-    from pathlib import Path
+    from limbwatch.sim.dataset import Preset, preset_specs
 
-    from limbwatch.dataset import write_manifest
-    from limbwatch.fsutil import atomic_write_bytes
-    from limbwatch.sim.dataset import Preset, _run_local, preset_specs, trial_relpath
-
-    out = Path(out)
     preset = Preset("midrun-heldout", (), midrun_per_limb=per_limb, gait_s=(gait_s, gait_s), stand_s=(1.0, 1.5))
-    specs = preset_specs(preset, seed=seed, clean=False)
-    by_index = {s.index: s for s in specs}
-    for index, data, _summary, _motors in _run_local(specs, jobs):
-        atomic_write_bytes(out / trial_relpath(by_index[index]), data)
-    write_manifest(out / "manifest.csv", [{"file": trial_relpath(s), "condition": s.condition.name,
-                                           "trial": s.index, "fault_time_ms": s.fault_time_ms} for s in specs])
-    return out
+    return write_specs(out, preset_specs(preset, seed=seed, clean=False), jobs)
 
 
 def simulate_unaware_trials(out, *, seed: int, intact: int = 2, per_limb: int = 2, gait_s: float = 8.0,
@@ -60,17 +49,24 @@ def simulate_unaware_trials(out, *, seed: int, intact: int = 2, per_limb: int = 
     intact trials, short, with serial artefacts, as a dataset folder. ``seed`` other than the shared
     ``quick`` data's 0 gives trials no model trained on ``quick`` has seen."""
     from dataclasses import replace
+
+    from limbwatch.limbs import Condition
+    from limbwatch.sim.dataset import LOST_CONDITIONS, Preset, preset_specs
+
+    counts = ((Condition.N, intact), *((c, per_limb) for c in LOST_CONDITIONS))
+    preset = Preset("unaware-heldout", counts, midrun_per_limb=0, gait_s=(gait_s, gait_s), stand_s=(1.0, 1.5))
+    return write_specs(out, [replace(s, tripedal=False) for s in preset_specs(preset, seed=seed, clean=False)], jobs)
+
+
+def write_specs(out, specs, jobs: int):
+    """Simulate ``specs`` and write them as a dataset folder (trial files with serial artefacts + manifest.csv)."""
     from pathlib import Path
 
     from limbwatch.dataset import write_manifest
     from limbwatch.fsutil import atomic_write_bytes
-    from limbwatch.limbs import Condition
-    from limbwatch.sim.dataset import LOST_CONDITIONS, Preset, _run_local, preset_specs, trial_relpath
+    from limbwatch.sim.dataset import _run_local, trial_relpath
 
     out = Path(out)
-    counts = ((Condition.N, intact), *((c, per_limb) for c in LOST_CONDITIONS))
-    preset = Preset("unaware-heldout", counts, midrun_per_limb=0, gait_s=(gait_s, gait_s), stand_s=(1.0, 1.5))
-    specs = [replace(s, tripedal=False) for s in preset_specs(preset, seed=seed, clean=False)]
     by_index = {s.index: s for s in specs}
     for index, data, _summary, _motors in _run_local(specs, jobs):
         atomic_write_bytes(out / trial_relpath(by_index[index]), data)
