@@ -108,6 +108,10 @@ PRESETS: dict[str, Preset | ZooPreset] = {
     # One intact trial and one mid-run loss per gait, 2 s of gait: for tests (choose gaits with ``gaits``).
     "zoo-tiny": ZooPreset("zoo-tiny", ALL_GAITS, intact=1, lost_per_limb=0, midrun_per_limb=0, gait_s=(2.0, 2.0),
                           stand_s=(0.5, 0.8), midrun_rotating=1),
+    # Ten more intact trials per gait, as the zoo draws them: with another seed, the intact motion the
+    # unlabeled protocol calibrates on, tripled (the cause experiment of docs/generalisation.md).
+    "zoo-intact": ZooPreset("zoo-intact", ALL_GAITS, intact=10, lost_per_limb=0, midrun_per_limb=0,
+                            gait_s=(10.0, 12.0)),
 }
 
 
