@@ -73,7 +73,7 @@ from limbwatch.diagnose.stream_state import StreamState
 from limbwatch.diagnose.trace import TRACE_VERDICTS, TrialAssessment, VerdictTrace
 from limbwatch.diagnose.trace import VERDICT_CODE as _CODE
 from limbwatch.errors import ModelError
-from limbwatch.limbs import Condition, Limb
+from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.trial import LOG_V1_CHANNELS, MINITAUR_MOTION, Channel, MotionSpec
 from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
 
@@ -240,6 +240,24 @@ class Diagnoser:
         self._state = StreamState(self.config, self.gate_class(self.config, rate, motion))
         if self._scorer is not None:
             self._scorer.reset()
+
+    def warm_up(self, ticks: int = 3) -> None:
+        """Run the streaming path on made-up ticks, at rest and in motion, then forget them (a fresh stream
+        state): Numba compiles each kernel on its first call (about 4 s on a fresh install, once per
+        machine: the compiled code is cached), so without this a live stream stalls at its first ticks of
+        motion. The monitor calls it before the first real tick."""
+        self._stream_scorer()
+        limbs = tuple(ARRAY_ORDER)
+        n_ch = len(self._layout[0])
+        rng = np.random.default_rng(0)
+        self.reset()
+        gate = self._state.gate
+        for moving in (None, True):  # the real gate first (its kernel), then the in-motion path
+            if moving is not None:
+                gate.step = lambda velocity, present: True
+            for k in range(ticks):
+                self.update_one(Tick(float(k), rng.random((len(limbs), n_ch)), np.ones(len(limbs), bool), limbs))
+        self.reset()
 
     @property
     def stream_state(self) -> StreamState:

@@ -144,6 +144,9 @@ class Monitor:
         self.config = config
         self.assembler = TickAssembler(config.assembler)
         self._limbs = config.assembler.limbs
+        warm_up = getattr(scorer, "warm_up", None)  # compiled scorers: compile now, not at the first moving tick
+        if callable(warm_up):
+            warm_up()
         self.reset()
 
     def reset(self) -> None:

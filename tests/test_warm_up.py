@@ -1,0 +1,57 @@
+"""The monitor compiles the Diagnoser's kernels before the first tick (``Diagnoser.warm_up``), and the
+warm-up leaves no trace: the assessments of a stream are the same with and without it.
+
+Without it, Numba compiles each kernel on its first call: on a fresh install a live stream stalled
+~4 s at its first ticks of motion (measured: a quick trial streamed in 3.9 s cold against 0.2 s)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+
+from limbwatch.logs import read_log
+from limbwatch.verdict import Tick
+from limbwatch.workflow.model import Model
+
+
+def _ticks(path):
+    trial = read_log(path)
+    grid = trial.grid()
+    limbs = tuple(grid.limbs)
+    return [Tick(float(t) * 1000.0, grid.values[i], grid.present[i], limbs) for i, t in enumerate(grid.time_s)]
+
+
+def _stream(diag, ticks):
+    diag.reset()
+    return [(a.verdict, round(a.confidence, 12)) for a in (diag.update_one(tk) for tk in ticks)]
+
+
+def test_warm_up_leaves_the_stream_unchanged(default_model, quick_dataset):
+    ticks = _ticks(quick_dataset / "LF" / "trial_005.txt")
+    cold = Model.load(default_model).diagnoser
+    warm = Model.load(default_model).diagnoser
+    warm.warm_up()
+    a, b = _stream(cold, ticks), _stream(warm, ticks)
+    assert a == b
+    assert any(v.value != "N" for v, _ in a)  # the stream does leave N: the comparison means something
+
+
+def test_monitor_construction_compiles_every_kernel_the_stream_uses(default_model):
+    code = f"""
+import limbwatch as lw
+from limbwatch.diagnose import _kernels as K
+from limbwatch.stream import ManualClock, Monitor
+m = lw.Model.load({str(default_model)!r})
+d = m.diagnoser
+assert not any(k.signatures for k in (K.tick_inputs, K.gate_raw, K.z_scores, K.learned_step))
+Monitor(d, clock=ManualClock())
+used = [K.tick_inputs, K.gate_raw, K.z_scores] + ([K.learned_step] if d.detection_ == "learned" else [])
+missing = [k.__name__ for k in used if not k.signatures]
+assert not missing, missing
+print("ok", d.detection_)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("ok")
