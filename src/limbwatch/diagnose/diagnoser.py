@@ -246,18 +246,27 @@ class Diagnoser:
         state): Numba compiles each kernel on its first call (about 4 s on a fresh install, once per
         machine: the compiled code is cached), so without this a live stream stalls at its first ticks of
         motion. The monitor calls it before the first real tick."""
-        self._stream_scorer()
-        limbs = tuple(ARRAY_ORDER)
-        n_ch = len(self._layout[0])
-        rng = np.random.default_rng(0)
-        self.reset()
-        gate = self._state.gate
-        for moving in (None, True):  # the real gate first (its kernel), then the in-motion path
-            if moving is not None:
-                gate.step = lambda velocity, present: True
-            for k in range(ticks):
-                self.update_one(Tick(float(k), rng.random((len(limbs), n_ch)), np.ones(len(limbs), bool), limbs))
-        self.reset()
+        saved = self._layout
+        _, motion, rate = saved
+        channels = list(self.detector.channels_)  # the model's own channels: any stream layout compiles the same
+        if motion.channel not in channels:
+            channels.append(motion.channel)
+        self._layout, self._scorer = (tuple(channels), motion, rate), None
+        try:
+            self._stream_scorer()
+            limbs = tuple(ARRAY_ORDER)
+            rng = np.random.default_rng(0)
+            self.reset()
+            gate = self._state.gate
+            for moving in (None, True):  # the real gate first (its kernel), then the in-motion path
+                if moving is not None:
+                    gate.step = lambda velocity, present: True
+                for k in range(ticks):
+                    self.update_one(Tick(float(k), rng.random((len(limbs), len(channels))), np.ones(len(limbs), bool),
+                                         limbs))
+        finally:
+            self._layout, self._scorer = saved, None
+            self.reset()
 
     @property
     def stream_state(self) -> StreamState:
