@@ -78,8 +78,8 @@ def _ticks(seconds: float) -> tuple[list[Tick], list[str]]:
 
     tr = synthetic_trial(Condition.RB, seed=777, duration_s=seconds, fault_time_s=seconds / 2)
     g = tr.grid()
-    ticks = [Tick(float(g.t0_ms + 1000 * g.time_s[k]), g.values[k], g.present[k], tuple(ARRAY_ORDER))
-             for k in range(g.n_ticks)]
+    assert g.limbs == tuple(ARRAY_ORDER)
+    ticks = list(g.ticks())
     return ticks, format_log_lines(tr)
 
 

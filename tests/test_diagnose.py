@@ -15,7 +15,7 @@ from limbwatch.diagnose.diagnoser import _CODE
 from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
 from limbwatch.limbs import Condition, Limb
 from limbwatch.trial import Trial
-from limbwatch.verdict import Gait, StreamScorer, Tick, Verdict
+from limbwatch.verdict import Gait, StreamScorer, Verdict
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +38,7 @@ def synth(tmp_path_factory):
 
 
 def _ticks(f):
-    g = f.grid
-    for k in range(g.n_ticks):
-        yield Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs)
+    return f.grid.ticks()
 
 
 def test_verdicts_and_alarm_times_on_synthetic_trials(synth):

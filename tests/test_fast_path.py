@@ -15,7 +15,6 @@ from limbwatch.detect import registry
 from limbwatch.diagnose import Diagnoser
 from limbwatch.diagnose.diagnoser import _CODE
 from limbwatch.limbs import ARRAY_ORDER, Condition
-from limbwatch.verdict import Tick
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +37,7 @@ def fitted(tmp_path_factory):
 
 
 def _ticks(f):
-    g = f.grid
-    for k in range(g.n_ticks):
-        yield Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs)
+    return f.grid.ticks()
 
 
 # ------------------------------------------------------------------ the tests

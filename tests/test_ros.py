@@ -438,7 +438,6 @@ def test_every_model_scores_nine_channels_per_limb(unitree_features, model):
     """Batch and streaming scores of every detector on the 12-joint robot (nothing assumes four channels)."""
     from limbwatch.detect import registry
     from limbwatch.diagnose import Diagnoser
-    from limbwatch.verdict import Tick
 
     tr, va, te = unitree_features
     cls = registry.get_detector_class(model)
@@ -450,9 +449,8 @@ def test_every_model_scores_nine_channels_per_limb(unitree_features, model):
     diag = Diagnoser(det).fit()  # uncalibrated defaults
     a = diag.diagnose_trial(f)
     diag.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
-    g = f.grid
-    for k in range(min(g.n_ticks, 500)):  # streaming = batch, tick by tick (rest, then the gait)
-        got = diag.update_one(Tick(g.t0_ms + 1000.0 * g.time_s[k], g.values[k], g.present[k], g.limbs))
+    for k, tk in zip(range(500), f.grid.ticks()):  # streaming = batch, tick by tick (rest, then the gait)
+        got = diag.update_one(tk)
         assert got.verdict is a.trace.verdict_at(k), k
 
 

@@ -9,18 +9,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import numpy as np
-
 from limbwatch.logs import read_log
-from limbwatch.verdict import Tick
 from limbwatch.workflow.model import Model
 
 
 def _ticks(path):
-    trial = read_log(path)
-    grid = trial.grid()
-    limbs = tuple(grid.limbs)
-    return [Tick(float(t) * 1000.0, grid.values[i], grid.present[i], limbs) for i, t in enumerate(grid.time_s)]
+    return list(read_log(path).grid().ticks())
 
 
 def _stream(diag, ticks):

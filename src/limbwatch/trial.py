@@ -7,13 +7,14 @@ format with other channels only needs another channel list.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from limbwatch.errors import InputError
 from limbwatch.limbs import ARRAY_ORDER, Limb
+from limbwatch.verdict import Tick
 
 
 @dataclass(frozen=True)
@@ -156,6 +157,11 @@ class Grid:
     @property
     def n_ticks(self) -> int:
         return int(self.time_s.shape[0])
+
+    def ticks(self) -> Iterator[Tick]:
+        """The grid tick by tick, as a live stream delivers it (controller time in ms, absent limbs NaN)."""
+        for k in range(self.n_ticks):
+            yield Tick(self.t0_ms + 1000.0 * self.time_s[k], self.values[k], self.present[k], self.limbs)
 
     @property
     def missing(self) -> int:
