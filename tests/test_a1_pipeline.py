@@ -10,7 +10,7 @@ import pytest
 
 from limbwatch.cli import main
 from limbwatch.sim.a1.dataset import A1Preset, simulate_a1_dataset
-from limbwatch.sim.a1.robot import FaultKind
+from limbwatch.limbs import FaultKind
 
 #: Small enough for a test: 4 intact, and each limb locked, weak and lost once (16 short trials).
 MINI = A1Preset("mini", intact=4, per_limb_kind=1, midrun_per_kind=0, gait_s=(2.5, 2.5), stand_s=(0.6, 0.6),

@@ -13,7 +13,8 @@ from limbwatch.limbs import Limb
 from limbwatch.sim.a1 import motor as mot
 from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
 from limbwatch.sim.a1.gait import leg_fk, leg_ik
-from limbwatch.sim.a1.robot import JOINTS, FaultKind
+from limbwatch.limbs import FaultKind
+from limbwatch.sim.a1.robot import JOINTS
 
 # --- motor model -------------------------------------------------------------------------
 

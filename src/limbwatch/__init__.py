@@ -20,7 +20,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from limbwatch.errors import LimbwatchError
-from limbwatch.limbs import Condition, Limb
+from limbwatch.limbs import Condition, FaultKind, Limb
 
 __version__ = "0.1.0"
 
@@ -51,7 +51,7 @@ _LAZY = {
 #: Names that are another module's under a shorter public name.
 _ALIASES = {"read_trial": "read_any"}
 
-__all__ = ["Condition", "Limb", "LimbwatchError", "__version__", *_LAZY]
+__all__ = ["Condition", "FaultKind", "Limb", "LimbwatchError", "__version__", *_LAZY]
 
 
 def __getattr__(name: str) -> Any:

@@ -95,3 +95,29 @@ class Condition(enum.Enum):
 
 
 CONDITIONS: tuple[Condition, ...] = (Condition.N, Condition.LF, Condition.RF, Condition.LB, Condition.RB)
+
+
+class FaultKind(enum.Enum):
+    """What is wrong with a faulty limb (the condition names which limb).
+
+    ``lost``: the limb below the hip gone (the study's fault); ``lower``: the lower leg gone,
+    the upper link still there; ``locked``: one joint (motor) seized at its angle of the moment;
+    ``weak``: one motor's torque limit at a fraction of its rating.
+    """
+
+    LOST = "lost"
+    LOWER = "lower"
+    LOCKED = "locked"
+    WEAK = "weak"
+
+    @classmethod
+    def parse(cls, text: str) -> FaultKind:
+        t = text.strip().lower()
+        try:
+            return cls(t)
+        except ValueError:
+            raise ValueError(f"unknown fault kind {text!r} (expected one of "
+                             f"{', '.join(k.value for k in cls)})") from None
+
+    def __str__(self) -> str:
+        return self.value

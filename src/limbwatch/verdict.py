@@ -53,14 +53,28 @@ class Gait(enum.Enum):
     TRIPOD_NO_LB = "tripod_no_LB"
     TRIPOD_NO_RB = "tripod_no_RB"
     STAND = "stand"  # stop and stand: the data does not say which body the robot has
+    # The quadrupedal pronk with a reduced load share on one limb (a weak motor: the leg still
+    # works, but less of the body's weight is put on it).
+    SPARE_LF = "spare_LF"
+    SPARE_RF = "spare_RF"
+    SPARE_LB = "spare_LB"
+    SPARE_RB = "spare_RB"
 
     @property
     def missing_limb(self) -> Limb | None:
         return Limb[self.value[-2:]] if self.value.startswith("tripod_no_") else None
 
+    @property
+    def spared_limb(self) -> Limb | None:
+        return Limb[self.value[-2:]] if self.value.startswith("spare_") else None
+
     @classmethod
     def tripod_without(cls, limb: Limb) -> Gait:
         return cls(f"tripod_no_{limb.name}")
+
+    @classmethod
+    def sparing(cls, limb: Limb) -> Gait:
+        return cls(f"spare_{limb.name}")
 
     def __str__(self) -> str:
         return self.value

@@ -26,7 +26,8 @@ from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import DISPLAY_ORDER, Limb
 from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
 from limbwatch.sim.a1.gait import Gait
-from limbwatch.sim.a1.robot import JOINTS, FaultKind
+from limbwatch.limbs import FaultKind
+from limbwatch.sim.a1.robot import JOINTS
 from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
 
 A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot")

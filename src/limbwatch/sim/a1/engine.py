@@ -26,10 +26,10 @@ import numpy as np
 
 from limbwatch.errors import SimulationError
 from limbwatch.jointcsv import LEG_ORDER, format_joint_csv, parse_joint_csv
-from limbwatch.limbs import Limb
+from limbwatch.limbs import FaultKind, Limb
 from limbwatch.sim.a1 import gait as gt
 from limbwatch.sim.a1 import motor as mot
-from limbwatch.sim.a1.robot import JOINTS, LEG_LIMB, LEGS, LIMB_LEG, A1Physics, A1Robot, FaultKind
+from limbwatch.sim.a1.robot import JOINTS, LEG_LIMB, LEGS, LIMB_LEG, A1Physics, A1Robot
 from limbwatch.sim.runs import GaitStats, TrialTimeline
 from limbwatch.trial import Trial
 

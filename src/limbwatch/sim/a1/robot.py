@@ -18,12 +18,12 @@ Faults change the plant, never the logging:
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
 
-from limbwatch.limbs import Limb
+from limbwatch.limbs import FaultKind, Limb
+
 
 URDF = "a1/a1.urdf"
 #: Unitree's leg order and the limb each is.
@@ -41,18 +41,6 @@ LOST_LINK_MASS_KG = 0.02
 LOST_LINK_INERTIA = (2e-3, 2e-3, 2e-3)
 #: A seized joint's holding torque (N·m): far above any motor's.
 LOCK_FORCE_NM = 500.0
-
-
-class FaultKind(enum.Enum):
-    """What is wrong with a limb."""
-
-    LOST = "lost"
-    LOWER = "lower"
-    LOCKED = "locked"
-    WEAK = "weak"
-
-    def __str__(self) -> str:
-        return self.value
 
 
 @dataclass(frozen=True)
