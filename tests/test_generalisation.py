@@ -228,3 +228,40 @@ def test_window_features_see_the_lost_limbs_load_share():
         shares[cond] = float(np.median(X[m, ARRAY_ORDER.index(Condition.LF.limb), k]))
     assert abs(shares[Condition.N] - 0.25) < 0.05
     assert shares[Condition.LF] < shares[Condition.N] - 0.05
+
+
+def test_contrast_features_cancel_what_the_whole_robot_does_and_keep_the_odd_limb():
+    """``contrast``: a change common to all four limbs (a heavier robot draws more current on every
+    motor; a slope shifts every leg's extension) leaves the contrast statistics unchanged, while a
+    change of one limb alone moves that limb's contrast; batch and stream give the same numbers."""
+    from limbwatch.detect._synthetic import synthetic_trial
+    from limbwatch.detect.features import trial_features
+    from limbwatch.detect.windows import (WindowFeatureConfig, WindowStream, _held_inputs, _held_window_features,
+                                          feature_names)
+    from limbwatch.limbs import ARRAY_ORDER
+
+    cfg = WindowFeatureConfig(window_ticks=30, contrast=True)
+    chans = ("position_m", "velocity_mps", "current_alpha_A", "current_beta_A")
+    f = trial_features(synthetic_trial(Condition.N, seed=4, duration_s=6.0))
+    vals, avail = _held_inputs(f, ARRAY_ORDER, chans, cfg.max_hold_ticks)
+    base = _held_window_features(vals, avail, cfg, chans)
+    common = vals.copy()
+    common[..., 0] += 0.02  # every leg 2 cm more extended
+    common[..., 2:] = 1.3 * common[..., 2:] + 0.1  # every motor 30 % more current and an offset
+    moved = _held_window_features(common, avail, cfg, chans)
+    n_stats = len(cfg.stats) * len(chans)
+    ok = np.isfinite(base).all(axis=(1, 2))
+    assert ok.sum() > 100
+    np.testing.assert_allclose(moved[ok][..., :n_stats], base[ok][..., :n_stats], atol=1e-6)
+    one = vals.copy()
+    one[:, 0, 2:] *= 1.3  # only LF's motors
+    odd = _held_window_features(one, avail, cfg, chans)
+    names = feature_names(cfg, chans, ARRAY_ORDER[0])
+    k = names.index("std(current_alpha_A)")
+    raw = _held_window_features(vals, avail, WindowFeatureConfig(window_ticks=30), chans)[ok][..., k]  # (n, L)
+    expected = np.log(1.3) - np.log((1.3 * raw[:, 0] + raw[:, 1:].sum(axis=1)) / raw.sum(axis=1))
+    np.testing.assert_allclose(odd[ok][:, 0, k] - base[ok][:, 0, k], expected, rtol=1e-6, atol=1e-9)
+    assert (expected > 0.15).all()  # LF stands out; the others move by the shift of the average only
+    ws = WindowStream(cfg, chans)
+    streamed = np.stack([ws.push(vals[t], avail[t]) for t in range(len(vals))])
+    np.testing.assert_allclose(streamed[ok], base[ok], rtol=1e-9, atol=1e-12)

@@ -20,6 +20,7 @@ _BUILTIN: dict[str, str] = {
     "window-maha": "limbwatch.detect.models.window:WindowMahaDetector",
     "window-pca": "limbwatch.detect.models.window:WindowPCADetector",
     "window-iforest": "limbwatch.detect.models.window:WindowIForestDetector",
+    "window-contrast": "limbwatch.detect.models.window:WindowContrastDetector",
 }
 _REGISTERED: dict[str, type] = {}
 

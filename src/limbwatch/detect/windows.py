@@ -18,8 +18,15 @@ and gives, **per limb** ``L``, one feature vector:
   gait these are the cosine and (minus) the sine of the phase lag between the two
   legs, so a leg that falls out of step, or stops, changes them.
 
+With ``contrast`` the per-channel statistics are taken relative to the same statistic of
+all limbs in the same window (the mean: minus the limbs' average, over their average spread; the
+spread and the range: the log of the ratio to the limbs' average: ``x -> a x + b`` on every
+limb at once cancels), so what the robot as a whole does (its
+mass, the slope, its speed, its motor strength: each trial a different robot) cancels,
+and what sets one leg apart from the others remains.
+
 A limb's statistics need ``min_share`` of the window's ticks available for it; the
-cross-limb relations need ``min_share`` of ticks with every limb available. A vector
+cross-limb relations (and the contrast) need ``min_share`` of ticks with every limb available. A vector
 with any unavailable part is NaN (no score): nothing is invented.
 
 Pure functions: :func:`window_features` on a whole trial, and :class:`WindowStream`
@@ -54,6 +61,7 @@ class WindowFeatureConfig:
     phase: bool = True
     min_share: float = 0.8
     max_hold_ticks: int = 3
+    contrast: bool = False
 
     def __post_init__(self) -> None:
         if self.window_ticks < 4:
@@ -116,17 +124,22 @@ def _features_of_windows(x: np.ndarray, a: np.ndarray, cfg: WindowFeatureConfig,
     ok_limb = n >= cfg.min_share * W
     nn = np.maximum(n, 1.0)[..., None]  # (N, L, 1)
     mean = x0.sum(axis=1) / nn  # (N, L, C)
+    sd = None
+    if "std" in cfg.stats or cfg.contrast:
+        d = np.where(a[..., None], x - mean[:, None], 0.0)
+        sd = np.sqrt((d * d).sum(axis=1) / nn)
     parts = []
     for s in cfg.stats:
         if s == "mean":
             parts.append(mean)
         elif s == "std":
-            d = np.where(a[..., None], x - mean[:, None], 0.0)
-            parts.append(np.sqrt((d * d).sum(axis=1) / nn))
+            parts.append(sd)
         else:
             hi = np.where(a[..., None], x, -np.inf).max(axis=1)
             lo = np.where(a[..., None], x, np.inf).min(axis=1)
             parts.append(np.where(ok_limb[..., None], hi - lo, 0.0))
+    if cfg.contrast:
+        parts = _contrast(parts, cfg.stats, sd, ok_limb)
     feats = np.concatenate(parts, axis=2)  # (N, L, S*C)
     feats[~ok_limb] = np.nan
     extra = []
@@ -162,6 +175,22 @@ def _features_of_windows(x: np.ndarray, a: np.ndarray, cfg: WindowFeatureConfig,
     if extra:
         feats = np.concatenate([feats, *extra], axis=2)
     return feats
+
+
+def _contrast(parts: list[np.ndarray], stats: Sequence[str], sd: np.ndarray, ok_limb: np.ndarray) -> list[np.ndarray]:
+    """Each statistic (N, L, C) relative to the limbs' average in the same window: the mean minus the
+    limbs' average mean, in units of the limbs' average spread; the log of the ratio to the limbs'
+    average for the spread and the range. A change common to every limb, ``x -> a x + b``, cancels.
+    NaN unless every limb is available."""
+    all_ok = ok_limb.all(axis=1)  # (N,)
+    scale = sd.mean(axis=1, keepdims=True) + _EPS  # (N, 1, C)
+    out = []
+    for s, v in zip(stats, parts):
+        ref = v.mean(axis=1, keepdims=True)  # (N, 1, C)
+        r = (v - ref) / scale if s == "mean" else np.log((v + _EPS) / (ref + _EPS))
+        r[~all_ok] = np.nan
+        out.append(r)
+    return out
 
 
 def _held_inputs(f: TrialFeatures, limbs: Sequence[Limb], channels: Sequence[str],
@@ -238,7 +267,7 @@ class WindowFeatures(TransformerMixin, BaseEstimator):
     def __init__(self, channels: tuple[str, ...] = ("position_m", "velocity_mps"), n_limbs: int = 4,
                  limb: int | None = None, window_ticks: int = 60, stats: tuple[str, ...] = STATS,
                  load_share: bool = True, phase: bool = True, min_share: float = 0.8, max_hold_ticks: int = 3,
-                 incomplete: str = "nan"):
+                 incomplete: str = "nan", contrast: bool = False):
         self.channels = channels
         self.n_limbs = n_limbs
         self.limb = limb
@@ -249,10 +278,11 @@ class WindowFeatures(TransformerMixin, BaseEstimator):
         self.min_share = min_share
         self.max_hold_ticks = max_hold_ticks
         self.incomplete = incomplete
+        self.contrast = contrast
 
     def config(self) -> WindowFeatureConfig:
         return WindowFeatureConfig(self.window_ticks, tuple(self.stats), self.load_share, self.phase,
-                                   self.min_share, self.max_hold_ticks)
+                                   self.min_share, self.max_hold_ticks, self.contrast)
 
     def fit(self, X, y=None) -> WindowFeatures:
         X = validate_data(self, X, dtype=np.float64, ensure_all_finite="allow-nan")

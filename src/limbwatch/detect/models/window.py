@@ -53,6 +53,7 @@ class WindowConfig:
     max_samples: int = 256  # iforest
     max_train_windows: int = 50_000
     seed: int = 0
+    contrast: bool = False  # statistics relative to the other limbs' (windows.py)
 
     def __post_init__(self) -> None:
         self.features  # validates
@@ -62,7 +63,7 @@ class WindowConfig:
     @property
     def features(self) -> WindowFeatureConfig:
         return WindowFeatureConfig(self.window_ticks, tuple(self.stats), self.load_share, self.phase,
-                                   self.min_share, self.max_hold_ticks)
+                                   self.min_share, self.max_hold_ticks, self.contrast)
 
 
 class MahalanobisScorer(OutlierScorer):
@@ -293,5 +294,25 @@ WindowMahaDetector = window_detector_class("maha")
 WindowPCADetector = window_detector_class("pca")
 WindowIForestDetector = window_detector_class("iforest")
 
-__all__ = ["SCORERS", "WindowConfig", "WindowDetector", "WindowIForestDetector", "WindowMahaDetector",
+
+@dataclass(frozen=True)
+class ContrastWindowConfig(WindowConfig):
+    """:class:`WindowConfig` with the statistics taken relative to the other limbs' by default."""
+
+    contrast: bool = True
+
+
+class WindowContrastDetector(WindowMahaDetector):
+    """``window-contrast``: ``window-maha`` on contrast features: each limb's window statistics against
+    the four limbs' average in the same window (what the whole robot does cancels: each robot of the
+    zoo has its own mass, slope, speed and motor strength), plus load share and phase relations."""
+
+    name = "window-contrast"
+    config_class = ContrastWindowConfig
+
+    @classmethod
+    def quick_config(cls, seed: int = 0) -> ContrastWindowConfig:
+        return ContrastWindowConfig(n_estimators=50, max_train_windows=10_000, seed=seed)
+
+__all__ = ["SCORERS", "ContrastWindowConfig", "WindowConfig", "WindowContrastDetector", "WindowDetector", "WindowIForestDetector", "WindowMahaDetector",
            "WindowPCADetector", "window_detector_class"]
