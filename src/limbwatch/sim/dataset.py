@@ -15,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from limbwatch.dataset import write_manifest
+from limbwatch.dataset import MANIFEST_COLUMNS, write_manifest
 from limbwatch.errors import SimulationError
 from limbwatch.fsutil import atomic_write_bytes
-from limbwatch.limbs import ARRAY_ORDER, Condition
+from limbwatch.limbs import ARRAY_ORDER, Condition, FaultKind
 from limbwatch.sim.cyclic import GaitKind
-from limbwatch.sim.engine import SensorNoise, TrialSpec, random_spec, run_trial
+from limbwatch.sim.engine import (MINITAUR_FAULT_KINDS, MOTOR_NAMES, SensorNoise, TrialSpec, fault_fields, random_spec,
+                                  run_trial)
 from limbwatch.sim.gaits import Policy, StumpPose
 from limbwatch.sim.robot import Terrain
 from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
@@ -72,6 +73,27 @@ class ZooPreset:
         return len(self.gaits) * (per_gait + self.midrun_rotating)
 
 
+@dataclass(frozen=True)
+class FaultPreset:
+    """The pronk with the Minitaur's fault kinds (issue 13; see :func:`fault_specs`): ``intact`` intact trials,
+    ``per_limb_kind`` whole-trial faults of each limb and kind, ``midrun_per_kind`` mid-run faults of each kind
+    (the limbs in turn). The manifest gains ``fault`` and ``fault_motor``."""
+
+    name: str
+    intact: int
+    per_limb_kind: int
+    midrun_per_kind: int
+    gait_s: tuple[float, float]
+    stand_s: tuple[float, float] = (2.0, 3.0)
+    kinds: tuple[FaultKind, ...] = MINITAUR_FAULT_KINDS
+    #: A weak motor's driver current limit, drawn per trial: this share of its rating.
+    weak_scale: tuple[float, float] = (0.3, 0.5)
+
+    @property
+    def n_trials(self) -> int:
+        return self.intact + len(self.kinds) * (self.per_limb_kind * len(LOST_CONDITIONS) + self.midrun_per_kind)
+
+
 #: Commanded speed per gait (m/s): the range each gait tracks on flat ground (docs/simulator.md).
 ZOO_SPEEDS_MPS: dict[GaitKind, tuple[float, float]] = {
     GaitKind.PRONK: (0.15, 0.75), GaitKind.BOUND: (0.2, 0.4), GaitKind.TROT: (0.2, 0.5), GaitKind.WALK: (0.1, 0.22),
@@ -87,7 +109,7 @@ PRONK_LOST_CONTROLLERS: tuple[StumpPose | None, ...] = (StumpPose.STOW, StumpPos
 
 ALL_GAITS = (GaitKind.PRONK, GaitKind.BOUND, GaitKind.TROT, GaitKind.WALK)
 
-PRESETS: dict[str, Preset | ZooPreset] = {
+PRESETS: dict[str, Preset | ZooPreset | FaultPreset] = {
     # Small enough for the demo and the tests (< 1 min on 2 cores).
     "quick": Preset("quick", ((Condition.N, 5), (Condition.LF, 3), (Condition.RF, 3), (Condition.LB, 3),
                               (Condition.RB, 3)), midrun_per_limb=1, gait_s=(12.0, 12.0), stand_s=(2.0, 3.0)),
@@ -112,6 +134,13 @@ PRESETS: dict[str, Preset | ZooPreset] = {
     # unlabeled protocol calibrates on, tripled (the cause experiment of docs/generalisation.md).
     "zoo-intact": ZooPreset("zoo-intact", ALL_GAITS, intact=10, lost_per_limb=0, midrun_per_limb=0,
                             gait_s=(10.0, 12.0)),
+    # Fault kinds (issue 13): lost, weak and locked motor, whole-trial and mid-run. For tests and CI: every
+    # limb x kind once, each kind once mid-run, four intact; 6 s of gait.
+    "faults-quick": FaultPreset("faults-quick", intact=4, per_limb_kind=1, midrun_per_kind=1, gait_s=(6.0, 6.0),
+                                stand_s=(1.0, 1.5)),
+    # Paper-like but affordable: 20 intact, 3 per limb x kind, 4 mid-run per kind; 25-40 s of gait.
+    "faults": FaultPreset("faults", intact=20, per_limb_kind=3, midrun_per_kind=4, gait_s=(25.0, 40.0),
+                          stand_s=(2.0, 3.0)),
 }
 
 
@@ -149,6 +178,8 @@ def preset_specs(preset: str | Preset | ZooPreset, *, seed: int = 0, clean: bool
     if isinstance(pr, ZooPreset):
         return zoo_specs(pr, seed=seed, clean=clean, lost_leg=_pose(lost_leg) if lost_leg is not None else None)
     lost_leg = _pose(StumpPose.STOW if lost_leg is None else lost_leg)
+    if isinstance(pr, FaultPreset):
+        return fault_specs(pr, seed=seed, clean=clean, lost_leg=lost_leg)
     specs: list[TrialSpec] = []
     index = 0
     for midrun, groups in ((False, pr.counts), (True, tuple((c, pr.midrun_per_limb) for c in LOST_CONDITIONS))):
@@ -227,6 +258,43 @@ def zoo_specs(preset: ZooPreset, *, seed: int = 0, clean: bool = False,
                 gait=replace(spec.gait, lost_leg=pose if pose is not None else StumpPose.STOW))
             specs.append(spec)
             index += 1
+    return specs
+
+
+def fault_specs(preset: FaultPreset, *, seed: int = 0, clean: bool = False,
+                lost_leg: StumpPose | str = StumpPose.STOW) -> list[TrialSpec]:
+    """The trial specs of a fault-kind preset, in file order: intact, whole-trial faults (kind by kind, each limb
+    ``per_limb_kind`` times), mid-run faults (kind by kind, the limbs in turn).
+
+    Each trial is drawn as the pronk presets draw theirs (:func:`random_spec`, the stepping policy alternating);
+    its fault from ``default_rng([seed, index, 97])``: the motor (alpha or beta) of a weak or locked fault, a weak
+    motor's current limit (``preset.weak_scale`` of its rating). Whole-trial lost limbs run the tripedal gait
+    (``lost_leg`` its stump pose), as in the pronk presets; every other fault keeps the plain pronk (the
+    controller does not know), as every mid-run fault does.
+    """
+    pose = _pose(lost_leg)
+    plan: list[tuple[Condition, FaultKind | None, bool]] = [(Condition.N, None, False)] * preset.intact
+    for kind in preset.kinds:
+        for cond in LOST_CONDITIONS:
+            plan += [(cond, kind, False)] * preset.per_limb_kind
+    for kind in preset.kinds:
+        plan += [(LOST_CONDITIONS[(k + preset.kinds.index(kind)) % len(LOST_CONDITIONS)], kind, True)
+                 for k in range(preset.midrun_per_kind)]
+    specs: list[TrialSpec] = []
+    for index, (cond, kind, midrun) in enumerate(plan):
+        rng = np.random.default_rng([seed, index, 99])
+        gait = float(np.round(rng.uniform(*preset.gait_s), 1))
+        spec = random_spec(index, seed, cond, gait_s=gait, stand_s=preset.stand_s, clean=clean, midrun=midrun,
+                           policy=Policy.FIXED if index % 2 == 0 else Policy.RAIBERT)
+        frng = np.random.default_rng([seed, index, 97])
+        motor = MOTOR_NAMES[int(frng.integers(len(MOTOR_NAMES)))]
+        weak = float(np.round(frng.uniform(*preset.weak_scale), 3))
+        if kind is not None:
+            spec = replace(spec, fault=kind, fault_motor=motor if kind is not FaultKind.LOST else None,
+                           weak_scale=weak if kind is FaultKind.WEAK else spec.weak_scale)
+        if spec.gait.lost_leg is not pose:
+            spec = replace(spec, gait=replace(spec.gait, lost_leg=pose))
+        specs.append(spec)
     return specs
 
 
@@ -309,20 +377,22 @@ def _run_ray(specs: list[TrialSpec], jobs: int, address: str | None, with_motors
             ray.shutdown()
 
 
-def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
-                     executor: str = "local", address: str | None = None, progress: bool = False,
-                     lost_leg: StumpPose | str | None = None, fmt: str = "text",
+def simulate_dataset(out_dir, *, preset: str | Preset | ZooPreset | FaultPreset = "quick", seed: int = 0,
+                     jobs: int = 1, clean: bool = False, executor: str = "local", address: str | None = None,
+                     progress: bool = False, lost_leg: StumpPose | str | None = None, fmt: str = "text",
                      gaits: Iterable[str | GaitKind] | None = None) -> Path:
     """Simulate a preset into ``out_dir``: trial files, ``manifest.csv``, ``validation.json``; returns ``out_dir``.
 
-    ``fmt``: ``text`` (serial logs) or ``rosbag2`` (one MCAP-storage bag folder per trial)."""
+    ``fmt``: ``text`` (serial logs) or ``rosbag2`` (one MCAP-storage bag folder per trial). ``preset``: a name of
+    :data:`PRESETS`, or a preset object (a custom size, e.g. for tests)."""
     if fmt not in FORMATS:
         raise SimulationError(f"unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
-    if preset not in PRESETS:
+    if isinstance(preset, str) and preset not in PRESETS:
         raise SimulationError(f"unknown preset {preset!r} (choose from {', '.join(sorted(PRESETS))})")
     if executor not in ("local", "ray"):
         raise SimulationError(f"unknown executor {executor!r} (choose local or ray)")
     specs = preset_specs(preset, seed=seed, clean=clean, lost_leg=lost_leg, gaits=gaits)  # checks them first
+    pr = PRESETS[preset] if isinstance(preset, str) else preset
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     by_index = {s.index: s for s in specs}
@@ -330,11 +400,16 @@ def simulate_dataset(out_dir, *, preset: str = "quick", seed: int = 0, jobs: int
     results = _run_local(specs, jobs, bag) if executor == "local" else _run_ray(specs, jobs, address, bag)
     summaries, wall = write_results(
         results, lambda index, data, motors: _write_trial(out / trial_relpath(by_index[index], fmt), data, fmt, motors),
-        total=len(specs), desc=f"simulate {preset}", progress=progress)
-    write_manifest(out / "manifest.csv", _manifest_rows(specs, summaries, fmt))
+        total=len(specs), desc=f"simulate {pr.name}", progress=progress)
+    if isinstance(pr, FaultPreset):
+        for spec in specs:  # every trial says its kind (empty when intact)
+            summaries[spec.index].update(fault_fields(spec))
+        write_csv(out / "manifest.csv", _fault_manifest_rows(specs, summaries, fmt))
+    else:
+        write_manifest(out / "manifest.csv", _manifest_rows(specs, summaries, fmt))
     if any(spec.label is not None for spec in specs):
         _write_trials_sidecar(out / TRIALS_SIDECAR, specs, summaries, fmt)
-    report = _dataset_report(specs, summaries, preset=preset, seed=seed, clean=clean, lost_leg=lost_leg)
+    report = _dataset_report(specs, summaries, preset=pr, seed=seed, clean=clean, lost_leg=lost_leg)
     write_json(out / "validation.json", report, sort_keys=True)
     write_json(out / "timing.json", timing_report(summaries, wall_s=wall, jobs=jobs, executor=executor, steps=True))
     return out
@@ -346,14 +421,31 @@ def _manifest_rows(specs: list[TrialSpec], summaries: dict[int, dict], fmt: str)
              "policy": spec.policy_label, "fault_time_ms": spec.fault_time_ms} for spec in specs]
 
 
-def _dataset_report(specs: list[TrialSpec], summaries: dict[int, dict], *, preset: str, seed: int, clean: bool,
-                    lost_leg: StumpPose | str | None) -> dict:
-    """``validation.json``: the validation summary, the run's settings, a zoo preset's per-gait summary."""
-    report = validation_summary([summaries[s.index] for s in specs])
-    report["preset"] = preset
+#: A fault-kind preset's manifest: the spec's columns, then the fault's kind and motor (empty when intact or lost).
+FAULT_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_motor")
+
+
+def _fault_manifest_rows(specs: list[TrialSpec], summaries: dict[int, dict], fmt: str) -> list[list]:
+    rows: list[list] = [list(FAULT_MANIFEST_COLUMNS)]
+    for spec, row in zip(specs, _manifest_rows(specs, summaries, fmt), strict=True):
+        f = fault_fields(spec)
+        row.update(fault=f["fault"], fault_motor=f["fault_motor"])
+        rows.append(["" if row.get(c) is None else str(row[c]) for c in FAULT_MANIFEST_COLUMNS])
+    return rows
+
+
+def _dataset_report(specs: list[TrialSpec], summaries: dict[int, dict], *, preset: Preset | ZooPreset | FaultPreset,
+                    seed: int, clean: bool, lost_leg: StumpPose | str | None) -> dict:
+    """``validation.json``: the validation summary, the run's settings, a zoo preset's per-gait summary, a
+    fault-kind preset's per-kind groups."""
+    if isinstance(preset, FaultPreset):
+        report = fault_validation([summaries[s.index] for s in specs])
+    else:
+        report = validation_summary([summaries[s.index] for s in specs])
+    report["preset"] = preset.name
     report["seed"] = seed
     report["clean"] = clean
-    if isinstance(PRESETS[preset], ZooPreset):
+    if isinstance(preset, ZooPreset):
         report["lost_leg"] = "mixed" if lost_leg is None else StumpPose(lost_leg).value
         report["zoo"] = zoo_summary([summaries[s.index] for s in specs])
         report["ok"] = bool(report["ok"] and all(z["ok"] for z in report["zoo"].values()))
@@ -426,6 +518,26 @@ def validation_summary(summaries: Iterable[dict]) -> dict:
             "trials": [{k: v for k, v in s.items() if k not in ("wall_s",)} for s in summaries]}
 
 
+#: The kind groups of a fault-kind preset's validation, in report order.
+FAULT_GROUPS = ("N", *(k.value for k in MINITAUR_FAULT_KINDS), *(k.value + "@midrun" for k in MINITAUR_FAULT_KINDS))
+
+
+def fault_validation(summaries: Iterable[dict]) -> dict:
+    """A fault-kind preset's ``validation.json``: the pronk presets' summary (per condition, their checks) over
+    the intact and lost-limb trials, so each keeps its meaning; ``kinds``: per kind, whole-trial and mid-run
+    (``weak@midrun``...), the upright share, speed ratio, hop frequency and RMS currents, as the A1's groups;
+    ``trials``: every trial."""
+    summaries = list(summaries)
+    report = validation_summary([s for s in summaries if s["fault"] in ("", FaultKind.LOST.value)])
+    groups: dict[str, list[dict]] = {}
+    for s in summaries:
+        key = "N" if not s["fault"] else s["fault"] + ("@midrun" if s["midrun"] else "")
+        groups.setdefault(key, []).append(s)
+    report["kinds"] = {k: _group_stats(groups[k]) for k in FAULT_GROUPS if k in groups}
+    report["trials"] = [{k: v for k, v in s.items() if k != "wall_s"} for s in summaries]
+    return report
+
+
 def _group_key(s: dict) -> str:
     if s["condition"] == "N":
         return "N"
@@ -471,6 +583,12 @@ def format_validation(report: dict) -> str:
         lines.append(f"{name:<12} {g['trials']:>3} {g['upright_share']:>8.2f} {ratio:>8} {hop:>7}  {rms}")
     for name, c in report["checks"].items():
         lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
+    if "kinds" in report:
+        lines.append(f"{'fault kind':<14} {'n':>3} {'upright':>8} {'v/v_cmd':>8} {'hop Hz':>7}")
+        for name, g in report["kinds"].items():
+            ratio = "-" if g["speed_ratio_mean"] is None else f"{g['speed_ratio_mean']:.2f}"
+            hop = "-" if g["hop_frequency_hz_mean"] is None else f"{g['hop_frequency_hz_mean']:.2f}"
+            lines.append(f"{name:<14} {g['trials']:>3} {g['upright_share']:>8.2f} {ratio:>8} {hop:>7}")
     for gait, z in report.get("zoo", {}).items():
         lines.append(f"gait {gait}:")
         for name, g in z["groups"].items():

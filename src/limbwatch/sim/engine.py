@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from limbwatch.errors import SimulationError
-from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.limbs import ARRAY_ORDER, Condition, FaultKind, Limb
 from limbwatch.sim import kinematics as kin
 from limbwatch.sim import motor as mot
 from limbwatch.sim.cyclic import CYCLIC_GAITS, CyclicGaitController, GaitKind
@@ -56,6 +56,10 @@ MOTOR_CHANNELS: tuple[Channel, ...] = (
 )
 #: Body "up" component below which the robot counts as fallen.
 FALLEN_UP_Z = 0.5
+#: The fault kinds of the Minitaur (a leg has no lower link of its own to lose apart from its knee closure).
+MINITAUR_FAULT_KINDS = (FaultKind.LOST, FaultKind.WEAK, FaultKind.LOCKED)
+#: A leg's two hip motors, in the order of the motor arrays (``2 * leg + k``).
+MOTOR_NAMES = ("alpha", "beta")
 
 
 @dataclass(frozen=True)
@@ -124,8 +128,31 @@ class TrialSpec(TrialTimeline):
     latency_steps: int = 0
     #: The manifest's ``policy`` column; ``None``: the pronk's stepping policy (``fixed``/``raibert``).
     label: str | None = None
+    #: What is wrong with the condition's limb (:data:`MINITAUR_FAULT_KINDS`); ``None``: it is lost (the presets
+    #: from before fault kinds, whose manifest has no ``fault`` column).
+    fault: FaultKind | None = None
+    #: The faulty motor of a ``weak`` or ``locked`` fault: ``alpha`` or ``beta`` (:data:`MOTOR_NAMES`).
+    fault_motor: str | None = None
+    #: A ``weak`` motor's driver current limit, as a share of its rating (:data:`limbwatch.sim.motor.RATED_CURRENT_A`).
+    weak_scale: float = 0.4
+    #: The pronk runs the spare gait for this limb from the start (``PronkController.set_spare``).
+    spare: Limb | None = None
 
     def __post_init__(self):
+        if self.fault is not None:
+            if self.condition.limb is None:
+                raise SimulationError(f"an intact trial has no fault kind (got {self.fault.value})")
+            if self.fault not in MINITAUR_FAULT_KINDS:
+                raise SimulationError(f"the Minitaur has the fault kinds "
+                                      f"{', '.join(k.value for k in MINITAUR_FAULT_KINDS)}, not {self.fault.value}")
+            if self.fault is not FaultKind.LOST and self.fault_motor not in MOTOR_NAMES:
+                raise SimulationError(f"a {self.fault.value} fault needs fault_motor alpha or beta, "
+                                      f"got {self.fault_motor!r}")
+        if not 0.0 < self.weak_scale <= 1.0:
+            raise SimulationError(f"weak_scale must be in (0, 1], got {self.weak_scale}")
+        if self.spare is not None and (self.gait_kind is not GaitKind.PRONK or self.controller_aware):
+            raise SimulationError("the spare gait is the quadrupedal pronk's: it needs gait_kind pronk and no "
+                                  "tripedal gait")
         if self.gait_kind is not GaitKind.PRONK and self.tripedal and self.lost_limb is not None \
                 and not self.is_midrun:
             raise SimulationError(f"the {self.gait_kind.value} gait has no tripedal recovery gait: a lost-limb "
@@ -144,12 +171,26 @@ class TrialSpec(TrialTimeline):
         return self.lost_limb is not None and self.tripedal and not self.is_midrun
 
     @property
+    def fault_kind(self) -> FaultKind | None:
+        """The fault of the condition's limb (``lost`` unless ``fault`` says otherwise); ``None`` when intact."""
+        if self.condition.limb is None:
+            return None
+        return FaultKind.LOST if self.fault is None else self.fault
+
+    @property
     def lost_limb(self) -> Limb | None:
-        return self.condition.limb
+        return self.condition.limb if self.fault_kind is FaultKind.LOST else None
+
+    @property
+    def fault_motor_index(self) -> int | None:
+        """Index of the weak or locked motor in the (8,) motor arrays (legs in array order, alpha, beta)."""
+        if self.fault_kind not in (FaultKind.WEAK, FaultKind.LOCKED):
+            return None
+        return 2 * ARRAY_ORDER.index(self.condition.limb) + MOTOR_NAMES.index(self.fault_motor)
 
     @property
     def has_fault(self) -> bool:
-        return self.lost_limb is not None
+        return self.condition.limb is not None
 
     @property
     def gait_start_s(self) -> float:
@@ -184,7 +225,7 @@ def make_controller(spec: TrialSpec):
     """The gait controller of ``spec`` (the pronk's tripedal gait when the controller knows the lost limb)."""
     if spec.gait_kind is GaitKind.PRONK:
         return PronkController(spec.gait, spec.policy, spec.speed_mps,
-                               lost=spec.lost_limb if spec.controller_aware else None)
+                               lost=spec.lost_limb if spec.controller_aware else None, spare=spec.spare)
     return CyclicGaitController(CYCLIC_GAITS[spec.gait_kind], spec.speed_mps)
 
 
@@ -194,6 +235,7 @@ class TrialControl:
     def __init__(self, controller: PronkController):
         self._controller = controller
         self.switches: list[tuple[float, Limb | None]] = []
+        self.spare_switches: list[tuple[float, Limb | None]] = []
         self._time_s = 0.0
         #: The body's position (world frame, m) at the current tick (read-only, for closed-loop reports).
         self.body_position_m: np.ndarray | None = None
@@ -202,6 +244,17 @@ class TrialControl:
         """Switch the gait to tripedal pronking without ``limb`` now (``None``: quadrupedal)."""
         self._controller.set_tripedal(limb)
         self.switches.append((self._time_s, limb))
+
+    def set_spare(self, limb: Limb | None) -> None:
+        """Switch to the spare gait for ``limb`` now (the quadrupedal pronk with a reduced load share on it;
+        ``None``: the plain pronk). Recorded in :attr:`spare_switches`, not in :attr:`switches` (the tripedal
+        switches)."""
+        self._controller.set_spare(limb)
+        self.spare_switches.append((self._time_s, limb))
+
+    @property
+    def spared_limb_assumed(self) -> Limb | None:
+        return getattr(self._controller, "spare", None)
 
     def set_speed_scale(self, scale: float) -> None:
         """Command ``scale`` (0 < scale <= 1) times the trial's forward speed from now on.
@@ -254,6 +307,8 @@ class TrialRun:
             "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
             "steps": self.steps,
         }
+        if self.spec.fault is not None or self.spec.spare is not None:
+            out.update(fault_fields(self.spec))
         if self.spec.label is None:
             return out
         sp = self.spec
@@ -269,6 +324,15 @@ class TrialRun:
             "latency_ms": round(sp.latency_steps * sp.physics.dt_s * 1000.0, 3),
         })
         return out
+
+
+def fault_fields(spec: TrialSpec) -> dict:
+    """What a trial's summary says of its fault kind (empty strings when intact, as the manifest writes them)."""
+    kind = spec.fault_kind
+    return {"fault": "" if kind is None else kind.value,
+            "fault_motor": spec.fault_motor if kind in (FaultKind.WEAK, FaultKind.LOCKED) else "",
+            "weak_scale": spec.weak_scale if kind is FaultKind.WEAK else None,
+            "spare": "" if spec.spare is None else spec.spare.name}
 
 
 class _Sensors:
@@ -326,6 +390,8 @@ def _run(p, cid: int, spec: TrialSpec, on_tick: TickCallback | None, on_step: St
     control = TrialControl(ctl)
     plant = mot.MotorParams(battery_v=spec.battery_v, strength=np.asarray(spec.motor_strength))
     stepper = _Stepper(robot, ctl, plant, int(spec.latency_steps))
+    if spec.fault_kind is FaultKind.WEAK and not spec.is_midrun:
+        _start_fault(spec, stepper)  # a weak motor for the whole trial: weak from the first step
     values, motors, stats, hops = _integrate(spec, plan, stepper, _Sensors(spec), control, on_tick, on_step)
     _fill_standing(spec, plan, values, motors)
     times, present = _log_times(spec, plan.tick_t)
@@ -400,7 +466,31 @@ def _place_robot(cid: int, spec: TrialSpec, ctl) -> MinitaurRobot:
                           body_mass_scale=spec.body_mass_scale)
     if spec.lost_limb is not None and not spec.is_midrun:
         robot.lose_leg(spec.lost_limb)
+    if spec.fault_kind is FaultKind.LOCKED and not spec.is_midrun:
+        # A motor seized before the trial holds the angle it seized at: the robot is placed in its stand pose
+        # (and settles, stands, pronks) with that shaft fixed at the stand pose's angle.
+        robot.lock_motor(spec.fault_motor_index)
     return robot
+
+
+def weak_current_limits(spec: TrialSpec) -> np.ndarray:
+    """The (8,) driver current limits (A) of a trial with a weak motor: ``weak_scale`` of the rating on it, none
+    (infinite) on the others."""
+    lim = np.full(8, np.inf)
+    lim[spec.fault_motor_index] = spec.weak_scale * mot.RATED_CURRENT_A
+    return lim
+
+
+def _start_fault(spec: TrialSpec, stepper: _Stepper) -> None:
+    """The fault strikes now (a mid-run fault's step, or a whole-trial weak motor's first): the leg is lost, the
+    motor seizes at its angle of the moment, or the weak motor's driver limit drops to ``weak_scale``."""
+    kind = spec.fault_kind
+    if kind is FaultKind.LOST:
+        stepper.robot.lose_leg(spec.lost_limb)
+    elif kind is FaultKind.LOCKED:
+        stepper.robot.lock_motor(spec.fault_motor_index)
+    elif kind is FaultKind.WEAK:
+        stepper.plant = replace(stepper.plant, current_limit_a=weak_current_limits(spec))
 
 
 class _Stepper:
@@ -461,7 +551,7 @@ def _integrate(spec: TrialSpec, plan: _StepPlan, stepper: _Stepper, sensors: _Se
         if k == plan.gait_stop_step:
             ctl.stop()
         if k == plan.fault_step:
-            robot.lose_leg(spec.lost_limb)
+            _start_fault(spec, stepper)
         q, dq, b = stepper.step(t_ctl)
         t_ctl += dt
         current = stepper.current
@@ -559,5 +649,5 @@ def simulate_trial(spec: TrialSpec) -> Trial:
     return run_trial(spec).trial
 
 
-__all__ = ["MOTOR_CHANNELS", "TrialSpec", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
+__all__ = ["MINITAUR_FAULT_KINDS", "MOTOR_CHANNELS", "MOTOR_NAMES", "TrialSpec", "fault_fields", "weak_current_limits", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
            "simulate_trial", "random_spec"]

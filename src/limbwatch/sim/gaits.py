@@ -44,6 +44,11 @@ true tripedal pronk with a force-controlled stance (the three legs' vertical
 forces solved for total force, roll and pitch moments) is
 :meth:`PronkController._tripedal_stance`, used when ``tripod_bounce`` is off; it
 was not stable enough to ship (see docs/simulator.md).
+
+For a weak motor the controller runs the *spare gait*
+(:meth:`PronkController.set_spare`, also switchable while running): the
+quadrupedal pronk with a reduced load share on one leg (a softer, shorter
+thrust on it, the other three thrusting a little more).
 """
 
 from __future__ import annotations
@@ -178,6 +183,9 @@ class GaitParams:
     # The lost leg's motors under the tripedal gait (see StumpPose).
     lost_leg: StumpPose = StumpPose.STOW
     stow_extension_m: float = 0.12
+    # The spare gait (PronkController.set_spare): the spared leg's radial stiffness in stance and its thrust
+    # extension scaled by this share; the other three legs' thrust extension raised to keep the total.
+    spare_load_share: float = 0.5
 
 
 @dataclass
@@ -243,7 +251,10 @@ class GaitInput:
 class PronkController:
     """The pronking state machine; one instance per trial."""
 
-    def __init__(self, params: GaitParams, policy: Policy, speed_mps: float, *, lost: Limb | None = None):
+    def __init__(self, params: GaitParams, policy: Policy, speed_mps: float, *, lost: Limb | None = None,
+                 spare: Limb | None = None):
+        if lost is not None and spare is not None:
+            raise ValueError("a pronk controller runs the tripedal gait or the spare gait, not both")
         self.g = params
         self.policy = policy
         self.speed_cmd_mps = float(speed_mps)
@@ -262,13 +273,20 @@ class PronkController:
         self._lost_j: int | None = None
         self.active = np.ones(4, dtype=bool)
         self.thrust_share = np.ones(4)
+        self.spare: Limb | None = None
+        #: Per leg: the radial stiffness in stance relative to the gait's (the spare gait lowers the spared leg's).
+        self.stance_stiffness = np.ones(4)
         self.set_tripedal(lost)
+        if spare is not None:
+            self.set_spare(spare)
 
     # -- run-time switches --------------------------------------------------------------------
     def set_tripedal(self, lost: Limb | None) -> None:
         """Run the tripedal pronk without ``lost`` from now on (``None``: the quadrupedal pronk)."""
         g = self.g
         self.lost = lost
+        self.spare = None
+        self.stance_stiffness = np.ones(4)
         self._lost_j = None if lost is None else ARRAY_ORDER.index(lost)
         self.active = np.ones(4, dtype=bool)
         share = np.ones(4)
@@ -287,6 +305,30 @@ class PronkController:
             neighbours = self.active & (np.arange(4) != diag)
             self.lean_rad = np.where(neighbours, g.tripedal_lean_rad * FRONT_SIGN[j], 0.0)
             self.lean_rad[diag] = g.tripedal_diagonal_lean_rad * FRONT_SIGN[j]
+
+    def set_spare(self, limb: Limb | None) -> None:
+        """Run the quadrupedal pronk sparing ``limb`` from now on (``None``: the plain pronk): the spare gait.
+
+        The pronk's legs are springs in stance (a PD on the extension) that thrust toward a target extension;
+        the spare gait scales the spared leg's stance stiffness (compression and thrust) and its thrust
+        extension (above the touchdown extension) by ``spare_load_share``, and raises the other three legs'
+        thrust extension by a third of what the spared leg gives up each, so the summed thrust set point stays
+        the plain pronk's. Flight, touchdown angles and standing are the pronk's. For a weak motor: its leg
+        still works, with less of the body's weight put on it (:attr:`limbwatch.verdict.Gait.SPARE_LF`...).
+        """
+        self.set_tripedal(None)
+        if limb is None:
+            return
+        s = float(self.g.spare_load_share)
+        if not 0.0 < s <= 1.0:
+            raise ValueError(f"spare_load_share must be in (0, 1], got {s}")
+        j = ARRAY_ORDER.index(limb)
+        self.spare = limb
+        share = np.full(4, 1.0 + (1.0 - s) / 3.0)
+        share[j] = s
+        self.thrust_share = share
+        self.stance_stiffness = np.ones(4)
+        self.stance_stiffness[j] = s
 
     def start(self, t_s: float) -> None:
         """Leave standing: the first thrust comes from the standing crouch."""
@@ -380,9 +422,10 @@ class PronkController:
                 dt_phase + self._compression_s)
         if self.lost is not None:
             return self._tripedal_stance(s, phase, dt_phase, theta_ref)
+        stiff = self.stance_stiffness if self.spare is not None else ones
         if phase is Phase.COMPRESSION:
             r_set = g.touchdown_extension_m * ones
-            cmd = LegCommand(r_set, theta_ref, g.kp_psi_compression * ones, g.kd_psi_compression * ones,
+            cmd = LegCommand(r_set, theta_ref, g.kp_psi_compression * stiff, g.kd_psi_compression * ones,
                              g.kp_theta_stance * ones, g.kd_theta_stance * ones, pitch_fix * ones)
             bottom = float(np.mean(s.dr_mps[act])) >= 0.0 and dt_phase > 0.01
             if bottom or dt_phase > g.max_compression_s:
@@ -394,6 +437,8 @@ class PronkController:
         r_top = g.touchdown_extension_m + (top - g.touchdown_extension_m) * self.thrust_share
         r_set = np.where(act, r_top + level, g.touchdown_extension_m)
         kp = np.where(act, g.kp_psi_thrust, g.kp_psi_flight)
+        if self.spare is not None:
+            kp = kp * stiff
         cmd = LegCommand(r_set, theta_ref, kp, g.kd_psi_thrust * ones, g.kp_theta_stance * ones,
                          g.kd_theta_stance * ones, pitch_fix * ones)
         self._lift_off_when(float(np.mean(s.r_m[act])) >= g.liftoff_extension_m, s, dt_phase)

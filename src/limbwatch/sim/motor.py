@@ -15,6 +15,12 @@ or a fast-turning motor (back-EMF) caps the current the controller can get.
 The controller computes the duty from a torque command with the *nominal* motor
 model (its own belief), while the plant uses the trial's actual battery voltage and
 motor strength: the current logged is the plant's winding current.
+
+The motor's rating is the end of its measured curve, :data:`RATED_CURRENT_A` (60 A, 3.5 N·m):
+the controller's inverse model never asks for more (:func:`current_for_torque` clamps there).
+A driver current limit (``MotorParams.current_limit_a``, a weak motor's: 30-50 % of the
+rating) clips the winding current the plant reaches, as a current-mode driver does; without
+it (the default) only the supply and the back-EMF bound the current.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ def _clip(x, lo, hi):
 #: Current-torque curve of the Minitaur motors (PyBullet's ``motor.py``): amps -> N·m.
 CURRENT_TABLE_A = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
 TORQUE_TABLE_NM = (0.0, 1.0, 1.9, 2.45, 3.0, 3.25, 3.5)
+#: The motor's rating: the last point of its current-torque curve (A). A weak motor's driver limit is a share of it.
+RATED_CURRENT_A = CURRENT_TABLE_A[-1]
 #: The drivers clip the net voltage at 50 V.
 VOLTAGE_CLIPPING_V = 50.0
 
@@ -45,6 +53,8 @@ class MotorParams:
     #: Multiplies the torque the winding current produces (motor-to-motor spread, wear).
     strength: float = 1.0
     viscous_damping_nm_s_per_rad: float = 0.0
+    #: The driver's current limit (A; scalar or per motor); ``None``: no limit but the supply's (intact motors).
+    current_limit_a: float | np.ndarray | None = None
 
     @property
     def stall_current_a(self) -> float:
@@ -80,7 +90,10 @@ def winding_current(duty, omega_rad_s, params: MotorParams = NOMINAL_MOTOR):
     v_net = duty * params.battery_v - (params.torque_constant_nm_per_a
                                        + params.viscous_damping_nm_s_per_rad) * np.asarray(omega_rad_s)
     v_net = _clip(v_net, -VOLTAGE_CLIPPING_V, VOLTAGE_CLIPPING_V)
-    return v_net / params.resistance_ohm
+    i = v_net / params.resistance_ohm
+    if params.current_limit_a is not None:
+        i = _clip(i, -params.current_limit_a, params.current_limit_a)
+    return i
 
 
 def duty_for_torque(torque_nm, omega_rad_s, params: MotorParams = NOMINAL_MOTOR):

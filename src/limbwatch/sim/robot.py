@@ -52,6 +52,8 @@ HIP_Y_M = {Limb.LF: 0.13, Limb.LB: 0.13, Limb.RF: -0.13, Limb.RB: -0.13}
 #: The mass and inertia left on a lost leg's links (PyBullet treats mass 0 as static).
 LOST_LINK_MASS_KG = 1e-4
 LOST_LINK_INERTIA = (1e-8, 1e-8, 1e-8)
+#: The holding torque of a seized motor's jam (N·m): far beyond the motor's 3.5 N·m, so the shaft does not move.
+LOCK_FORCE_NM = 500.0
 
 
 @dataclass(frozen=True)
@@ -207,6 +209,8 @@ class MinitaurRobot:
         for j, limb in enumerate(ARRAY_ORDER):
             self._reset_leg(limb, r0, float(start_leg_angles_rad[j]))
         self.lost: set[Limb] = set()
+        #: Seized motors: index in the (8,) motor arrays (legs in array order, alpha, beta) -> the held joint angle.
+        self.locked: dict[int, float] = {}
         self._link_leg = {link: j for j, limb in enumerate(ARRAY_ORDER) for link in self.leg_link_ids[limb][2:]}
 
     # -- set-up -------------------------------------------------------------------------------
@@ -258,10 +262,30 @@ class MinitaurRobot:
 
     # -- actuation ----------------------------------------------------------------------------
     def apply_motor_torques(self, torque_nm: np.ndarray) -> None:
-        """Apply SDK-sense torques (8,) to the motors for the next step."""
-        self.p.setJointMotorControlArray(self.body, self.motor_ids, self.p.TORQUE_CONTROL,
-                                         forces=(np.asarray(torque_nm) * self.direction).tolist(),
-                                         physicsClientId=self.cid)
+        """Apply SDK-sense torques (8,) to the motors for the next step (a seized motor's shaft is held by its
+        jam, :meth:`lock_motor`, whatever its winding's torque: the jam takes it)."""
+        forces = (np.asarray(torque_nm) * self.direction).tolist()
+        if not self.locked:
+            self.p.setJointMotorControlArray(self.body, self.motor_ids, self.p.TORQUE_CONTROL, forces=forces,
+                                             physicsClientId=self.cid)
+            return
+        free = [k for k in range(8) if k not in self.locked]
+        self.p.setJointMotorControlArray(self.body, [self.motor_ids[k] for k in free], self.p.TORQUE_CONTROL,
+                                         forces=[forces[k] for k in free], physicsClientId=self.cid)
+
+    def lock_motor(self, k: int) -> float:
+        """Seize motor ``k`` (index in the (8,) motor arrays) at its angle of the moment, as a jammed bearing
+        or gearbox does: a position constraint of :data:`LOCK_FORCE_NM` holds the shaft (the A1's
+        ``locked`` fault, the same way). Returns the held angle (SDK sense, rad)."""
+        if k in self.locked:
+            return self.locked[k] * float(self.direction[k])
+        p, cid = self.p, self.cid
+        joint = self.motor_ids[k]
+        angle = float(p.getJointState(self.body, joint, physicsClientId=cid)[0])
+        self.locked[k] = angle
+        p.setJointMotorControl2(self.body, joint, p.POSITION_CONTROL, targetPosition=angle, targetVelocity=0.0,
+                                positionGain=1.0, velocityGain=1.0, force=LOCK_FORCE_NM, physicsClientId=cid)
+        return angle * float(self.direction[k])
 
     def step(self) -> None:
         self.p.stepSimulation(physicsClientId=self.cid)
