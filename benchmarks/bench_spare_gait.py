@@ -41,20 +41,26 @@ def measure(spec: TrialSpec, leg: Limb) -> dict:
     j = ARRAY_ORDER.index(leg)
     m = spec.fault_motor_index
     limit = weak_current_limits(spec)[m] if m is not None else None
-    acc = {"n": 0, "at_limit": 0, "weak_sq": 0.0}
+    acc = {"n": 0, "at_limit": 0, "weak_sq": 0.0, "yaw": [], "pos": []}
+    n_gait = int(round(spec.gait_s / spec.physics.dt_s))
 
     def on_step(k, robot, ctl, body, q, dq, current):
-        if 0 <= k < int(round(spec.gait_s / spec.physics.dt_s)) and m is not None:
-            acc["n"] += 1
-            acc["weak_sq"] += float(current[m] ** 2)
-            acc["at_limit"] += int(abs(current[m]) >= limit - 1e-9)
+        if 0 <= k < n_gait:
+            if k % 10 == 0:
+                acc["yaw"].append(body.yaw_rad)
+            if m is not None:
+                acc["n"] += 1
+                acc["weak_sq"] += float(current[m] ** 2)
+                acc["at_limit"] += int(abs(current[m]) >= limit - 1e-9)
 
     run = run_trial(spec, on_step=on_step)
     out = {"index": spec.index, "limb": leg.name, "motor": spec.fault_motor or "",
            "weak_scale": spec.weak_scale if m is not None else None, "spare": spec.spare is not None,
            "upright": run.upright, "speed_ratio": run.forward_speed_mps / spec.speed_mps,
            "distance_m": run.distance_m,
-           "leg_rms_a": float(run.rms_current_a[j]), "others_rms_a": float(np.mean(np.delete(run.rms_current_a, j)))}
+           "leg_rms_a": float(run.rms_current_a[j]), "others_rms_a": float(np.mean(np.delete(run.rms_current_a, j))),
+           # How far the heading turned over the gait (rad, unwrapped): a gait that curves covers less ground.
+           "yaw_change_rad": float(abs(np.unwrap(acc["yaw"])[-1] - acc["yaw"][0])) if acc["yaw"] else 0.0}
     if m is not None and acc["n"]:
         out["weak_rms_a"] = float(np.sqrt(acc["weak_sq"] / acc["n"]))
         out["weak_at_limit_share"] = acc["at_limit"] / acc["n"]
@@ -67,7 +73,8 @@ def _table(rows: list[dict]) -> dict:
            "speed_ratio_mean": float(np.mean([r["speed_ratio"] for r in up])) if up else None,
            "distance_m_mean": float(np.mean([r["distance_m"] for r in rows])),
            "leg_rms_a_mean": float(np.mean([r["leg_rms_a"] for r in rows])),
-           "others_rms_a_mean": float(np.mean([r["others_rms_a"] for r in rows]))}
+           "others_rms_a_mean": float(np.mean([r["others_rms_a"] for r in rows])),
+           "yaw_change_rad_mean": float(np.mean([r["yaw_change_rad"] for r in rows]))}
     if all("weak_rms_a" in r for r in rows):
         agg["weak_rms_a_mean"] = float(np.mean([r["weak_rms_a"] for r in rows]))
         agg["weak_at_limit_share_mean"] = float(np.mean([r["weak_at_limit_share"] for r in rows]))
@@ -81,8 +88,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--unbalanced", action="store_true",
+                    help="the spared leg alone gives up load (GaitParams.spare_balanced off)")
+    ap.add_argument("--share", type=float, default=None, help="GaitParams.spare_load_share (default the gait's)")
     args = ap.parse_args(argv)
     weak = weak_trials(args.trials, args.gait_s, args.seed)
+    gp = weak[0].gait
+    if args.unbalanced or args.share is not None:
+        gp = replace(gp, spare_balanced=not args.unbalanced,
+                     spare_load_share=gp.spare_load_share if args.share is None else args.share)
+        weak = [replace(s, gait=gp) for s in weak]
     intact = [replace(s, condition=Condition.N, fault=None, fault_motor=None) for s in weak[:4]]
     runs = ([*weak, *(replace(s, spare=s.condition.limb) for s in weak)]
             + [replace(s, spare=w.condition.limb) for s, w in zip(intact, weak[:4], strict=True)] + intact)
@@ -102,12 +117,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<13} n={t['trials']:>2} upright {t['upright_share']:.2f} v/v_cmd "
               f"{t['speed_ratio_mean'] if t['speed_ratio_mean'] is None else round(t['speed_ratio_mean'], 3)} "
               f"distance {t['distance_m_mean']:.2f} m, (spared) leg RMS {t['leg_rms_a_mean']:.1f} A, "
-              f"others {t['others_rms_a_mean']:.1f} A{extra}")
+              f"others {t['others_rms_a_mean']:.1f} A, heading turned {t['yaw_change_rad_mean']:.2f} rad{extra}")
     for p, s in zip(plain, spare, strict=True):
         print(f"  trial {p['index']:>3} {p['limb']} {p['motor']:<5} x{p['weak_scale']:.2f}: plain up={int(p['upright'])} "
               f"v/v={p['speed_ratio']:.2f} d={p['distance_m']:.2f} at-limit={p['weak_at_limit_share']:.3f} | spare "
               f"up={int(s['upright'])} v/v={s['speed_ratio']:.2f} d={s['distance_m']:.2f} "
-              f"at-limit={s['weak_at_limit_share']:.3f}")
+              f"at-limit={s['weak_at_limit_share']:.3f} yaw {p['yaw_change_rad']:.2f}/{s['yaw_change_rad']:.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)

@@ -20,7 +20,7 @@ from limbwatch.limbs import ARRAY_ORDER, Condition, FaultKind, Limb
 from limbwatch.sim import motor as mot
 from limbwatch.sim.dataset import FAULT_MANIFEST_COLUMNS, PRESETS, FaultPreset, preset_specs, simulate_dataset
 from limbwatch.sim.engine import TrialSpec, random_spec, run_trial, weak_current_limits
-from limbwatch.sim.gaits import GaitParams, Policy, PronkController
+from limbwatch.sim.gaits import FRONT_SIGN, LEFT_SIGN, GaitParams, Policy, PronkController
 
 GAIT_S = 2.5
 FAULT_S = 1.2  # gait time of the mid-run faults
@@ -135,10 +135,11 @@ def test_the_spare_gait_puts_less_load_on_the_spared_leg(runs):
     _, plain, *_ = runs["intact"]
     spec, spare, k, q, cur = runs["spare"]
     j = ARRAY_ORDER.index(Limb.RF)
-    others = [i for i in range(4) if i != j]
-    # The spared leg's RMS current (its stance thrust) drops; the others carry what it gives up.
+    share = PronkController(spec.gait, spec.policy, spec.speed_mps, spare=Limb.RF).thrust_share
+    up = share > 1.0  # the legs that take up what the spared ones give up
+    # The spared leg's RMS current (its stance thrust) drops; the legs that take up the load carry more.
     assert spare.rms_current_a[j] < 0.85 * plain.rms_current_a[j]
-    assert np.mean(spare.rms_current_a[others]) > np.mean(plain.rms_current_a[others])
+    assert up.any() and np.all(spare.rms_current_a[up] > plain.rms_current_a[up])
     assert spare.upright
 
 
@@ -149,6 +150,10 @@ def test_the_spare_gait_scales_the_spared_legs_thrust_set_point():
     assert ctl.thrust_share[j] == pytest.approx(g.spare_load_share)
     assert ctl.thrust_share.sum() == pytest.approx(4.0)  # the summed thrust set point is the plain pronk's
     assert ctl.stance_stiffness[j] == pytest.approx(g.spare_load_share)
+    # Balanced (the default): the diagonal (RF) is spared as much, so the set points put no roll or pitch moment.
+    assert ctl.thrust_share[ARRAY_ORDER.index(Limb.RF)] == pytest.approx(g.spare_load_share)
+    assert float(ctl.thrust_share @ FRONT_SIGN) == pytest.approx(0.0)
+    assert float(ctl.thrust_share @ LEFT_SIGN) == pytest.approx(0.0)
     ctl.set_tripedal(Limb.RF)  # a switch to the tripod ends the spare gait
     assert ctl.spare is None and ctl.stance_stiffness.tolist() == [1.0] * 4
     ctl.set_spare(None)

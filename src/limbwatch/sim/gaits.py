@@ -186,6 +186,9 @@ class GaitParams:
     # The spare gait (PronkController.set_spare): the spared leg's radial stiffness in stance and its thrust
     # extension scaled by this share; the other three legs' thrust extension raised to keep the total.
     spare_load_share: float = 0.5
+    # Balanced sparing: the spared leg's diagonal is spared as much and the other two take up the rest (2 - share
+    # each), so the thrust set points keep their sum and put no roll or pitch moment on the body.
+    spare_balanced: bool = True
 
 
 @dataclass
@@ -309,12 +312,15 @@ class PronkController:
     def set_spare(self, limb: Limb | None) -> None:
         """Run the quadrupedal pronk sparing ``limb`` from now on (``None``: the plain pronk): the spare gait.
 
-        The pronk's legs are springs in stance (a PD on the extension) that thrust toward a target extension;
-        the spare gait scales the spared leg's stance stiffness (compression and thrust) and its thrust
-        extension (above the touchdown extension) by ``spare_load_share``, and raises the other three legs'
-        thrust extension by a third of what the spared leg gives up each, so the summed thrust set point stays
-        the plain pronk's. Flight, touchdown angles and standing are the pronk's. For a weak motor: its leg
-        still works, with less of the body's weight put on it (:attr:`limbwatch.verdict.Gait.SPARE_LF`...).
+        The pronk's legs are springs in stance (a PD on the extension) that thrust toward a target extension.
+        The spare gait scales the spared leg's stance stiffness (compression and thrust) and its thrust
+        extension (above the touchdown extension) by ``spare_load_share`` (``s``). Balanced (the default,
+        ``spare_balanced``): its diagonal leg is spared as much and the two others take ``2 - s``, so the
+        summed set points are the plain pronk's and the uneven share puts no roll or pitch moment on the body;
+        otherwise only the spared leg gives up ``1 - s`` and the three others take a third of it each. Flight,
+        touchdown angles and standing are the pronk's; the pronk has no heading control, and an uneven load share
+        turns the robot (docs/simulator.md measures it). For a weak motor: its leg still works, with less of the
+        body's weight on it (:attr:`limbwatch.verdict.Gait.SPARE_LF`...).
         """
         self.set_tripedal(None)
         if limb is None:
@@ -324,11 +330,17 @@ class PronkController:
             raise ValueError(f"spare_load_share must be in (0, 1], got {s}")
         j = ARRAY_ORDER.index(limb)
         self.spare = limb
-        share = np.full(4, 1.0 + (1.0 - s) / 3.0)
-        share[j] = s
+        if self.g.spare_balanced:
+            diag = int(np.flatnonzero((FRONT_SIGN == -FRONT_SIGN[j]) & (LEFT_SIGN == -LEFT_SIGN[j]))[0])
+            share = np.full(4, 2.0 - s)
+            share[[j, diag]] = s
+            self.stance_stiffness = share.copy()
+        else:
+            share = np.full(4, 1.0 + (1.0 - s) / 3.0)
+            share[j] = s
+            self.stance_stiffness = np.ones(4)
+            self.stance_stiffness[j] = s
         self.thrust_share = share
-        self.stance_stiffness = np.ones(4)
-        self.stance_stiffness[j] = s
 
     def start(self, t_s: float) -> None:
         """Leave standing: the first thrust comes from the standing crouch."""
@@ -422,7 +434,9 @@ class PronkController:
                 dt_phase + self._compression_s)
         if self.lost is not None:
             return self._tripedal_stance(s, phase, dt_phase, theta_ref)
-        stiff = self.stance_stiffness if self.spare is not None else ones
+        stiff = ones
+        if self.spare is not None:
+            stiff = self.stance_stiffness
         if phase is Phase.COMPRESSION:
             r_set = g.touchdown_extension_m * ones
             cmd = LegCommand(r_set, theta_ref, g.kp_psi_compression * stiff, g.kd_psi_compression * ones,

@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "simulate",
         help="simulate Minitaur pronking trials (intact and with a lost limb) as gait logs",
         description="Simulate a dataset of gait logs on PyBullet's Minitaur: intact fore-aft pronking "
-        "and tripedal gaits with each limb lost (for the whole trial or from a mid-run fault), "
+        "and tripedal gaits with each limb lost (for the whole trial or from a mid-run fault; the faults "
+        "presets add a weak and a locked motor), "
         "written per the log spec with manifest.csv and validation.json. Same seed, same files.",
     )
     p.add_argument("--robot", choices=ROBOTS, default="minitaur",
@@ -29,7 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "of 60-120 s plus 20 mid-run faults; intact-hour: 120 intact trials, over an hour of "
                    "pronking, to measure false alarms per hour; tiny: 2 trials; zoo: pronk, bound, trot and "
                    "walk x all five conditions, whole-trial and mid-run, on varied ground with randomised "
-                   "robots (the policy column names the gait); zoo-quick: a small zoo (default quick)")
+                   "robots (the policy column names the gait); zoo-quick: a small zoo; faults-quick: the "
+                   "pronk with a lost limb, a weak motor and a locked motor, each limb x kind once and each "
+                   "kind once mid-run, 19 short trials (manifest columns fault, fault_motor); faults: the same "
+                   "with 20 intact, 3 per limb x kind, 4 mid-run per kind, 25-40 s of gait (default quick)")
     p.add_argument("--gaits", metavar="G1,G2",
                    help="with a zoo preset: only these gaits (comma-separated: pronk, bound, trot, walk)")
     p.add_argument("--out", type=Path, help="dataset folder to write (required unless only --preview)")
