@@ -13,6 +13,13 @@ nominal motor model, and the plant's DC motor model (the trial's battery
 voltage and motor strengths, back-EMF, current-torque saturation) gives the
 winding current (logged) and the shaft torque (applied).
 
+Faults (``TrialSpec.fault``, whole-trial or from ``fault_time_s``): a lost limb (the
+leg below its motors gone, :meth:`MinitaurRobot.lose_leg`), a weak motor (its
+driver's current limit at ``weak_scale`` of the rating: the plant clips its
+winding current) or a locked motor (its shaft seized by a stiff position
+constraint, :meth:`MinitaurRobot.lock_motor`; the driver still runs its PD into
+it, so its current is the motor model's for a stalled shaft).
+
 Standing is cheap: only the last ``PHYSICAL_STAND_S`` seconds before the gait
 and the first ``PHYSICAL_STAND_S`` after it are integrated; the rest of each
 standing period repeats the robot's settled state (averaged over 0.2 s) with
@@ -649,5 +656,6 @@ def simulate_trial(spec: TrialSpec) -> Trial:
     return run_trial(spec).trial
 
 
-__all__ = ["MINITAUR_FAULT_KINDS", "MOTOR_CHANNELS", "MOTOR_NAMES", "TrialSpec", "fault_fields", "weak_current_limits", "TrialRun", "TrialControl", "SensorNoise", "SerialArtefacts", "run_trial",
-           "simulate_trial", "random_spec"]
+__all__ = ["MINITAUR_FAULT_KINDS", "MOTOR_CHANNELS", "MOTOR_NAMES", "TrialSpec", "TrialRun", "TrialControl",
+           "SensorNoise", "SerialArtefacts", "run_trial", "simulate_trial", "random_spec", "fault_fields",
+           "weak_current_limits"]
