@@ -243,3 +243,14 @@ def test_same_seed_same_bytes(mini, tmp_path):
     assert len(files) == 4 + 2
     for f in files:
         assert (again / f).read_bytes() == (mini / f).read_bytes(), f
+
+
+def test_the_cli_offers_the_fault_presets(tmp_path, capsys):
+    from limbwatch.cli import main
+
+    # The preset is one of simulate's choices (argparse would exit 2 on an unknown one) and reaches the
+    # simulator, which refuses a zoo option for it before any trial runs (exit 4, nothing written).
+    assert main(["simulate", "--preset", "faults-quick", "--gaits", "trot", "--out", str(tmp_path / "x"),
+                 "--no-progress"]) == SimulationError.exit_code == 4
+    assert "pronk only" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
