@@ -48,7 +48,7 @@ was not stable enough to ship (see docs/simulator.md).
 For a weak motor the controller runs the *spare gait*
 (:meth:`PronkController.set_spare`, also switchable while running): the
 quadrupedal pronk with a reduced load share on one leg (a softer, shorter
-thrust on it, the other three thrusting a little more).
+thrust on it and, balanced, on its diagonal; the two other legs thrust more).
 """
 
 from __future__ import annotations
@@ -184,7 +184,7 @@ class GaitParams:
     lost_leg: StumpPose = StumpPose.STOW
     stow_extension_m: float = 0.12
     # The spare gait (PronkController.set_spare): the spared leg's radial stiffness in stance and its thrust
-    # extension scaled by this share; the other three legs' thrust extension raised to keep the total.
+    # extension scaled by this share; the others raised to keep the total.
     spare_load_share: float = 0.5
     # Balanced sparing: the spared leg's diagonal is spared as much and the other two take up the rest (2 - share
     # each), so the thrust set points keep their sum and put no roll or pitch moment on the body.
