@@ -112,3 +112,100 @@ def test_batch_stream_and_the_numpy_reference_agree(fitted, kind):
         if f.info.is_midrun:
             assert alarmed > 0  # the trial exercised the alarm and the isolation, not only the quiet rule
         d.reset()
+
+
+def test_threshold_rounded_down_to_float32_keeps_scikit_learns_test():
+    from limbwatch.detect.models._forest_kernels import threshold_f32_down
+
+    rng = np.random.default_rng(5)
+    t = np.concatenate([rng.normal(scale=3.0, size=2000), [0.0, -0.0, 1e-45, -1e-45, 3.5e38, -3.5e38, 1e300,
+                                                            -1e300, np.inf, -np.inf]])
+    with np.errstate(over="ignore"):
+        t = np.concatenate([t, t.astype(np.float32).astype(np.float64)])  # thresholds that are float32 values too
+        x32 = t.astype(np.float32)
+    f = threshold_f32_down(t)
+    assert f.dtype == np.float32
+    # float32 values at, just below and just above each threshold, and the specials
+    xs = np.stack([x32, np.nextafter(x32, np.float32(-np.inf)), np.nextafter(x32, np.float32(np.inf)),
+                   np.full_like(x32, np.nan), np.full_like(x32, np.inf), np.full_like(x32, -np.inf)])
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(xs.astype(np.float64) <= t, xs <= f)
+
+
+def _stack_forests(sizes, seed=0, n_trees=23):
+    from pyod.models.iforest import IForest
+
+    from limbwatch.detect.models.baselines import _Forest
+
+    rng = np.random.default_rng(seed)
+    out = {}
+    for lb, n in zip(ARRAY_ORDER, sizes):
+        x = rng.normal(size=(n, 4))
+        clf = IForest(n_estimators=n_trees, max_samples=min(n, 256), random_state=lb.code).fit(x)
+        out[lb] = _Forest.from_sklearn(clf.detector_)
+    return out, clf, rng
+
+
+def _boundary_probe(forest, rng, n=400):
+    """Samples whose values sit exactly at the trees' thresholds (as float32) and one float32 step either side."""
+    thr = forest.threshold[forest.feature >= 0]
+    cand = np.concatenate([thr.astype(np.float32), np.nextafter(thr.astype(np.float32), np.float32(np.inf)),
+                           np.nextafter(thr.astype(np.float32), np.float32(-np.inf))]).astype(np.float64)
+    return rng.choice(cand, size=(n, 4))
+
+
+def test_level_order_walk_equals_the_node_walk_bit_for_bit():
+    """The level-order rows (issue 14's per-tick tail) give the node walk's scores exactly: batch, per tick, a
+    stack of forests of different depths (the shallower filled to the deepest), samples on the thresholds."""
+    from limbwatch.detect.models._forest_kernels import forest_scores, stacked_scores
+    from limbwatch.detect.models.baselines import _ForestStream
+
+    forests, clf, rng = _stack_forests([3000, 40, 600, 9])  # depths 8, 6, 8, 4
+    depths = [f.max_depth for f in forests.values()]
+    assert len(set(depths)) > 2 and all(f.levels_ is not None for f in forests.values())
+    for f in forests.values():
+        probe = np.concatenate([rng.normal(scale=2.0, size=(300, 4)), _boundary_probe(f, rng)])
+        probe[5, 2] = np.nan
+        probe[6, 0] = np.inf
+        node = np.empty(len(probe))
+        forest_scores(np.ascontiguousarray(probe, dtype=np.float32), *f.walk_, f.denom, node)
+        np.testing.assert_array_equal(f.score(probe), node)
+        np.testing.assert_allclose(f.score(probe), f.score_numpy(probe), rtol=0, atol=1e-12)
+    st = _ForestStream(forests)
+    assert st._kernel is not stacked_scores and st._walk[3] == max(depths)
+    node_walk = tuple(np.concatenate([np.pad(f.walk_[k], [(0, 0), (0, st.feature.shape[1] - f.walk_[k].shape[1])]
+                                             + [(0, 0)] * (f.walk_[k].ndim - 2)) for f in forests.values()])
+                      for k in (0, 1)) + (max(f.walk_[2] for f in forests.values()),)
+    fs = list(forests.values())
+    for k in range(400):
+        v = _boundary_probe(fs[k % 4], rng, 4) if k % 2 else rng.normal(scale=2.0, size=(4, 4))
+        if k % 7 == 0:
+            v[k % 4, k % 3] = np.nan
+        pres = rng.random(4) < 0.85
+        a = st.score(v, pres, True)
+        b = np.empty(4)
+        stacked_scores(v, pres, st._codes, st._tree_start, st._n_trees, *node_walk, st._denom, b)
+        np.testing.assert_array_equal(a, b)
+        c = st.score_numpy(v, pres, True)
+        np.testing.assert_allclose(a[pres], c[pres], rtol=0, atol=1e-12)
+
+
+def test_trees_deeper_than_the_level_limit_take_the_node_walk():
+    from pyod.models.iforest import IForest
+
+    from limbwatch.detect.models._forest_kernels import MAX_LEVEL_DEPTH, stacked_scores
+    from limbwatch.detect.models.baselines import _Forest, _ForestStream
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(1 << (MAX_LEVEL_DEPTH + 2), 4))
+    deep = _Forest.from_sklearn(IForest(n_estimators=5, max_samples=len(x), random_state=0).fit(x).detector_)
+    assert deep.max_depth > MAX_LEVEL_DEPTH and deep.levels_ is None
+    probe = rng.normal(scale=2.0, size=(200, 4))
+    np.testing.assert_allclose(deep.score(probe), deep.score_numpy(probe), rtol=0, atol=1e-12)
+    forests, _, _ = _stack_forests([300, 300, 300, 300])
+    forests[ARRAY_ORDER[0]] = deep
+    st = _ForestStream(forests)
+    assert st._kernel is stacked_scores
+    v = rng.normal(size=(4, 4))
+    pres = np.ones(4, bool)
+    np.testing.assert_allclose(st.score(v, pres, True), st.score_numpy(v, pres, True), rtol=0, atol=1e-12)

@@ -174,3 +174,263 @@ def stacked_scores(values, present, codes, tree_start, n_trees, rec, leaf_value,
         t0 = tree_start[i]
         acc = _one_sample(xi, t0, t0 + n_trees[i], rec, leaf_value, max_depth)
         out[r] = 2.0 ** (-(acc / n_trees[i]) / denom[i])
+
+
+# ---------------------------------------------------------------------------------------------
+# The level-order walk (issue 14, the per-tick tail): the default forests (256 samples a tree,
+# depth <= 8) as complete binary trees, one tree = three short rows.
+#
+# The node walk above reads one 16-byte record per step from a tree of ~250 padded nodes and a
+# separate leaf row: the 4 x 100 trees of the default model take 2.3 MB, more than this
+# machine's 2 MB L2 per core, and after another process has run on the core every tick pays
+# ~3,500 cache misses (measured: 11 us a tick warm, 110 us after 32 MB of another process's
+# traffic). Here a tree of depth <= D is stored as the complete tree of depth D in level order
+# (the children of slot s are 2s+1 and 2s+2): ``th[t, s]`` the threshold as float32, rounded
+# down (for a float32 x, ``x <= t`` exactly when ``x <= the largest float32 <= t``: the same
+# test as scikit-learn's float32 value against the float64 threshold; NaN goes right),
+# ``ft[t, s]`` the feature (uint8 for up to 256 features), and ``lv[t, i]`` the path length of
+# leaf slot i (depth + the leaf's c(n)); a leaf above depth D fills every leaf slot under it,
+# so whatever way the slots below it lead, the value is the leaf's. Every sample takes exactly
+# D steps, no index needs unpacking, and the forests take 1.3 MB (measured: 7 us warm, 65 us
+# after the same traffic). The path lengths are summed in the same tree order: the same scores,
+# bit for bit, as the node walk.
+
+#: The deepest trees stored in level order (2 ** depth slots a tree); deeper ones take the node walk.
+MAX_LEVEL_DEPTH = 10
+
+
+def threshold_f32_down(threshold: np.ndarray) -> np.ndarray:
+    """The largest float32 <= each float64 threshold (-inf below the float32 range, +inf stays)."""
+    t = np.asarray(threshold, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        f = t.astype(np.float32)
+    up = f.astype(np.float64) > t
+    f[up] = np.nextafter(f[up], np.float32(-np.inf))
+    return f
+
+
+@njit(cache=True, nogil=True)
+def tree_depth(feature, left, right):  # pragma: no cover - compiled
+    """The largest leaf depth over the trees (a corrupt tree with a cycle is cut at nn levels)."""
+    nt, nn = feature.shape
+    stack_n = np.zeros(nn + 1, dtype=np.int64)
+    stack_d = np.zeros(nn + 1, dtype=np.int64)
+    deepest = 0
+    for t in range(nt):
+        stack_n[0] = 0
+        stack_d[0] = 0
+        top = 1
+        while top > 0:
+            top -= 1
+            n = stack_n[top]
+            d = stack_d[top]
+            if feature[t, n] < 0:
+                if d > deepest:
+                    deepest = d
+            elif d < nn and top + 2 <= nn + 1:
+                stack_n[top] = left[t, n]
+                stack_d[top] = d + 1
+                stack_n[top + 1] = right[t, n]
+                stack_d[top + 1] = d + 1
+                top += 2
+    return deepest
+
+
+@njit(cache=True, nogil=True)
+def fill_levels(feature, thr32, left, right, leaf_adj, depth, th, ft, lv):  # pragma: no cover - compiled
+    """The level-order rows (see above) of trees of depth <= ``depth`` into ``th``, ``ft`` (nt, 2 ** depth)
+    and ``lv`` (nt, 2 ** depth). A node found at depth ``depth`` that is not a leaf (a corrupt tree) ends
+    there as a leaf of its own ``leaf_adj``."""
+    nt, nn = feature.shape
+    S = 1 << depth
+    stack_n = np.zeros(S + 1, dtype=np.int64)
+    stack_s = np.zeros(S + 1, dtype=np.int64)
+    stack_d = np.zeros(S + 1, dtype=np.int64)
+    for t in range(nt):
+        for s in range(S):
+            th[t, s] = np.float32(np.inf)
+            ft[t, s] = 0
+        stack_n[0] = 0
+        stack_s[0] = 0
+        stack_d[0] = 0
+        top = 1
+        while top > 0:
+            top -= 1
+            n = stack_n[top]
+            s = stack_s[top]
+            d = stack_d[top]
+            if feature[t, n] < 0 or d >= depth:
+                lo = s
+                hi = s
+                for _ in range(depth - d):
+                    lo = 2 * lo + 1
+                    hi = 2 * hi + 2
+                v = d + leaf_adj[t, n]
+                for i in range(lo - (S - 1), hi - (S - 1) + 1):
+                    lv[t, i] = v
+            else:
+                th[t, s] = thr32[t, n]
+                ft[t, s] = feature[t, n]
+                stack_n[top] = left[t, n]
+                stack_s[top] = 2 * s + 1
+                stack_d[top] = d + 1
+                stack_n[top + 1] = right[t, n]
+                stack_s[top + 1] = 2 * s + 2
+                stack_d[top + 1] = d + 1
+                top += 2
+
+
+def prepare_levels(feature, threshold, left, right, leaf_adj, depth: int):
+    """(th, ft, lv, depth) of the level-order walk for trees of depth <= ``depth`` (see above)."""
+    nt = feature.shape[0]
+    S = 1 << int(depth)
+    th = np.empty((nt, S), dtype=np.float32)
+    ft = np.empty((nt, S), dtype=np.uint8 if int(feature.max(initial=0)) < 256 else np.uint16)
+    lv = np.zeros((nt, S), dtype=np.float64)
+    fill_levels(feature, threshold_f32_down(threshold), left, right, leaf_adj, int(depth), th, ft, lv)
+    return th, ft, lv, int(depth)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lv_down(x, th, ft, s):  # pragma: no cover - compiled
+    """One step of the level-order walk from slot ``s`` (a tree's rows ``th``, ``ft``)."""
+    if x[ft[s]] <= th[s]:
+        return 2 * s + 1
+    return 2 * s + 2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lv_sample(xi, t0, t1, th, ft, lv, depth):  # pragma: no cover - compiled
+    """The sum over trees t0..t1-1 (in order) of one sample's path lengths; eight trees at a time."""
+    base = (1 << depth) - 1
+    acc = 0.0
+    t = t0
+    while t + 8 <= t1:
+        h0 = th[t]
+        h1 = th[t + 1]
+        h2 = th[t + 2]
+        h3 = th[t + 3]
+        h4 = th[t + 4]
+        h5 = th[t + 5]
+        h6 = th[t + 6]
+        h7 = th[t + 7]
+        f0 = ft[t]
+        f1 = ft[t + 1]
+        f2 = ft[t + 2]
+        f3 = ft[t + 3]
+        f4 = ft[t + 4]
+        f5 = ft[t + 5]
+        f6 = ft[t + 6]
+        f7 = ft[t + 7]
+        a0 = 0
+        a1 = 0
+        a2 = 0
+        a3 = 0
+        a4 = 0
+        a5 = 0
+        a6 = 0
+        a7 = 0
+        for _ in range(depth):
+            a0 = _lv_down(xi, h0, f0, a0)
+            a1 = _lv_down(xi, h1, f1, a1)
+            a2 = _lv_down(xi, h2, f2, a2)
+            a3 = _lv_down(xi, h3, f3, a3)
+            a4 = _lv_down(xi, h4, f4, a4)
+            a5 = _lv_down(xi, h5, f5, a5)
+            a6 = _lv_down(xi, h6, f6, a6)
+            a7 = _lv_down(xi, h7, f7, a7)
+        acc += lv[t, a0 - base]
+        acc += lv[t + 1, a1 - base]
+        acc += lv[t + 2, a2 - base]
+        acc += lv[t + 3, a3 - base]
+        acc += lv[t + 4, a4 - base]
+        acc += lv[t + 5, a5 - base]
+        acc += lv[t + 6, a6 - base]
+        acc += lv[t + 7, a7 - base]
+        t += 8
+    while t < t1:
+        h0 = th[t]
+        f0 = ft[t]
+        a0 = 0
+        for _ in range(depth):
+            a0 = _lv_down(xi, h0, f0, a0)
+        acc += lv[t, a0 - base]
+        t += 1
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def level_forest_scores(x, th, ft, lv, depth, denom, out):  # pragma: no cover - compiled
+    """:func:`forest_scores` on the level-order rows: trees outside, samples inside, eight samples at a time."""
+    n = x.shape[0]
+    nt = th.shape[0]
+    base = (1 << depth) - 1
+    acc = np.zeros(n)
+    for t in range(nt):
+        h = th[t]
+        f = ft[t]
+        v = lv[t]
+        i = 0
+        while i + 8 <= n:
+            x0 = x[i]
+            x1 = x[i + 1]
+            x2 = x[i + 2]
+            x3 = x[i + 3]
+            x4 = x[i + 4]
+            x5 = x[i + 5]
+            x6 = x[i + 6]
+            x7 = x[i + 7]
+            a0 = 0
+            a1 = 0
+            a2 = 0
+            a3 = 0
+            a4 = 0
+            a5 = 0
+            a6 = 0
+            a7 = 0
+            for _ in range(depth):
+                a0 = _lv_down(x0, h, f, a0)
+                a1 = _lv_down(x1, h, f, a1)
+                a2 = _lv_down(x2, h, f, a2)
+                a3 = _lv_down(x3, h, f, a3)
+                a4 = _lv_down(x4, h, f, a4)
+                a5 = _lv_down(x5, h, f, a5)
+                a6 = _lv_down(x6, h, f, a6)
+                a7 = _lv_down(x7, h, f, a7)
+            acc[i] += v[a0 - base]
+            acc[i + 1] += v[a1 - base]
+            acc[i + 2] += v[a2 - base]
+            acc[i + 3] += v[a3 - base]
+            acc[i + 4] += v[a4 - base]
+            acc[i + 5] += v[a5 - base]
+            acc[i + 6] += v[a6 - base]
+            acc[i + 7] += v[a7 - base]
+            i += 8
+        while i < n:
+            x0 = x[i]
+            a0 = 0
+            for _ in range(depth):
+                a0 = _lv_down(x0, h, f, a0)
+            acc[i] += v[a0 - base]
+            i += 1
+    for i in range(n):
+        out[i] = 2.0 ** (-(acc[i] / nt) / denom)
+
+
+@njit(cache=True, nogil=True)
+def level_stacked_scores(values, present, codes, tree_start, n_trees, th, ft, lv, depth, denom,
+                         out):  # pragma: no cover - compiled
+    """:func:`stacked_scores` on the level-order rows of a stack of forests (all of one ``depth``)."""
+    k = codes.shape[0]
+    out[:] = np.nan
+    xi = np.zeros(values.shape[1], dtype=np.float32)
+    for i in range(k):
+        r = codes[i]
+        if not present[r]:
+            continue
+        for f in range(values.shape[1]):
+            v = np.float32(values[r, f])
+            xi[f] = v if np.isfinite(v) else np.float32(0.0)
+        t0 = tree_start[i]
+        acc = _lv_sample(xi, t0, t0 + n_trees[i], th, ft, lv, depth)
+        out[r] = 2.0 ** (-(acc / n_trees[i]) / denom[i])

@@ -173,13 +173,34 @@ class _Forest:
         self.max_samples = int(max_samples)
         self.denom = float(_c(np.array([self.max_samples]))[0])
         self.depth_cap = int(feature.shape[1])
-        from limbwatch.detect.models._forest_kernels import MAX_FEATURES, MAX_NODES, prepare
+        from limbwatch.detect.models._forest_kernels import MAX_FEATURES, MAX_LEVEL_DEPTH, MAX_NODES, tree_depth
 
-        # the branch-free walk of the compiled scorers (derived, not stored)
+        # the compiled scorers' walks (derived, not stored): level order up to MAX_LEVEL_DEPTH (the
+        # default forests), else the branch-free node walk
         if self.feature.shape[1] > MAX_NODES or int(self.feature.max(initial=-1)) >= MAX_FEATURES:
             raise ModelError(f"iforest: trees of {self.feature.shape[1]} nodes over features up to "
                              f"{int(self.feature.max(initial=-1))}: more than the packed walk holds")
-        self.walk_ = prepare(self.feature, self.threshold, self.left, self.right, self.leaf_adj)
+        self.max_depth = int(tree_depth(self.feature, self.left, self.right))
+        self.levels_ = self.levels(self.max_depth) if self.max_depth <= MAX_LEVEL_DEPTH else None
+        self._walk: tuple | None = None
+
+    def levels(self, depth: int) -> tuple:
+        """(th, ft, lv, depth): the level-order rows of the trees as complete trees of ``depth`` (at least
+        :attr:`max_depth`; :func:`~limbwatch.detect.models._forest_kernels.prepare_levels`)."""
+        from limbwatch.detect.models._forest_kernels import prepare_levels
+
+        if depth < self.max_depth:
+            raise ValueError(f"trees of depth {self.max_depth} do not fit in {depth} levels")
+        return prepare_levels(self.feature, self.threshold, self.left, self.right, self.leaf_adj, depth)
+
+    @property
+    def walk_(self) -> tuple:
+        """(rec, leaf_value, max_depth): the branch-free node walk (trees deeper than the level-order limit)."""
+        if self._walk is None:
+            from limbwatch.detect.models._forest_kernels import prepare
+
+            self._walk = prepare(self.feature, self.threshold, self.left, self.right, self.leaf_adj)
+        return self._walk
 
     @classmethod
     def from_sklearn(cls, iso) -> _Forest:
@@ -205,16 +226,20 @@ class _Forest:
 
     def score(self, x: np.ndarray) -> np.ndarray:
         """(n,) ``2 ** (-E[h(x)] / c(max_samples))`` for samples ``x`` (n, F): the compiled walk
-        (:func:`~limbwatch.detect.models._forest_kernels.forest_scores`), one sample down one tree
-        at a time; the same scores as :meth:`score_numpy`."""
-        from limbwatch.detect.models._forest_kernels import forest_scores
+        (:func:`~limbwatch.detect.models._forest_kernels.level_forest_scores`, or
+        :func:`~limbwatch.detect.models._forest_kernels.forest_scores` for deep trees), one sample
+        down one tree at a time; the same scores as :meth:`score_numpy`."""
+        from limbwatch.detect.models._forest_kernels import forest_scores, level_forest_scores
 
         x = np.ascontiguousarray(x, dtype=np.float32)  # scikit-learn's trees compare float32 inputs
         if x.ndim != 2:
             raise ValueError(f"expected samples (n, F), got shape {x.shape}")
         out = np.empty(x.shape[0])
         if x.shape[0]:
-            forest_scores(x, *self.walk_, self.denom, out)
+            if self.levels_ is not None:
+                level_forest_scores(x, *self.levels_, self.denom, out)
+            else:
+                forest_scores(x, *self.walk_, self.denom, out)
         return out
 
     def score_numpy(self, x: np.ndarray) -> np.ndarray:
@@ -356,18 +381,32 @@ class _ForestStream:
         self.denom = np.array([f.denom for f in fs])
         self.rows = np.arange(self.feature.shape[0])
 
-        # the compiled walk: the forests' packed records stacked (padded to the widest; a padding
-        # node is never reached)
-        walks = [f.walk_ for f in fs]
+        from limbwatch.detect.models._forest_kernels import MAX_LEVEL_DEPTH, level_stacked_scores, stacked_scores
 
-        def stack_walk(k):
-            parts = []
-            for w in walks:
-                a = w[k]
-                pad = [(0, 0), (0, n_nodes - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
-                parts.append(np.pad(a, pad))
-            return np.ascontiguousarray(np.concatenate(parts))
-        self._walk = (stack_walk(0), stack_walk(1), max(w[2] for w in walks))
+        depth = max(f.max_depth for f in fs)
+        if depth <= MAX_LEVEL_DEPTH:
+            # the level-order walk (issue 14): the forests' rows stacked, each as complete trees of the
+            # deepest forest's depth (a shallower forest's leaves fill the levels below them)
+            rows = [f.levels_ if f.levels_[3] == depth else f.levels(depth) for f in fs]
+            ft_dtype = np.result_type(*(r[1].dtype for r in rows))
+            self._walk = (np.ascontiguousarray(np.concatenate([r[0] for r in rows])),
+                          np.ascontiguousarray(np.concatenate([r[1] for r in rows]).astype(ft_dtype)),
+                          np.ascontiguousarray(np.concatenate([r[2] for r in rows])), depth)
+            self._kernel = level_stacked_scores
+        else:
+            # the node walk: the forests' packed records stacked (padded to the widest; a padding
+            # node is never reached)
+            walks = [f.walk_ for f in fs]
+
+            def stack_walk(k):
+                parts = []
+                for w in walks:
+                    a = w[k]
+                    pad = [(0, 0), (0, n_nodes - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
+                    parts.append(np.pad(a, pad))
+                return np.ascontiguousarray(np.concatenate(parts))
+            self._walk = (stack_walk(0), stack_walk(1), max(w[2] for w in walks))
+            self._kernel = stacked_scores
         self._codes = np.asarray(self.codes, dtype=np.int64)
         self._tree_start = np.concatenate([[0], np.cumsum(self.n_trees)[:-1]]).astype(np.int64)
         self._n_trees = self.n_trees.astype(np.int64)
@@ -379,13 +418,11 @@ class _ForestStream:
 
     def score(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
         """(4,) scores of the present limbs of one tick (NaN elsewhere, and all NaN when not ``gate``)."""
-        from limbwatch.detect.models._forest_kernels import stacked_scores
-
         if not gate:
             return self._nan.copy()
         out = np.empty(len(ARRAY_ORDER))
-        stacked_scores(np.asarray(values, dtype=np.float64), np.asarray(present, dtype=np.bool_), self._codes,
-                       self._tree_start, self._n_trees, *self._walk, self._denom, out)
+        self._kernel(np.asarray(values, dtype=np.float64), np.asarray(present, dtype=np.bool_), self._codes,
+                     self._tree_start, self._n_trees, *self._walk, self._denom, out)
         return out
 
     def score_numpy(self, values: np.ndarray, present: np.ndarray, gate: bool) -> np.ndarray:
