@@ -292,11 +292,11 @@ def prepare_levels(feature, threshold, left, right, leaf_adj, depth: int):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _lv_down(x, th, ft, s):  # pragma: no cover - compiled
-    """One step of the level-order walk from slot ``s`` (a tree's rows ``th``, ``ft``)."""
-    if x[ft[s]] <= th[s]:
-        return 2 * s + 1
-    return 2 * s + 2
+def _lv_down(x, th, ft, t, s):  # pragma: no cover - compiled
+    """One step of the level-order walk from slot ``s`` of tree ``t`` (indexed in 2-D: views of the rows
+    cost registers the eight interleaved walks need). Arithmetic, not a branch: the direction is a coin flip
+    to the branch predictor (measured: a branch costs 3x)."""
+    return 2 * s + 1 + (0 if x[ft[t, s]] <= th[t, s] else 1)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -306,22 +306,6 @@ def _lv_sample(xi, t0, t1, th, ft, lv, depth):  # pragma: no cover - compiled
     acc = 0.0
     t = t0
     while t + 8 <= t1:
-        h0 = th[t]
-        h1 = th[t + 1]
-        h2 = th[t + 2]
-        h3 = th[t + 3]
-        h4 = th[t + 4]
-        h5 = th[t + 5]
-        h6 = th[t + 6]
-        h7 = th[t + 7]
-        f0 = ft[t]
-        f1 = ft[t + 1]
-        f2 = ft[t + 2]
-        f3 = ft[t + 3]
-        f4 = ft[t + 4]
-        f5 = ft[t + 5]
-        f6 = ft[t + 6]
-        f7 = ft[t + 7]
         a0 = 0
         a1 = 0
         a2 = 0
@@ -331,14 +315,14 @@ def _lv_sample(xi, t0, t1, th, ft, lv, depth):  # pragma: no cover - compiled
         a6 = 0
         a7 = 0
         for _ in range(depth):
-            a0 = _lv_down(xi, h0, f0, a0)
-            a1 = _lv_down(xi, h1, f1, a1)
-            a2 = _lv_down(xi, h2, f2, a2)
-            a3 = _lv_down(xi, h3, f3, a3)
-            a4 = _lv_down(xi, h4, f4, a4)
-            a5 = _lv_down(xi, h5, f5, a5)
-            a6 = _lv_down(xi, h6, f6, a6)
-            a7 = _lv_down(xi, h7, f7, a7)
+            a0 = _lv_down(xi, th, ft, t, a0)
+            a1 = _lv_down(xi, th, ft, t + 1, a1)
+            a2 = _lv_down(xi, th, ft, t + 2, a2)
+            a3 = _lv_down(xi, th, ft, t + 3, a3)
+            a4 = _lv_down(xi, th, ft, t + 4, a4)
+            a5 = _lv_down(xi, th, ft, t + 5, a5)
+            a6 = _lv_down(xi, th, ft, t + 6, a6)
+            a7 = _lv_down(xi, th, ft, t + 7, a7)
         acc += lv[t, a0 - base]
         acc += lv[t + 1, a1 - base]
         acc += lv[t + 2, a2 - base]
@@ -349,11 +333,9 @@ def _lv_sample(xi, t0, t1, th, ft, lv, depth):  # pragma: no cover - compiled
         acc += lv[t + 7, a7 - base]
         t += 8
     while t < t1:
-        h0 = th[t]
-        f0 = ft[t]
         a0 = 0
         for _ in range(depth):
-            a0 = _lv_down(xi, h0, f0, a0)
+            a0 = _lv_down(xi, th, ft, t, a0)
         acc += lv[t, a0 - base]
         t += 1
     return acc
@@ -367,9 +349,6 @@ def level_forest_scores(x, th, ft, lv, depth, denom, out):  # pragma: no cover -
     base = (1 << depth) - 1
     acc = np.zeros(n)
     for t in range(nt):
-        h = th[t]
-        f = ft[t]
-        v = lv[t]
         i = 0
         while i + 8 <= n:
             x0 = x[i]
@@ -389,29 +368,29 @@ def level_forest_scores(x, th, ft, lv, depth, denom, out):  # pragma: no cover -
             a6 = 0
             a7 = 0
             for _ in range(depth):
-                a0 = _lv_down(x0, h, f, a0)
-                a1 = _lv_down(x1, h, f, a1)
-                a2 = _lv_down(x2, h, f, a2)
-                a3 = _lv_down(x3, h, f, a3)
-                a4 = _lv_down(x4, h, f, a4)
-                a5 = _lv_down(x5, h, f, a5)
-                a6 = _lv_down(x6, h, f, a6)
-                a7 = _lv_down(x7, h, f, a7)
-            acc[i] += v[a0 - base]
-            acc[i + 1] += v[a1 - base]
-            acc[i + 2] += v[a2 - base]
-            acc[i + 3] += v[a3 - base]
-            acc[i + 4] += v[a4 - base]
-            acc[i + 5] += v[a5 - base]
-            acc[i + 6] += v[a6 - base]
-            acc[i + 7] += v[a7 - base]
+                a0 = _lv_down(x0, th, ft, t, a0)
+                a1 = _lv_down(x1, th, ft, t, a1)
+                a2 = _lv_down(x2, th, ft, t, a2)
+                a3 = _lv_down(x3, th, ft, t, a3)
+                a4 = _lv_down(x4, th, ft, t, a4)
+                a5 = _lv_down(x5, th, ft, t, a5)
+                a6 = _lv_down(x6, th, ft, t, a6)
+                a7 = _lv_down(x7, th, ft, t, a7)
+            acc[i] += lv[t, a0 - base]
+            acc[i + 1] += lv[t, a1 - base]
+            acc[i + 2] += lv[t, a2 - base]
+            acc[i + 3] += lv[t, a3 - base]
+            acc[i + 4] += lv[t, a4 - base]
+            acc[i + 5] += lv[t, a5 - base]
+            acc[i + 6] += lv[t, a6 - base]
+            acc[i + 7] += lv[t, a7 - base]
             i += 8
         while i < n:
             x0 = x[i]
             a0 = 0
             for _ in range(depth):
-                a0 = _lv_down(x0, h, f, a0)
-            acc[i] += v[a0 - base]
+                a0 = _lv_down(x0, th, ft, t, a0)
+            acc[i] += lv[t, a0 - base]
             i += 1
     for i in range(n):
         out[i] = 2.0 ** (-(acc[i] / nt) / denom)
