@@ -7,12 +7,14 @@ and the maximum over all ticks, for the default model and ``paper`` (each with i
 Diagnoser, calibrated on the validation trials) and, for the monitor's own cost, a
 scorer that does nothing. Goal: p99 < 1 ms (beside a 1 kHz control loop); issue 14: p99 <= 100 us
 for the default model + Diagnoser (a robot's computer is several times slower than this one).
-Before / after in one run: the default model's Diagnoser also runs with its previous NumPy
+Before / after in one run: the default model's Diagnoser also runs as it was before the tail fix
+(the forests' node walk and the per-tick step of commit 310aabc) and with its previous NumPy
 per-tick step (:class:`limbwatch.diagnose._reference.NumpyReferenceDiagnoser`, the forest's
-NumPy walk included), on the same ticks.
+NumPy walk included), on the same ticks; the scorers take turns, one pass each per round.
 Batch scoring: one limb's forest (PyOD ``IForest``, 100 trees, 256 samples a tree) scores the
-same samples with limbwatch's compiled walk (``_Forest.score``), the previous NumPy walk
-(``_Forest.score_numpy``) and PyOD's own ``decision_function``; samples per second.
+same samples with limbwatch's compiled level-order walk (``_Forest.score``), the node walk it
+replaced, the previous NumPy walk (``_Forest.score_numpy``) and PyOD's own
+``decision_function``; samples per second.
 Throughput: the whole path from text lines (parse, tick assembly, scoring, events),
 ticks per second on one core. The models are trained here on the synthetic stand-in
 gait (:mod:`limbwatch.detect._synthetic`): latency does not depend on what was learned.
@@ -41,6 +43,51 @@ class _NullScorer:
 
     def update_one(self, tick: Tick) -> Assessment:
         return Assessment(Verdict.N, 1.0, time_ms=tick.time_ms)
+
+
+def _before_tail_fix():
+    """The default model's Diagnoser as it was before issue 14's tail fix (commit 310aabc): the forests' node
+    walk (16-byte records, 2.3 MB for 4 x 100 trees) and the per-tick step of then (a NumPy mask, ``z_of``
+    through reshape and copy, the scores and z of an ungated tick made afresh). Its results are the
+    same (tests/test_fast_path.py); only the time differs. The monitor's own per-tick code is today's."""
+    from limbwatch.detect.models.baselines import _ForestStream
+    from limbwatch.diagnose import Diagnoser
+    from limbwatch.diagnose._kernels import tick_inputs
+
+    class BeforeTailFix(Diagnoser):
+        def _stream_scorer(self):
+            if self._scorer is None:
+                super()._stream_scorer()
+                self._scorer = _ForestStream(self.detector.forests_, walk="node")
+            return self._scorer
+
+        def update_one(self, tick: Tick) -> Assessment:  # verbatim as of 310aabc
+            scorer = self._scorer if self._scorer is not None else self._stream_scorer()
+            st = self._state if self._state is not None else self.stream_state
+            if st.vals is None:
+                st.vals = np.full((4, len(self._ch_idx)), np.nan)
+                st.pres = np.zeros(4, dtype=np.bool_)
+                st.vel = np.zeros(4)
+            if tick.limbs is not st.limbs:
+                st.limbs = tick.limbs
+                st.codes = np.asarray([lb.code for lb in tick.limbs], dtype=np.int64)
+            vals, pres, active = st.vals, st.pres, self.normaliser_.active_
+            st.pres_pos, st.pres_n, ok_share = tick_inputs(
+                np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_), st.codes,
+                self._ch_idx, self._vel_idx, vals, pres, st.vel, st.pres_ring, st.pres_count, st.pres_pos,
+                st.pres_n, active, float(self.config.min_present_share))
+            gate = st.gate.step(st.vel, pres)
+            s = np.asarray(scorer.score(vals, pres, gate), dtype=np.float64)
+            if gate:
+                s[~active] = np.nan
+            else:
+                s = np.full(4, np.nan)
+            z = self.z_of(s)
+            t = float(tick.time_ms)
+            v, conf = self._advance(s, z, gate, ok_share, t)
+            return Assessment(verdict=v, confidence=conf, per_limb=st.evidence.summary(active), time_ms=t)
+
+    return BeforeTailFix
 
 
 def _features(small: bool):
@@ -136,15 +183,25 @@ def _run(small: bool) -> list[Section]:
                          f"{time.perf_counter() - t0:.1f} s ({'3 epochs, ' if small else ''}"
                          f"{len(train)} training, {len(val)} validation trials).")
         if name == DEFAULT_MODEL:
-            scorers[f"{name} + Diagnoser, previous NumPy step (before issue 14)"] = \
-                NumpyReferenceDiagnoser.of(scorers[f"{name} + Diagnoser"])
+            d = scorers[f"{name} + Diagnoser"]
+            scorers[f"{name} + Diagnoser, before the tail fix (node walk, step of 310aabc)"] = \
+                _before_tail_fix().from_dict(d.detector, d.to_dict())
+            scorers[f"{name} + Diagnoser, previous NumPy step (before issue 14)"] = NumpyReferenceDiagnoser.of(d)
     for sc in scorers.values():  # compile / warm up outside the timing
         m = Monitor(sc, clock=ManualClock())
         for tk in ticks[:5]:
             m.update_one(tk)
     rows = []
+    # the scorers take turns, one pass over the trial each per round, so that a change in the machine's load
+    # falls on all of them alike (before / after in one run)
+    timed = {label: ([], []) for label in scorers}
+    for _ in range(repeats):
+        for label, sc in scorers.items():
+            w, c = _latency(sc, ticks, 1)
+            timed[label][0].append(w)
+            timed[label][1].append(c)
     for label, sc in scorers.items():
-        wall, cpu = _latency(sc, ticks, repeats)
+        wall, cpu = (np.concatenate(x) for x in timed[label])
         p50, p99, mx = np.percentile(wall, 50), np.percentile(wall, 99), wall.max()
         c50, c99 = np.percentile(cpu, 50), np.percentile(cpu, 99)
         sec.add(f"update_one p50, {label}", p50 * 1000, "us", note="wall")
@@ -195,20 +252,30 @@ def _batch_section(small: bool) -> Section:
     n = 20_000 if small else 100_000
     probe = rng.normal(scale=1.5, size=(n, 4))
     forest.score(probe[:10])  # compile (cached on disk after the first run)
+    from limbwatch.detect.models._forest_kernels import forest_scores
+
+    def node_walk():  # the walk before the level-order layout (commit 310aabc)
+        out = np.empty(len(probe))
+        forest_scores(np.ascontiguousarray(probe, dtype=np.float32), *forest.walk_, forest.denom, out)
+        return out
+
+    node_walk()
     a, b = forest.score(probe), forest.score_numpy(probe)
+    assert np.array_equal(a, node_walk())
     c = -clf.detector_.score_samples(probe)
     sec.notes.append(f"Same scores: compiled vs NumPy walk max |diff| {np.max(np.abs(a - b)):.1e}, vs scikit-learn's "
                      f"-score_samples {np.max(np.abs(a - c)):.1e} ({n:,} samples, {cfg.n_estimators} trees).")
     rows = []
     reps = 3 if small else 5
-    for label, fn in (("limbwatch `_Forest.score` (compiled walk)", lambda: forest.score(probe)),
+    for label, fn in (("limbwatch `_Forest.score` (compiled level-order walk)", lambda: forest.score(probe)),
+                      ("limbwatch node walk (compiled, before the level-order layout)", node_walk),
                       ("limbwatch `_Forest.score_numpy` (previous NumPy walk)", lambda: forest.score_numpy(probe)),
                       ("PyOD `IForest.decision_function`", lambda: clf.decision_function(probe))):
         t = timeit(fn, repeats=reps, warmup=1)
         sps = n / t.median_s
         sec.add(f"batch scoring, {label}", sps, "samples/s", t.spread)
         rows.append([label, sps, t.median_s * 1000])
-    base = rows[2][1]
+    base = rows[3][1]
     for r in rows:
         r.append(f"{r[1] / base:.2f}x")
     sec.table(f"{n:,} samples of 4 channels, one forest; median of {reps}", ["scorer", "samples/s", "ms", "vs PyOD"],

@@ -209,3 +209,115 @@ def test_trees_deeper_than_the_level_limit_take_the_node_walk():
     v = rng.normal(size=(4, 4))
     pres = np.ones(4, bool)
     np.testing.assert_allclose(st.score(v, pres, True), st.score_numpy(v, pres, True), rtol=0, atol=1e-12)
+
+
+class _PerLimbRuleMonitor:
+    """The monitor's silence and presence rule as it was before its common-tick shortcut (commit 310aabc,
+    verbatim): every limb updated at every tick. The reference the shortcut is held to."""
+
+    @staticmethod
+    def tick_events(self, tick):
+        from limbwatch.stream.monitor import Event
+        from limbwatch.verdict import Verdict
+
+        cfg = self.config
+        self.stats.ticks += 1
+        present = tuple(bool(p) for p in tick.present)
+        t = float(tick.time_ms)
+        events = []
+        epoch = self.assembler.epoch_
+        absent = self._absent_since_ms
+        if epoch != self._epoch_of_silence:
+            self._epoch_of_silence = epoch
+            absent[:] = [None] * len(absent)
+        period = self._period_ms
+        silent_now = []
+        for j, p in enumerate(present):
+            if p:
+                absent[j] = None
+            elif absent[j] is None:
+                absent[j] = t
+            a = absent[j]
+            silent_now.append(a is not None and (t - a) + period >= cfg.silent_limb_ms)
+        wall = self.clock.now()
+        was = self._silent
+        if silent_now != was:
+            for j, (now, before) in enumerate(zip(silent_now, was)):
+                if now and not before:
+                    events.append(Event(t, wall, epoch, sensor_fault="silent_limb", limb=self._limbs[j],
+                                        detail=f"no record for {cfg.silent_limb_ms:g} ms"))
+            for j, (now, before) in enumerate(zip(silent_now, was)):
+                if before and not now:
+                    events.append(Event(t, wall, epoch, sensor_fault="limb_resumed", limb=self._limbs[j],
+                                        detail="records again"))
+        self._silent = silent_now
+        psum = self._present_sum
+        if len(self._presence) == self._presence.maxlen:
+            for j, p in enumerate(self._presence[0]):
+                psum[j] -= p
+        self._presence.append(present)
+        for j, p in enumerate(present):
+            psum[j] += p
+        a = self.scorer.update_one(tick)
+        verdict, detail = a.verdict, ""
+        if verdict is not self.verdict_:
+            lb = verdict.limb
+            if lb is not None and lb in self._limbs:
+                j = self._limbs.index(lb)
+                share = psum[j] / len(self._presence)
+                if share < cfg.guard_min_presence or not present[j]:
+                    verdict = Verdict.UNKNOWN
+                    detail = (f"the scorer named {lb.name}, but {lb.name} sent records in only "
+                              f"{share:.0%} of the last {len(self._presence)} ticks: not evidence of a loss")
+        self.assessment_ = a
+        if verdict is not self.verdict_:
+            self.verdict_ = verdict
+            events.append(Event(t, wall, epoch, verdict=verdict, confidence=float(a.confidence), detail=detail))
+        self.stats.events += len(events)
+        return events
+
+
+def test_monitor_common_tick_shortcut_changes_no_event():
+    """A stream with runs of silence (short and past ``silent_limb_ms``), resumptions, a controller reset and
+    verdicts naming present and absent limbs gives, tick by tick, the events and state of the per-limb rule."""
+    import types
+
+    from limbwatch.stream import ManualClock, Monitor
+    from limbwatch.verdict import Assessment, Tick, Verdict
+
+    class Scripted:
+        def reset(self):
+            self.k = 0
+
+        def update_one(self, tick):
+            self.k += 1
+            v = [Verdict.N, Verdict.LF, Verdict.N, Verdict.RB, Verdict.LB][(self.k // 37) % 5]
+            return Assessment(v, 0.9, time_ms=tick.time_ms)
+
+    rng = np.random.default_rng(11)
+    limbs = tuple(ARRAY_ORDER)
+    present = np.ones(4, bool)
+    ticks = []
+    for k in range(3000):
+        if rng.random() < 0.02:  # a limb drops out or comes back, for runs of a few to ~60 ticks
+            j = rng.integers(4)
+            present = present.copy()
+            present[j] = not present[j]
+        if k % 400 == 399:
+            present = np.ones(4, bool)
+        ticks.append(Tick(1000.0 + k * 1000.0 / 60.0, np.zeros((4, 3)), present, limbs))
+    fast = Monitor(Scripted(), clock=ManualClock())
+    ref = Monitor(Scripted(), clock=ManualClock())
+    ref._tick_events = types.MethodType(_PerLimbRuleMonitor.tick_events, ref)
+    kinds = set()
+    for k, tk in enumerate(ticks):
+        if k == 1700:  # a controller reset: silence is measured afresh
+            fast.assembler.epoch_ += 1
+            ref.assembler.epoch_ += 1
+        a, b = fast.update_one(tk), ref.update_one(tk)
+        assert [e.to_json() for e in fast.last_events] == [e.to_json() for e in ref.last_events], k
+        assert (a is None) == (b is None)
+        assert list(fast._silent) == list(ref._silent) and fast._present_sum == ref._present_sum, k
+        kinds.update(e.sensor_fault or str(e.verdict) for e in fast.last_events)
+    # the stream exercised the rule: silences, resumptions, guarded and accepted verdicts
+    assert {"silent_limb", "limb_resumed", "unknown", "LF", "N"} <= kinds, kinds

@@ -35,13 +35,15 @@ def test_warm_up_leaves_the_stream_unchanged(default_model, quick_dataset):
 def test_monitor_construction_compiles_every_kernel_the_stream_uses(default_model):
     code = f"""
 import limbwatch as lw
+from limbwatch.detect.models import _forest_kernels as FK
 from limbwatch.diagnose import _kernels as K
 from limbwatch.stream import ManualClock, Monitor
 m = lw.Model.load({str(default_model)!r})
 d = m.diagnoser
-assert not any(k.signatures for k in (K.tick_inputs, K.gate_raw, K.z_scores, K.learned_step))
+assert not any(k.signatures for k in (K.tick_inputs, K.gate_raw, K.tick_z, K.learned_step, FK.level_stacked_scores))
 Monitor(d, clock=ManualClock())
-used = [K.tick_inputs, K.gate_raw, K.z_scores] + ([K.learned_step] if d.detection_ == "learned" else [])
+used = [K.tick_inputs, K.gate_raw, K.tick_z] + ([K.learned_step] if d.detection_ == "learned" else [])
+used += [FK.level_stacked_scores] if d.detector.name == "iforest" else []
 missing = [k.__name__ for k in used if not k.signatures]
 assert not missing, missing
 print("ok", d.detection_)

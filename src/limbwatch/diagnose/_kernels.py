@@ -186,3 +186,18 @@ def learned_step(E, alpha, z, scores, thr, n_upd, sum_score, n_scored, n_flagged
     for i in range(fault_rows.shape[0]):
         post[fault_codes[i]] = math.exp(lg[fault_rows[i]] - m) / psum
     return True, L
+
+
+@njit(cache=True, nogil=True)
+def tick_z(scores, active, eps, mu, sd, clip, z):  # pragma: no cover - compiled
+    """One streamed tick's ``scores[~active] = NaN`` (in place) and :func:`z_scores` of the (4,) row into ``z``:
+    one call instead of a mask, a reshape and a copy (the same arithmetic)."""
+    for j in range(scores.shape[0]):
+        if not active[j]:
+            scores[j] = np.nan
+        s = scores[j]
+        if np.isnan(s):
+            z[j] = np.nan
+            continue
+        v = (math.log(max(s, 0.0) + eps[j]) - mu[j]) / sd[j]
+        z[j] = min(max(v, -clip), clip)

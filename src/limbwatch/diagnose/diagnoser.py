@@ -55,7 +55,7 @@ import numpy as np
 
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
-from limbwatch.diagnose._kernels import learned_step, tick_inputs
+from limbwatch.diagnose._kernels import learned_step, tick_inputs, tick_z
 from limbwatch.diagnose.calibration import (
     calibrate_learned,
     cusum_z_peak,
@@ -80,6 +80,8 @@ from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
 FORMAT = "limbwatch-diagnoser"
 FORMAT_VERSION = 1
 _N_IDX = STATE_INDEX[Condition.N]
+_NAN4 = np.full(4, np.nan)
+_NAN4.flags.writeable = False  # the scores and z of a tick off the gate
 
 
 class Diagnoser:
@@ -267,6 +269,15 @@ class Diagnoser:
         finally:
             self._layout, self._scorer = saved, None
             self.reset()
+        self._prepare_stream()
+
+    def _prepare_stream(self) -> None:
+        """Build the stream scorer of the current layout now, not at the first tick (the default model's
+        stacked forests: ~2 ms), when the layout has the model's channels (else the first tick says so)."""
+        try:
+            self._stream_scorer()
+        except ModelError:
+            self._scorer = None
 
     @property
     def stream_state(self) -> StreamState:
@@ -301,9 +312,11 @@ class Diagnoser:
                 if not st.alarmed and float(st.S.max()) > test.h:
                     st.alarmed = True
         out = st.lock.step(st.post, gate, st.alarmed, present_share_ok)
+        if not st.seen:  # n_upd only grows: once an active limb has evidence it keeps it (until reset)
+            st.seen = bool(st.evidence.n_upd[self.normaliser_.active_].any())
         if out is not None:
             v, conf = out
-        elif not st.evidence.n_upd[self.normaliser_.active_].any():
+        elif not st.seen:
             v, conf = Verdict.N, 0.5
         else:
             v, conf = Verdict.N, 1.0 - 0.5 * min(test.statistic(st.L, st.S), 1.0)
@@ -392,6 +405,8 @@ class Diagnoser:
         self._layout = (tuple(c.name if isinstance(c, Channel) else str(c) for c in channels), motion, rate_hz)
         self._scorer = None
         self.reset()
+        if hasattr(self, "sequential_"):
+            self._prepare_stream()
 
     def _stream_scorer(self):
         if self._scorer is None:
@@ -415,6 +430,7 @@ class Diagnoser:
             st.vals = np.full((4, len(self._ch_idx)), np.nan)
             st.pres = np.zeros(4, dtype=np.bool_)
             st.vel = np.zeros(4)
+            st.z = np.full(4, np.nan)
         if tick.limbs is not st.limbs:  # the layout of the tick's rows (the same tuple every tick)
             st.limbs = tick.limbs
             st.codes = np.asarray([lb.code for lb in tick.limbs], dtype=np.int64)
@@ -424,14 +440,16 @@ class Diagnoser:
             self._ch_idx, self._vel_idx, vals, pres, st.vel, st.pres_ring, st.pres_count, st.pres_pos,
             st.pres_n, active, float(self.config.min_present_share))
         gate = st.gate.step(st.vel, pres)
-        s = np.asarray(scorer.score(vals, pres, gate), dtype=np.float64)
-        if gate:
-            s[~active] = np.nan
-        else:
-            s = np.full(4, np.nan)
-        z = self.z_of(s)
+        s = scorer.score(vals, pres, gate)  # called at every tick: a scorer with a window keeps it filled
         t = float(tick.time_ms)
-        v, conf = self._advance(s, z, gate, ok_share, t)
+        if gate:
+            s = np.asarray(s, dtype=np.float64)  # masked in place, as before (a scorer returns a fresh row)
+            z = st.z
+            n = self.normaliser_
+            tick_z(s, active, n.eps_, n.mu_, n.sd_, n.evidence_clip, z)
+            v, conf = self._advance(s, z, gate, ok_share, t)
+        else:  # the rule reads neither scores nor z off the gate
+            v, conf = self._advance(_NAN4, _NAN4, gate, ok_share, t)
         return Assessment(verdict=v, confidence=conf, per_limb=st.evidence.summary(active), time_ms=t)
 
     # ------------------------------------------------------------------ persistence

@@ -26,6 +26,7 @@ class StreamState:
         self.L = 0.0  # learned: the CUSUM of the llr
         self.post = np.zeros(4)  # the isolation posterior after the last gated tick
         self.alarmed = False
+        self.seen = False  # an active limb's evidence has been updated (the quiet rule's confidence 0.5 before)
         self.alarm_time_ms: float | None = None
         W = config.presence_window_ticks
         self.pres_ring = np.zeros((W, 4), dtype=np.int64)  # 1 where the limb had a record, last W ticks
@@ -40,6 +41,7 @@ class StreamState:
         self.vals: np.ndarray | None = None
         self.pres: np.ndarray | None = None
         self.vel: np.ndarray | None = None
+        self.z: np.ndarray | None = None  # the tick's normalised scores
         self.limbs: tuple | None = None  # the layout of the last tick's rows, and its limb codes
         self.codes: np.ndarray | None = None
 

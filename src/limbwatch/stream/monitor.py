@@ -31,6 +31,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
+import numpy as np
 
 from limbwatch.limbs import Limb
 from limbwatch.logs import _UTF8_BOM, Record, parse_line
@@ -161,6 +162,8 @@ class Monitor:
         # per limb, plain Python lists (a tick's few values cost less so than as small arrays)
         self._absent_since_ms: list[float | None] = [None] * L  # the first tick of the current run of absences
         self._silent = [False] * L
+        self._quiet = [False] * L  # silent_now of a tick with every limb present and none absent before (shared)
+        self._none_absent = True  # no limb in a run of absences
         self._presence: deque[tuple[bool, ...]] = deque(maxlen=self.config.guard_window_ticks)
         self._present_sum = [0] * L
         self._period_ms = self.config.assembler.period_ms
@@ -187,7 +190,9 @@ class Monitor:
     def _tick_events(self, tick: Tick) -> list[Event]:
         cfg = self.config
         self.stats.ticks += 1
-        present = tuple(bool(p) for p in tick.present)
+        tp = tick.present
+        present = tuple(tp.tolist()) if isinstance(tp, np.ndarray) and tp.dtype == np.bool_ else \
+            tuple(bool(p) for p in tp)
         t = float(tick.time_ms)
         events: list[Event] = []
         epoch = self.assembler.epoch_
@@ -195,17 +200,22 @@ class Monitor:
         if epoch != self._epoch_of_silence:  # a controller reset: silence is measured afresh
             self._epoch_of_silence = epoch
             absent[:] = [None] * len(absent)
+            self._none_absent = True
         # silence: a run of ticks without the limb spanning silent_limb_ms (a gap of the whole
         # stream has no ticks, so it is no silence of one limb)
-        period = self._period_ms
-        silent_now = []
-        for j, p in enumerate(present):
-            if p:
-                absent[j] = None
-            elif absent[j] is None:
-                absent[j] = t
-            a = absent[j]
-            silent_now.append(a is not None and (t - a) + period >= cfg.silent_limb_ms)
+        if self._none_absent and all(present):  # the common tick: nothing to update
+            silent_now = self._quiet
+        else:
+            period = self._period_ms
+            silent_now = []
+            for j, p in enumerate(present):
+                if p:
+                    absent[j] = None
+                elif absent[j] is None:
+                    absent[j] = t
+                a = absent[j]
+                silent_now.append(a is not None and (t - a) + period >= cfg.silent_limb_ms)
+            self._none_absent = all(a is None for a in absent)
         wall = self.clock.now()
         was = self._silent
         if silent_now != was:
@@ -220,12 +230,15 @@ class Monitor:
         self._silent = silent_now
         # presence over the guard window
         psum = self._present_sum
-        if len(self._presence) == self._presence.maxlen:
-            for j, p in enumerate(self._presence[0]):
-                psum[j] -= p
-        self._presence.append(present)
-        for j, p in enumerate(present):
-            psum[j] += p
+        window = self._presence
+        leaving = window[0] if len(window) == window.maxlen else None
+        window.append(present)
+        if leaving != present:  # (the common tick: the same presence leaves and enters)
+            if leaving is not None:
+                for j, p in enumerate(leaving):
+                    psum[j] -= p
+            for j, p in enumerate(present):
+                psum[j] += p
 
         a = self.scorer.update_one(tick)
         verdict, detail = a.verdict, ""

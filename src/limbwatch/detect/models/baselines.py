@@ -363,7 +363,11 @@ class IForestDetector(LimbDetector):
 class _ForestStream:
     """Per-tick scoring of :class:`IForestDetector`: the four limbs' forests traversed in one pass."""
 
-    def __init__(self, forests: Mapping):
+    def __init__(self, forests: Mapping, walk: str = "auto"):
+        """``walk``: ``auto`` (level order when every forest fits in it, else the node walk) or ``node`` (the
+        node walk always: the state before issue 14's tail fix, for the benchmark)."""
+        if walk not in ("auto", "node"):
+            raise ValueError(f"walk must be 'auto' or 'node', not {walk!r}")
         self.codes = [lb.code for lb in forests]
         fs = list(forests.values())
         n_nodes = max(f.feature.shape[1] for f in fs)
@@ -384,7 +388,7 @@ class _ForestStream:
         from limbwatch.detect.models._forest_kernels import MAX_LEVEL_DEPTH, level_stacked_scores, stacked_scores
 
         depth = max(f.max_depth for f in fs)
-        if depth <= MAX_LEVEL_DEPTH:
+        if depth <= MAX_LEVEL_DEPTH and walk == "auto":
             # the level-order walk (issue 14): the forests' rows stacked, each as complete trees of the
             # deepest forest's depth (a shallower forest's leaves fill the levels below them)
             rows = [f.levels_ if f.levels_[3] == depth else f.levels(depth) for f in fs]
