@@ -321,3 +321,39 @@ def test_monitor_common_tick_shortcut_changes_no_event():
         kinds.update(e.sensor_fault or str(e.verdict) for e in fast.last_events)
     # the stream exercised the rule: silences, resumptions, guarded and accepted verdicts
     assert {"silent_limb", "limb_resumed", "unknown", "LF", "N"} <= kinds, kinds
+
+
+@pytest.mark.parametrize("kind", ["linear", "mlp"])
+def test_the_one_call_tick_equals_the_separate_calls_exactly(fitted, kind, monkeypatch):
+    """The default configuration's tick in one compiled call (``fused_forest_tick``) gives, tick by tick, the
+    state and assessment of the separate calls (the same functions in the same order): equal, not close."""
+    import limbwatch.diagnose.diagnoser as dmod
+    from limbwatch.diagnose import DiagnoserConfig
+
+    det, tr, va, te = fitted
+    one = Diagnoser(det, DiagnoserConfig(classifier=kind)).fit(tr, val=va)
+    sep = Diagnoser.from_dict(det, one.to_dict())
+    sep._stream_scorer()
+    sep._fused = None  # the separate calls
+    calls = []
+    real = dmod.fused_forest_tick
+    monkeypatch.setattr(dmod, "fused_forest_tick", lambda *a: calls.append(1) or real(*a))
+    f = [f for f in te + va + tr if f.info.is_midrun][0]
+    alarmed = gated = 0
+    for k, tk in enumerate(_ticks(f)):
+        a, b = one.update_one(tk), sep.update_one(tk)
+        x, y = one.stream_state, sep.stream_state
+        assert (a.verdict, a.confidence, a.time_ms) == (b.verdict, b.confidence, b.time_ms), k
+        assert dict(a.per_limb).keys() == dict(b.per_limb).keys()
+        np.testing.assert_array_equal([(e.score, e.flagged_share) for e in a.per_limb.values()],
+                                      [(e.score, e.flagged_share) for e in b.per_limb.values()])
+        assert (x.L, x.alarmed, x.pres_pos, x.pres_n) == (y.L, y.alarmed, y.pres_pos, y.pres_n), k
+        assert (x.gate.pos, x.gate.off_run, x.gate.since_on) == (y.gate.pos, y.gate.off_run, y.gate.since_on), k
+        for name in ("E", "n_upd", "sum_score", "n_scored", "n_flagged"):
+            np.testing.assert_array_equal(getattr(x.evidence, name), getattr(y.evidence, name))
+        np.testing.assert_array_equal(x.post, y.post)
+        np.testing.assert_array_equal(x.gate.v2, y.gate.v2)
+        alarmed += x.alarmed
+        gated += x.gate.since_on > x.gate.warm
+    assert len(calls) == k + 1  # every tick took the one call
+    assert alarmed > 0 and gated > 0

@@ -15,6 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
+from limbwatch.detect.models._forest_kernels import level_stacked_scores
+
 _BIG = 1.7976931348623157e308  # np.nan_to_num's stand-in for +-inf
 
 
@@ -201,3 +203,38 @@ def tick_z(scores, active, eps, mu, sd, clip, z):  # pragma: no cover - compiled
             continue
         v = (math.log(max(s, 0.0) + eps[j]) - mu[j]) / sd[j]
         z[j] = min(max(v, -clip), clip)
+
+
+@njit(cache=True, nogil=True)
+def fused_forest_tick(tv, tp, codes, ch_idx, vel_idx, vals, pres, vel, ring, count, ppos, pfilled, active, min_share,
+                      v2, n, gpos, off_run, since_on, ws, wl, gthr, ratio, rest, warm,
+                      fcodes, tree_start, n_trees, th, ft, lv, depth, denom, s,
+                      eps, mu, sd, clip, z,
+                      E, alpha, thr, n_upd, sum_score, n_scored, n_flagged, feat_mean, feat_scale, hidden_w, hidden_b,
+                      coef, intercept, fault_rows, n_row, fault_codes, post, L, llr_k, llr_clip, h,
+                      work):  # pragma: no cover - compiled
+    """One streamed tick of the default configuration (the level-order forests, :class:`MotionGate`, learned
+    detection) in one call: :func:`tick_inputs`, :func:`gate_raw` and the gate's bout rule
+    (``MotionGate._bout``), then on a gated tick the forests
+    (:func:`limbwatch.detect.models._forest_kernels.level_stacked_scores`), :func:`tick_z` and
+    :func:`learned_step`: the same functions the separate calls run, in the same order, so the same numbers.
+    Returns (presence pos, filled, ok_share, gate pos, off_run, since_on, gate, L)."""
+    ppos, pfilled, ok_share = tick_inputs(tv, tp, codes, ch_idx, vel_idx, vals, pres, vel, ring, count, ppos,
+                                          pfilled, active, min_share)
+    raw, gpos = gate_raw(v2, n, gpos, vel, pres, ws, wl, gthr, ratio)
+    if not raw:
+        off_run += 1
+        gate = False
+    else:
+        if off_run >= rest:
+            since_on = 0
+        off_run = 0
+        since_on += 1
+        gate = since_on > warm
+    if gate:
+        level_stacked_scores(vals, pres, fcodes, tree_start, n_trees, th, ft, lv, depth, denom, s)
+        tick_z(s, active, eps, mu, sd, clip, z)
+        _, L = learned_step(E, alpha, z, s, thr, n_upd, sum_score, n_scored, n_flagged, feat_mean, feat_scale,
+                            hidden_w, hidden_b, coef, intercept, fault_rows, n_row, fault_codes, post, L, llr_k,
+                            llr_clip, h, work)
+    return ppos, pfilled, ok_share, gpos, off_run, since_on, gate, L

@@ -55,7 +55,8 @@ import numpy as np
 
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
-from limbwatch.diagnose._kernels import learned_step, tick_inputs, tick_z
+from limbwatch.detect.models._forest_kernels import level_stacked_scores
+from limbwatch.diagnose._kernels import fused_forest_tick, learned_step, tick_inputs, tick_z
 from limbwatch.diagnose.calibration import (
     calibrate_learned,
     cusum_z_peak,
@@ -104,6 +105,7 @@ class Diagnoser:
         self._layout: tuple[tuple[str, ...], MotionSpec, float] = (
             tuple(c.name for c in LOG_V1_CHANNELS), MINITAUR_MOTION, 60.0)
         self._scorer = None  # the detector's stream scorer, made on the first tick of the layout
+        self._fused = None  # (scorer, its compiled walk's arguments) when the tick runs in one call
         self._state: StreamState | None = None
         self._alpha = ewma_alphas(self.config.spans_ticks)
         self._k_alpha = np.ascontiguousarray(self._alpha[:, 0])
@@ -311,6 +313,12 @@ class Diagnoser:
                 st.post = argmax_posterior(st.evidence.E[-1], self.normaliser_.active_)
                 if not st.alarmed and float(st.S.max()) > test.h:
                     st.alarmed = True
+        return self._decide(gate, present_share_ok, time_ms)
+
+    def _decide(self, gate: bool, present_share_ok: bool, time_ms: float) -> tuple[Verdict, float]:
+        """The rest of a tick of the rule, after the evidence and the statistic: lock, verdict, confidence."""
+        st = self._state
+        test = self.sequential_
         out = st.lock.step(st.post, gate, st.alarmed, present_share_ok)
         if not st.seen:  # n_upd only grows: once an active limb has evidence it keeps it (until reset)
             st.seen = bool(st.evidence.n_upd[self.normaliser_.active_].any())
@@ -420,6 +428,10 @@ class Diagnoser:
                 raise ModelError(f"the model needs channels {list(self.detector.channels_)} and the motion "
                                  f"channel {motion.channel!r}; the stream carries {have}") from None
             self._scorer = stream_scorer_for(self.detector)
+            walk = getattr(self._scorer, "_walk", None)
+            fused = walk is not None and getattr(self._scorer, "_kernel", None) is level_stacked_scores
+            self._fused = (self._scorer, self._scorer._codes, self._scorer._tree_start, self._scorer._n_trees,
+                           *walk, self._scorer._denom) if fused else None
         return self._scorer
 
     def update_one(self, tick: Tick) -> Assessment:
@@ -431,10 +443,30 @@ class Diagnoser:
             st.pres = np.zeros(4, dtype=np.bool_)
             st.vel = np.zeros(4)
             st.z = np.full(4, np.nan)
+            st.s = np.full(4, np.nan)
         if tick.limbs is not st.limbs:  # the layout of the tick's rows (the same tuple every tick)
             st.limbs = tick.limbs
             st.codes = np.asarray([lb.code for lb in tick.limbs], dtype=np.int64)
         vals, pres, active = st.vals, st.pres, self.normaliser_.active_
+        g = st.gate
+        fz = self._fused
+        if fz is not None and fz[0] is scorer and g.__class__ is MotionGate and "step" not in g.__dict__ \
+                and self.sequential_.detection == "learned":
+            # the default configuration: the whole tick's arithmetic in one compiled call (the same functions)
+            n, test, clf, ev = self.normaliser_, self.sequential_, self.classifier_, st.evidence
+            st.pres_pos, st.pres_n, ok_share, g.pos, g.off_run, g.since_on, gate, st.L = fused_forest_tick(
+                np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_), st.codes,
+                self._ch_idx, self._vel_idx, vals, pres, st.vel, st.pres_ring, st.pres_count, st.pres_pos,
+                st.pres_n, active, float(self.config.min_present_share),
+                g.v2, g.n, g.pos, g.off_run, g.since_on, g.ws, g.wl, g.thr, g.ratio, g.rest, g.warm,
+                *fz[1:], st.s, n.eps_, n.mu_, n.sd_, n.evidence_clip, st.z,
+                ev.E, self._k_alpha, self._thr, ev.n_upd, ev.sum_score, ev.n_scored, ev.n_flagged, *clf.kernel_args,
+                st.post, float(st.L), float(test.k), float(self.config.llr_clip), float(test.h), clf.work)
+            t = float(tick.time_ms)
+            if gate and not st.alarmed and st.L > test.h:
+                st.alarmed = True
+            v, conf = self._decide(gate, ok_share, t)
+            return Assessment(verdict=v, confidence=conf, per_limb=ev.summary(active), time_ms=t)
         st.pres_pos, st.pres_n, ok_share = tick_inputs(
             np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_), st.codes,
             self._ch_idx, self._vel_idx, vals, pres, st.vel, st.pres_ring, st.pres_count, st.pres_pos,

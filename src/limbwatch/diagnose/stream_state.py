@@ -42,6 +42,7 @@ class StreamState:
         self.pres: np.ndarray | None = None
         self.vel: np.ndarray | None = None
         self.z: np.ndarray | None = None  # the tick's normalised scores
+        self.s: np.ndarray | None = None  # the tick's scores (the one-call path)
         self.limbs: tuple | None = None  # the layout of the last tick's rows, and its limb codes
         self.codes: np.ndarray | None = None
 
