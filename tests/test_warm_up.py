@@ -40,10 +40,13 @@ from limbwatch.diagnose import _kernels as K
 from limbwatch.stream import ManualClock, Monitor
 m = lw.Model.load({str(default_model)!r})
 d = m.diagnoser
-assert not any(k.signatures for k in (K.tick_inputs, K.gate_raw, K.tick_z, K.learned_step, FK.level_stacked_scores))
+assert not any(k.signatures for k in (K.tick_inputs, K.gate_raw, K.tick_z, K.learned_step, K.fused_forest_tick,
+                                     FK.level_stacked_scores))
 Monitor(d, clock=ManualClock())
-used = [K.tick_inputs, K.gate_raw, K.tick_z] + ([K.learned_step] if d.detection_ == "learned" else [])
-used += [FK.level_stacked_scores] if d.detector.name == "iforest" else []
+if d.detector.name == "iforest" and d.detection_ == "learned":  # the default configuration: one call a tick
+    used = [K.fused_forest_tick]
+else:
+    used = [K.tick_inputs, K.gate_raw, K.tick_z] + ([K.learned_step] if d.detection_ == "learned" else [])
 missing = [k.__name__ for k in used if not k.signatures]
 assert not missing, missing
 print("ok", d.detection_)
