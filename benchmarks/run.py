@@ -22,7 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import Section, fmt, machine  # noqa: E402
 
-ORDER = ["bench_parse", "bench_sim", "bench_detect", "bench_models", "bench_stream", "bench_generalisation"]
+ORDER = ["bench_parse", "bench_sim", "bench_detect", "bench_models", "bench_stream", "bench_generalisation",
+         "bench_kinds"]
 
 
 def _modules() -> list[str]:
@@ -37,6 +38,10 @@ def render(sections: list[Section], meta: dict) -> str:
         f"Written by `make {'bench-small' if meta['small'] else 'bench'}` on {meta['date']} in one run "
         f"({meta['wall_s']:.0f} s).",
         "",
+        *[f"Re-run alone on {s['date']} ({s['wall_s']:.0f} s, `python benchmarks/run.py --splice "
+          f"--only {' '.join(s['modules'])}`): {', '.join(f'*{t}*' for t in s['titles'])}; every comparison "
+          "in a section is still from one run." for s in meta.get("spliced", [])],
+        *([""] if meta.get("spliced") else []),
         f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores, Python "
         f"{meta['machine']['python']}, {meta['machine']['platform']}. The machine is shared and noisy: "
         "every timing is the median of repeats, *spread* is the range of the repeats relative to the median.",
@@ -58,12 +63,35 @@ def render(sections: list[Section], meta: dict) -> str:
     return "\n".join(out)
 
 
+def _splice(old_json: Path, new: list[Section], meta: dict, modules: list[str]) -> tuple[list[Section], dict]:
+    """The old run's sections with ``new`` in place of those of the same title (new titles appended),
+    and the old run's meta with a note of this re-run."""
+    from benchmarks.common import Row
+
+    old = json.loads(old_json.read_text())
+    secs = [Section(s["title"], [Row(**r) for r in s["rows"]], list(s["notes"]),
+                    [(t["caption"], t["header"], t["rows"]) for t in s["tables"]]) for s in old["sections"]]
+    by_title = {s.title: s for s in new}
+    merged = [by_title.pop(s.title, s) for s in secs] + list(by_title.values())
+    m = dict(old["meta"])
+    rerun = {s.title for s in new}
+    kept = [{**x, "titles": [t for t in x["titles"] if t not in rerun]} for x in m.get("spliced", [])]
+    m["spliced"] = [x for x in kept if x["titles"]] + [
+        {"date": meta["date"], "wall_s": meta["wall_s"], "modules": list(modules), "titles": [s.title for s in new]}]
+    return merged, m
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--small", action="store_true", help="a quick run (minutes), smaller datasets")
     ap.add_argument("--only", nargs="*", help="run only these modules (e.g. bench_parse)")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--splice", action="store_true",
+                    help="with --only: put the sections run into the existing BENCHMARKS.md/.json in place of "
+                         "their old versions (the others kept, the header says which were re-run and when)")
     args = ap.parse_args(argv)
+    if args.splice and not args.only:
+        ap.error("--splice needs --only")
     from limbwatch.fsutil import atomic_write_text
 
     t0 = time.perf_counter()
@@ -89,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": time.perf_counter() - t0,
     }
     out = Path(args.out)
+    if args.splice:
+        sections, meta = _splice(out.with_suffix(".json"), sections, meta, args.only)
     atomic_write_text(out, render(sections, meta) + "\n")
     atomic_write_text(out.with_suffix(".json"), json.dumps(
         {"meta": meta, "sections": [{"title": s.title, "rows": [asdict(r) for r in s.rows], "notes": s.notes,
