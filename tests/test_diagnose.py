@@ -227,8 +227,10 @@ def test_default_model_names_the_held_out_quick_trials(default_model, quick_data
     assert len(out) == len(truth)
     right = 0
     for r in out:
-        assert set(r) == {"file", "verdict", "confidence", "calibrated", "alarm_time_ms", "per_limb",
+        assert set(r) == {"file", "verdict", "fault", "confidence", "calibrated", "alarm_time_ms", "per_limb",
                           "recovery_gait"}
+        # the Minitaur's `quick` manifest has no fault column: every fault there is lost (issue 13)
+        assert r["fault"] == (None if r["verdict"] in ("N", "unknown") else "lost")
         assert r["calibrated"] is True
         assert set(r["per_limb"]) == {"LF", "RF", "LB", "RB"}
         assert all(set(v) == {"score", "flagged_share"} for v in r["per_limb"].values())

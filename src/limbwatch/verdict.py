@@ -1,20 +1,22 @@
 """What a diagnosis says, and what a streaming scorer offers the monitor.
 
-A :class:`Verdict` is ``N`` (intact), a lost limb, or ``unknown`` (several limbs,
-or data too poor to judge). :func:`recovery_gait` maps it to the gait the robot
+A :class:`Verdict` is ``N`` (intact), a faulty limb, or ``unknown`` (several limbs,
+or data too poor to judge); an :class:`Assessment` adds what is wrong with the limb
+named (``fault``: one :class:`~limbwatch.limbs.FaultKind`, or several that the logs
+cannot tell apart). :func:`recovery_gait` maps verdict and kind to the gait the robot
 should switch to: pure, so a controller can call it on every verdict.
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from limbwatch.limbs import Condition, Limb
+from limbwatch.limbs import Condition, FaultKind, Limb
 
 
 class Verdict(enum.Enum):
@@ -80,12 +82,29 @@ class Gait(enum.Enum):
         return self.value
 
 
-def recovery_gait(verdict: Verdict) -> Gait:
-    """The gait for a verdict: pronk when intact, the tripod without the lost limb, stand when unknown."""
+def fault_kinds(fault: FaultKind | Iterable[FaultKind] | None) -> frozenset[FaultKind]:
+    """The kinds a ``fault`` stands for (one kind, several, or None: ``lost``, the study's fault)."""
+    if fault is None:
+        return frozenset({FaultKind.LOST})
+    if isinstance(fault, FaultKind):
+        return frozenset({fault})
+    kinds = frozenset(fault)
+    if not kinds or not all(isinstance(k, FaultKind) for k in kinds):
+        raise ValueError(f"a fault is a FaultKind or a non-empty set of them, got {fault!r}")
+    return kinds
+
+
+def recovery_gait(verdict: Verdict, fault: FaultKind | Iterable[FaultKind] | None = None) -> Gait:
+    """The gait for a verdict and the kind of its fault: pronk when intact, stand when unknown; for a named
+    limb the quadrupedal gait sparing it when the motor is ``weak`` (the leg still works), else the tripod
+    without it (``lost``, ``lower``, ``locked``; ``fault`` None means ``lost``). A set of kinds that cannot be
+    told apart takes the tripod as soon as one of them is not ``weak`` (the safer gait)."""
     if verdict is Verdict.N:
         return Gait.PRONK
     if verdict is Verdict.UNKNOWN:
         return Gait.STAND
+    if fault_kinds(fault) == {FaultKind.WEAK}:
+        return Gait.sparing(verdict.limb)  # type: ignore[arg-type]
     return Gait.tripod_without(verdict.limb)  # type: ignore[arg-type]
 
 
@@ -106,10 +125,20 @@ class Assessment:
     confidence: float
     per_limb: Mapping[Limb, LimbEvidence] = field(default_factory=dict)
     time_ms: float | None = None
+    #: What is wrong with the limb named (kinds in FaultKind order; several when the logs cannot tell them
+    #: apart); None when the verdict names no limb, or the scorer does not judge the kind (then ``lost``).
+    fault: tuple[FaultKind, ...] | None = None
 
     @property
     def recovery_gait(self) -> Gait:
-        return recovery_gait(self.verdict)
+        return recovery_gait(self.verdict, self.fault)
+
+    @property
+    def fault_text(self) -> str | None:
+        """``"lost"``, ``"lost|lower"`` (not separable), or None when the verdict names no limb."""
+        if self.verdict.limb is None:
+            return None
+        return "|".join(k.value for k in FaultKind if k in fault_kinds(self.fault))
 
 
 @dataclass(frozen=True, eq=False)

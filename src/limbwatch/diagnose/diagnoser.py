@@ -36,6 +36,10 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    at fewer than ``min_present_share`` of the last ``presence_window_ticks`` ticks (a
    silent limb is missing data, never called lost on that ground), or the trial has
    no scorable sample.
+7. **Kind.** A trial whose verdict names a limb gets the fault's kind (``lost``, ``lower``, ``locked``,
+   ``weak``, or the set of those the logs cannot tell apart) from that limb's raw channels since the
+   first alarm (:mod:`.kind`, fitted on the calibration trials' ``fault`` labels); a model folder
+   saved before the stage says ``lost``.
 
 The parts, each in its own module and testable alone: :mod:`.gate` (1), :mod:`.normaliser` (2),
 :mod:`.evidence` (3), :mod:`.classifier` and :mod:`.sequential` (4), :mod:`.isolation` (5, 6), fitted
@@ -67,13 +71,14 @@ from limbwatch.diagnose.config import DIAGNOSER_JSON, DiagnoserConfig
 from limbwatch.diagnose.evidence import ewma_alphas, limb_evidence
 from limbwatch.diagnose.gate import MotionGate, motion_gate, trial_gate, trial_presence
 from limbwatch.diagnose.isolation import argmax_posterior
+from limbwatch.diagnose.kind import FaultKindClassifier
 from limbwatch.diagnose.normaliser import LogScoreNormaliser
 from limbwatch.diagnose.sequential import LLR_K_GRID, SequentialTest, calibrated_h
 from limbwatch.diagnose.stream_state import StreamState
 from limbwatch.diagnose.trace import TRACE_VERDICTS, TrialAssessment, VerdictTrace
 from limbwatch.diagnose.trace import VERDICT_CODE as _CODE
 from limbwatch.errors import ModelError
-from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+from limbwatch.limbs import ARRAY_ORDER, Condition, FaultKind, Limb
 from limbwatch.trial import LOG_V1_CHANNELS, MINITAUR_MOTION, Channel, MotionSpec
 from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
 
@@ -108,11 +113,13 @@ class Diagnoser:
 
     # ------------------------------------------------------------------ fitted state
     def _fitted(self, normaliser: LogScoreNormaliser, classifier: EvidenceClassifier | None,
-                sequential: SequentialTest, report: dict) -> Diagnoser:
+                sequential: SequentialTest, report: dict, kind: FaultKindClassifier | None = None) -> Diagnoser:
         self.normaliser_ = normaliser
         self.classifier_ = classifier
         self.sequential_ = sequential
         self.fit_report_ = report
+        # the fault-kind stage (7); without one (uncalibrated, or an older model folder) every fault is lost
+        self.kind_ = kind if kind is not None else FaultKindClassifier.only(FaultKind.LOST)
         thr = np.full(4, np.inf)
         for lb, c in getattr(self.detector, "thresholds_", {}).items():
             thr[lb.code] = c.threshold
@@ -209,7 +216,9 @@ class Diagnoser:
         test = SequentialTest.from_config(cfg, mode, k, calibrated_h(cfg, peak))
         report.update({"h": test.h, "llr_k": test.k, "intact_peak": peak,
                        "classes": [c.value for c in (clf.classes_ if clf is not None else [])]})
-        return self._fitted(norm, clf, test, report)
+        kind = fit_kind_stage(val + train, cfg.seed)
+        report["fault_kind"] = kind.report()
+        return self._fitted(norm, clf, test, report, kind)
 
     # ------------------------------------------------------------------ batch pieces
     def gate_of(self, features: TrialFeatures) -> np.ndarray:
@@ -378,9 +387,12 @@ class Diagnoser:
             final, fconf = Verdict.UNKNOWN, 0.0  # nothing to judge
         else:
             final, fconf = TRACE_VERDICTS[int(verdict[-1])], float(conf[-1])
+        fault = None
+        if final.limb is not None:  # the kind, from the named limb's channels since the first alarm
+            fault = self.kind_.predict(features, final.limb, trace.first_alarm() or 0)
         a = TrialAssessment(verdict=final, confidence=fconf, per_limb=self.evidence(),
                             time_ms=float(time_ms[-1]) if T else None, trace=trace,
-                            alarm_time_ms=st.alarm_time_ms, name=features.name)
+                            alarm_time_ms=st.alarm_time_ms, name=features.name, fault=fault)
         self.reset()
         return a, st.alarms
 
@@ -451,6 +463,7 @@ class Diagnoser:
                 "intercept": None if self.intercept_ is None else self.intercept_.tolist(),
                 "feat_mean": self.feat_mean_.tolist(), "feat_scale": self.feat_scale_.tolist(),
                 "fit_report": self.fit_report_,
+                "fault_kind": self.kind_.to_state(),
             },
         }
 
@@ -482,7 +495,11 @@ class Diagnoser:
             clf = EvidenceClassifier.from_state(*clf_state) if clf_state is not None else None
         except (AttributeError, ValueError) as exc:
             raise ModelError(f"{where}: the diagnoser state is incomplete or malformed ({exc!r})") from None
-        return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report)
+        # a diagnoser.json written before the fault-kind stage has none: every fault is lost
+        kind = FaultKindClassifier.from_state(st["fault_kind"], where=where) if st.get("fault_kind") is not None \
+            else None
+        return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report,
+                                             kind)
 
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):
@@ -517,6 +534,14 @@ def _vec(v) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError("non-finite value")
     return a
+
+
+def fit_kind_stage(trials: Sequence[TrialFeatures], seed: int = 0) -> FaultKindClassifier:
+    """The fault-kind stage fitted on labelled trials; ``lost`` only when they cannot fit it (no intact motion)."""
+    try:
+        return FaultKindClassifier(seed=seed).fit(trials)
+    except ValueError:
+        return FaultKindClassifier.only(FaultKind.LOST)
 
 
 def stream_scorer_for(detector: Detector):

@@ -20,7 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--save`) and judge it with the Diagnoser (its diagnoser.json in the folder, checked against the "
         "hash bundle.json lists; --uncalibrated for the uncalibrated defaults): the verdict at the end of the trial (N, LF, RF, LB, RB or unknown), its confidence, "
         "the first controller time the verdict left N, per limb the mean score and the share of samples "
-        "flagged, and the gait to switch to.")
+        "flagged, the fault's kind when a limb is named (lost, lower, locked, weak; kinds the model cannot "
+        "tell apart joined by |, e.g. lost|lower) and the gait to switch to (it follows the kind: a weak "
+        "motor's leg is spared, spare_LF; any other kind takes the tripod without the limb).")
     p.add_argument("model", metavar="MODEL", help="model folder (bundle.json + weights.safetensors)")
     p.add_argument("files", nargs="+", metavar="FILE", help="gait log files")
     p.add_argument("--json", action="store_true", help="print a JSON array, one object per file")
@@ -92,7 +94,8 @@ def diagnose_file(diagnoser, path: Path, plot: Path | None = None, diagnostics=N
         ev = a.per_limb.get(lb)
         per_limb[lb.name] = {"score": None if ev is None else _num(ev.score),
                              "flagged_share": None if ev is None else _num(ev.flagged_share)}
-    out = {"file": str(path), "verdict": a.verdict.value, "confidence": round(float(a.confidence), 4),
+    out = {"file": str(path), "verdict": a.verdict.value, "fault": a.fault_text,
+           "confidence": round(float(a.confidence), 4),
            "calibrated": is_calibrated(diagnoser),
            "alarm_time_ms": _num(a.alarm_time_ms) if a.alarm_time_ms is not None else None,
            "per_limb": per_limb, "recovery_gait": a.recovery_gait.value}
@@ -167,7 +170,8 @@ def _run_diagnose(args: argparse.Namespace) -> int:
             alarm = "-" if r["alarm_time_ms"] is None else f"{r['alarm_time_ms']:.0f} ms"
             limbs = "  ".join(f"{k} {v['flagged_share'] * 100:5.1f}%" if v["flagged_share"] is not None
                               else f"{k}     -" for k, v in r["per_limb"].items())
-            print(f"{r['file']}: {r['verdict']} (confidence {r['confidence']:.2f}; alarm {alarm}; "
+            named = r["verdict"] if r["fault"] is None else f"{r['verdict']} {r['fault']}"
+            print(f"{r['file']}: {named} (confidence {r['confidence']:.2f}; alarm {alarm}; "
                   f"gait {r['recovery_gait']})  flagged: {limbs}")
             if "plot" in r:
                 print(f"  timeline: {r['plot']}")
