@@ -19,6 +19,8 @@ Per model (all on the test trials given):
 * ``delay``: mid-run fault trials: ticks from the fault onset to the first tick whose
   verdict names the lost limb (median, p95, max; samples and seconds); missed faults.
 * ``timing``: scoring time per tick (batch), and the fit time when given.
+* ``fault_kind`` (when the trials' manifest has a ``fault`` column): the limb x kind confusion, per kind
+  the flagged and named-right shares and the mid-run delays (:mod:`limbwatch.diagnose.kind_report`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import numpy as np
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
 from limbwatch.diagnose.diagnoser import _CODE, TRACE_VERDICTS, Diagnoser, DiagnoserConfig
+from limbwatch.diagnose.kind_report import format_kind_section, has_kinds, kind_section, true_label
 from limbwatch.limbs import ARRAY_ORDER, CONDITIONS, DISPLAY_ORDER, Condition, Limb
 from limbwatch.verdict import Verdict
 
@@ -115,9 +118,13 @@ class _Tally:
         truth = "N" if f.condition is None or f.condition.is_intact else f.condition.value
         if f.condition is not None:
             self.confusion[truth][a.verdict.value] += 1
-        self.trials.append({"name": f.name, "truth": truth if f.condition is not None else None,
-                            "verdict": a.verdict.value, "confidence": a.confidence,
-                            "alarm_time_ms": a.alarm_time_ms, "false_alarms": n_fa, "delay_samples": delay})
+        rec = {"name": f.name, "truth": truth if f.condition is not None else None,
+               "verdict": a.verdict.value, "fault": a.fault_text, "confidence": a.confidence,
+               "alarm_time_ms": a.alarm_time_ms, "false_alarms": n_fa, "delay_samples": delay}
+        if f.condition is not None:
+            rec["truth_label"], rec["kind"] = true_label(f)
+            rec["midrun"] = f.info is not None and f.info.is_midrun
+        self.trials.append(rec)
 
     def _delay(self, f: TrialFeatures, tr) -> int | None:
         """Mid-run fault: ticks from the onset to the first verdict naming the lost limb (None: not one, or missed)."""
@@ -196,7 +203,8 @@ def diagnosis_report(detector: Detector, test_features: Sequence[TrialFeatures],
     labelled = [r for r in t.trials if r["truth"] is not None]
     correct = sum(1 for r in labelled if r["truth"] == r["verdict"])
     hours = t.intact_motion_ticks / rate / 3600.0
-    return {
+    fa_per_hour = None if hours == 0 else t.fa_count / hours
+    out = {
         "model": name or detector.name,
         "detector": detector.name,
         "n_trials": len(feats),
@@ -217,12 +225,15 @@ def diagnosis_report(detector: Detector, test_features: Sequence[TrialFeatures],
                   "wrong": [r for r in labelled if r["truth"] != r["verdict"]]},
         "confusion_matrix": t.confusion,
         "false_alarms": {"count": t.fa_count, "intact_motion_hours": hours,
-                         "per_hour": None if hours == 0 else t.fa_count / hours, "trials": t.fa_trials},
+                         "per_hour": fa_per_hour, "trials": t.fa_trials},
         "delay": _delay_summary(t, rate),
         "timing": {"fit_s": fit_time_s, "score_us_per_tick": 1e6 * score_s / max(n_ticks_scored, 1),
                    "diagnose_us_per_tick": 1e6 * t.diag_s / max(n_ticks_scored, 1)},
         "trials": t.trials,
     }
+    if has_kinds(feats):
+        out["fault_kind"] = kind_section(t.trials, rate, fa_per_hour)
+    return out
 
 
 def _p(v, w=6) -> str:
@@ -263,6 +274,8 @@ def format_diagnosis(report: Mapping) -> str:
              f"{_n(dl['median_samples'], '{:.0f}', 0)} samples ({_n(dl['median_s'], '{:.3f}', 0)} s), p95 "
              f"{_n(dl['p95_samples'], '{:.1f}', 0)} ({_n(dl['p95_s'], '{:.3f}', 0)} s), max "
              f"{_n(dl['max_samples'], '{:.0f}', 0)}")
+    if "fault_kind" in r:
+        L.append(format_kind_section(r["fault_kind"]))
     tm = r["timing"]
     L.append(f"timing: fit {_n(tm['fit_s'], '{:.1f}', 0)} s; scoring {tm['score_us_per_tick']:.1f} us/tick; "
              f"diagnosis {tm['diagnose_us_per_tick']:.1f} us/tick (batch)")

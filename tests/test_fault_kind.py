@@ -1,0 +1,260 @@
+"""The fault kind (issue 13): the verdict names the limb and what is wrong with it (lost, lower, locked,
+weak, or the set of kinds the model cannot tell apart), and the recovery gait follows the kind.
+
+A1 data: two small simulated sets (every limb x kind once, four intact), simulator seeds 0 (training)
+and 1 (judged: trials no model here has seen)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from limbwatch.cli import main
+from limbwatch.dataset import load_dataset
+from limbwatch.detect.bundle import read_bundle_json
+from limbwatch.detect.features import dataset_features
+from limbwatch.diagnose.config import DIAGNOSER_JSON
+from limbwatch.diagnose.evaluate import diagnosis_report
+from limbwatch.diagnose.kind import FaultKindClassifier, fault_text, trial_kind
+from limbwatch.diagnose.kind_report import has_kinds
+from limbwatch.limbs import FaultKind, Limb
+from limbwatch.sim.a1.dataset import A1Preset, simulate_a1_dataset
+from limbwatch.verdict import Gait, Verdict, recovery_gait
+from limbwatch.workflow.model import Model
+
+#: Every limb x kind once (whole-trial), four intact: 20 short trials per seed.
+KINDS = A1Preset("kinds", intact=4, per_limb_kind=1, midrun_per_kind=0, gait_s=(2.5, 2.5), stand_s=(0.6, 0.6),
+                 kinds=tuple(FaultKind))
+
+
+@pytest.fixture(scope="module")
+def a1_train(tmp_path_factory) -> Path:
+    return simulate_a1_dataset(tmp_path_factory.mktemp("a1k") / "train", preset=KINDS, seed=0, jobs=2)
+
+
+@pytest.fixture(scope="module")
+def a1_judged(tmp_path_factory) -> Path:
+    return simulate_a1_dataset(tmp_path_factory.mktemp("a1k") / "judged", preset=KINDS, seed=1, jobs=2)
+
+
+def _features(folder: Path):
+    ds = load_dataset(folder)
+    return dataset_features(ds, ds.labeled())
+
+
+@pytest.fixture(scope="module")
+def train_f(a1_train):
+    return _features(a1_train)
+
+
+@pytest.fixture(scope="module")
+def judged_f(a1_judged):
+    return _features(a1_judged)
+
+
+@pytest.fixture(scope="module")
+def stage(train_f) -> FaultKindClassifier:
+    return FaultKindClassifier().fit(train_f)
+
+
+@pytest.fixture(scope="module")
+def a1_model(a1_train, tmp_path_factory) -> Path:
+    """The default model trained on the training seed's trials (split seed 0), saved."""
+    out = tmp_path_factory.mktemp("a1k_model") / "model"
+    assert main(["train", str(a1_train), "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
+def test_the_stage_learns_every_kind_with_its_out_of_fold_confusion(stage, train_f):
+    assert stage.kinds_ == tuple(FaultKind)
+    n = {k: sum(1 for f in train_f if trial_kind(f) is k) for k in FaultKind}
+    assert n == {k: 4 for k in FaultKind}
+    # every fault trial judged once out of fold
+    assert stage.oof_confusion_.sum() == 16 and list(stage.oof_confusion_.sum(axis=1)) == [4, 4, 4, 4]
+    for k, reported in stage.sets_.items():
+        assert k in reported
+        # a kind is reported with exactly those kinds that made part of its out-of-fold picks
+        j = stage.kinds_.index(k)
+        col = stage.oof_confusion_[:, j]
+        if col.sum():
+            assert set(reported) == {k} | {stage.kinds_[i] for i in np.flatnonzero(col) if i != j}
+
+
+@pytest.mark.parametrize("kind", list(FaultKind), ids=lambda k: k.value)
+def test_each_kind_is_named_or_an_honest_set_on_another_seeds_trials(stage, judged_f, kind):
+    """Given the faulty limb, the judged seed's trials of each kind: the kind reported, or a set of kinds
+    holding it; never one wrong kind."""
+    mine = [f for f in judged_f if trial_kind(f) is kind]
+    assert len(mine) == 4
+    for f in mine:
+        got = stage.predict(f, f.condition.limb)
+        assert kind in got, f"{f.name}: {kind.value} trial reported as {fault_text(got)}"
+
+
+def _tail_p(sizes: list[int], hits: int, n_kinds: int = 4) -> float:
+    """P(a guesser reporting a uniformly random set of each of these sizes holds the truth >= hits times)."""
+    dist = np.zeros(len(sizes) + 1)
+    dist[0] = 1.0
+    for s in sizes:
+        p = s / n_kinds
+        dist = np.concatenate([dist[:1] * (1 - p), dist[1:] * (1 - p) + dist[:-1] * p])
+    return float(dist[hits:].sum())
+
+
+def test_the_kinds_reported_beat_guessing_sets_of_the_same_size(stage, judged_f):
+    """Over the 16 judged fault trials, the reported sets hold the true kind more often than sets of the same
+    sizes drawn at random from the four kinds would, at p < 1 % (so the sets say something: reporting all
+    four kinds every time would not pass)."""
+    faults = [f for f in judged_f if trial_kind(f) is not None]
+    got = [stage.predict(f, f.condition.limb) for f in faults]
+    hits = sum(1 for f, g in zip(faults, got, strict=True) if trial_kind(f) in g)
+    assert _tail_p([len(g) for g in got], hits) < 0.01, [fault_text(g) for g in got]
+
+
+def test_tail_p():
+    assert _tail_p([4, 4], 2) == pytest.approx(1.0)
+    assert _tail_p([1, 1], 2) == pytest.approx(1 / 16)
+    assert _tail_p([2, 1], 1) == pytest.approx(1 - 0.5 * 0.75)
+
+
+def test_fitting_is_deterministic_and_the_state_round_trips(stage, train_f, judged_f):
+    again = FaultKindClassifier().fit(train_f)
+    assert json.dumps(again.to_state(), sort_keys=True) == json.dumps(stage.to_state(), sort_keys=True)
+    back = FaultKindClassifier.from_state(json.loads(json.dumps(stage.to_state())))
+    for f in judged_f:
+        if f.condition.limb is not None:
+            assert back.predict(f, f.condition.limb) == stage.predict(f, f.condition.limb)
+
+
+def test_one_kind_in_the_data_is_that_kind(train_f, judged_f):
+    """Data without a `fault` column (the Minitaur's older data): every fault is lost, nothing is learned."""
+    import dataclasses
+
+    bare = [dataclasses.replace(f, info=dataclasses.replace(f.info, meta={})) for f in train_f]
+    st = FaultKindClassifier().fit(bare)
+    assert st.kinds_ == (FaultKind.LOST,) and st.coef_ is None
+    assert all(st.predict(f, Limb.LF) == (FaultKind.LOST,) for f in judged_f)
+
+
+def test_recovery_gait_follows_the_kind():
+    v = Verdict.RB
+    assert recovery_gait(v) is Gait.TRIPOD_NO_RB  # old callers: lost
+    assert recovery_gait(v, FaultKind.WEAK) is Gait.SPARE_RB
+    assert recovery_gait(v, (FaultKind.WEAK,)) is Gait.SPARE_RB
+    for k in (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED):
+        assert recovery_gait(v, k) is Gait.TRIPOD_NO_RB
+    assert recovery_gait(v, (FaultKind.LOWER, FaultKind.WEAK)) is Gait.TRIPOD_NO_RB  # a set: the safer gait
+    assert recovery_gait(Verdict.N, FaultKind.WEAK) is Gait.PRONK
+    assert recovery_gait(Verdict.UNKNOWN, FaultKind.WEAK) is Gait.STAND
+    with pytest.raises(ValueError):
+        recovery_gait(v, ())
+
+
+def test_save_load_gives_the_same_kinds_and_diagnose_json_has_the_fault(a1_model, a1_judged, judged_f, capsys):
+    m = Model.load(a1_model)
+    assert m.diagnoser.kind_.kinds_ == tuple(FaultKind)
+    state = json.loads((a1_model / DIAGNOSER_JSON).read_text())["state"]
+    assert state["fault_kind"]["kinds"] == [k.value for k in FaultKind]
+    before = [a.fault for a in m.diagnose(judged_f)]
+    m2 = Model.load(a1_model)
+    assert [a.fault for a in m2.diagnose(judged_f)] == before
+    files = [str(f.info.path) for f in judged_f]
+    capsys.readouterr()
+    assert main(["diagnose", "--json", str(a1_model), *files]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["fault"] for r in out] == [fault_text(f) for f in before]
+    named = 0
+    for r in out:
+        v = r["verdict"]
+        if v in ("N", "unknown"):
+            assert r["fault"] is None
+            assert r["recovery_gait"] == ("pronk" if v == "N" else "stand")
+            continue
+        named += 1
+        kinds = r["fault"].split("|")
+        assert set(kinds) <= {k.value for k in FaultKind}
+        assert r["recovery_gait"] == (f"spare_{v}" if kinds == ["weak"] else f"tripod_no_{v}")
+    assert named > 0
+    assert main(["diagnose", str(a1_model), files[-1]]) == 0
+    text = capsys.readouterr().out
+    last = out[-1]
+    if last["fault"] is not None:
+        assert f": {last['verdict']} {last['fault']} (" in text
+
+
+def test_an_old_model_folder_without_the_kind_stage_loads_and_says_lost(a1_model, judged_f, tmp_path):
+    import shutil
+
+    from limbwatch.detect.bundle import attach_file
+
+    old = tmp_path / "old"
+    shutil.copytree(a1_model, old)
+    d = json.loads((old / DIAGNOSER_JSON).read_text())
+    del d["state"]["fault_kind"]
+    d["state"]["fit_report"].pop("fault_kind", None)
+    attach_file(old, DIAGNOSER_JSON, (json.dumps(d, indent=1, sort_keys=True) + "\n").encode())
+    m = Model.load(old)
+    assert m.diagnoser.kind_.kinds_ == (FaultKind.LOST,)
+    got = m.diagnose(judged_f)
+    for a in got:
+        if a.verdict.limb is not None:
+            assert a.fault == (FaultKind.LOST,) and a.fault_text == "lost"
+            assert a.recovery_gait is Gait.tripod_without(a.verdict.limb)
+        else:
+            assert a.fault is None and a.fault_text is None
+    # the integrity checks still hold: an edited diagnoser.json is refused
+    (old / DIAGNOSER_JSON).write_text((old / DIAGNOSER_JSON).read_text().replace('"lost"', '"weak"', 1) + " ")
+    from limbwatch.errors import ModelError
+
+    with pytest.raises(ModelError):
+        Model.load(old)
+
+
+def test_a_damaged_kind_state_is_a_model_error(stage):
+    from limbwatch.errors import ModelError
+
+    st = stage.to_state()
+    st["sets"] = {"lost": ["lost"]}
+    with pytest.raises(ModelError, match="fault-kind"):
+        FaultKindClassifier.from_state(st)
+    st = stage.to_state()
+    st["coef"][0][0] = float("nan")
+    with pytest.raises(ModelError, match="fault-kind"):
+        FaultKindClassifier.from_state(st)
+
+
+def test_the_limb_x_kind_confusion_adds_up_and_evaluate_prints_it(a1_model, a1_judged, judged_f, tmp_path,
+                                                                  capsys):
+    m = Model.load(a1_model)
+    rep = diagnosis_report(m.detector, judged_f, diagnoser=m.diagnoser)
+    sec = rep["fault_kind"]
+    total = sum(sum(row.values()) for row in sec["confusion"].values())
+    assert total == len(judged_f) == 20
+    for label, row in sec["confusion"].items():
+        truth = [f for f in judged_f if (f"{f.condition.value} {trial_kind(f).value}" if trial_kind(f) else "N")
+                 == label]
+        assert sum(row.values()) == len(truth) == (4 if label == "N" else 1)
+    assert sum(v["n"] for v in sec["per_kind"].values()) == 16
+    for kind, v in sec["per_kind"].items():
+        assert v["n"] == 4 and 0 <= v["limb_and_kind_right"] <= v["limb_right_kind_in_set"] <= v["limb_right"] \
+            <= v["flagged"] <= 1
+    capsys.readouterr()
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(a1_model), str(a1_judged), "--split", "all", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "fault kinds (20 trials)" in text and "LF weak" in text
+    doc = json.loads(out.read_text())
+    assert doc["diagnosis"]["fault_kind"]["confusion"] == json.loads(json.dumps(sec["confusion"]))
+
+
+def test_minitaur_quick_data_has_no_kinds_and_its_model_says_lost(quick_dataset, default_model):
+    ds = load_dataset(quick_dataset)
+    feats = dataset_features(ds, ds.labeled()[:3])
+    assert not has_kinds(feats) or all(f.info.meta.get("fault", "lost") in ("", "lost") for f in feats)
+    kind = Model.load(default_model).diagnoser.kind_
+    assert kind.kinds_ == (FaultKind.LOST,) and kind.coef_ is None
+    assert json.loads((default_model / DIAGNOSER_JSON).read_text())["state"]["fault_kind"]["kinds"] == ["lost"]
+    assert read_bundle_json(default_model)  # the bundle still checks
