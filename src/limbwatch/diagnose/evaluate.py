@@ -34,6 +34,7 @@ import numpy as np
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
 from limbwatch.diagnose.diagnoser import _CODE, TRACE_VERDICTS, Diagnoser, DiagnoserConfig
+from limbwatch.diagnose.kind import fault_text
 from limbwatch.diagnose.kind_report import format_kind_section, has_kinds, kind_section, true_label
 from limbwatch.limbs import ARRAY_ORDER, CONDITIONS, DISPLAY_ORDER, Condition, Limb
 from limbwatch.verdict import Verdict
@@ -124,6 +125,10 @@ class _Tally:
         if f.condition is not None:
             rec["truth_label"], rec["kind"] = true_label(f)
             rec["midrun"] = f.info is not None and f.info.is_midrun
+            if f.condition.limb is not None:  # the kind stage alone: told the true limb, from the fault onset
+                onset = np.flatnonzero(f.damaged)
+                rec["fault_given_limb"] = fault_text(diagnoser.kind_.predict(
+                    f, f.condition.limb, int(onset[0]) if onset.size else 0))
         self.trials.append(rec)
 
     def _delay(self, f: TrialFeatures, tr) -> int | None:

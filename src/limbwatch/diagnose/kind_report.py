@@ -12,6 +12,9 @@ condition and kind, the verdict and the reported ``fault``):
   the trials where the limb was right but a single wrong kind was reported (``confident_wrong``);
 * ``delay``: per kind, the mid-run trials' delay from the fault onset to the first verdict naming the
   limb (median and max, samples and seconds; missed);
+* ``kind_given_limb``: the kind stage alone, told the true limb and judging from the fault onset: true
+  kind x reported kind (or set), and per kind its exact / in-set shares and confident wrong kinds
+  (``per_kind[k]["given_limb"]``): how well the kinds are told apart, whatever the limb isolation does;
 * ``false_alarms_per_hour`` of intact motion (the report's own, repeated here).
 """
 
@@ -88,8 +91,22 @@ def kind_section(trials: Sequence[Mapping], rate_hz: float, false_alarms_per_hou
                        "median_s": float(np.median(d)) / rate_hz if d.size else None,
                        "max_s": float(d.max()) / rate_hz if d.size else None,
                        "median_samples": float(np.median(d)) if d.size else None}
+    # the kind stage alone (told the true limb): true kind x reported kind (or set)
+    given = [t for t in labelled if t.get("fault_given_limb") is not None]
+    kcols = _order_rows(f"- {t['fault_given_limb']}" for t in given)
+    kcols = [c[2:] for c in kcols]
+    kind_given_limb = {k.value: {c: 0 for c in kcols} for k in KIND_ORDER if any(t["kind"] == k.value for t in given)}
+    for t in given:
+        kind_given_limb[t["kind"]][t["fault_given_limb"]] += 1
+    for kind, v in per_kind.items():
+        row = kind_given_limb.get(kind, {})
+        n = sum(row.values())
+        v["given_limb"] = {"n": n, "exact": row.get(kind, 0) / n if n else None,
+                           "in_set": sum(c for col, c in row.items() if kind in col.split("|")) / n if n else None,
+                           "confident_wrong": sum(c for col, c in row.items() if "|" not in col and col != kind)}
     return {"rows": rows, "columns": cols, "confusion": confusion, "per_kind": per_kind, "delay": delay,
-            "false_alarms_per_hour": false_alarms_per_hour, "n": len(labelled)}
+            "kind_given_limb": kind_given_limb, "false_alarms_per_hour": false_alarms_per_hour,
+            "n": len(labelled)}
 
 
 def _pc(v) -> str:
@@ -130,6 +147,14 @@ def format_kind_section(sec: Mapping) -> str:
         L.append(f"  {kind:8s} {v['n']:3d}  {_pc(v['flagged'])}     {_pc(v['limb_right'])}        "
                  f"{_pc(v['limb_and_kind_right'])}            {_pc(v['limb_right_kind_in_set'])}   "
                  f"{len(v['confident_wrong']):8d}        {dl}")
+    kg = sec.get("kind_given_limb") or {}
+    if kg:
+        cols = list(next(iter(kg.values())))
+        w = max(8, *(len(c) + 2 for c in cols))
+        L.append("  the kind stage alone (told the true limb): true kind \\ reported")
+        L.append("  " + "".ljust(10) + "".join(c.rjust(w) for c in cols))
+        for kind, row in kg.items():
+            L.append("  " + kind.ljust(10) + "".join(f"{row[c]:{w}d}" for c in cols))
     fa = sec["false_alarms_per_hour"]
     L.append("  false alarms per hour of intact motion: " + ("-" if fa is None else f"{fa:.2f}"))
     L.append("  limb x kind, true -> judged (count), off the diagonal:")
