@@ -258,3 +258,28 @@ def test_minitaur_quick_data_has_no_kinds_and_its_model_says_lost(quick_dataset,
     assert kind.kinds_ == (FaultKind.LOST,) and kind.coef_ is None
     assert json.loads((default_model / DIAGNOSER_JSON).read_text())["state"]["fault_kind"]["kinds"] == ["lost"]
     assert read_bundle_json(default_model)  # the bundle still checks
+
+
+def test_the_stream_carries_the_kind_once_a_limb_is_named(a1_model, judged_f):
+    """Diagnoser.update_one: no kind while N; once a limb is named, every kind the model knows until a second
+    of ticks is in (not known yet: the tripod), then the kind judged from the ticks since the naming."""
+    d = Model.load(a1_model).diagnoser
+    seen_named = seen_judged = 0
+    for f in judged_f:
+        d.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
+        named_at = None
+        for k, tk in enumerate(f.grid.ticks()):
+            a = d.update_one(tk)
+            if a.verdict.limb is None:
+                assert a.fault is None
+                continue
+            named_at = k if named_at is None else named_at
+            assert a.fault and set(a.fault) <= set(d.kind_.kinds_)
+            first = int(round(f.grid.rate_hz))
+            if k - named_at + 1 < first:
+                assert a.fault == d.kind_.kinds_ and a.recovery_gait is Gait.tripod_without(a.verdict.limb)
+            else:
+                seen_judged += 1
+            assert a.recovery_gait is recovery_gait(a.verdict, a.fault)
+        seen_named += named_at is not None
+    assert seen_named > 0 and seen_judged > 0

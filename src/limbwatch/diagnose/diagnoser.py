@@ -71,7 +71,7 @@ from limbwatch.diagnose.config import DIAGNOSER_JSON, DiagnoserConfig
 from limbwatch.diagnose.evidence import ewma_alphas, limb_evidence
 from limbwatch.diagnose.gate import MotionGate, motion_gate, trial_gate, trial_presence
 from limbwatch.diagnose.isolation import argmax_posterior
-from limbwatch.diagnose.kind import FaultKindClassifier
+from limbwatch.diagnose.kind import FaultKindClassifier, StreamKind
 from limbwatch.diagnose.normaliser import LogScoreNormaliser
 from limbwatch.diagnose.sequential import LLR_K_GRID, SequentialTest, calibrated_h
 from limbwatch.diagnose.stream_state import StreamState
@@ -82,6 +82,7 @@ from limbwatch.limbs import ARRAY_ORDER, Condition, FaultKind, Limb
 from limbwatch.trial import LOG_V1_CHANNELS, MINITAUR_MOTION, Channel, MotionSpec
 from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
 
+_LIMB_OF = {v: v.limb for v in Verdict}
 FORMAT = "limbwatch-diagnoser"
 FORMAT_VERSION = 1
 _N_IDX = STATE_INDEX[Condition.N]
@@ -444,7 +445,15 @@ class Diagnoser:
         z = self.z_of(s)
         t = float(tick.time_ms)
         v, conf = self._advance(s, z, gate, ok_share, t)
-        return Assessment(verdict=v, confidence=conf, per_limb=st.evidence.summary(active), time_ms=t)
+        fault = None if v is Verdict.N or v is Verdict.UNKNOWN else self._stream_fault(tick, v, gate)
+        return Assessment(verdict=v, confidence=conf, per_limb=st.evidence.summary(active), time_ms=t, fault=fault)
+
+    def _stream_fault(self, tick: Tick, v: Verdict, gate: bool):
+        """The kind of the named limb's fault in the stream (:class:`~.kind.StreamKind`; only while named)."""
+        st = self._state
+        if st.kind is None:
+            st.kind = StreamKind(self.kind_, self._layout[0], self._layout[2])
+        return st.kind.update(tick.values, tick.present, st.codes, gate, _LIMB_OF[v])
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict:

@@ -145,15 +145,20 @@ class FaultKindClassifier:
     def _limb_stats(self, features: TrialFeatures, ticks: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """(4, 3, C) per limb (array order) the statistics over ``ticks`` where it has records (NaN: none)."""
         g = features.grid
-        out = np.full((4, 3, len(idx)), np.nan)
-        for j, lb in enumerate(g.limbs):
-            m = ticks & g.present[:, j]
+        return self._array_stats(g.values[:, :, idx], g.present, [lb.code for lb in g.limbs], ticks)
+
+    def _array_stats(self, values: np.ndarray, present: np.ndarray, codes, ticks: np.ndarray) -> np.ndarray:
+        """:meth:`_limb_stats` of arrays: ``values`` (T, L, C) in the stage's channel order, ``present``
+        (T, L), ``codes`` the array-order code of each row."""
+        out = np.full((4, 3, values.shape[2]), np.nan)
+        for j, code in enumerate(codes):
+            m = ticks & present[:, j]
             if m.sum() < 2:
                 continue
-            x = g.values[m][:, j][:, idx]
+            x = values[m, j, :]
             x = x[np.isfinite(x).all(axis=1)]
             if len(x) >= 2:
-                out[lb.code] = self._stats(x)
+                out[code] = self._stats(x)
         return out
 
     def _vector(self, st: np.ndarray, limb: Limb) -> np.ndarray:
@@ -403,6 +408,70 @@ class FaultKindClassifier:
                 "max_confusion": self.max_confusion}
 
 
+class StreamKind:
+    """The fault kind tick by tick, for the Diagnoser's stream (:meth:`Diagnoser.update_one`).
+
+    From the first tick whose verdict names a limb, the ticks (every limb's channels, as the stream
+    delivers them) are kept for up to ``max_s`` seconds (a bounded buffer: nothing grows with the
+    stream), with the motion gate of each tick. The kind is judged as in batch
+    (:meth:`FaultKindClassifier.predict`, on the gated ticks kept) once ``first_s`` seconds of ticks
+    are in, again each time their count doubles and when the buffer is full (then it stays), and
+    when the limb named changes. Until the first judgement every kind the stage knows is reported
+    (not known yet: the recovery gait takes the tripod). Per tick, while a limb is named, one row
+    copy; a handful of judgements per stream; nothing while the verdict is ``N``.
+    """
+
+    def __init__(self, stage: FaultKindClassifier, layout: Sequence[str], rate_hz: float, *, max_s: float = 10.0,
+                 first_s: float = 1.0):
+        self.stage = stage
+        self.cap = max(int(round(max_s * rate_hz)), 2)
+        self.first = min(max(int(round(first_s * rate_hz)), stage.min_ticks), self.cap)
+        have = list(layout)
+        # a stream without the stage's channels cannot be judged: every kind stays reported (the tripod)
+        ok = stage.coef_ is not None and all(n in have for n in stage.channels_)
+        self.idx = np.asarray([have.index(n) for n in stage.channels_], dtype=np.int64) if ok else None
+        self.raw: np.ndarray | None = None  # (cap, L, C of the stream), made on the first tick
+        self.present: np.ndarray | None = None
+        self.moving = np.zeros(self.cap, dtype=bool)
+        self.codes: np.ndarray | None = None
+        self.n = 0
+        self.fault: tuple[FaultKind, ...] = stage.kinds_
+        self._next = self.first
+        self._limb: Limb | None = None
+
+    def update(self, values: np.ndarray, present: np.ndarray, codes: np.ndarray, moving: bool,
+               limb: Limb) -> tuple[FaultKind, ...]:
+        """Keep one tick (``values`` (L, C) in the stream layout, ``present`` (L,), ``codes`` each row's
+        array-order code) while ``limb`` is named; the kind reported now."""
+        if self.idx is None:
+            return self.fault
+        k = self.n
+        if k < self.cap:
+            if self.raw is None:
+                self.raw = np.full((self.cap, *np.shape(values)), np.nan)
+                self.present = np.zeros((self.cap, len(present)), dtype=bool)
+                self.codes = np.asarray(codes, dtype=np.int64).copy()
+            self.raw[k] = values
+            self.present[k] = present
+            self.moving[k] = moving
+            self.n = k = k + 1
+            if k >= self._next:
+                self._next = min(2 * k, self.cap) if k < self.cap else self.cap + 1
+                self._judge(limb)
+                return self.fault
+        if limb is not self._limb and self._limb is not None:
+            self._judge(limb)
+        return self.fault
+
+    def _judge(self, limb: Limb) -> None:
+        st, n = self.stage, self.n
+        m = self.moving[:n]
+        ticks = m if m.sum() >= st.min_ticks else np.ones(n, dtype=bool)
+        stats = st._array_stats(self.raw[:n][:, :, self.idx], self.present[:n], list(self.codes), ticks)
+        self.fault = st.kinds_of(st.predict_proba(st._vector(stats, limb))[0])
+        self._limb = limb
+
+
 def _softmax(z: np.ndarray) -> np.ndarray:
     z = z - z.max(axis=1, keepdims=True)
     e = np.exp(z)
@@ -416,4 +485,4 @@ def _finite(v, shape) -> np.ndarray:
     return a
 
 
-__all__ = ["FaultKindClassifier", "KIND_ORDER", "fault_text", "parse_fault", "sort_kinds", "trial_kind"]
+__all__ = ["FaultKindClassifier", "KIND_ORDER", "StreamKind", "fault_text", "parse_fault", "sort_kinds", "trial_kind"]

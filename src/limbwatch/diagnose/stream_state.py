@@ -42,6 +42,7 @@ class StreamState:
         self.vel: np.ndarray | None = None
         self.limbs: tuple | None = None  # the layout of the last tick's rows, and its limb codes
         self.codes: np.ndarray | None = None
+        self.kind = None  # the fault kind since a limb was named (a kind.StreamKind, made then)
 
     @property
     def E(self) -> np.ndarray:
