@@ -76,11 +76,16 @@ def test_the_stage_learns_every_kind_with_its_out_of_fold_confusion(stage, train
     assert stage.oof_confusion_.sum() == 16 and list(stage.oof_confusion_.sum(axis=1)) == [4, 4, 4, 4]
     for k, reported in stage.sets_.items():
         assert k in reported
-        # a kind is reported with exactly those kinds that made part of its out-of-fold picks
         j = stage.kinds_.index(k)
         col = stage.oof_confusion_[:, j]
-        if col.sum():
-            assert set(reported) == {k} | {stage.kinds_[i] for i in np.flatnonzero(col) if i != j}
+        if not col.sum():
+            assert reported == stage.kinds_  # never picked out of fold: nothing says what it means
+            continue
+        # of the out-of-fold trials judged k, at most max_confusion were of a kind outside the reported set,
+        # and every other kind in it was among those picks
+        outside = sum(col[i] for i, kk in enumerate(stage.kinds_) if kk not in reported)
+        assert outside / col.sum() <= stage.max_confusion
+        assert all(col[stage.kinds_.index(kk)] > 0 for kk in reported)
 
 
 @pytest.mark.parametrize("kind", list(FaultKind), ids=lambda k: k.value)

@@ -25,9 +25,12 @@ data). With one kind in the data there is nothing to learn: every fault is that 
 
 **Separability, measured.** Out of fold (``folds`` stratified folds of trials, seeded), each fault
 trial is judged by a classifier fitted without it. When the classifier picks kind ``k``, the stage
-reports ``k`` together with every kind that made more than ``max_confusion`` of the out-of-fold
-trials judged ``k`` (the kinds ``k`` is *not* told apart from, measured as "when it says ``k``, what
-was it?"), e.g. ``lost|lower``; a kind never picked out of fold reports every kind. A kind whose
+reports ``k`` together with the kinds ``k`` was confused with out of fold, most frequent first, until
+at most ``max_confusion`` of the out-of-fold trials judged ``k`` lie outside the reported set (the
+kinds ``k`` is *not* told apart from, measured as "when it says ``k``, what was it?"), e.g.
+``lost|lower``; a kind never picked out of fold reports every kind. Within a kind the mid-run
+trials weigh as much together as the whole-trial ones (``balance_midrun``: they are few, and after
+a mid-run loss the robot may fall, which looks different). A kind whose
 posterior is at least ``set_posterior`` joins the reported set too (with its own set). So the stage
 says "one of these" rather than name a kind the out-of-fold trials show it confuses. Deterministic:
 the same trials and settings give the same state.
@@ -107,18 +110,19 @@ class FaultKindClassifier:
     """
 
     def __init__(self, *, c: float = 1.0, folds: int = 4, max_confusion: float = 0.05, set_posterior: float = 0.3,
-                 clip: float = 8.0, min_ticks: int = 20, seed: int = 0):
+                 clip: float = 8.0, min_ticks: int = 20, balance_midrun: bool = True, seed: int = 0):
         self.c = c
         self.folds = folds
         self.max_confusion = max_confusion
         self.set_posterior = set_posterior
         self.clip = clip
         self.min_ticks = min_ticks
+        self.balance_midrun = balance_midrun
         self.seed = seed
 
     def get_params(self, deep: bool = True) -> dict:
         return {k: getattr(self, k) for k in ("c", "folds", "max_confusion", "set_posterior", "clip", "min_ticks",
-                                              "seed")}
+                                              "balance_midrun", "seed")}
 
     # ------------------------------------------------------------------ features
     def _stats(self, x: np.ndarray) -> np.ndarray:
@@ -234,15 +238,17 @@ class FaultKindClassifier:
             return self
         X = np.stack([self.features(t, t.condition.limb, 0, t.damaged) for t, _ in faults])
         y = np.asarray([self.kinds_.index(k) for _, k in faults])
+        mid = np.asarray([t.info is not None and t.info.is_midrun for t, _ in faults])
+        w = self._weights(y, mid)
         fold = self._folds(y)
         for f in range(int(fold.max()) + 1):
             tr, te = fold != f, fold == f
             if not te.any():
                 continue
-            p = self._fit_predict(X[tr], y[tr], X[te])
+            p = self._fit_predict(X[tr], y[tr], X[te], self._weights(y[tr], mid[tr]))
             for yt, yp in zip(y[te], p.argmax(axis=1), strict=True):
                 self.oof_confusion_[yt, yp] += 1
-        self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_ = self._fit_lr(X, y)
+        self.coef_, self.intercept_, self.feat_mean_, self.feat_scale_ = self._fit_lr(X, y, w)
         self.sets_ = self._sets(self.oof_confusion_)
         return self
 
@@ -259,7 +265,21 @@ class FaultKindClassifier:
             start += len(members)
         return fold
 
-    def _fit_lr(self, X: np.ndarray, y: np.ndarray):
+    def _weights(self, y: np.ndarray, mid: np.ndarray) -> np.ndarray:
+        """Per trial: within a kind, the mid-run trials weigh as much together as the whole-trial ones
+        (``balance_midrun``; the classes are balanced by the regression itself)."""
+        w = np.ones(len(y))
+        if not self.balance_midrun:
+            return w
+        for c in np.unique(y):
+            m = y == c
+            n_m, n_w = int((m & mid).sum()), int((m & ~mid).sum())
+            if n_m and n_w:
+                w[m & mid] = m.sum() / (2.0 * n_m)
+                w[m & ~mid] = m.sum() / (2.0 * n_w)
+        return w
+
+    def _fit_lr(self, X: np.ndarray, y: np.ndarray, w: np.ndarray | None = None):
         from sklearn.linear_model import LogisticRegression
 
         mean = X.mean(axis=0)
@@ -273,7 +293,7 @@ class FaultKindClassifier:
             icpt[classes[0]] = 0.0
             return coef, icpt, mean, scale
         lr = LogisticRegression(C=self.c, class_weight="balanced", max_iter=2000)
-        lr.fit((X - mean) / scale, y)
+        lr.fit((X - mean) / scale, y, sample_weight=w)
         if len(classes) == 2:  # sklearn's binary form: one row for the second class
             coef[classes[1]], icpt[classes[1]] = lr.coef_[0], lr.intercept_[0]
             icpt[classes[0]] = 0.0
@@ -281,22 +301,29 @@ class FaultKindClassifier:
             coef[classes], icpt[classes] = lr.coef_, lr.intercept_
         return coef, icpt, mean, scale
 
-    def _fit_predict(self, Xtr, ytr, Xte) -> np.ndarray:
-        coef, icpt, mean, scale = self._fit_lr(Xtr, ytr)
+    def _fit_predict(self, Xtr, ytr, Xte, w=None) -> np.ndarray:
+        coef, icpt, mean, scale = self._fit_lr(Xtr, ytr, w)
         return _softmax(((Xte - mean) / scale) @ coef.T + icpt)
 
     def _sets(self, conf: np.ndarray) -> dict[FaultKind, tuple[FaultKind, ...]]:
-        """Per judged kind ``k``, the kinds reported when the classifier picks ``k``: ``k`` and every kind
-        that made more than ``max_confusion`` of the out-of-fold trials judged ``k`` (a kind never judged out
-        of fold: every kind, nothing says what it means)."""
+        """Per judged kind ``k``, the kinds reported when the classifier picks ``k``: the smallest set holding
+        ``k`` and the kinds of most of ``k``'s out-of-fold picks (tied counts join together) such that at most
+        ``max_confusion`` of the out-of-fold trials judged ``k`` were of a kind outside it. A kind never judged
+        out of fold reports every kind: nothing says what it means."""
         out = {}
         for j, k in enumerate(self.kinds_):
-            col = conf[:, j]
-            n = int(col.sum())
+            col = conf[:, j].astype(float)
+            n = col.sum()
             if n == 0:
                 out[k] = self.kinds_
                 continue
-            out[k] = sort_kinds([k] + [self.kinds_[i] for i in range(len(self.kinds_)) if col[i] / n > self.max_confusion])
+            keep = {j}
+            others = sorted({int(c) for i, c in enumerate(col) if i != j and c > 0}, reverse=True)
+            for count in others:
+                if sum(col[i] for i in range(len(col)) if i not in keep) / n <= self.max_confusion:
+                    break
+                keep |= {i for i in range(len(col)) if i != j and col[i] == count}
+            out[k] = sort_kinds(self.kinds_[i] for i in keep)
         return out
 
     # ------------------------------------------------------------------ judge
