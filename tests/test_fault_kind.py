@@ -288,3 +288,15 @@ def test_the_stream_carries_the_kind_once_a_limb_is_named(a1_model, judged_f):
             assert a.recovery_gait is recovery_gait(a.verdict, a.fault)
         seen_named += named_at is not None
     assert seen_named > 0 and seen_judged > 0
+
+
+def test_a_fault_that_is_no_kind_is_a_dataset_error_naming_the_trial(train_f):
+    import dataclasses
+
+    from limbwatch.errors import DatasetError
+
+    f = next(f for f in train_f if trial_kind(f) is not None)
+    bad = dataclasses.replace(f, info=dataclasses.replace(f.info, meta={**f.info.meta, "fault": "melted"}))
+    with pytest.raises(DatasetError, match="melted") as exc:
+        FaultKindClassifier().fit([*train_f, bad])
+    assert str(f.info.path) in str(exc.value) and f"row {f.info.row}" in str(exc.value)

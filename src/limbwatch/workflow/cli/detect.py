@@ -50,7 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Score MODEL(s) on the by-trial test split of DATA (the split seed is stored in the model) and "
         "print per limb: TNR (intact samples flagged intact), TPR (that limb's damaged samples flagged anomalous) "
         "with the study's figures beside, ROC-AUC, PR-AUC, threshold and x; then the cross table (model of limb i "
-        "x condition in effect). Several MODELs: each table, then a side-by-side comparison. Evaluating a "
+        "x condition in effect), and the diagnosis (trial verdicts, false alarms per hour, delays; when DATA's "
+        "manifest has a fault column, the limb x kind confusion, per kind the flagged and named-right shares and "
+        "mid-run delays, and the kind stage told the true limb). Several MODELs: each table, then a side-by-side "
+        "comparison. Evaluating a "
         "different dataset that holds the model's training trials is refused (see docs/detector.md).")
     p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
     p.add_argument("--json", metavar="OUT", help="also write the results as JSON (keys per_limb.LF.tnr ...)")
