@@ -206,7 +206,7 @@ def _run(small: bool) -> list[Section]:
         c50, c99 = np.percentile(cpu, 50), np.percentile(cpu, 99)
         sec.add(f"update_one p50, {label}", p50 * 1000, "us", note="wall")
         sec.add(f"update_one p99, {label}", p99 * 1000, "us", note="wall (includes other processes' time slices); "
-                "goal p99 < 1000 us")
+                "goal (issue 14): p99 <= 100 us for the default model + Diagnoser")
         sec.add(f"update_one p99 CPU, {label}", c99 * 1000, "us", note="this thread's CPU time per call")
         holder = {}
 
