@@ -76,12 +76,25 @@ def measure(data: Path) -> tuple[dict, float, float]:
         return json.loads(out.read_text()), t1 - t0, t2 - t1
 
 
+def find_key(d, key: str):
+    """The first value under ``key`` anywhere in a JSON document (the evaluate report nests it)."""
+    if isinstance(d, dict):
+        if key in d:
+            return d[key]
+        d = list(d.values())
+    if isinstance(d, list):
+        for v in d:
+            got = find_key(v, key)
+            if got is not None:
+                return got
+    return None
+
+
 def _pc(v) -> str:
     return "–" if v is None else f"{100 * v:.0f} %"
 
 
-def kind_tables(label: str, rep: dict) -> list[tuple[str, list[str], list[list[str]]]]:
-    sec = rep["fault_kind"]
+def kind_tables(label: str, sec: dict) -> list[tuple[str, list[str], list[list[str]]]]:
     per, delay = sec["per_kind"], sec["delay"]
     rows = []
     for kind, v in per.items():
@@ -117,12 +130,13 @@ def run(small: bool = False) -> list[Section]:
             sec.notes.append(f"{label}: skipped in the small run (no data; `make bench` simulates it).")
             continue
         rep, t_train, t_eval = measure(data)
-        if "fault_kind" not in rep:
+        kinds = find_key(rep, "fault_kind")
+        if kinds is None:
             sec.notes.append(f"{label}: the data names no fault kinds")
             continue
         sec.add(f"{label}: train", round(t_train, 1), "s", note="default model, 2 cores")
         sec.add(f"{label}: evaluate", round(t_eval, 1), "s")
-        for caption, header, cells in kind_tables(label, rep):
+        for caption, header, cells in kind_tables(label, kinds):
             sec.table(caption, header, cells)
         sec.notes.append(f"{label}: `limbwatch train {data.name} --out M --seed {SEED} && limbwatch evaluate M "
                          f"{data.name}` (the test split: trials the model never saw).")

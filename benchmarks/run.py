@@ -31,6 +31,11 @@ def _modules() -> list[str]:
     return [m for m in ORDER if m in found] + [m for m in found if m not in ORDER]
 
 
+def _cell(text: str) -> str:
+    """A Markdown table cell: a bare ``|`` (a set of fault kinds, ``lost|lower``) would end the cell."""
+    return str(text).replace("\\|", "|").replace("|", "\\|")
+
+
 def render(sections: list[Section], meta: dict) -> str:
     out = [
         "# limbwatch benchmarks",
@@ -38,10 +43,10 @@ def render(sections: list[Section], meta: dict) -> str:
         f"Written by `make {'bench-small' if meta['small'] else 'bench'}` on {meta['date']} in one run "
         f"({meta['wall_s']:.0f} s).",
         "",
-        *[f"Re-run alone on {s['date']} ({s['wall_s']:.0f} s, `python benchmarks/run.py --splice "
-          f"--only {' '.join(s['modules'])}`): {', '.join(f'*{t}*' for t in s['titles'])}; every comparison "
-          "in a section is still from one run." for s in meta.get("spliced", [])],
-        *([""] if meta.get("spliced") else []),
+        *[line for s in meta.get("spliced", []) for line in (
+            f"Re-run alone on {s['date']} ({s['wall_s']:.0f} s, `python benchmarks/run.py --splice "
+            f"--only {' '.join(s['modules'])}`): {', '.join(f'*{t}*' for t in s['titles'])}; every comparison "
+            "in a section is still from one run.", "")],
         f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores, Python "
         f"{meta['machine']['python']}, {meta['machine']['platform']}. The machine is shared and noisy: "
         "every timing is the median of repeats, *spread* is the range of the repeats relative to the median.",
@@ -55,25 +60,30 @@ def render(sections: list[Section], meta: dict) -> str:
                 out.append(f"| {r.name} | {fmt(r.value)} | {r.unit} | {r.spread} | {r.note} |")
             out.append("")
         for caption, header, cells in sec.tables:
-            out += [caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-            out += ["| " + " | ".join(c) + " |" for c in cells]
+            out += [caption, "", "| " + " | ".join(map(_cell, header)) + " |", "|" + "---|" * len(header)]
+            out += ["| " + " | ".join(map(_cell, c)) + " |" for c in cells]
             out.append("")
         for n in sec.notes:
             out += [n, ""]
     return "\n".join(out)
 
 
+def _load(path: Path) -> tuple[list[Section], dict]:
+    """The sections and meta of a BENCHMARKS.json."""
+    from benchmarks.common import Row
+
+    old = json.loads(path.read_text())
+    return [Section(s["title"], [Row(**r) for r in s["rows"]], list(s["notes"]),
+                    [(t["caption"], t["header"], t["rows"]) for t in s["tables"]]) for s in old["sections"]], old["meta"]
+
+
 def _splice(old_json: Path, new: list[Section], meta: dict, modules: list[str]) -> tuple[list[Section], dict]:
     """The old run's sections with ``new`` in place of those of the same title (new titles appended),
     and the old run's meta with a note of this re-run."""
-    from benchmarks.common import Row
-
-    old = json.loads(old_json.read_text())
-    secs = [Section(s["title"], [Row(**r) for r in s["rows"]], list(s["notes"]),
-                    [(t["caption"], t["header"], t["rows"]) for t in s["tables"]]) for s in old["sections"]]
+    secs, old_meta = _load(old_json)
     by_title = {s.title: s for s in new}
     merged = [by_title.pop(s.title, s) for s in secs] + list(by_title.values())
-    m = dict(old["meta"])
+    m = dict(old_meta)
     rerun = {s.title for s in new}
     kept = [{**x, "titles": [t for t in x["titles"] if t not in rerun]} for x in m.get("spliced", [])]
     m["spliced"] = [x for x in kept if x["titles"]] + [
@@ -86,12 +96,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--small", action="store_true", help="a quick run (minutes), smaller datasets")
     ap.add_argument("--only", nargs="*", help="run only these modules (e.g. bench_parse)")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--render", action="store_true",
+                    help="only write BENCHMARKS.md again from BENCHMARKS.json (no benchmark is run)")
     ap.add_argument("--splice", action="store_true",
                     help="with --only: put the sections run into the existing BENCHMARKS.md/.json in place of "
                          "their old versions (the others kept, the header says which were re-run and when)")
     args = ap.parse_args(argv)
     if args.splice and not args.only:
         ap.error("--splice needs --only")
+    if args.render:
+        from limbwatch.fsutil import atomic_write_text
+
+        secs, old_meta = _load(Path(args.out).with_suffix(".json"))
+        atomic_write_text(Path(args.out), render(secs, old_meta) + "\n")
+        return 0
     from limbwatch.fsutil import atomic_write_text
 
     t0 = time.perf_counter()
