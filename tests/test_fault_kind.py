@@ -300,3 +300,36 @@ def test_a_fault_that_is_no_kind_is_a_dataset_error_naming_the_trial(train_f):
     with pytest.raises(DatasetError, match="melted") as exc:
         FaultKindClassifier().fit([*train_f, bad])
     assert str(f.info.path) in str(exc.value) and f"row {f.info.row}" in str(exc.value)
+
+
+def test_the_monitor_reports_the_kind_and_its_recovery_gait(a1_model, judged_f):
+    """Monitor events: a verdict event carries the fault kind (JSON ``fault``) and the recovery gait that
+    follows it; a new judgement of the kind for the same limb is an event of its own (the gait can change),
+    and no event repeats the one before it."""
+    from limbwatch.stream.clock import ManualClock
+    from limbwatch.stream.monitor import Monitor
+
+    m = Model.load(a1_model)
+    kinds_seen, events_n = set(), 0
+    for f in judged_f:
+        d = m.diagnoser
+        d.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
+        mon = Monitor(d, clock=ManualClock())
+        last = None
+        for tk in f.grid.ticks():
+            mon.update_one(tk)
+            for e in mon.last_events:
+                if e.verdict is None:
+                    continue
+                events_n += 1
+                a = mon.assessment_
+                j = e.to_json()
+                if e.verdict.limb is None:
+                    assert j["fault"] is None
+                else:
+                    assert e.fault == a.fault and j["fault"] == a.fault_text
+                    kinds_seen.add(j["fault"])
+                assert j["recovery_gait"] == str(recovery_gait(e.verdict, e.fault))
+                assert (e.verdict, e.fault) != last
+                last = (e.verdict, e.fault)
+    assert events_n > 0 and kinds_seen

@@ -33,12 +33,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from limbwatch.limbs import Limb
+from limbwatch.limbs import FaultKind, Limb
 from limbwatch.logs import _UTF8_BOM, Record, parse_line
 from limbwatch.stream.assembler import AssemblerConfig, Anomaly, TickAssembler
 from limbwatch.stream.clock import Clock, MonotonicClock
 from limbwatch.stream.sources import IDLE, EdgeLine, Link
-from limbwatch.verdict import Assessment, Gait, StreamScorer, Tick, Verdict, recovery_gait
+from limbwatch.verdict import Assessment, Gait, StreamScorer, Tick, Verdict, fault_kinds, recovery_gait
 
 #: Lines that are legitimately not records: never a fault.
 _NOT_RECORDS = frozenset({"blank", "comment", "header"})
@@ -75,6 +75,8 @@ class Event:
     count: int = 1
     rate: float | None = None  # garbled_input: share of the recent lines that were not records
     status: str | None = None  # "connected": informational, not written to the JSONL log
+    #: The kind of the named limb's fault (several when the logs cannot tell them apart); None: ``lost``
+    fault: tuple[FaultKind, ...] | None = None
 
     @property
     def kind(self) -> str:
@@ -82,7 +84,14 @@ class Event:
 
     @property
     def recovery_gait(self) -> Gait | None:
-        return recovery_gait(self.verdict) if self.verdict is not None else None
+        return recovery_gait(self.verdict, self.fault) if self.verdict is not None else None
+
+    @property
+    def fault_text(self) -> str | None:
+        """``"lost"``, ``"lost|lower"``; None unless the verdict names a limb."""
+        if self.verdict is None or self.verdict.limb is None:
+            return None
+        return "|".join(k.value for k in FaultKind if k in fault_kinds(self.fault))
 
     def to_json(self) -> dict:
         d: dict = {"event": self.kind, "time_ms": self.time_ms, "epoch": self.epoch}
@@ -90,7 +99,7 @@ class Event:
             conf = self.confidence
             d.update(verdict=str(self.verdict),
                      confidence=None if conf is None or not math.isfinite(conf) else round(float(conf), 6),
-                     recovery_gait=str(self.recovery_gait))
+                     fault=self.fault_text, recovery_gait=str(self.recovery_gait))
         if self.sensor_fault is not None:
             d.update(sensor_fault=self.sensor_fault, limb=self.limb.name if self.limb else None, count=self.count)
             if self.rate is not None:
@@ -107,7 +116,8 @@ class Event:
         if self.verdict is not None:
             c = "" if self.confidence is None or not math.isfinite(self.confidence) else f" ({self.confidence:.2f})"
             why = f"  [{self.detail}]" if self.detail else ""
-            return f"{t}  verdict {self.verdict}{c} -> gait {self.recovery_gait}{why}"
+            kind = f" {self.fault_text}" if self.fault_text else ""
+            return f"{t}  verdict {self.verdict}{kind}{c} -> gait {self.recovery_gait}{why}"
         if self.sensor_fault is not None:
             who = f" {self.limb.name}" if self.limb else ""
             n = f" x{self.count}" if self.count > 1 else ""
@@ -155,6 +165,7 @@ class Monitor:
         self.scorer.reset()
         self.assembler.reset()
         self.verdict_: Verdict | None = None
+        self.fault_: tuple[FaultKind, ...] | None = None
         self.assessment_: Assessment | None = None
         self.last_events: list[Event] = []
         self.stats = MonitorStats()
@@ -254,9 +265,13 @@ class Monitor:
                     detail = (f"the scorer named {lb.name}, but {lb.name} sent records in only "
                               f"{share:.0%} of the last {len(self._presence)} ticks: not evidence of a loss")
         self.assessment_ = a
-        if verdict is not self.verdict_:
-            self.verdict_ = verdict
-            events.append(Event(t, wall, epoch, verdict=verdict, confidence=float(a.confidence), detail=detail))
+        fault = a.fault if verdict.limb is not None else None
+        if verdict is not self.verdict_ or fault != self.fault_:
+            # a verdict change, or the same limb with a new judgement of what is wrong with it (the kind is
+            # judged from the ticks after the naming, so the recovery gait can change with it)
+            self.verdict_, self.fault_ = verdict, fault
+            events.append(Event(t, wall, epoch, verdict=verdict, confidence=float(a.confidence), detail=detail,
+                                fault=fault))
         self.stats.events += len(events)
         return events
 
