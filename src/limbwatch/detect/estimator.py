@@ -160,6 +160,19 @@ class MinMaxScaler(TransformerMixin, BaseEstimator):
         return tags
 
 
+def principal_components(z: np.ndarray, variance_kept: float, max_components: int) -> tuple[np.ndarray, np.ndarray]:
+    """limbwatch's one PCA fit: ``(components (k, D), singular values)`` of ``z`` (already centred), the
+    fewest components whose share of the variance reaches ``variance_kept`` (at most ``max_components``),
+    each signed so that its largest ``|loading|`` is positive (deterministic output)."""
+    _, s, vt = np.linalg.svd(z, full_matrices=False)
+    var = s ** 2
+    frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
+    k = int(min(np.searchsorted(frac, variance_kept - 1e-12) + 1, max_components, vt.shape[0]))
+    comps = vt[:k]
+    signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
+    return comps * signs[:, None], s
+
+
 def standardiser(x: np.ndarray, min_std: float) -> tuple[np.ndarray, np.ndarray]:
     """limbwatch's one standardiser: ``(mean, 1 / std)`` per feature of ``x``, scale 1 where the
     standard deviation is not above ``min_std``; ``z = (x - mean) * scale``."""

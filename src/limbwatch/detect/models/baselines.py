@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from limbwatch.detect.base import Detector
-from limbwatch.detect.estimator import OutlierScorer, standardiser
+from limbwatch.detect.estimator import OutlierScorer, principal_components, standardiser
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import (
     JointTickStream,
@@ -68,14 +68,9 @@ class PCAReconstruction(OutlierScorer):
     def _fit(self, X: np.ndarray) -> None:
         self.mean_, self.scale_ = standardiser(X, self.min_std)
         z = (X - self.mean_) * self.scale_
-        _, s, vt = np.linalg.svd(z, full_matrices=False)
+        self.components_, s = principal_components(z, self.variance_kept, self.max_components)
+        k = len(self.components_)
         var = s**2 / max(len(z) - 1, 1)
-        frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
-        k = int(min(np.searchsorted(frac, self.variance_kept - 1e-12) + 1, self.max_components, vt.shape[0]))
-        comps = vt[:k]
-        # sign convention: the largest |loading| of each component is positive (deterministic output)
-        signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
-        self.components_ = comps * signs[:, None]
         self.explained_variance_ratio_ = (var / var.sum())[:k] if var.sum() > 0 else np.zeros(k)
 
     def reconstruction_errors(self, x: np.ndarray) -> np.ndarray:

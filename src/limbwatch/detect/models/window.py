@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from limbwatch.detect.estimator import OutlierScorer, standardiser
+from limbwatch.detect.estimator import OutlierScorer, principal_components, standardiser
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.detect.models._common import get_array
 from limbwatch.detect.models.baselines import IsolationForestScorer
@@ -140,13 +140,8 @@ class PCAScorer(OutlierScorer):
     def _fit(self, X: np.ndarray) -> None:
         self.mean_, self.scale_ = standardiser(X, self.min_std)
         z = self._z(X)
-        _, s, vt = np.linalg.svd(z, full_matrices=False)
-        var = s ** 2
-        frac = np.cumsum(var) / var.sum() if var.sum() > 0 else np.ones_like(var)
-        k = int(min(np.searchsorted(frac, self.variance_kept - 1e-12) + 1, max(vt.shape[0] - 1, 1)))
-        comps = vt[:k]
-        signs = np.sign(comps[np.arange(k), np.argmax(np.abs(comps), axis=1)])
-        self.components_ = comps * signs[:, None]
+        # at most all components but one: the residual off the subspace must not vanish
+        self.components_, _ = principal_components(z, self.variance_kept, max(min(z.shape) - 1, 1))
 
     def _anomaly(self, x: np.ndarray) -> np.ndarray:
         z = self._z(x)
