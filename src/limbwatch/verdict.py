@@ -94,6 +94,14 @@ def fault_kinds(fault: FaultKind | Iterable[FaultKind] | None) -> frozenset[Faul
     return kinds
 
 
+def fault_label(verdict: Verdict, fault: FaultKind | Iterable[FaultKind] | None) -> str | None:
+    """What a verdict says is wrong: ``"lost"``, ``"lost|lower"`` (kinds not separable, in
+    :class:`FaultKind` order), or None when the verdict names no limb (``fault`` None: ``lost``)."""
+    if verdict.limb is None:
+        return None
+    return "|".join(k.value for k in FaultKind if k in fault_kinds(fault))
+
+
 def recovery_gait(verdict: Verdict, fault: FaultKind | Iterable[FaultKind] | None = None) -> Gait:
     """The gait for a verdict and the kind of its fault: pronk when intact, stand when unknown; for a named
     limb the quadrupedal gait sparing it when the motor is ``weak`` (the leg still works), else the tripod
@@ -136,9 +144,7 @@ class Assessment:
     @property
     def fault_text(self) -> str | None:
         """``"lost"``, ``"lost|lower"`` (not separable), or None when the verdict names no limb."""
-        if self.verdict.limb is None:
-            return None
-        return "|".join(k.value for k in FaultKind if k in fault_kinds(self.fault))
+        return fault_label(self.verdict, self.fault)
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,7 +38,7 @@ from limbwatch.logs import _UTF8_BOM, Record, parse_line
 from limbwatch.stream.assembler import AssemblerConfig, Anomaly, TickAssembler
 from limbwatch.stream.clock import Clock, MonotonicClock
 from limbwatch.stream.sources import IDLE, EdgeLine, Link
-from limbwatch.verdict import Assessment, Gait, StreamScorer, Tick, Verdict, fault_kinds, recovery_gait
+from limbwatch.verdict import Assessment, Gait, StreamScorer, Tick, Verdict, fault_label, recovery_gait
 
 #: Lines that are legitimately not records: never a fault.
 _NOT_RECORDS = frozenset({"blank", "comment", "header"})
@@ -89,9 +89,7 @@ class Event:
     @property
     def fault_text(self) -> str | None:
         """``"lost"``, ``"lost|lower"``; None unless the verdict names a limb."""
-        if self.verdict is None or self.verdict.limb is None:
-            return None
-        return "|".join(k.value for k in FaultKind if k in fault_kinds(self.fault))
+        return fault_label(self.verdict, self.fault) if self.verdict is not None else None
 
     def to_json(self) -> dict:
         d: dict = {"event": self.kind, "time_ms": self.time_ms, "epoch": self.epoch}
