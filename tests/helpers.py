@@ -73,3 +73,17 @@ def write_specs(out, specs, jobs: int):
     write_manifest(out / "manifest.csv", [{"file": trial_relpath(s), "condition": s.condition.name,
                                            "trial": s.index, "fault_time_ms": s.fault_time_ms} for s in specs])
     return out
+
+
+def synthetic_split(root, *, seed: int, trials_per_condition, duration_s: float, midrun_per_fault: int = 0):
+    """A synthetic dataset written to ``root`` and split by trial (seed 0): (root, (train, val, test) features)."""
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect._synthetic import write_synthetic_dataset
+    from limbwatch.detect.features import dataset_features
+    from limbwatch.splits import split_trials
+
+    root = write_synthetic_dataset(root, seed=seed, trials_per_condition=trials_per_condition,
+                                   midrun_per_fault=midrun_per_fault, duration_s=duration_s)
+    ds = load_dataset(root)
+    sp = split_trials(ds.labeled(), seed=0)
+    return root, tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))

@@ -7,24 +7,18 @@ import pytest
 
 from limbwatch.detect import registry
 from limbwatch.detect.bundle import load_bundle, save_bundle
-from limbwatch.detect.features import STATE_INDEX, dataset_features
+from limbwatch.detect.features import STATE_INDEX
 from limbwatch.detect.metrics import roc_auc
 from limbwatch.limbs import ARRAY_ORDER, Condition
 
 
 @pytest.fixture(scope="module")
 def synthetic_split(tmp_path_factory):
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect._synthetic import write_synthetic_dataset
-    from limbwatch.splits import split_trials
+    import helpers
 
-    root = write_synthetic_dataset(tmp_path_factory.mktemp("contract") / "data", seed=3,
+    return helpers.synthetic_split(tmp_path_factory.mktemp("contract") / "data", seed=3, duration_s=12.0,
                                    trials_per_condition={Condition.N: 8, Condition.LF: 3, Condition.RF: 3,
-                                                         Condition.LB: 3, Condition.RB: 3},
-                                   duration_s=12.0)
-    ds = load_dataset(root)
-    sp = split_trials(ds.labeled(), seed=0)
-    return tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+                                                         Condition.LB: 3, Condition.RB: 3})[1]
 
 
 @pytest.fixture(scope="module", params=registry.available())

@@ -17,6 +17,7 @@ from limbwatch.detect.threshold import ThresholdRule, choose_threshold, share_ab
 from limbwatch.errors import InputError, ModelError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.splits import split_trials
+from helpers import synthetic_split
 
 SMALL = {Condition.N: 6, Condition.LF: 2, Condition.RF: 2, Condition.LB: 2, Condition.RB: 2}
 
@@ -69,11 +70,8 @@ def test_unreachable_recall_falls_back_to_the_best_reachable_minus_slack():
 # ------------------------------------------------------------------------------ fitted paper model
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = write_synthetic_dataset(tmp_path_factory.mktemp("unit") / "data", seed=1, trials_per_condition=SMALL,
-                                   midrun_per_fault=1, duration_s=10.0)
-    ds = load_dataset(root)
-    sp = split_trials(ds.labeled(), seed=0)
-    return root, tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    return synthetic_split(tmp_path_factory.mktemp("unit") / "data", seed=1, trials_per_condition=SMALL,
+                           midrun_per_fault=1, duration_s=10.0)
 
 
 @pytest.fixture(scope="module")

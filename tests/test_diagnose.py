@@ -20,18 +20,11 @@ from limbwatch.verdict import Gait, StreamScorer, Verdict
 
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect._synthetic import write_synthetic_dataset
-    from limbwatch.detect.features import dataset_features
-    from limbwatch.splits import split_trials
+    from helpers import synthetic_split
 
-    root = write_synthetic_dataset(tmp_path_factory.mktemp("diag") / "data", seed=5,
-                                   trials_per_condition={Condition.N: 8, Condition.LF: 4, Condition.RF: 4,
-                                                         Condition.LB: 4, Condition.RB: 4},
-                                   midrun_per_fault=3, duration_s=12.0)
-    ds = load_dataset(root)
-    sp = split_trials(ds.labeled(), seed=0)
-    tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    root, (tr, va, te) = synthetic_split(tmp_path_factory.mktemp("diag") / "data", seed=5, duration_s=12.0,
+                                         trials_per_condition={Condition.N: 8, Condition.LF: 4, Condition.RF: 4,
+                                                               Condition.LB: 4, Condition.RB: 4}, midrun_per_fault=3)
     cls = registry.get_detector_class("pca")
     det = cls(cls.quick_config(seed=0)).fit(tr, va)
     return root, tr, va, te, det, Diagnoser(det).fit(tr, val=va)

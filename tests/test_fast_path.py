@@ -19,18 +19,11 @@ from limbwatch.limbs import ARRAY_ORDER, Condition
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect._synthetic import write_synthetic_dataset
-    from limbwatch.detect.features import dataset_features
-    from limbwatch.splits import split_trials
+    from helpers import synthetic_split
 
-    root = write_synthetic_dataset(tmp_path_factory.mktemp("fast") / "data", seed=7,
-                                   trials_per_condition={Condition.N: 5, Condition.LF: 2, Condition.RF: 2,
-                                                         Condition.LB: 2, Condition.RB: 2},
-                                   midrun_per_fault=1, duration_s=8.0)
-    ds = load_dataset(root)
-    sp = split_trials(ds.labeled(), seed=0)
-    tr, va, te = (dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    _, (tr, va, te) = synthetic_split(tmp_path_factory.mktemp("fast") / "data", seed=7, duration_s=8.0,
+                                      trials_per_condition={Condition.N: 5, Condition.LF: 2, Condition.RF: 2,
+                                                            Condition.LB: 2, Condition.RB: 2}, midrun_per_fault=1)
     cls = registry.get_detector_class("iforest")
     det = cls(cls.quick_config(seed=0)).fit(tr, va)
     return det, tr, va, te

@@ -17,17 +17,11 @@ EXTRA = ("dense16", "conv1d", "winstats", "pca", "iforest", "window-maha", "wind
 
 @pytest.fixture(scope="module")
 def split(tmp_path_factory):
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect._synthetic import write_synthetic_dataset
-    from limbwatch.detect.features import dataset_features
-    from limbwatch.splits import split_trials
+    from helpers import synthetic_split
 
-    root = write_synthetic_dataset(tmp_path_factory.mktemp("extra") / "data", seed=11,
-                                   trials_per_condition={Condition.N: 6, Condition.LF: 3, Condition.RF: 3,
-                                                         Condition.LB: 3, Condition.RB: 3}, duration_s=10.0)
-    ds = load_dataset(root)
-    sp = split_trials(ds.labeled(), seed=0)
-    return tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    return synthetic_split(tmp_path_factory.mktemp("extra") / "data", seed=11, duration_s=10.0,
+                           trials_per_condition={Condition.N: 6, Condition.LF: 3, Condition.RF: 3,
+                                                 Condition.LB: 3, Condition.RB: 3})[1]
 
 
 @pytest.fixture(scope="module", params=EXTRA)

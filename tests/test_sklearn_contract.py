@@ -57,17 +57,11 @@ def test_scikit_learn_estimator_checks(estimator, check):
 
 @pytest.fixture(scope="module")
 def split(tmp_path_factory):
-    from limbwatch.dataset import load_dataset
-    from limbwatch.detect._synthetic import write_synthetic_dataset
-    from limbwatch.detect.features import dataset_features
-    from limbwatch.splits import split_trials
+    from helpers import synthetic_split
 
-    root = write_synthetic_dataset(tmp_path_factory.mktemp("sk") / "data", seed=5,
-                                   trials_per_condition={Condition.N: 4, Condition.LF: 2, Condition.RF: 2,
-                                                         Condition.LB: 2, Condition.RB: 2}, duration_s=8.0)
-    ds = load_dataset(root)
-    sp = split_trials(ds.labeled(), seed=0)
-    return tuple(dataset_features(ds, p) for p in (sp.train, sp.val, sp.test))
+    return synthetic_split(tmp_path_factory.mktemp("sk") / "data", seed=5, duration_s=8.0,
+                           trials_per_condition={Condition.N: 4, Condition.LF: 2, Condition.RF: 2,
+                                                 Condition.LB: 2, Condition.RB: 2})[1]
 
 
 def test_sample_estimators_follow_the_outlier_conventions():
