@@ -76,20 +76,6 @@ def measure(data: Path) -> tuple[dict, float, float]:
         return json.loads(out.read_text()), t1 - t0, t2 - t1
 
 
-def find_key(d, key: str):
-    """The first value under ``key`` anywhere in a JSON document (the evaluate report nests it)."""
-    if isinstance(d, dict):
-        if key in d:
-            return d[key]
-        d = list(d.values())
-    if isinstance(d, list):
-        for v in d:
-            got = find_key(v, key)
-            if got is not None:
-                return got
-    return None
-
-
 def _pc(v) -> str:
     return "–" if v is None else f"{100 * v:.0f} %"
 
@@ -130,7 +116,7 @@ def run(small: bool = False) -> list[Section]:
             sec.notes.append(f"{label}: skipped in the small run (no data; `make bench` simulates it).")
             continue
         rep, t_train, t_eval = measure(data)
-        kinds = find_key(rep, "fault_kind")
+        kinds = rep.get("diagnosis", {}).get("fault_kind")  # evaluate --json of one model
         if kinds is None:
             sec.notes.append(f"{label}: the data names no fault kinds")
             continue

@@ -26,12 +26,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from limbwatch.workflow import protocol  # noqa: E402
 
+try:
+    from benchmarks.isolation_evidence import limb_evidence
+except ImportError:  # run as a script
+    from isolation_evidence import limb_evidence
+
 
 def trial_evidence(diag, f) -> float:
-    scores, gate = diag.trial_scores(f)
-    z = diag.z_of(scores)[gate]
-    per_limb = [np.nanmean(z[:, j]) for j in range(z.shape[1]) if np.isfinite(z[:, j]).any()]
-    return float(max(per_limb)) if per_limb else float("nan")
+    """The evidence of the trial's most anomalous limb (NaN when no limb was scored)."""
+    ev = limb_evidence(diag, f)
+    return float(np.nanmax(ev)) if np.isfinite(ev).any() else float("nan")
 
 
 def auc(neg: list[float], pos: list[float]) -> float:
