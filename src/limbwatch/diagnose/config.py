@@ -51,6 +51,15 @@ class DiagnoserConfig:
     mlp_epochs: int = 60
     max_classifier_ticks: int = 40_000
     seed: int = 0
+    # The loss signature (issue 14, :mod:`.signature`): a limb unloaded and extended beyond the others at the
+    # same tick, a CUSUM per limb with levels fitted per gait on the calibration trials. False: off.
+    signature: bool = True
+    signature_window_ticks: int = 3  # the RMS current window
+    signature_k: float = 1.0  # CUSUM reference, in units of the terms' intact percentiles
+    signature_load_quantile: float = 99.9  # the load deficit is scaled by this percentile of its intact values
+    signature_extension_quantile: float = 99.99  # the extension excess, by this one of its intact values
+    signature_margin: float = 1.5  # h = margin x the largest intact CUSUM
+    signature_current_a: float = 10.0  # the load deficit's offset (A): no deficit while every leg is unloaded
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

@@ -72,16 +72,18 @@ from limbwatch.diagnose.config import DIAGNOSER_JSON, DiagnoserConfig
 from limbwatch.diagnose.evidence import ewma_alphas, limb_evidence
 from limbwatch.diagnose.gate import MotionGate, motion_gate, trial_gate, trial_presence
 from limbwatch.diagnose.isolation import argmax_posterior
-from limbwatch.diagnose.kind import FaultKindClassifier, StreamKind
+from limbwatch.diagnose.kind import FaultKindClassifier, StreamKind, trial_kind
 from limbwatch.diagnose.normaliser import LogScoreNormaliser
 from limbwatch.diagnose.sequential import LLR_K_GRID, SequentialTest, calibrated_h
+from limbwatch.diagnose.signature import QUAD, SIGNATURE_CHANNELS, SignatureTest, gait_key, signature_inputs, trial_inputs, \
+    tripod_condition
 from limbwatch.diagnose.stream_state import StreamState
 from limbwatch.diagnose.trace import TRACE_VERDICTS, TrialAssessment, VerdictTrace
 from limbwatch.diagnose.trace import VERDICT_CODE as _CODE
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER, Condition, FaultKind, Limb
 from limbwatch.trial import LOG_V1_CHANNELS, MINITAUR_MOTION, Channel, MotionSpec
-from limbwatch.verdict import Assessment, LimbEvidence, Tick, Verdict
+from limbwatch.verdict import Assessment, Gait, LimbEvidence, Tick, Verdict
 
 _LIMB_OF = {v: v.limb for v in Verdict}
 FORMAT = "limbwatch-diagnoser"
@@ -89,6 +91,8 @@ FORMAT_VERSION = 1
 _N_IDX = STATE_INDEX[Condition.N]
 _NAN4 = np.full(4, np.nan)
 _NAN4.flags.writeable = False  # the scores and z of a tick off the gate
+#: The confidence of a verdict the loss signature named (it names one limb, from that limb's own signals).
+SIGNATURE_CONFIDENCE = 0.95
 
 
 class Diagnoser:
@@ -112,13 +116,18 @@ class Diagnoser:
             tuple(c.name for c in LOG_V1_CHANNELS), MINITAUR_MOTION, 60.0)
         self._scorer = None  # the detector's stream scorer, made on the first tick of the layout
         self._fused = None  # (scorer, its compiled walk's arguments) when the tick runs in one call
+        self._sig_idx: tuple[int, int, int] | None = None  # the stream's loss-signature channels
         self._state: StreamState | None = None
         self._alpha = ewma_alphas(self.config.spans_ticks)
         self._k_alpha = np.ascontiguousarray(self._alpha[:, 0])
 
     # ------------------------------------------------------------------ fitted state
     def _fitted(self, normaliser: LogScoreNormaliser, classifier: EvidenceClassifier | None,
-                sequential: SequentialTest, report: dict, kind: FaultKindClassifier | None = None) -> Diagnoser:
+                sequential: SequentialTest, report: dict, kind: FaultKindClassifier | None = None,
+                signature: SignatureTest | None = None) -> Diagnoser:
+        # the loss signature (None: off, not fittable on the data, or an older model folder)
+        self.signature_ = signature if signature is not None and signature.levels_ else None
+        self._judged = {}
         self.normaliser_ = normaliser
         self.classifier_ = classifier
         self.sequential_ = sequential
@@ -223,7 +232,25 @@ class Diagnoser:
                        "classes": [c.value for c in (clf.classes_ if clf is not None else [])]})
         kind = fit_kind_stage(val + train, cfg.seed)
         report["fault_kind"] = kind.report()
-        return self._fitted(norm, clf, test, report, kind)
+        sig = self._fit_signature(runs) if cfg.signature else None
+        report["signature"] = sig.report() if sig is not None else None
+        return self._fitted(norm, clf, test, report, kind, sig)
+
+    def _fit_signature(self, runs) -> SignatureTest | None:
+        """The loss signature's levels per gait from the calibration trials (None: a trial lacks its channels)."""
+        cfg = self.config
+        rows = []
+        for f, _, gate in runs:
+            g = f.grid
+            inp = trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
+            if inp is None:
+                return None
+            rows.append((*inp, gate, _before_fault(f), tripod_condition(f, trial_kind(f))))
+        test = SignatureTest(window_ticks=cfg.signature_window_ticks, k=cfg.signature_k,
+                             load_quantile=cfg.signature_load_quantile,
+                             extension_quantile=cfg.signature_extension_quantile, margin=cfg.signature_margin,
+                             current_a=cfg.signature_current_a).fit(rows)
+        return test if test.levels_ else None
 
     # ------------------------------------------------------------------ batch pieces
     def gate_of(self, features: TrialFeatures) -> np.ndarray:
@@ -251,7 +278,8 @@ class Diagnoser:
     def reset(self) -> None:
         """Forget the stream: a fresh stream state (statistics, alarm, buffers, gate, lock)."""
         channels, motion, rate = self._layout
-        self._state = StreamState(self.config, self.gate_class(self.config, rate, motion))
+        sig = self.signature_.state() if getattr(self, "signature_", None) is not None else None
+        self._state = StreamState(self.config, self.gate_class(self.config, rate, motion), sig)
         if self._scorer is not None:
             self._scorer.reset()
 
@@ -272,9 +300,11 @@ class Diagnoser:
             rng = np.random.default_rng(0)
             self.reset()
             gate = self._state.gate
-            for moving in (None, True):  # the real gate first (its kernel), then the in-motion path
-                if moving is not None:
+            for moving in (None, True, Gait.PRONK):  # the real gate first (its kernel), then the in-motion path,
+                if moving is not None:  # then with a gait told (the loss signature's own kernels)
                     gate.step = lambda velocity, present: True
+                if isinstance(moving, Gait):
+                    self.set_gait(moving)
                 for k in range(ticks):
                     self.update_one(Tick(float(k), rng.random((len(limbs), len(channels))), np.ones(len(limbs), bool),
                                          limbs))
@@ -305,9 +335,14 @@ class Diagnoser:
 
     def _advance(self, scores: np.ndarray, z: np.ndarray, gate: bool, present_share_ok: bool,
                  time_ms: float) -> tuple[Verdict, float]:
-        """One tick of the rule; ``scores``/``z`` (4,) with NaN where unscored."""
+        """One tick of the rule; ``scores``/``z`` (4,) with NaN where unscored. The loss signature reads the
+        tick's inputs its caller put in ``stream_state.sig``. While a tripod runs, the quadrupedal evidence
+        stands still (its models know only the four-legged gait): only the signature judges."""
         st = self._state
         test = self.sequential_
+        sig_gate = gate
+        if st.gait is not None and st.gait.missing_limb is not None:
+            gate = False
         if gate and test.detection == "learned":
             ev, clf = st.evidence, self.classifier_
             _, st.L = learned_step(
@@ -323,7 +358,56 @@ class Diagnoser:
                 st.post = argmax_posterior(st.evidence.E[-1], self.normaliser_.active_)
                 if not st.alarmed and float(st.S.max()) > test.h:
                     st.alarmed = True
+        if st.sig is not None:
+            self._signature(sig_gate)
         return self._decide(gate, present_share_ok, time_ms)
+
+    def _judged_of(self, key: str) -> np.ndarray:
+        """(4,) the limbs the signature judges in a gait: the active ones but a tripod's stump."""
+        j = self._judged.get(key)
+        if j is None:
+            j = self.normaliser_.active_.copy()
+            stump = Gait(key).missing_limb if key is not None and key != QUAD else None
+            if stump is not None:
+                j[stump.code] = False
+            self._judged[key] = j
+        return j
+
+    def _signature(self, gate: bool) -> None:
+        """One tick of the loss signature (inputs already in ``sig``); when it first fires in the running
+        gait, the alarm is up and the limb it names is locked in."""
+        st = self._state
+        sg = st.sig
+        limb = self.signature_.step(sg, sg.x, sg.cur2, sg.pres, self._judged_of(sg.gait), gate)
+        if limb is not None and sg.fired is None:
+            sg.fired = limb
+            st.alarmed = True
+            lock = st.lock
+            if lock.locked is None or lock.locked.limb is not limb:
+                lock.locked, lock.locked_conf = Verdict.of(limb), SIGNATURE_CONFIDENCE
+                st.post = np.zeros(4)
+                st.post[limb.code] = 1.0
+
+    def set_gait(self, gait: Gait | None) -> None:
+        """The gait the controller runs from this tick on (streaming; None: not told, the quadrupedal gait).
+
+        A tripod without X means the controller has acted on X: X's loss is locked in, the quadrupedal
+        evidence stands still, and the loss signature judges the three working legs against the tripod's
+        own levels (fitted on whole-trial X trials), so the verdict does not move because the gait changed;
+        it moves to another limb Y only when Y shows the loss signature under that tripod."""
+        st = self.stream_state
+        st.gait = gait
+        stump = gait.missing_limb if gait is not None else None
+        if stump is not None and self.normaliser_.active_[stump.code]:
+            st.alarmed = True
+            lock = st.lock
+            if lock.locked is None or lock.locked.limb is not stump:
+                lock.locked, lock.locked_conf = Verdict.of(stump), max(lock.locked_conf, float(st.post[stump.code]))
+        if st.sig is not None:
+            key = gait_key(gait)
+            if st.sig.gait != key:
+                st.sig.gait = key
+                st.sig.rearm()
 
     def _decide(self, gate: bool, present_share_ok: bool, time_ms: float) -> tuple[Verdict, float]:
         """The rest of a tick of the rule, after the evidence and the statistic: lock, verdict, confidence."""
@@ -352,18 +436,21 @@ class Diagnoser:
         return limb_evidence(self.active_, ev.sum_score, ev.n_scored, ev.n_flagged)
 
     # ------------------------------------------------------------------ batch
-    def diagnose_trial(self, features: TrialFeatures) -> TrialAssessment:
-        """The verdict over a whole trial (its last tick's) and the verdict at every tick."""
+    def diagnose_trial(self, features: TrialFeatures, *, gait: Gait | None = None) -> TrialAssessment:
+        """The verdict over a whole trial (its last tick's) and the verdict at every tick. ``gait``: the gait
+        the trial ran, when known (as :meth:`set_gait`: the loss signature judges only a told gait)."""
         scores, gate = self.trial_scores(features)
-        return self.diagnose_scores(features, scores, gate)
+        return self.diagnose_scores(features, scores, gate, gait=gait)
 
-    def diagnose_scores(self, features: TrialFeatures, scores: np.ndarray, gate: np.ndarray) -> TrialAssessment:
+    def diagnose_scores(self, features: TrialFeatures, scores: np.ndarray, gate: np.ndarray, *,
+                        gait: Gait | None = None) -> TrialAssessment:
         """:meth:`diagnose_trial` from the trial's :meth:`trial_scores` (scores, gate)."""
-        return self._run(features, scores, gate)[0]
+        return self._run(features, scores, gate, gait=gait)[0]
 
-    def alarm_ticks(self, features: TrialFeatures, scores: np.ndarray, gate: np.ndarray) -> list[int]:
+    def alarm_ticks(self, features: TrialFeatures, scores: np.ndarray, gate: np.ndarray, *,
+                    gait: Gait | None = None) -> list[int]:
         """The ticks of every alarm over the trial, the test re-armed after each (false alarms per hour)."""
-        return self._run(features, scores, gate, rearm=True)[1]
+        return self._run(features, scores, gate, rearm=True, gait=gait)[1]
 
     def _share_ok(self, features: TrialFeatures) -> np.ndarray:
         """(T,) every used limb had records at ``min_present_share`` of the last ``presence_window_ticks``."""
@@ -379,7 +466,7 @@ class Diagnoser:
             np.zeros(T, dtype=bool)
 
     def _run(self, features: TrialFeatures, scores: np.ndarray, gate: np.ndarray, *,
-             rearm: bool = False) -> tuple[TrialAssessment, list[int]]:
+             rearm: bool = False, gait: Gait | None = None) -> tuple[TrialAssessment, list[int]]:
         """The per-tick rule over a trial; ``rearm`` restarts detection after each alarm (and lists them)."""
         g = features.grid
         T = g.n_ticks
@@ -388,12 +475,22 @@ class Diagnoser:
         time_ms = g.t0_ms + 1000.0 * g.time_s
         self.reset()
         st = self._state
+        sig_in = None
+        if st.sig is not None:
+            sig_in = trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
+            if sig_in is None:  # the trial lacks the signature's channels
+                st.sig = None
+        if gait is not None:
+            self.set_gait(gait)
         verdict = np.zeros(T, dtype=np.int8)
         conf = np.zeros(T)
         stat = np.zeros(T)
         evid = np.full((T, 4), np.nan)
         post = np.zeros((T, 4))
         for k in range(T):
+            if sig_in is not None:
+                sg = st.sig
+                sg.x[:], sg.cur2[:], sg.pres[:] = sig_in[0][k], sig_in[1][k], sig_in[2][k]
             v, cf = self._advance(scores[k], z[k], bool(gate[k]), bool(ok_share[k]), float(time_ms[k]))
             if rearm and st.alarmed:
                 st.alarms.append(k)
@@ -424,6 +521,7 @@ class Diagnoser:
         """The channels of the ticks :meth:`update_one` will get, in order, and the data's motion channel
         (default: gait log format v1, the Minitaur's). A robot profile's stream sets its own."""
         self._layout = (tuple(c.name if isinstance(c, Channel) else str(c) for c in channels), motion, rate_hz)
+        self._sig_idx = None
         self._scorer = None
         self.reset()
         if hasattr(self, "sequential_"):
@@ -441,6 +539,7 @@ class Diagnoser:
                 raise ModelError(f"the model needs channels {list(self.detector.channels_)} and the motion "
                                  f"channel {motion.channel!r}; the stream carries {have}") from None
             self._scorer = stream_scorer_for(self.detector)
+            self._sig_idx = _signature_index(have)
             walk = getattr(self._scorer, "_walk", None)
             fused = walk is not None and getattr(self._scorer, "_kernel", None) is level_stacked_scores
             self._fused = (self._scorer, self._scorer._codes, self._scorer._tree_start, self._scorer._n_trees,
@@ -463,8 +562,15 @@ class Diagnoser:
         vals, pres, active = st.vals, st.pres, self.normaliser_.active_
         g = st.gate
         fz = self._fused
+        sg = st.sig
+        if sg is not None:
+            if self._sig_idx is None:  # the stream lacks the signature's channels
+                st.sig = sg = None
+            else:
+                signature_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
+                                 st.codes, *self._sig_idx, sg.x, sg.cur2, sg.pres)
         if fz is not None and fz[0] is scorer and g.__class__ is MotionGate and "step" not in g.__dict__ \
-                and self.sequential_.detection == "learned":
+                and self.sequential_.detection == "learned" and (st.gait is None or st.gait.missing_limb is None):
             # the default configuration: the whole tick's arithmetic in one compiled call (the same functions)
             n, test, clf, ev = self.normaliser_, self.sequential_, self.classifier_, st.evidence
             st.pres_pos, st.pres_n, ok_share, g.pos, g.off_run, g.since_on, gate, st.L = fused_forest_tick(
@@ -478,6 +584,8 @@ class Diagnoser:
             t = float(tick.time_ms)
             if gate and not st.alarmed and st.L > test.h:
                 st.alarmed = True
+            if sg is not None:
+                self._signature(gate)
             v, conf = self._decide(gate, ok_share, t)
             fault = None if v is Verdict.N or v is Verdict.UNKNOWN else self._stream_fault(tick, v, gate)
             return Assessment(verdict=v, confidence=conf, per_limb=ev.summary(active), time_ms=t, fault=fault)
@@ -524,6 +632,7 @@ class Diagnoser:
                 "feat_mean": self.feat_mean_.tolist(), "feat_scale": self.feat_scale_.tolist(),
                 "fit_report": self.fit_report_,
                 "fault_kind": self.kind_.to_state(),
+                "signature": None if self.signature_ is None else self.signature_.to_state(),
             },
         }
 
@@ -558,8 +667,13 @@ class Diagnoser:
         # a diagnoser.json written before the fault-kind stage has none: every fault is lost
         kind = FaultKindClassifier.from_state(st["fault_kind"], where=where) if st.get("fault_kind") is not None \
             else None
+        # one written before the loss signature (or with it off) has none
+        try:
+            sig = SignatureTest.from_state(st["signature"]) if st.get("signature") is not None else None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{where}: the loss signature's state is malformed ({exc!r})") from None
         return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report,
-                                             kind)
+                                             kind, sig)
 
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):
@@ -580,6 +694,24 @@ def _parts_of(st: Mapping, config: DiagnoserConfig):
     feat_mean, feat_scale = _mat(st["feat_mean"], (nf,)), _mat(st["feat_scale"], (nf,))
     clf = None if coef is None or intercept is None else (classes, coef, intercept, feat_mean, feat_scale, hidden)
     return norm, clf, detection, h, k
+
+
+def _before_fault(f: TrialFeatures) -> np.ndarray:
+    """(T,) the ticks of a trial before its fault's first damaged tick (every tick of an intact trial): after
+    a mid-run loss, ticks off the motion mask are not damaged, yet not intact either."""
+    d = np.flatnonzero(f.damaged)
+    out = np.ones(f.grid.n_ticks, dtype=bool)
+    if d.size and f.condition is not None and not f.condition.is_intact:
+        out[d[0]:] = False
+    return out
+
+
+def _signature_index(channels: Sequence[str]) -> tuple[int, int, int] | None:
+    """The stream layout's indices of the loss signature's channels (None: one is missing)."""
+    try:
+        return tuple(list(channels).index(n) for n in SIGNATURE_CHANNELS)
+    except ValueError:
+        return None
 
 
 def _mat(v, shape) -> np.ndarray:

@@ -20,7 +20,7 @@ from limbwatch.verdict import Verdict
 class StreamState:
     """The per-stream state of a :class:`~limbwatch.diagnose.diagnoser.Diagnoser` (see the module doc)."""
 
-    def __init__(self, config: DiagnoserConfig, gate: MotionGate):
+    def __init__(self, config: DiagnoserConfig, gate: MotionGate, signature=None):
         self.evidence = EvidenceState(len(config.spans_ticks))
         self.S = np.zeros(4)  # cusum_z: per-limb statistic
         self.L = 0.0  # learned: the CUSUM of the llr
@@ -46,6 +46,8 @@ class StreamState:
         self.limbs: tuple | None = None  # the layout of the last tick's rows, and its limb codes
         self.codes: np.ndarray | None = None
         self.kind = None  # the fault kind since a limb was named (a kind.StreamKind, made then)
+        self.gait = None  # the gait the controller says it runs (a verdict.Gait; None: not told, quadrupedal)
+        self.sig = signature  # the loss signature's state (a signature.SignatureState), None without the test
 
     @property
     def E(self) -> np.ndarray:
@@ -59,6 +61,8 @@ class StreamState:
         self.alarmed = False
         self.verdict = Verdict.N
         self.lock.release()
+        if self.sig is not None:
+            self.sig.rearm()
 
 
 __all__ = ["StreamState"]

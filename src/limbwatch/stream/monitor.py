@@ -156,11 +156,23 @@ class Monitor:
         warm_up = getattr(scorer, "warm_up", None)  # compiled scorers: compile now, not at the first moving tick
         if callable(warm_up):
             warm_up()
+        self.gait_: Gait | None = None
         self.reset()
 
+    def set_gait(self, gait: Gait | None) -> None:
+        """The gait the robot's controller runs from now on (None: not told). The controller knows it; a
+        scorer that judges by gait (:meth:`limbwatch.diagnose.Diagnoser.set_gait`: the loss signature, and
+        a tripod's own levels after a switch) is told. Kept across :meth:`reset`."""
+        self.gait_ = gait
+        set_gait = getattr(self.scorer, "set_gait", None)
+        if callable(set_gait):
+            set_gait(gait)
+
     def reset(self) -> None:
-        """Forget the stream and the diagnosis (the scorer is reset too)."""
+        """Forget the stream and the diagnosis (the scorer is reset too; the gait it was told stays)."""
         self.scorer.reset()
+        if self.gait_ is not None:
+            self.set_gait(self.gait_)
         self.assembler.reset()
         self.verdict_: Verdict | None = None
         self.fault_: tuple[FaultKind, ...] | None = None
