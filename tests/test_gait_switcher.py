@@ -1,7 +1,8 @@
 """The staged response and the isolation lock of :class:`GaitSwitcher` (issue 14), on scripted verdicts.
 
-A fake controller records what it is told; ticks carry motor currents in which the lost
-leg (no load) draws little current, or every leg its share. What is checked: caution at the
+A fake controller records what it is told; ticks carry motor currents and extensions in
+which, from the loss on, the lost leg (no load, no ground) draws little current and stays
+extended, or every leg its share. What is checked: caution at the
 first alarm (before the limb is known), the tripod only once the verdict holds with
 confidence and the leg's own current agrees (a wrong isolation folds no working leg),
 at most one switch unless the evidence for another limb is overwhelming and sustained,
@@ -34,12 +35,15 @@ class Control:
         self.speed_scale.append(scale)
 
 
-def tick(k: int, unloaded: Limb | None = None) -> Tick:
-    """A tick with 20 A per motor on every limb, or 3 A on ``unloaded`` (a leg that carries nothing)."""
+def tick(k: int, unloaded: Limb | None = None, lost_at: int = 0) -> Tick:
+    """A tick with 20 A per motor and 0.20 m of extension on every limb; from tick ``lost_at`` on, ``unloaded``
+    draws 3 A and stays at 0.30 m (a leg that carries nothing and meets no ground)."""
     v = np.zeros((4, 4))
+    v[:, 0] = 0.20
     v[:, 2:] = 20.0
-    if unloaded is not None:
+    if unloaded is not None and k >= lost_at:
         v[ARRAY_ORDER.index(unloaded), 2:] = 3.0
+        v[ARRAY_ORDER.index(unloaded), 0] = 0.30
     return Tick(1000.0 + k * DT, v, np.ones(4, dtype=bool), tuple(ARRAY_ORDER))
 
 
@@ -49,11 +53,15 @@ def post(limb: Limb, p: float = 0.9) -> np.ndarray:
     return out
 
 
-def run(sw: GaitSwitcher, script, unloaded: Limb | None) -> list[int]:
+#: Ticks of intact motion first: the switcher's own-signal check compares each leg with its own recent past.
+LEAD = SwitchPolicy().own_window_ticks + SwitchPolicy().own_baseline_ticks
+
+
+def run(sw: GaitSwitcher, script, unloaded: Limb | None, lost_at: int = LEAD) -> list[int]:
     """``script``: (verdict, confidence, posteriors) per tick; the ticks at which the gait was switched."""
     at = []
     for k, (v, c, p) in enumerate(script):
-        if sw.observe(v, 1000.0 + k * DT, confidence=c, posteriors=p, tick=tick(k, unloaded)):
+        if sw.observe(v, 1000.0 + k * DT, confidence=c, posteriors=p, tick=tick(k, unloaded, lost_at)):
             at.append(k)
     return at
 
@@ -63,12 +71,12 @@ def test_caution_first_then_the_tripod_once_the_verdict_holds_and_the_leg_agrees
     c = Control()
     sw = GaitSwitcher(c, policy=pol)
     hold = int(np.ceil(pol.hold_ms / DT))
-    script = ([(Verdict.N, 1.0, None)] * 20 + [(Verdict.UNKNOWN, 0.4, None)] * 3
+    script = ([(Verdict.N, 1.0, None)] * LEAD + [(Verdict.UNKNOWN, 0.4, None)] * 3
               + [(Verdict.RB, 0.9, post(Limb.RB))] * (hold + 5))
     at = run(sw, script, unloaded=Limb.RB)
     assert c.speed_scale == [pol.caution_speed_scale]  # once, at the first alarm (unknown: limb not known)
-    assert sw.caution_ms == pytest.approx(1000.0 + 20 * DT)
-    assert at == [23 + hold] and c.tripedal == [Limb.RB]  # after the hold, not at the first RB verdict
+    assert sw.caution_ms == pytest.approx(1000.0 + LEAD * DT)
+    assert at == [LEAD + 3 + hold] and c.tripedal == [Limb.RB]  # after the hold, not at the first RB verdict
     assert sw.gait is Gait.TRIPOD_NO_RB and sw.switches == 1
 
 
@@ -76,20 +84,47 @@ def test_a_confident_verdict_for_a_working_leg_folds_nothing():
     c = Control()
     sw = GaitSwitcher(c, policy=SwitchPolicy(caution_speed_scale=0.5))
     # the verdict names LF with high confidence, but LF carries its share (RB is the unloaded one)
-    at = run(sw, [(Verdict.LF, 0.99, post(Limb.LF))] * 60, unloaded=Limb.RB)
+    at = run(sw, [(Verdict.N, 1.0, None)] * LEAD + [(Verdict.LF, 0.99, post(Limb.LF))] * 60, unloaded=Limb.RB)
     assert at == [] and c.tripedal == [] and sw.gait is Gait.PRONK
     assert sw.blocked["own_signals"] > 0
     assert c.speed_scale == [0.5]  # the caution step is taken all the same: it folds no leg
     # the same verdict with LF unloaded switches
     c2 = Control()
     sw2 = GaitSwitcher(c2, policy=SwitchPolicy())
-    assert run(sw2, [(Verdict.LF, 0.99, post(Limb.LF))] * 60, unloaded=Limb.LF) and c2.tripedal == [Limb.LF]
+    assert run(sw2, [(Verdict.N, 1.0, None)] * LEAD + [(Verdict.LF, 0.99, post(Limb.LF))] * 60,
+               unloaded=Limb.LF) and c2.tripedal == [Limb.LF]
+
+
+def test_the_diagonal_partner_a_loss_unloads_is_not_folded():
+    """Losing LF unloads RB too (the body rolls onto the other diagonal), but RB still touches down: a verdict
+    for RB does not fold it; one for LF (unloaded and extended) does."""
+    def diag_tick(k):
+        t = tick(k, Limb.LF, LEAD)
+        if k >= LEAD:
+            t.values[ARRAY_ORDER.index(Limb.RB), 2:] = 3.0  # unloaded as much, extension as the others
+        return t
+
+    for named, switched in ((Verdict.RB, []), (Verdict.LF, [Limb.LF])):
+        c = Control()
+        sw = GaitSwitcher(c, policy=SwitchPolicy())
+        for k in range(LEAD + 40):
+            v = Verdict.N if k < LEAD else named
+            sw.observe(v, 1000.0 + k * DT, confidence=0.99, posteriors=post(named.limb), tick=diag_tick(k))
+        assert c.tripedal == switched
+    # without the extension check the partner would be folded: the check is what protects it
+    c = Control()
+    sw = GaitSwitcher(c, policy=SwitchPolicy(own_extension_m=None))
+    for k in range(LEAD + 40):
+        sw.observe(Verdict.N if k < LEAD else Verdict.RB, 1000.0 + k * DT, confidence=0.99,
+                   posteriors=post(Limb.RB), tick=diag_tick(k))
+    assert c.tripedal == [Limb.RB]
 
 
 def test_a_verdict_below_the_isolation_confidence_does_not_switch():
     c = Control()
     sw = GaitSwitcher(c, policy=SwitchPolicy(min_confidence=0.8))
-    assert run(sw, [(Verdict.LB, 0.7, post(Limb.LB, 0.7))] * 60, unloaded=Limb.LB) == []
+    assert run(sw, [(Verdict.N, 1.0, None)] * LEAD + [(Verdict.LB, 0.7, post(Limb.LB, 0.7))] * 60,
+               unloaded=Limb.LB) == []
     assert sw.blocked["confidence"] > 0 and c.tripedal == []
 
 

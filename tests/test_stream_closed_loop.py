@@ -67,7 +67,6 @@ def test_staged_response_cautions_at_the_alarm_and_folds_only_the_lost_leg(short
 
     pol = SwitchPolicy(caution_speed_scale=0.5)
     results = [r.to_dict() for r in short_runs["staged"]]
-    blocked_wrong = 0
     for r in short_runs["staged"]:
         verdicts = [e for e in r.events if e["event"] == "verdict"]
         alarms = [e for e in verdicts if e["verdict"] != "N"]
@@ -88,9 +87,50 @@ def test_staged_response_cautions_at_the_alarm_and_folds_only_the_lost_leg(short
         if wrong:
             assert r.blocked.get("own_signals", 0) > 0 or r.switched_ms is not None and \
                 r.switched_ms < wrong[0]["time_ms"]
-            blocked_wrong += r.switched_ms is None or r.switched_ms > wrong[0]["time_ms"]
+        # the controller told the monitor the tripod: no verdict after the switch names another limb
+        if r.switched_ms is not None:
+            after = [e for e in alarms if e["time_ms"] > r.switched_ms]
+            assert all(e["verdict"] == r.limb for e in after), after
     s = summary(results)
     assert s["wrong_switches"] == 0 and s["switches_max"] <= 1
-    # these trials hold a confident verdict for a working leg (an LB loss called LF): the guard was exercised
-    assert blocked_wrong >= 1
     print("\n" + render_table(results))
+
+
+_DIAGONAL = {Limb.LF: Limb.RB, Limb.RB: Limb.LF, Limb.RF: Limb.LB, Limb.LB: Limb.RF}
+
+
+class _NamesAWorkingLeg:
+    """A scorer that, whenever the Diagnoser names a limb, names ``wrong`` (a working leg) instead, with full
+    confidence: a wrong isolation, to see that the staged response folds no working leg."""
+
+    def __init__(self, inner, wrong: Limb):
+        self.inner = inner
+        self.wrong = wrong
+
+    def reset(self):
+        self.inner.reset()
+
+    def set_gait(self, gait):
+        self.inner.set_gait(gait)
+
+    def update_one(self, tick):
+        a = self.inner.update_one(tick)
+        if a.verdict.limb is None:
+            return a
+        return dataclasses.replace(a, verdict=Verdict.of(self.wrong), confidence=1.0)
+
+
+def test_a_wrong_isolation_folds_no_working_leg(model):
+    """A confident verdict for a working leg (which still carries its share of the load) is blocked by the
+    leg's own current: no tripod folds it; the physics simulator runs the trial (one mid-run loss per limb)."""
+    from limbwatch.workflow.closed_loop import SwitchPolicy, _run_one, closed_loop_specs
+    from limbwatch.workflow.model import read_diagnoser
+
+    for spec in closed_loop_specs("quick", seed=1, per_limb=1, limbs=[Limb.LF, Limb.RB]):
+        short = dataclasses.replace(spec, gait_s=5.0, fault_time_s=2.5, stand_before_s=1.0, stand_after_s=1.0)
+        wrong = _DIAGONAL[spec.lost_limb]
+        r = _run_one(short, _NamesAWorkingLeg(read_diagnoser(model), wrong), "switch", policy=SwitchPolicy())
+        named = [e for e in r.events if e["event"] == "verdict" and e["verdict"] not in ("N", "unknown")]
+        assert named and all(e["verdict"] == wrong.name for e in named)
+        assert r.switched_to is None and r.switches == 0, r.switch_log  # the working leg was never folded
+        assert r.blocked.get("own_signals", 0) > 0

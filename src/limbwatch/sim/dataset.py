@@ -116,6 +116,8 @@ PRESETS: dict[str, Preset | ZooPreset | FaultPreset] = {
     # The study's dataset: 70 intact, 30 LF, 15 RF, 24 LB, 31 RB, 60-120 s each, plus mid-run faults.
     "paper": Preset("paper", ((Condition.N, 70), (Condition.LF, 30), (Condition.RF, 15), (Condition.LB, 24),
                               (Condition.RB, 31)), midrun_per_limb=5, gait_s=(25.0, 40.0), total_s=(60.0, 120.0)),
+    # The closed loop's larger set (issue 14): 20 mid-run losses per limb, as the paper preset draws them.
+    "closed-loop": Preset("closed-loop", (), midrun_per_limb=20, gait_s=(25.0, 40.0), total_s=(60.0, 120.0)),
     # Over an hour of intact pronking (120 x 30-36 s of gait), to measure false alarms per hour.
     "intact-hour": Preset("intact-hour", ((Condition.N, 120),), midrun_per_limb=0, gait_s=(30.0, 36.0),
                           stand_s=(2.0, 3.0)),

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -55,10 +56,13 @@ class SwitchPolicy:
        it suits any one lost leg and folds none.
     2. **Isolation**: the tripod gait without limb X (which folds X into its stump pose) once
        the verdict has named X for ``hold_ms`` with confidence >= ``min_confidence`` and X's
-       *own* signals agree: over the last ``own_window_ticks`` ticks, X's RMS motor current
-       is at most ``own_current_ratio`` times the median of the other limbs' (a lost leg
-       carries no load, so its motors draw little current; a working leg wrongly named
-       carries its share). ``None``: no such check.
+       *own* signals agree (:meth:`GaitSwitcher.own_signals_agree`): over the last
+       ``own_window_ticks`` ticks X's motor current, relative to its own in the
+       ``own_baseline_ticks`` before, fell to at most ``own_current_ratio`` times the other
+       limbs' median, and X stays extended beyond the others by ``own_extension_m`` or more,
+       more than any other leg (a lost leg carries no load and meets no ground; a working leg
+       wrongly named carries its share, and the diagonal partner a loss unloads still touches
+       down). ``own_current_ratio=None``: no such check.
     3. **Isolation lock**: once switched for X, a switch to another limb Y needs the
        evidence for Y to be overwhelming: the isolation posterior of Y above X's by at
        least ``reswitch_margin`` on every tick for ``reswitch_ms``, the verdict naming Y, and
@@ -77,7 +81,9 @@ class SwitchPolicy:
     hold_ms: float = 0.0
     min_confidence: float = 0.5
     own_current_ratio: float | None = 0.6
-    own_window_ticks: int = 15
+    own_window_ticks: int = 8
+    own_baseline_ticks: int = 60
+    own_extension_m: float | None = 0.02
     caution_speed_scale: float | None = None
     reswitch_margin: float = 0.8
     reswitch_ms: float = 1000.0
@@ -87,8 +93,8 @@ class SwitchPolicy:
             raise ValueError("hold_ms, reswitch_ms and reswitch_margin must be >= 0")
         if not 0 <= self.min_confidence <= 1:
             raise ValueError("min_confidence must be in [0, 1]")
-        if self.own_window_ticks < 1:
-            raise ValueError("own_window_ticks must be >= 1")
+        if self.own_window_ticks < 1 or self.own_baseline_ticks < 1:
+            raise ValueError("own_window_ticks and own_baseline_ticks must be >= 1")
         if self.caution_speed_scale is not None and not 0 < self.caution_speed_scale <= 1:
             raise ValueError("caution_speed_scale must be in (0, 1]")
         if self.own_current_ratio is not None and not self.own_current_ratio > 0:
@@ -102,6 +108,7 @@ class SwitchPolicy:
 
 _CUR = [c.name for c in LOG_V1_CHANNELS].index("current_alpha_A"), [c.name for c in LOG_V1_CHANNELS].index(
     "current_beta_A")
+_EXT = [c.name for c in LOG_V1_CHANNELS].index("position_m")
 
 
 class GaitSwitcher:
@@ -130,8 +137,9 @@ class GaitSwitcher:
         self.caution_ms: float | None = None
         self.log: list[tuple[float, Gait]] = []  # (time_ms, gait switched to)
         self.blocked: dict[str, int] = {}  # ticks a tripod verdict did not switch, by reason
-        W = policy.own_window_ticks
+        W = policy.own_window_ticks + policy.own_baseline_ticks
         self._cur2 = np.zeros((W, 4))  # per tick, alpha^2 + beta^2 of each limb (NaN: no record)
+        self._ext = np.zeros((W, 4))  # per tick, each limb's extension (m; NaN: no record)
         self._cur_pos = 0
         self._cur_n = 0
 
@@ -143,28 +151,58 @@ class GaitSwitcher:
         if tick is None:
             return
         row = np.full(4, np.nan)
+        ext = np.full(4, np.nan)
         v = np.asarray(tick.values, dtype=np.float64)
         for j, lb in enumerate(tick.limbs):
             if tick.present[j]:
                 row[lb.code] = v[j, _CUR[0]] ** 2 + v[j, _CUR[1]] ** 2
+                ext[lb.code] = v[j, _EXT]
         self._cur2[self._cur_pos] = row
+        self._ext[self._cur_pos] = ext
         self._cur_pos = (self._cur_pos + 1) % len(self._cur2)
         self._cur_n = min(self._cur_n + 1, len(self._cur2))
 
     def own_signals_agree(self, limb: Limb) -> bool:
-        """``limb``'s RMS current over the window is at most ``own_current_ratio`` x the others' median."""
+        """``limb``'s own signals say it is lost. Its current fell: its RMS current over the last
+        ``own_window_ticks``, over its own RMS in the ``own_baseline_ticks`` before them, is at most
+        ``own_current_ratio`` x the median of the other limbs' same ratio. And it meets no ground: over the
+        same window its mean extension beyond the median of the others' is at least ``own_extension_m`` and
+        the largest of the four (``None``: not checked). Each leg is its own reference (the back legs of a pronk draw less current than the front
+        ones at some phases of the hop), and the other legs' ratios cancel what every leg shares (the phase of
+        the hop a short window falls on, a change of speed)."""
         ratio = self.policy.own_current_ratio
         if ratio is None:
             return True
-        if self._cur_n < len(self._cur2):
+        N = len(self._cur2)
+        if self._cur_n < N:
             return False  # not a full window yet: no evidence of the leg's own
-        with np.errstate(invalid="ignore"):
-            cnt = np.isfinite(self._cur2).sum(axis=0)
-            rms = np.sqrt(np.nansum(self._cur2, axis=0) / np.maximum(cnt, 1))
-        others = [rms[j] for j in range(4) if j != limb.code and cnt[j] > 0]
-        if cnt[limb.code] == 0 or not others:
+        W = self.policy.own_window_ticks
+        order = (self._cur_pos - 1 - np.arange(N)) % N  # most recent first
+        ring = self._cur2[order]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rec = np.sqrt(np.nanmean(ring[:W], axis=0))
+            base = np.sqrt(np.nanmean(ring[W:], axis=0))
+            rel = rec / base
+        if not np.isfinite(rel[limb.code]):
             return False
-        return bool(rms[limb.code] <= ratio * float(np.median(others)))
+        others = [rel[j] for j in range(4) if j != limb.code and np.isfinite(rel[j])]
+        if not others:
+            return False
+        if not rel[limb.code] <= ratio * float(np.median(others)):
+            return False
+        ext_m = self.policy.own_extension_m
+        if ext_m is None:
+            return True
+        # losing a leg unloads its diagonal partner too (the body rolls onto the other diagonal), but only
+        # the lost leg, meeting no ground, stays extended beyond the others
+        e = self._ext[order[:W]]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            excess = np.array([np.nanmean(e[:, j] - np.nanmedian(np.delete(e, j, axis=1), axis=1))
+                               for j in range(4)])
+        x = excess[limb.code]
+        rest = [excess[j] for j in range(4) if j != limb.code and np.isfinite(excess[j])]
+        return bool(np.isfinite(x) and x >= ext_m and all(x > r for r in rest))
 
     def _block(self, why: str) -> bool:
         self.blocked[why] = self.blocked.get(why, 0) + 1
@@ -226,9 +264,9 @@ class ClosedLoopResult:
 
     trial: int
     seed: int
-    limb: str
+    limb: str  # the lost limb; "N" for an intact trial
     mode: str
-    fault_time_ms: float
+    fault_time_ms: float | None  # None: an intact trial
     detected_ms: float | None  # first verdict naming the lost limb, at or after the fault
     delay_ms: float | None
     delay_samples: float | None
@@ -246,20 +284,24 @@ class ClosedLoopResult:
     blocked: dict = field(default_factory=dict)  # tripod verdicts that did not switch, ticks by reason
     switch_log: list = field(default_factory=list)  # every tripod switch: [time_ms, gait]
     events: list[dict] = field(default_factory=list)
+    gait_s: float = 0.0  # the trial's gait duration (s): hours of pronking for the false switches per hour
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = None,
-             policy: SwitchPolicy | None = None) -> ClosedLoopResult:
+             policy: SwitchPolicy | None = None, tell_gait: bool = True) -> ClosedLoopResult:
     from limbwatch.sim import run_trial  # the simulator loads on first use (PyBullet)
 
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
     monitor = Monitor(scorer, clock=ManualClock())
-    fault_ms = float(spec.fault_time_ms)
+    if tell_gait:  # the controller tells the monitor its gait (and every switch: below)
+        monitor.set_gait(Gait.PRONK)
     lost = spec.lost_limb
+    # an intact trial (the false switches of intact pronking): no fault, every alarm a false one
+    fault_ms = float(spec.fault_time_ms) if lost is not None and spec.is_midrun else math.inf
     state: dict = {"switcher": None, "events": [], "pos_fault": None, "pos_last": None, "oracle_done": False}
 
     def on_tick(tick: Tick, control) -> None:
@@ -273,22 +315,26 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
             state["pos_last"] = np.array(pos, dtype=float)
             if state["pos_fault"] is None and tick.time_ms >= fault_ms:
                 state["pos_fault"] = state["pos_last"].copy()
-        if mode == "oracle" and not state["oracle_done"] and tick.time_ms >= fault_ms:
+        if mode == "oracle" and lost is not None and not state["oracle_done"] and tick.time_ms >= fault_ms:
             state["oracle_done"] = True
             state["switcher"].observe(Verdict.of(lost), tick.time_ms)
+            if tell_gait:
+                monitor.set_gait(state["switcher"].gait)
         monitor.update_one(tick)
         state["events"].extend(monitor.last_events)
         if mode == "switch":
             a = monitor.assessment_
             post = scorer.posteriors() if hasattr(scorer, "posteriors") else None
-            state["switcher"].observe(monitor.verdict_, float(tick.time_ms),
-                                      confidence=None if a is None else float(a.confidence),
-                                      posteriors=post, tick=tick)
+            sw = state["switcher"]
+            if sw.observe(monitor.verdict_, float(tick.time_ms), confidence=None if a is None else float(a.confidence),
+                          posteriors=post, tick=tick) and tell_gait:
+                monitor.set_gait(sw.gait)
 
     run = run_trial(spec, on_tick=on_tick)
     events: list[Event] = state["events"]
     verdicts = [e for e in events if e.verdict is not None]
-    detected = next((e.time_ms for e in verdicts if e.time_ms >= fault_ms and e.verdict.limb is lost), None)
+    detected = None if lost is None else next(
+        (e.time_ms for e in verdicts if e.time_ms >= fault_ms and e.verdict.limb is lost), None)
     false_alarm = next((e.time_ms for e in verdicts if e.time_ms < fault_ms and e.verdict is not Verdict.N), None)
     first_after = next((e for e in verdicts if e.time_ms >= fault_ms and e.verdict is not Verdict.N), None)
     sw = state["switcher"]
@@ -300,11 +346,12 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
         dist_after = float(np.hypot(*(end[:2] - state["pos_fault"][:2])))
     delay = None if detected is None else float(detected - fault_ms)
     return ClosedLoopResult(
-        trial=int(spec.index), seed=int(spec.seed), limb=lost.name, mode=mode, fault_time_ms=fault_ms, detected_ms=detected,
+        trial=int(spec.index), seed=int(spec.seed), limb="N" if lost is None else lost.name, mode=mode,
+        fault_time_ms=fault_ms if math.isfinite(fault_ms) else None, detected_ms=detected,
         delay_ms=delay, delay_samples=None if delay is None else delay / SAMPLE_MS,
         false_alarm_ms=false_alarm,
         wrong_first=(first_after.verdict.value if first_after is not None and first_after.verdict.limb is not lost
-                     else None),
+                     else None), gait_s=float(spec.gait_s),
         switched_ms=applied[0][0] if applied else None, switched_to=applied[0][1].value if applied else None,
         switches=len(applied), hold_ms=float(sw.hold_ms) if sw else 0.0,
         caution_ms=sw.caution_ms if sw else None, blocked=dict(sw.blocked) if sw else {},
@@ -316,19 +363,25 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
 def _worker(args) -> list[dict]:
     from limbwatch.workflow.model import Model
 
-    model, spec, modes, policy, uncalibrated = args
+    model, spec, modes, policy, uncalibrated, tell_gait = args
     out = []
     for mode in modes:
         scorer = Model.load(Path(model), uncalibrated=uncalibrated).diagnoser
-        out.append(_run_one(spec, scorer, mode, policy=policy).to_dict())
+        out.append(_run_one(spec, scorer, mode, policy=policy, tell_gait=tell_gait).to_dict())
     return out
 
 
 def closed_loop_specs(preset: str = "quick", *, seed: int = 1, limbs: Iterable[Limb] | None = None,
-                      per_limb: int | None = None) -> list:
-    """The mid-run fault trials of a simulator preset (no serial artefacts: the robot's own record)."""
+                      per_limb: int | None = None, intact: bool = False) -> list:
+    """The mid-run lost-limb trials of a simulator preset (no serial artefacts: the robot's own record);
+    ``intact``: its intact trials instead (the false switches of intact pronking)."""
     from limbwatch.sim import preset_specs
 
+    if intact:
+        specs = [s for s in preset_specs(preset, seed=seed, clean=True) if not s.has_fault]
+        if not specs:
+            raise InputError(f"preset {preset!r} has no intact trials")
+        return specs
     want = set(limbs) if limbs is not None else set(Limb)
     specs = [s for s in preset_specs(preset, seed=seed, clean=True) if s.is_midrun and s.lost_limb in want]
     if per_limb is not None:
@@ -344,15 +397,18 @@ def closed_loop_specs(preset: str = "quick", *, seed: int = 1, limbs: Iterable[L
 
 
 def run_closed_loop(model: str | Path, specs: Sequence, *, modes: Sequence[str] = MODES, jobs: int = 1,
-                    policy: SwitchPolicy | None = None, progress=None, uncalibrated: bool = False) -> list[dict]:
+                    policy: SwitchPolicy | None = None, progress=None, uncalibrated: bool = False,
+                    tell_gait: bool = True) -> list[dict]:
     """Every spec in every mode; one process per trial when ``jobs > 1``. Results in spec order.
+    ``tell_gait`` False: the monitor is not told the controller's gait (no loss signature, no tripod levels:
+    the monitor before issue 14).
     The model's Diagnoser is loaded (and checked) once here first, so a bad model fails before any run."""
     from limbwatch.workflow.model import Model
 
     model = Path(model)
     Model.load(model, uncalibrated=uncalibrated)
     policy = policy if policy is not None else SwitchPolicy()
-    tasks = [(str(model), s, tuple(modes), policy, bool(uncalibrated)) for s in specs]
+    tasks = [(str(model), s, tuple(modes), policy, bool(uncalibrated), bool(tell_gait)) for s in specs]
     results: list[dict] = []
     if jobs <= 1:
         for t in tasks:
@@ -373,10 +429,68 @@ def _f(v, fmt="{:.0f}") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
 
+def _pct(v: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(np.asarray(v, dtype=float), q)) if len(v) else None
+
+
+def render_per_limb(results: Sequence[dict]) -> str:
+    """One row per lost limb: upright after the fault (switch / none / oracle), detection delay (60 Hz samples:
+    median, p95, detected), tripod switches (total, max per trial, to a wrong limb), median distance after the
+    fault per mode; a last row over all limbs."""
+    faults = [r for r in results if r["limb"] != "N"]
+    modes = [m for m in MODES if any(r["mode"] == m for r in faults)]
+    head = ["lost limb", "trials", *[f"upright [{m}]" for m in modes], "delay median / p95 (samples)", "detected",
+            "switches (max per trial)", "wrong switches", *[f"m after fault [{m}]" for m in modes]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    groups = [(lb.name, [r for r in faults if r["limb"] == lb.name]) for lb in DISPLAY_ORDER]
+    groups = [g for g in groups if g[1]] + [("all", faults)]
+    for name, rs in groups:
+        sw = [r for r in rs if r["mode"] == "switch"] or [r for r in rs if r["mode"] == modes[0]]
+        d = [r["delay_samples"] for r in sw if r["delay_samples"] is not None]
+        row = [name if name != "all" else "**all**", str(len(sw))]
+        for m in modes:
+            mr = [r for r in rs if r["mode"] == m]
+            row.append(f"{sum(r['upright'] for r in mr)}/{len(mr)}")
+        row += [f"{_f(_pct(d, 50), '{:.1f}')} / {_f(_pct(d, 95), '{:.1f}')}", f"{len(d)}/{len(sw)}"]
+        s = [r for r in rs if r["mode"] == "switch"]
+        row += ["-", "-"] if not s else [
+            f"{sum(int(r['switches']) for r in s)} ({max(int(r['switches']) for r in s)})",
+            str(sum(any(not g.endswith(r["limb"]) for _, g in r.get("switch_log", [])) for r in s))]
+        for m in modes:
+            dist = [r["distance_after_fault_m"] for r in rs if r["mode"] == m and r["distance_after_fault_m"] is not None]
+            row.append(_f(_pct(dist, 50), "{:.2f}"))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def intact_summary(results: Sequence[dict]) -> dict | None:
+    """The intact trials run in closed loop: hours of pronking, trials alarmed, false switches (per hour)."""
+    rs = [r for r in results if r["limb"] == "N" and r["mode"] == "switch"]
+    if not rs:
+        return None
+    hours = sum(float(r.get("gait_s", 0.0)) for r in rs) / 3600.0
+    switches = sum(int(r["switches"]) for r in rs)
+    return {"trials": len(rs), "hours": hours, "alarmed": sum(r["false_alarm_ms"] is not None for r in rs),
+            "false_switches": switches, "false_switches_per_hour": switches / hours if hours > 0 else None,
+            "upright": f"{sum(r['upright'] for r in rs)}/{len(rs)}"}
+
+
+def render_intact(results: Sequence[dict]) -> str:
+    s = intact_summary(results)
+    if s is None:
+        return ""
+    return ("| intact trials | hours of pronking | trials with an alarm | false switches | per hour | upright |\n"
+            "|---|---|---|---|---|---|\n"
+            f"| {s['trials']} | {s['hours']:.2f} | {s['alarmed']} | {s['false_switches']} | "
+            f"{_f(s['false_switches_per_hour'], '{:.1f}')} | {s['upright']} |")
+
+
 def render_table(results: Sequence[dict]) -> str:
-    """Per lost limb: detection delay, upright and distance after the fault, per mode."""
+    """Per lost-limb trial: detection delay, upright and distance after the fault, per mode."""
     by = {}
     for r in results:
+        if r["limb"] == "N":
+            continue
         by.setdefault((r["limb"], r.get("seed", 0), r["trial"]), {})[r["mode"]] = r
     modes = [m for m in MODES if any(m in v for v in by.values())]
     head = ["limb", "seed:trial", "delay ms (samples)", "switches (first, ms after fault)", "caution ms"]
@@ -411,6 +525,8 @@ def render_table(results: Sequence[dict]) -> str:
 
 
 def summary(results: Sequence[dict]) -> dict:
+    intact = intact_summary(results)
+    results = [r for r in results if r["limb"] != "N"]
     sw = [r for r in results if r["mode"] == "switch"]
     d = np.array([r["delay_samples"] for r in sw if r["delay_samples"] is not None], dtype=float)
     out = {"trials": len(sw), "detected": int(d.size),
@@ -425,6 +541,8 @@ def summary(results: Sequence[dict]) -> dict:
         rs = [r for r in results if r["mode"] == m]
         if rs:
             out[f"upright_{m}"] = f"{sum(r['upright'] for r in rs)}/{len(rs)}"
+    if intact is not None:
+        out["intact"] = intact
     return out
 
 
@@ -444,6 +562,9 @@ def add_arguments(p) -> None:
     p.add_argument("--limbs", default=None, metavar="LF,RF,...", help="with --closed-loop: only these lost limbs")
     p.add_argument("--per-limb", type=int, default=None, metavar="K",
                    help="with --closed-loop: at most K trials per lost limb")
+    p.add_argument("--intact", action="store_true",
+                   help="with --closed-loop: run the preset's intact trials instead (mode switch), and report "
+                        "the false alarms and false switches per hour of intact pronking (--preset intact-hour)")
     p.add_argument("--modes", default=",".join(MODES), metavar="M,...",
                    help=f"with --closed-loop: which of {','.join(MODES)} to run (default all)")
     p.add_argument("--switch-policy", choices=("staged", "legacy"), default="staged",
@@ -456,6 +577,9 @@ def add_arguments(p) -> None:
     p.add_argument("--switch-hold-ms", type=float, default=None, metavar="MS",
                    help="with --closed-loop: the lost-limb verdict must hold for MS ms before the switch "
                         f"(default: the policy's, {SwitchPolicy().hold_ms:g} ms)")
+    p.add_argument("--no-gait", action="store_true",
+                   help="with --closed-loop: do not tell the monitor the controller's gait (no loss signature, "
+                        "no tripod levels after a switch: the monitor before issue 14), for comparison")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
     p.add_argument("--uncalibrated", action="store_true",
@@ -473,8 +597,9 @@ def run_from_args(args) -> int:
     model = Path(args.closed_loop)
     if not model.is_dir():
         raise InputError("no such model folder", path=model)
+    intact = bool(getattr(args, "intact", False))
     specs = closed_loop_specs(getattr(args, "preset", "quick") or "quick", seed=int(getattr(args, "seed", 1)),
-                              limbs=parse_limbs(args.limbs), per_limb=args.per_limb)
+                              limbs=parse_limbs(args.limbs), per_limb=args.per_limb, intact=intact)
 
     def progress(rs):
         for r in rs:
@@ -486,7 +611,9 @@ def run_from_args(args) -> int:
     bad = [m for m in modes if m not in MODES]
     if bad:
         raise InputError(f"--modes: unknown mode(s) {bad}; choose from {list(MODES)}")
-    print(f"closed loop: {len(specs)} mid-run fault trial(s) of preset {getattr(args, 'preset', 'quick')!r}, "
+    if intact:
+        modes = ["switch"]  # without a fault the three modes are one
+    print(f"closed loop: {len(specs)} {'intact' if intact else 'mid-run fault'} trial(s) of preset {getattr(args, 'preset', 'quick')!r}, "
           f"seed {getattr(args, 'seed', 1)} (use a seed the model was not trained on), modes {modes}",
           file=sys.stderr, flush=True)
     policy = SwitchPolicy.legacy() if getattr(args, "switch_policy", "staged") == "legacy" else SwitchPolicy()
@@ -504,15 +631,22 @@ def run_from_args(args) -> int:
     if uncalibrated:
         print(f"closed loop: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
     results = run_closed_loop(model, specs, modes=modes, jobs=int(getattr(args, "jobs", 1) or 1),
-                              policy=policy, progress=progress, uncalibrated=uncalibrated)
+                              policy=policy, progress=progress, uncalibrated=uncalibrated,
+                              tell_gait=not getattr(args, "no_gait", False))
     if uncalibrated:
         print(UNCALIBRATED_NOTE)
-    print(render_table(results))
+    if intact:
+        print(render_intact(results))
+    else:
+        print(render_table(results))
+        print()
+        print(render_per_limb(results))
     print(json.dumps(summary(results)))
     if args.closed_loop_json:
         atomic_write_text(args.closed_loop_json, json.dumps(results, indent=1) + "\n")
     return 0
 
 
-__all__ = ["ClosedLoopResult", "GaitSwitcher", "SwitchPolicy", "MODES", "closed_loop_specs", "render_table", "run_closed_loop",
-           "summary", "add_arguments", "run_from_args"]
+__all__ = ["ClosedLoopResult", "GaitSwitcher", "SwitchPolicy", "MODES", "closed_loop_specs", "intact_summary",
+           "render_intact", "render_per_limb", "render_table", "run_closed_loop", "summary", "add_arguments",
+           "run_from_args"]
