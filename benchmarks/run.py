@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks.common import Section, fmt, machine  # noqa: E402
 
 ORDER = ["bench_parse", "bench_sim", "bench_detect", "bench_models", "bench_stream", "bench_generalisation",
-         "bench_kinds"]
+         "bench_kinds", "bench_closed_loop"]
 
 
 def _modules() -> list[str]:
