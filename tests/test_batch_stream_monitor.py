@@ -175,3 +175,32 @@ def test_monitor_and_diagnose_commands_agree_on_a_capture(default_model, midrun_
     assert diag["alarm_time_ms"] is not None and alarms
     assert abs(alarms[0]["time_ms"] - diag["alarm_time_ms"]) < PERIOD_MS, (alarms[0], diag["alarm_time_ms"])
     assert verdicts[-1]["verdict"] == diag["verdict"]
+
+
+def test_monitor_told_the_gait_names_the_loss_sooner(default_model, midrun_heldout, tmp_path):
+    """``limbwatch monitor MODEL - --gait pronk``: the controller's gait told, the loss signature names the lost
+    limb sooner than the same command not told, on the same held-out capture; a bad gait is bad usage (2)."""
+    import json
+    import subprocess
+    import sys
+
+    from limbwatch.dataset import load_dataset
+
+    info = sorted(load_dataset(midrun_heldout).labeled(), key=lambda i: str(i.path))[1]
+    run = [sys.executable, "-m", "limbwatch.cli"]
+    first = {}
+    for told in (False, True):
+        events = tmp_path / f"events-{told}.jsonl"
+        m = subprocess.run([*run, "monitor", str(default_model), "-", "--jsonl", str(events),
+                            *(["--gait", "pronk"] if told else [])],
+                           stdin=info.path.open("rb"), capture_output=True, timeout=300)
+        assert m.returncode == 0, m.stderr
+        named = [e for e in map(json.loads, events.read_text().splitlines())
+                 if e["event"] == "verdict" and e["verdict"] == info.condition.value]
+        assert named, f"{info.path.name}: {info.condition.value} never named (told {told})"
+        first[told] = named[0]["time_ms"]
+        assert first[told] >= info.fault_time_ms
+    assert first[True] < first[False], first
+    bad = subprocess.run([*run, "monitor", str(default_model), "-", "--gait", "sideways"], stdin=subprocess.DEVNULL,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--gait" in bad.stderr

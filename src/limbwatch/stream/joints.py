@@ -305,7 +305,9 @@ class _Configuring(JointMonitor):
 
         channels, motion, rate = layout_of(self._source)
         if hasattr(self.scorer, "set_stream_layout"):
-            self.scorer.set_stream_layout(channels, motion, rate)
+            self.scorer.set_stream_layout(channels, motion, rate)  # a fresh stream: tell it the gait again
+            if self.gait_ is not None:
+                self.set_gait(self.gait_)
         asm = dataclasses.replace(self.config.assembler, n_channels=len(channels), rate_hz=float(rate))
         self.config = dataclasses.replace(self.config, assembler=asm)
         self.assembler = TickAssembler(asm)

@@ -42,6 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "OUT (at each event and every second of log time; renamed into place when the monitor ends)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
+    p.add_argument("--gait", default=None, metavar="GAIT",
+                   help="the gait the robot's controller runs (pronk, or tripod_no_LF ...): the monitor then "
+                        "judges by it too (the loss signature, within the first stance after a loss; a "
+                        "tripod's own levels). Default: not told (a capture of any gait)")
     p.set_defaults(func=_run)
 
 
@@ -73,6 +77,15 @@ def _source(args: argparse.Namespace, clock):
                         stop_after_idle_s=args.exit_idle)
 
 
+def _gait(text: str):
+    from limbwatch.verdict import Gait
+
+    try:
+        return Gait(text.strip())
+    except ValueError:
+        raise InputError(f"--gait {text!r}: not a gait (choose from {', '.join(g.value for g in Gait)})") from None
+
+
 def _sigterm(signum, frame):  # pragma: no cover - exercised by the subprocess tests
     raise KeyboardInterrupt
 
@@ -91,6 +104,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"limbwatch monitor: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
     # issue 12: a joint source's monitor reads its layout; --diagnostics-mcap
     monitor, diag = model._monitor(source, clock=clock, rate_hz=args.rate_hz, options=args)
+    if args.gait is not None:
+        monitor.set_gait(_gait(args.gait))
     # One whole line per event, on disk before the next; a full disk is an OutputError (exit 1)
     # that leaves the events before it intact. A path that cannot be opened is bad usage (2).
     out = LineAppender(args.jsonl, what="event") if args.jsonl else None
