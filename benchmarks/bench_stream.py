@@ -130,7 +130,7 @@ def _ticks(seconds: float) -> tuple[list[Tick], list[str]]:
     return ticks, format_log_lines(tr)
 
 
-def _latency(scorer, ticks: list[Tick], repeats: int) -> tuple[np.ndarray, np.ndarray]:
+def _latency(scorer, ticks: list[Tick], repeats: int, gait=None) -> tuple[np.ndarray, np.ndarray]:
     """Per call, ms: wall time (``perf_counter``) and this thread's CPU time (``thread_time``).
 
     On a shared machine the wall time's tail is the scheduler's (another process runs
@@ -142,6 +142,8 @@ def _latency(scorer, ticks: list[Tick], repeats: int) -> tuple[np.ndarray, np.nd
     pc, tc = time.perf_counter_ns, time.thread_time_ns
     for _ in range(repeats):
         m = Monitor(scorer, clock=ManualClock())
+        if gait is not None:
+            m.set_gait(gait)
         for tk in ticks:
             c0 = tc()
             t0 = pc()
@@ -175,7 +177,10 @@ def _run(small: bool) -> list[Section]:
     repeats = 1 if small else 3
     from limbwatch.diagnose._reference import NumpyReferenceDiagnoser
 
+    from limbwatch.verdict import Gait
+
     scorers = {"no-op scorer (the monitor alone)": _NullScorer()}
+    gaits: dict = {}
     for name in dict.fromkeys([DEFAULT_MODEL, "paper"]):
         t0 = time.perf_counter()
         scorers[f"{name} + Diagnoser"] = _scorer(name, train, val, small)
@@ -187,8 +192,13 @@ def _run(small: bool) -> list[Section]:
             scorers[f"{name} + Diagnoser, before the tail fix (node walk, step of 310aabc)"] = \
                 _before_tail_fix().from_dict(d.detector, d.to_dict())
             scorers[f"{name} + Diagnoser, previous NumPy step (before issue 14)"] = NumpyReferenceDiagnoser.of(d)
-    for sc in scorers.values():  # compile / warm up outside the timing
+            told = f"{name} + Diagnoser, told the pronk (loss signature on, as in the closed loop)"
+            scorers[told] = d
+            gaits[told] = Gait.PRONK
+    for label, sc in scorers.items():  # compile / warm up outside the timing
         m = Monitor(sc, clock=ManualClock())
+        if label in gaits:
+            m.set_gait(gaits[label])
         for tk in ticks[:5]:
             m.update_one(tk)
     rows = []
@@ -197,7 +207,7 @@ def _run(small: bool) -> list[Section]:
     timed = {label: ([], []) for label in scorers}
     for _ in range(repeats):
         for label, sc in scorers.items():
-            w, c = _latency(sc, ticks, 1)
+            w, c = _latency(sc, ticks, 1, gaits.get(label))
             timed[label][0].append(w)
             timed[label][1].append(c)
     for label, sc in scorers.items():
@@ -210,8 +220,10 @@ def _run(small: bool) -> list[Section]:
         sec.add(f"update_one p99 CPU, {label}", c99 * 1000, "us", note="this thread's CPU time per call")
         holder = {}
 
-        def replay(sc=sc):
+        def replay(sc=sc, gait=gaits.get(label)):
             m = Monitor(sc, clock=ManualClock())
+            if gait is not None:
+                m.set_gait(gait)
             c0 = time.process_time()
             holder["events"] = sum(1 for _ in m.run(IterSource(lines)))
             holder["cpu_s"] = time.process_time() - c0

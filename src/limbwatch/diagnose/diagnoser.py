@@ -40,6 +40,12 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    ``weak``, or the set of those the logs cannot tell apart) from that limb's raw channels since the
    first alarm (:mod:`.kind`, fitted on the calibration trials' ``fault`` labels); a model folder
    saved before the stage says ``lost``.
+8. **Loss signature, when the gait is told** (:mod:`.signature`, :meth:`Diagnoser.set_gait`): a limb
+   unloaded and extended beyond the others at the same tick, a CUSUM per limb against levels fitted per
+   gait; when it fires, the alarm is up and that limb is locked in (within the first stance after a
+   loss, where 4 needs a sustained change). While a tripod runs, the four-legged evidence (3, 4) stands
+   still and only the signature judges the three working legs, against the tripod's own levels. A log or
+   stream of unknown gait is judged by 1-7 alone.
 
 The parts, each in its own module and testable alone: :mod:`.gate` (1), :mod:`.normaliser` (2),
 :mod:`.evidence` (3), :mod:`.classifier` and :mod:`.sequential` (4), :mod:`.isolation` (5, 6), fitted
