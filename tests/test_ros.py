@@ -25,7 +25,7 @@ from limbwatch.readers import read_any, read_joint_csv, write_joint_csv
 from limbwatch.trial import Trial
 
 SAMPLE = Path(__file__).resolve().parent.parent / "src" / "limbwatch" / "data" / "sample_trial.txt"
-VALUE_KEYS = {"score", "threshold", "confidence", "verdict", "recovery_gait"}
+VALUE_KEYS = {"score", "threshold", "confidence", "verdict", "fault", "recovery_gait"}
 
 
 def _same_records(a: Trial, b: Trial) -> None:
@@ -307,6 +307,7 @@ def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_p
         last = seq[-1][1]
         vals = {v.key: v.value for v in last.status[0].values}
         assert vals["verdict"] == r["verdict"] and vals["recovery_gait"] == r["recovery_gait"]
+        assert vals["fault"] == (r["fault"] or "")
         assert last.status[0].level == levels.get(r["verdict"], 2)
         lost = [s for s in last.status[1:] if s.level == 2]
         assert [s.name.split()[1] for s in lost] == ([r["verdict"]] if r["verdict"] not in levels else [])
@@ -525,3 +526,26 @@ def test_a_simulated_bag_carries_the_motor_angles_on_the_text_logs_ticks(tmp_pat
         dr = kin.extension_derivative(psi) * (-0.5 * (dq_a + dq_b))
         assert np.sqrt(np.mean((dr - dext) ** 2)) < 3 * 0.008, limb
         assert np.abs(dq_a).max() > 1.0  # the legs moved: the velocities are measured, not zeros
+
+
+def test_diagnostics_carry_the_fault_kind_and_its_recovery_gait():
+    """A weak motor's status says so and asks for the spare gait; a set of kinds that cannot be told apart is
+    written as such and takes the tripod; no limb named: no kind."""
+    from limbwatch.diagnostics import ERROR, OK, Snapshot, statuses
+    from limbwatch.limbs import FaultKind
+    from limbwatch.verdict import Verdict
+
+    thr = {lb: 1.0 for lb in Limb}
+    weak = statuses(Snapshot(time_ms=0.0, verdict=Verdict.LF, confidence=0.9, thresholds=thr,
+                             fault=(FaultKind.WEAK,)))
+    vals = {v["key"]: v["value"] for v in weak[0]["values"]}
+    assert vals["fault"] == "weak" and vals["recovery_gait"] == "spare_LF"
+    assert weak[0]["level"] == ERROR and weak[0]["message"].startswith("LF weak")
+    lf = next(st for st in weak[1:] if st["level"] == ERROR)
+    assert "LF" in lf["name"] and lf["message"] == "weak"
+    both = statuses(Snapshot(time_ms=0.0, verdict=Verdict.RB, confidence=0.9, thresholds=thr,
+                             fault=(FaultKind.LOST, FaultKind.LOWER)))
+    vals = {v["key"]: v["value"] for v in both[0]["values"]}
+    assert vals["fault"] == "lost|lower" and vals["recovery_gait"] == "tripod_no_RB"
+    ok = statuses(Snapshot(time_ms=0.0, verdict=Verdict.N, confidence=0.9, thresholds=thr))
+    assert ok[0]["level"] == OK and {v["key"]: v["value"] for v in ok[0]["values"]}["fault"] == ""

@@ -2,10 +2,12 @@
 
 One message per snapshot, stamped with the log's (controller) time: one
 ``DiagnosticStatus`` for the robot and one per limb, each with the values
-``score``, ``threshold``, ``confidence``, ``verdict`` and ``recovery_gait``
-(strings, as DiagnosticStatus holds them). Levels:
+``score``, ``threshold``, ``confidence``, ``verdict``, ``fault`` (the named limb's fault kind,
+``lost|lower`` when the logs cannot tell them apart, empty when no limb is named) and
+``recovery_gait`` (which follows the kind: a weak motor's spare gait, else the tripod), all
+strings, as DiagnosticStatus holds them. Levels:
 
-* robot: ``OK`` intact, ``ERROR`` a limb is lost, ``WARN`` unknown (several limbs
+* robot: ``OK`` intact, ``ERROR`` a limb is lost or faulty (the message says which kind), ``WARN`` unknown (several limbs
   look lost), ``STALE`` when the data is too poor to judge (sensor trouble);
 * limb: ``ERROR`` the lost limb, ``STALE`` the limb's sensors are silent (too few
   records in the recent window), ``WARN`` its mean score is over its threshold,
@@ -33,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from limbwatch.limbs import ARRAY_ORDER, Limb
-from limbwatch.verdict import Verdict, recovery_gait
+from limbwatch.limbs import ARRAY_ORDER, FaultKind, Limb
+from limbwatch.verdict import Verdict, fault_label, recovery_gait
 
 SCHEMA_NAME = "diagnostic_msgs/msg/DiagnosticArray"
 TOPIC = "/diagnostics"
@@ -81,6 +83,8 @@ class Snapshot:
     thresholds: Mapping[Limb, float] = field(default_factory=dict)
     stale: frozenset[Limb] = frozenset()  # limbs whose sensors are silent
     data_poor: bool = False  # the verdict is unknown because the data is too poor
+    #: The named limb's fault kind(s) (None: the scorer judges no kind, i.e. ``lost``).
+    fault: tuple[FaultKind, ...] | None = None
 
 
 def _fmt(x: float) -> str:
@@ -90,15 +94,16 @@ def _fmt(x: float) -> str:
 def statuses(snap: Snapshot, *, hardware_id: str = "", limb_names: Mapping[Limb, str] | None = None) -> list[dict]:
     """The DiagnosticStatus dicts of one snapshot: the robot's, then one per limb (array order)."""
     v = snap.verdict
-    gait = str(recovery_gait(v))
+    gait = str(recovery_gait(v, snap.fault))
+    kind = fault_label(v, snap.fault) or ""
     if v is Verdict.N:
         level, text = OK, "intact"
     elif v is Verdict.UNKNOWN:
         level, text = (STALE, "data too poor to judge (sensor trouble)") if snap.data_poor or snap.stale \
             else (WARN, "unknown: several limbs look lost")
     else:
-        level, text = ERROR, f"{v.value} lost"
-    common = [("confidence", _fmt(snap.confidence)), ("verdict", v.value), ("recovery_gait", gait)]
+        level, text = ERROR, f"{v.value} {kind}"
+    common = [("confidence", _fmt(snap.confidence)), ("verdict", v.value), ("fault", kind), ("recovery_gait", gait)]
     out = [{"level": level, "name": "limbwatch: robot", "message": f"{text}; gait {gait}",
             "hardware_id": hardware_id,
             "values": [{"key": k, "value": val} for k, val in
@@ -108,7 +113,7 @@ def statuses(snap: Snapshot, *, hardware_id: str = "", limb_names: Mapping[Limb,
             continue
         s, thr = snap.scores.get(lb, float("nan")), snap.thresholds.get(lb, float("nan"))
         if v.limb is lb:
-            lv, msg = ERROR, "lost"
+            lv, msg = ERROR, kind
         elif lb in snap.stale:
             lv, msg = STALE, "no records: sensor trouble"
         elif math.isfinite(s) and math.isfinite(thr) and s > thr:
@@ -228,12 +233,14 @@ def trial_snapshots(diagnoser, features, assessment, *, every_ms: float = 1000.0
         conf = float(tr.confidence[k])
         if k == T - 1:  # the trial's verdict (UNKNOWN when nothing could be scored)
             v, conf = assessment.verdict, float(assessment.confidence)
+        # the kind is judged over the trial, for the limb the trial's verdict names
+        fault = assessment.fault if v.limb is not None and v.limb is assessment.verdict.limb else None
         stale = frozenset(lb for lb in ARRAY_ORDER
                           if active[lb.code] and share[k, lb.code] < diagnoser.config.min_present_share)
         out.append(Snapshot(time_ms=float(tr.time_ms[k]), verdict=v, confidence=conf,
                             statistic=float(tr.statistic[k]),
                             scores={lb: float(mean[k, lb.code]) for lb in thr}, thresholds=thr,
-                            stale=stale, data_poor=bool(v is Verdict.UNKNOWN and stale)))
+                            stale=stale, data_poor=bool(v is Verdict.UNKNOWN and stale), fault=fault))
     return out
 
 

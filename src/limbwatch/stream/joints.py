@@ -373,7 +373,8 @@ class MonitorDiagnostics:
         stat = float(self.scorer.statistic()) if hasattr(self.scorer, "statistic") else float("nan")
         self.out.write(Snapshot(time_ms=time_ms, verdict=v, confidence=float(a.confidence) if a else 0.5,
                                 statistic=stat, scores=scores, thresholds=thr, stale=stale,
-                                data_poor=bool(v is Verdict.UNKNOWN and stale)))
+                                data_poor=bool(v is Verdict.UNKNOWN and stale),
+                                fault=a.fault if a is not None and a.verdict is v else None))
 
     def event(self, ev) -> None:
         if ev.time_ms is None or ev.status is not None:
