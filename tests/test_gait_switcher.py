@@ -167,3 +167,33 @@ def test_policy_settings_are_checked():
         SwitchPolicy(caution_speed_scale=0.0)
     with pytest.raises(ValueError):
         dataclasses.replace(SwitchPolicy(), own_window_ticks=0)
+
+
+def test_a_weak_motor_takes_the_spare_gait_and_folds_nothing():
+    """The kind decides the gait (issue 13): a weak motor's verdict relieves the leg (the spare gait, once the
+    verdict holds with confidence), a lost one folds it; a set of kinds holding a non-weak one takes the tripod."""
+    from limbwatch.limbs import FaultKind
+
+    class SpareControl(Control):
+        def __init__(self):
+            super().__init__()
+            self.spared: list[Limb | None] = []
+
+        def set_spare(self, limb):
+            self.spared.append(limb)
+
+    c = SpareControl()
+    sw = GaitSwitcher(c, policy=SwitchPolicy(min_confidence=0.5))
+    for k in range(LEAD + 30):
+        v = Verdict.N if k < LEAD else Verdict.LB
+        sw.observe(v, 1000.0 + k * DT, confidence=0.4 if k < LEAD + 10 else 0.9, posteriors=post(Limb.LB),
+                   tick=tick(k), fault=(FaultKind.WEAK,))
+    assert c.spared == [Limb.LB] and c.tripedal == [] and sw.gait is Gait.PRONK and sw.switches == 0
+    assert sw.spare_log[0][1] is Gait.SPARE_LB and sw.blocked["confidence"] > 0
+    c2 = SpareControl()
+    sw2 = GaitSwitcher(c2, policy=SwitchPolicy())
+    run_ticks = [(Verdict.N, 1.0, None)] * LEAD + [(Verdict.LB, 0.9, post(Limb.LB))] * 40
+    for k, (v, conf, p) in enumerate(run_ticks):
+        sw2.observe(v, 1000.0 + k * DT, confidence=conf, posteriors=p, tick=tick(k, Limb.LB, LEAD),
+                    fault=(FaultKind.LOWER, FaultKind.WEAK))
+    assert c2.tripedal == [Limb.LB] and c2.spared == []

@@ -136,6 +136,8 @@ class GaitSwitcher:
         self._over_since_ms = 0.0
         self.caution_ms: float | None = None
         self.log: list[tuple[float, Gait]] = []  # (time_ms, gait switched to)
+        self.spare: Limb | None = None  # the leg the spare gait relieves (a weak motor), if taken
+        self.spare_log: list[tuple[float, Gait]] = []  # (time_ms, spare gait switched to)
         self.blocked: dict[str, int] = {}  # ticks a tripod verdict did not switch, by reason
         W = policy.own_window_ticks + policy.own_baseline_ticks
         self._cur2 = np.zeros((W, 4))  # per tick, alpha^2 + beta^2 of each limb (NaN: no record)
@@ -204,13 +206,31 @@ class GaitSwitcher:
         rest = [excess[j] for j in range(4) if j != limb.code and np.isfinite(excess[j])]
         return bool(np.isfinite(x) and x >= ext_m and all(x > r for r in rest))
 
+    def _spare(self, gait: Gait, t: float, confidence: float | None) -> bool:
+        """The spare gait for a weak motor's leg (only from the quadrupedal pronk: a tripod stays)."""
+        if gait is not self._candidate:
+            self._candidate, self._since_ms = gait, t
+        if self.gait is not Gait.PRONK or self.spare is gait.spared_limb or not hasattr(self.control, "set_spare"):
+            return False
+        if t - self._since_ms < self.policy.hold_ms:
+            return self._block("hold")
+        if confidence is not None and confidence < self.policy.min_confidence:
+            return self._block("confidence")
+        self.control.set_spare(gait.spared_limb)
+        self.spare = gait.spared_limb
+        self.spare_log.append((t, gait))
+        return False
+
     def _block(self, why: str) -> bool:
         self.blocked[why] = self.blocked.get(why, 0) + 1
         return False
 
     def observe(self, verdict: Verdict | None, time_ms: float, *, confidence: float | None = None,
-                posteriors: np.ndarray | None = None, tick: Tick | None = None) -> bool:
-        """The verdict now; True when the gait was switched to a tripod at this tick."""
+                posteriors: np.ndarray | None = None, tick: Tick | None = None, fault=None) -> bool:
+        """The verdict now (and the kind of its fault, None: ``lost``); True when the gait was switched to a
+        tripod at this tick. A weak motor's verdict asks for the spare gait instead
+        (:meth:`limbwatch.sim.TrialControl.set_spare`: the leg keeps walking with less load), taken once the
+        verdict holds with confidence; it folds no leg, so it needs no own-signal check."""
         pol = self.policy
         t = float(time_ms)
         self._record(tick)
@@ -221,7 +241,9 @@ class GaitSwitcher:
                 and hasattr(self.control, "set_speed_scale"):
             self.control.set_speed_scale(pol.caution_speed_scale)
             self.caution_ms = t
-        gait = recovery_gait(verdict)
+        gait = recovery_gait(verdict, fault)
+        if gait.spared_limb is not None:
+            return self._spare(gait, t, confidence)
         limb = gait.missing_limb
         if limb is None:
             self._candidate = None
@@ -285,6 +307,7 @@ class ClosedLoopResult:
     switch_log: list = field(default_factory=list)  # every tripod switch: [time_ms, gait]
     events: list[dict] = field(default_factory=list)
     gait_s: float = 0.0  # the trial's gait duration (s): hours of pronking for the false switches per hour
+    spare_log: list = field(default_factory=list)  # spare-gait switches (a weak motor): [time_ms, gait]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -327,7 +350,7 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
             post = scorer.posteriors() if hasattr(scorer, "posteriors") else None
             sw = state["switcher"]
             if sw.observe(monitor.verdict_, float(tick.time_ms), confidence=None if a is None else float(a.confidence),
-                          posteriors=post, tick=tick) and tell_gait:
+                          posteriors=post, tick=tick, fault=monitor.fault_) and tell_gait:
                 monitor.set_gait(sw.gait)
 
     run = run_trial(spec, on_tick=on_tick)
@@ -356,6 +379,7 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
         switches=len(applied), hold_ms=float(sw.hold_ms) if sw else 0.0,
         caution_ms=sw.caution_ms if sw else None, blocked=dict(sw.blocked) if sw else {},
         switch_log=[[t, g.value] for t, g in applied],
+        spare_log=[[t, g.value] for t, g in sw.spare_log] if sw else [],
         upright=bool(run.upright), fell_at_s=run.fell_at_s, distance_after_fault_m=dist_after,
         distance_gait_m=float(run.distance_m), events=[e.to_json() for e in events])
 
