@@ -142,6 +142,24 @@ def signature_step(x, cur2, pres, ring, rpos, judged, current_a, a, b, clip, k, 
     return rpos, True
 
 
+@njit(cache=True, nogil=True)
+def _cusum_peak(A, B, use, judged, a, b, clip, k):  # pragma: no cover - compiled
+    """The largest CUSUM ``S`` of a trial's terms (T, 4) over the ticks ``use`` (the fit's calibration peak)."""
+    S = np.zeros(4)
+    peak = 0.0
+    for t in range(A.shape[0]):
+        if not use[t]:
+            continue
+        for j in range(4):
+            if judged[j]:
+                c = min(A[t, j] / a, B[t, j] / b)
+                c = min(max(c, -clip), clip)
+                S[j] = max(0.0, S[j] + c - k)
+                if S[j] > peak:
+                    peak = S[j]
+    return peak
+
+
 @dataclass(frozen=True)
 class SignatureLevels:
     """The fitted levels of one gait: the scales of the two terms and the alarm level."""
@@ -227,13 +245,7 @@ class SignatureTest:
         return A, B, ok
 
     def _peak(self, A, B, ok, gate, judged, a, b) -> float:
-        S = np.zeros(4)
-        peak = 0.0
-        for t in np.flatnonzero(gate & ok):
-            c = np.clip(np.minimum(A[t] / a, B[t] / b), -self.clip, self.clip)
-            S = np.where(judged, np.maximum(0.0, S + c - self.k), 0.0)
-            peak = max(peak, float(np.nanmax(S)))
-        return peak
+        return float(_cusum_peak(A, B, gate & ok, judged, a, b, self.clip, self.k))
 
     def fit(self, trials: Sequence[tuple]) -> SignatureTest:
         """``trials``: ``(x, cur2, pres, gate, state_is_intact, whole_trial_condition)`` per calibration trial
