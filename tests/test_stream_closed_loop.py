@@ -134,3 +134,19 @@ def test_a_wrong_isolation_folds_no_working_leg(model):
         assert named and all(e["verdict"] == wrong.name for e in named)
         assert r.switched_to is None and r.switches == 0, r.switch_log  # the working leg was never folded
         assert r.blocked.get("own_signals", 0) > 0
+
+
+def test_intact_trials_in_closed_loop_count_false_switches(model, capsys):
+    """``simulate --closed-loop MODEL --preset tiny --intact``: the preset's intact trial, run in the loop (the
+    physics simulator), reported as hours of pronking, alarms and false switches, in the table and the JSON."""
+    import json
+
+    from limbwatch.workflow.cli import main
+
+    capsys.readouterr()
+    assert main(["simulate", "--closed-loop", str(model), "--preset", "tiny", "--seed", "3", "--intact",
+                 "--jobs", "1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| intact trials | hours of pronking |")
+    s = json.loads(out[-1])["intact"]
+    assert s["trials"] == 1 and s["hours"] > 0 and s["false_switches"] == 0 and s["alarmed"] == 0

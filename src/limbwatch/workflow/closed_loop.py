@@ -627,7 +627,8 @@ def run_from_args(args) -> int:
 
     def progress(rs):
         for r in rs:
-            print(f"closed loop: trial {r['trial']} lost {r['limb']} [{r['mode']}]: delay "
+            what = "intact" if r["limb"] == "N" else f"lost {r['limb']}"
+            print(f"closed loop: trial {r['trial']} {what} [{r['mode']}]: delay "
                   f"{_f(r['delay_ms'])} ms, upright {r['upright']}, {_f(r['distance_after_fault_m'], '{:.2f}')} m "
                   "after the fault", file=sys.stderr, flush=True)
 
