@@ -100,7 +100,7 @@ def run(small: bool = False) -> list[Section]:
                 sec.table(f"{label}: false alarms and switches",
                           ["intact trials", "hours of pronking", "trials with an alarm", "false switches",
                            "per hour", "upright"],
-                          [[s["trials"], f"{s['hours']:.2f}", s["alarmed"], s["false_switches"],
+                          [[str(s["trials"]), f"{s['hours']:.2f}", str(s["alarmed"]), str(s["false_switches"]),
                             f"{s['false_switches_per_hour']:.1f}", s["upright"]]])
                 continue
             head, rows = _per_limb_rows(res)

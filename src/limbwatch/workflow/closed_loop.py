@@ -459,8 +459,8 @@ def _pct(v: Sequence[float], q: float) -> float | None:
 
 def render_per_limb(results: Sequence[dict]) -> str:
     """One row per lost limb: upright after the fault (switch / none / oracle), detection delay (60 Hz samples:
-    median, p95, detected), tripod switches (total, max per trial, to a wrong limb), median distance after the
-    fault per mode; a last row over all limbs."""
+    median, p95, detected), tripod switches (total, max per trial), wrong switches (the trials in which a tripod
+    folded a working leg), median distance after the fault per mode; a last row over all limbs."""
     faults = [r for r in results if r["limb"] != "N"]
     modes = [m for m in MODES if any(r["mode"] == m for r in faults)]
     head = ["lost limb", "trials", *[f"upright [{m}]" for m in modes], "delay median / p95 (samples)", "detected",
