@@ -9,11 +9,13 @@ decides; ``none``: no switch; ``oracle``: the tripod at the fault's own tick):
   controller's gait (now) and, side by side in this run, not told it with the legacy switcher (the state
   before issue 14: every new limb verdict switched at once);
 * ``limbwatch simulate --closed-loop M --preset closed-loop --seed 5`` (80 losses, 20 per limb);
-* ``limbwatch simulate --closed-loop M --preset intact-hour --seed 6 --intact`` (120 intact trials, over an
+* ``limbwatch simulate --closed-loop M --preset intact-hour --seed 7 --intact`` (120 intact trials, over an
   hour of pronking: false alarms and false switches).
 
 Every setting was chosen without these seeds: the loss signature's on the ``paper`` seed-0 training and
-validation trials, the switcher's on closed-loop runs of ``paper`` seed 2 (docs/monitor.md). The small run
+validation trials, the switcher's on closed-loop runs of ``paper`` seed 2 (docs/monitor.md). The intact
+hour is seed 7: seed 6 is where the landing after the commanded stop was found to alarm (the closed loop
+now tells the monitor the stop), so it is not reported. The small run
 does the quick preset only (model trained on quick seed 0, closed loop on seed 1).
 """
 
@@ -91,7 +93,7 @@ def run(small: bool = False) -> list[Section]:
                 (f"`{preset}` seed 1, not told, legacy switcher (before)", preset, 1, False, True)]
         if not small:
             runs += [("`closed-loop` seed 5 (20 per limb), told the gait", "closed-loop", 5, False, False),
-                     ("`intact-hour` seed 6, intact, told the gait", "intact-hour", 6, True, False)]
+                     ("`intact-hour` seed 7, intact, told the gait", "intact-hour", 7, True, False)]
         for label, pr, seed, intact, before in runs:
             res, wall = _loop(model, pr, seed, intact=intact, before=before)
             sec.add(f"{label}: wall", round(wall, 0), "s", note=f"{os.cpu_count()} processes")

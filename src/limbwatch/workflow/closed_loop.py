@@ -320,8 +320,11 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
     monitor = Monitor(scorer, clock=ManualClock())
-    if tell_gait:  # the controller tells the monitor its gait (and every switch: below)
-        monitor.set_gait(Gait.PRONK)
+    # The controller tells the monitor its gait: standing until its plan starts the gait, the pronk (or the
+    # tripod it switched to) while the gait runs, standing again from the stop it commands (the landing
+    # that follows is no gait the loss signature has levels for).
+    gait_on_ms = spec.boot_ms + 1000.0 * spec.stand_before_s
+    gait_off_ms = gait_on_ms + 1000.0 * spec.gait_s
     lost = spec.lost_limb
     # an intact trial (the false switches of intact pronking): no fault, every alarm a false one
     fault_ms = float(spec.fault_time_ms) if lost is not None and spec.is_midrun else math.inf
@@ -341,8 +344,10 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
         if mode == "oracle" and lost is not None and not state["oracle_done"] and tick.time_ms >= fault_ms:
             state["oracle_done"] = True
             state["switcher"].observe(Verdict.of(lost), tick.time_ms)
-            if tell_gait:
-                monitor.set_gait(state["switcher"].gait)
+        if tell_gait:
+            running = Gait.STAND if not gait_on_ms <= tick.time_ms < gait_off_ms else state["switcher"].gait
+            if running is not monitor.gait_:
+                monitor.set_gait(running)
         monitor.update_one(tick)
         state["events"].extend(monitor.last_events)
         if mode == "switch":
@@ -350,7 +355,8 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
             post = scorer.posteriors() if hasattr(scorer, "posteriors") else None
             sw = state["switcher"]
             if sw.observe(monitor.verdict_, float(tick.time_ms), confidence=None if a is None else float(a.confidence),
-                          posteriors=post, tick=tick, fault=monitor.fault_) and tell_gait:
+                          posteriors=post, tick=tick, fault=monitor.fault_) and tell_gait \
+                    and gait_on_ms <= tick.time_ms < gait_off_ms:
                 monitor.set_gait(sw.gait)
 
     run = run_trial(spec, on_tick=on_tick)
