@@ -70,12 +70,12 @@ class SwitchPolicy:
        verdict switches, the behaviour before the lock.)
 
     :meth:`legacy` is the switcher before issue 14 (switch at once, again on every new limb).
-    The defaults were chosen on closed-loop runs of the quick preset's seeds 0 (the model's
-    training seed), 2 and 3, never on the seed reported (1), by upright trials, then switch
-    count, then distance after the fault (docs/monitor.md): a 100 ms hold cost upright
-    trials (8/12 against 10/12 without); halving the speed at the first alarm changed no
-    trial's outcome (10/12 either way) and shortened the distance, so it is off by default
-    (``caution_speed_scale=0.5`` turns it on).
+    The hold, the confidence, the lock and the caution step were chosen on closed-loop runs of
+    the quick preset's seeds 0, 2 and 3 (issue 14's first change): a 100 ms hold cost upright
+    trials (8/12 against 10/12 without); halving the speed at the first alarm changed no trial's
+    outcome, so it is off by default (``caution_speed_scale=0.5`` turns it on). The own-signal
+    check (8-tick window, 60-tick baseline, 2 cm) was built from the physics of quick seed 1's
+    losses and checked once on ``paper`` seed 2, never on a reported seed (docs/monitor.md).
     """
 
     hold_ms: float = 0.0
