@@ -81,8 +81,8 @@ from limbwatch.diagnose.isolation import argmax_posterior
 from limbwatch.diagnose.kind import FaultKindClassifier, StreamKind, trial_kind
 from limbwatch.diagnose.normaliser import LogScoreNormaliser
 from limbwatch.diagnose.sequential import LLR_K_GRID, SequentialTest, calibrated_h
-from limbwatch.diagnose.signature import QUAD, SIGNATURE_CHANNELS, SignatureTest, gait_key, signature_inputs, trial_inputs, \
-    tripod_condition
+from limbwatch.diagnose.signature import QUAD, SignatureTest, gait_key, signature_index, signature_inputs, \
+    trial_inputs, tripod_condition
 from limbwatch.diagnose.stream_state import StreamState
 from limbwatch.diagnose.trace import TRACE_VERDICTS, TrialAssessment, VerdictTrace
 from limbwatch.diagnose.trace import VERDICT_CODE as _CODE
@@ -388,9 +388,7 @@ class Diagnoser:
         if limb is not None and sg.fired is None:
             sg.fired = limb
             st.alarmed = True
-            lock = st.lock
-            if lock.locked is None or lock.locked.limb is not limb:
-                lock.locked, lock.locked_conf = Verdict.of(limb), SIGNATURE_CONFIDENCE
+            if st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
                 st.post = np.zeros(4)
                 st.post[limb.code] = 1.0
 
@@ -406,9 +404,7 @@ class Diagnoser:
         stump = gait.missing_limb if gait is not None else None
         if stump is not None and self.normaliser_.active_[stump.code]:
             st.alarmed = True
-            lock = st.lock
-            if lock.locked is None or lock.locked.limb is not stump:
-                lock.locked, lock.locked_conf = Verdict.of(stump), max(lock.locked_conf, float(st.post[stump.code]))
+            st.lock.lock_in(Verdict.of(stump), max(st.lock.locked_conf, float(st.post[stump.code])))
         if st.sig is not None:
             key = gait_key(gait)
             if st.sig.gait != key:
@@ -545,7 +541,7 @@ class Diagnoser:
                 raise ModelError(f"the model needs channels {list(self.detector.channels_)} and the motion "
                                  f"channel {motion.channel!r}; the stream carries {have}") from None
             self._scorer = stream_scorer_for(self.detector)
-            self._sig_idx = _signature_index(have)
+            self._sig_idx = signature_index(have)
             walk = getattr(self._scorer, "_walk", None)
             fused = walk is not None and getattr(self._scorer, "_kernel", None) is level_stacked_scores
             self._fused = (self._scorer, self._scorer._codes, self._scorer._tree_start, self._scorer._n_trees,
@@ -710,14 +706,6 @@ def _before_fault(f: TrialFeatures) -> np.ndarray:
     if d.size and f.condition is not None and not f.condition.is_intact:
         out[d[0]:] = False
     return out
-
-
-def _signature_index(channels: Sequence[str]) -> tuple[int, int, int] | None:
-    """The stream layout's indices of the loss signature's channels (None: one is missing)."""
-    try:
-        return tuple(list(channels).index(n) for n in SIGNATURE_CHANNELS)
-    except ValueError:
-        return None
 
 
 def _mat(v, shape) -> np.ndarray:

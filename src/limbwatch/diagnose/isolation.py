@@ -52,6 +52,14 @@ class IsolationLock:
         self.run_v: Verdict | None = None
         self.run_n = 0
 
+    def lock_in(self, verdict: Verdict, confidence: float) -> bool:
+        """Lock ``verdict`` in now (evidence that needs no run of ticks: the loss signature, or the controller
+        having acted on it), unless it is locked already; True when the lock changed."""
+        if self.locked is verdict:
+            return False
+        self.locked, self.locked_conf = verdict, float(confidence)
+        return True
+
     def step(self, post: np.ndarray, gate: bool, alarmed: bool, present_ok: bool) -> tuple[Verdict, float] | None:
         """The verdict and confidence at this tick, or None when the quiet rule (no alarm: ``N``) decides."""
         if not present_ok and self.locked is None:

@@ -304,13 +304,21 @@ class SignatureTest:
                     "ticks": v.ticks} for k, v in self.levels_.items()}
 
 
+def signature_index(channels: Sequence[str]) -> tuple[int, int, int] | None:
+    """The indices of :data:`SIGNATURE_CHANNELS` among ``channels`` (None: one is missing)."""
+    try:
+        return tuple(list(channels).index(n) for n in SIGNATURE_CHANNELS)
+    except ValueError:
+        return None
+
+
 def trial_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[Limb], channels: Sequence[str]):
     """(x, cur2, pres), each (T, 4) in array order, from a grid's values (T, L, C) and channel names; None when
     the channels lack one of :data:`SIGNATURE_CHANNELS`."""
-    try:
-        ix, ia, ib = (list(channels).index(n) for n in SIGNATURE_CHANNELS)
-    except ValueError:
+    idx = signature_index(channels)
+    if idx is None:
         return None
+    ix, ia, ib = idx
     T = values.shape[0]
     x, cur2 = np.zeros((T, 4)), np.zeros((T, 4))
     pres = np.zeros((T, 4), dtype=bool)
@@ -333,4 +341,4 @@ def tripod_condition(features, kind) -> Condition | None:
 
 
 __all__ = ["QUAD", "SIGNATURE_CHANNELS", "SignatureLevels", "SignatureState", "SignatureTest", "gait_key",
-           "signature_inputs", "signature_push", "signature_step", "signature_terms", "trial_inputs", "tripod_condition"]
+           "signature_index", "signature_inputs", "signature_push", "signature_step", "signature_terms", "trial_inputs", "tripod_condition"]
