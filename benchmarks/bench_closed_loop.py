@@ -71,17 +71,8 @@ def _loop(model: Path, preset: str, seed: int, *, intact: bool = False, before: 
     return res, time.perf_counter() - t0
 
 
-def _per_limb_rows(results) -> tuple[list[str], list[list[str]]]:
-    from limbwatch.workflow.closed_loop import render_per_limb
-
-    lines = render_per_limb(results).splitlines()
-    head = [c.strip() for c in lines[0].strip("|").split("|")]
-    rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
-    return head, rows
-
-
 def run(small: bool = False) -> list[Section]:
-    from limbwatch.workflow.closed_loop import intact_summary, summary
+    from limbwatch.workflow.closed_loop import intact_summary, per_limb_table, summary
 
     sec = Section("Closed-loop survival after a mid-run loss (issue 14)")
     preset = "quick" if small else "paper"
@@ -105,7 +96,7 @@ def run(small: bool = False) -> list[Section]:
                           [[str(s["trials"]), f"{s['hours']:.2f}", str(s["alarmed"]), str(s["false_switches"]),
                             f"{s['false_switches_per_hour']:.1f}", s["upright"]]])
                 continue
-            head, rows = _per_limb_rows(res)
+            head, rows = per_limb_table(res)
             sec.table(f"{label}: per lost limb", head, rows)
             s = summary(res)
             sec.add(f"{label}: delay median", round(s["delay_samples_median"], 1), "samples",

@@ -354,10 +354,9 @@ def _run_one(spec, scorer: StreamScorer, mode: str, *, hold_ms: float | None = N
             a = monitor.assessment_
             post = scorer.posteriors() if hasattr(scorer, "posteriors") else None
             sw = state["switcher"]
-            if sw.observe(monitor.verdict_, float(tick.time_ms), confidence=None if a is None else float(a.confidence),
-                          posteriors=post, tick=tick, fault=monitor.fault_) and tell_gait \
-                    and gait_on_ms <= tick.time_ms < gait_off_ms:
-                monitor.set_gait(sw.gait)
+            # a switch reaches the monitor at the next tick, before its update (the gait check above)
+            sw.observe(monitor.verdict_, float(tick.time_ms), confidence=None if a is None else float(a.confidence),
+                       posteriors=post, tick=tick, fault=monitor.fault_)
 
     run = run_trial(spec, on_tick=on_tick)
     events: list[Event] = state["events"]
@@ -464,14 +463,21 @@ def _pct(v: Sequence[float], q: float) -> float | None:
 
 
 def render_per_limb(results: Sequence[dict]) -> str:
-    """One row per lost limb: upright after the fault (switch / none / oracle), detection delay (60 Hz samples:
-    median, p95, detected), tripod switches (total, max per trial), wrong switches (the trials in which a tripod
-    folded a working leg), median distance after the fault per mode; a last row over all limbs."""
+    """:func:`per_limb_table` as Markdown."""
+    head, rows = per_limb_table(results)
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
+                      *("| " + " | ".join(r) + " |" for r in rows)])
+
+
+def per_limb_table(results: Sequence[dict]) -> tuple[list[str], list[list[str]]]:
+    """(header, rows), one row per lost limb: upright after the fault (switch / none / oracle), detection delay
+    (60 Hz samples: median, p95, detected), tripod switches (total, max per trial), wrong switches (the trials
+    in which a tripod folded a working leg), median distance after the fault per mode; a last row over all."""
     faults = [r for r in results if r["limb"] != "N"]
     modes = [m for m in MODES if any(r["mode"] == m for r in faults)]
     head = ["lost limb", "trials", *[f"upright [{m}]" for m in modes], "delay median / p95 (samples)", "detected",
             "switches (max per trial)", "wrong switches", *[f"m after fault [{m}]" for m in modes]]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     groups = [(lb.name, [r for r in faults if r["limb"] == lb.name]) for lb in DISPLAY_ORDER]
     groups = [g for g in groups if g[1]] + [("all", faults)]
     for name, rs in groups:
@@ -489,8 +495,8 @@ def render_per_limb(results: Sequence[dict]) -> str:
         for m in modes:
             dist = [r["distance_after_fault_m"] for r in rs if r["mode"] == m and r["distance_after_fault_m"] is not None]
             row.append(_f(_pct(dist, 50), "{:.2f}"))
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
+        rows.append(row)
+    return head, rows
 
 
 def intact_summary(results: Sequence[dict]) -> dict | None:
@@ -679,5 +685,5 @@ def run_from_args(args) -> int:
 
 
 __all__ = ["ClosedLoopResult", "GaitSwitcher", "SwitchPolicy", "MODES", "closed_loop_specs", "intact_summary",
-           "render_intact", "render_per_limb", "render_table", "run_closed_loop", "summary", "add_arguments",
+           "per_limb_table", "render_intact", "render_per_limb", "render_table", "run_closed_loop", "summary", "add_arguments",
            "run_from_args"]
