@@ -58,6 +58,9 @@ A1_PRESETS: dict[str, A1Preset] = {
     # Variety: both gaits over a wider speed range, 20 intact, 2 per limb x kind, 2 mid-run per kind.
     "zoo": A1Preset("zoo", intact=20, per_limb_kind=2, midrun_per_kind=2, gait_s=(10.0, 20.0),
                     stand_s=(1.0, 3.0)),
+    # An hour of intact motion for false alarms per hour: 120 intact trials of 27-33 s, trot and walk in turn.
+    "intact-hour": A1Preset("intact-hour", intact=120, per_limb_kind=0, midrun_per_kind=0, gait_s=(27.0, 33.0),
+                            stand_s=(2.0, 4.0)),
 }
 
 
