@@ -78,3 +78,57 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         Condition.N: 4, Condition.LF: 2, Condition.RF: 2, Condition.LB: 2, Condition.RB: 2})
     assert main(["train", str(data), "--out", str(root / "model"), "--seed", "0"]) == 0
     return root / "model"
+
+
+# ---------------------------------------------------------------- the A1 (issue 13): fault kinds, joint signature
+#: Every limb x kind once (whole-trial), four intact: 20 short trials per seed.
+def _kinds_preset():
+    from limbwatch.limbs import FaultKind
+    from limbwatch.sim.a1.dataset import A1Preset
+
+    return A1Preset("kinds", intact=4, per_limb_kind=1, midrun_per_kind=0, gait_s=(2.5, 2.5), stand_s=(0.6, 0.6),
+                    kinds=tuple(FaultKind))
+
+
+def _a1_features(folder: Path):
+    from limbwatch.dataset import load_dataset
+    from limbwatch.detect.features import dataset_features
+
+    ds = load_dataset(folder)
+    return dataset_features(ds, ds.labeled())
+
+
+@pytest.fixture(scope="session")
+def a1_train(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A1 data, every limb x kind once and four intact, simulator seed 0 (the training seed)."""
+    from limbwatch.sim.a1.dataset import simulate_a1_dataset
+
+    return simulate_a1_dataset(tmp_path_factory.mktemp("a1k") / "train", preset=_kinds_preset(), seed=0, jobs=2)
+
+
+@pytest.fixture(scope="session")
+def a1_judged(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same plan at simulator seed 1: trials no model here has seen."""
+    from limbwatch.sim.a1.dataset import simulate_a1_dataset
+
+    return simulate_a1_dataset(tmp_path_factory.mktemp("a1k") / "judged", preset=_kinds_preset(), seed=1, jobs=2)
+
+
+@pytest.fixture(scope="session")
+def train_f(a1_train: Path):
+    return _a1_features(a1_train)
+
+
+@pytest.fixture(scope="session")
+def judged_f(a1_judged: Path):
+    return _a1_features(a1_judged)
+
+
+@pytest.fixture(scope="session")
+def a1_model(a1_train: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default model trained on the training seed's trials (split seed 0), saved."""
+    from limbwatch.cli import main
+
+    out = tmp_path_factory.mktemp("a1k_model") / "model"
+    assert main(["train", str(a1_train), "--out", str(out), "--seed", "0"]) == 0
+    return out

@@ -2,7 +2,8 @@
 weak, or the set of kinds the model cannot tell apart), and the recovery gait follows the kind.
 
 A1 data: two small simulated sets (every limb x kind once, four intact), simulator seeds 0 (training)
-and 1 (judged: trials no model here has seen)."""
+and 1 (judged: trials no model here has seen); the fixtures (``a1_train``, ``a1_judged``, ``train_f``,
+``judged_f``, ``a1_model``) are the session's, in conftest.py."""
 
 from __future__ import annotations
 
@@ -21,51 +22,12 @@ from limbwatch.diagnose.evaluate import diagnosis_report
 from limbwatch.diagnose.kind import FaultKindClassifier, fault_text, trial_kind
 from limbwatch.diagnose.kind_report import has_kinds
 from limbwatch.limbs import FaultKind, Limb
-from limbwatch.sim.a1.dataset import A1Preset, simulate_a1_dataset
 from limbwatch.verdict import Gait, Verdict, recovery_gait
 from limbwatch.workflow.model import Model
-
-#: Every limb x kind once (whole-trial), four intact: 20 short trials per seed.
-KINDS = A1Preset("kinds", intact=4, per_limb_kind=1, midrun_per_kind=0, gait_s=(2.5, 2.5), stand_s=(0.6, 0.6),
-                 kinds=tuple(FaultKind))
-
-
-@pytest.fixture(scope="module")
-def a1_train(tmp_path_factory) -> Path:
-    return simulate_a1_dataset(tmp_path_factory.mktemp("a1k") / "train", preset=KINDS, seed=0, jobs=2)
-
-
-@pytest.fixture(scope="module")
-def a1_judged(tmp_path_factory) -> Path:
-    return simulate_a1_dataset(tmp_path_factory.mktemp("a1k") / "judged", preset=KINDS, seed=1, jobs=2)
-
-
-def _features(folder: Path):
-    ds = load_dataset(folder)
-    return dataset_features(ds, ds.labeled())
-
-
-@pytest.fixture(scope="module")
-def train_f(a1_train):
-    return _features(a1_train)
-
-
-@pytest.fixture(scope="module")
-def judged_f(a1_judged):
-    return _features(a1_judged)
-
 
 @pytest.fixture(scope="module")
 def stage(train_f) -> FaultKindClassifier:
     return FaultKindClassifier().fit(train_f)
-
-
-@pytest.fixture(scope="module")
-def a1_model(a1_train, tmp_path_factory) -> Path:
-    """The default model trained on the training seed's trials (split seed 0), saved."""
-    out = tmp_path_factory.mktemp("a1k_model") / "model"
-    assert main(["train", str(a1_train), "--out", str(out), "--seed", "0"]) == 0
-    return out
 
 
 def test_the_stage_learns_every_kind_with_its_out_of_fold_confusion(stage, train_f):

@@ -60,6 +60,16 @@ class DiagnoserConfig:
     signature_extension_quantile: float = 99.99  # the extension excess, by this one of its intact values
     signature_margin: float = 1.5  # h = margin x the largest intact CUSUM
     signature_current_a: float = 10.0  # the load deficit's offset (A): no deficit while every leg is unloaded
+    # The joint signature (issue 13, :mod:`.joint_signature`): a limb whose knee carries no load or one of whose
+    # joints does not move, against the other limbs, for data with joint channels (the A1's). False: off.
+    joint_signature: bool = True
+    # window and hold chosen on the A1 `paper` seed 0 calibration split (train + val) among 0.25/0.5 s x
+    # 0.1/0.2/0.3 s: the most limbs named, the fewest wrong (docs/diagnosis.md, rule 9)
+    joint_signature_window_s: float = 0.25  # the windowed RMS
+    joint_signature_quantile: float = 0.1  # a channel's level: factor x this percentile of its intact ratios
+    joint_signature_factor: float = 0.5
+    joint_signature_hold_s: float = 0.1  # h at least this long at the clipped evidence
+    joint_signature_margin: float = 1.5  # h at least margin x the largest intact CUSUM
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

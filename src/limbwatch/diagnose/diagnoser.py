@@ -46,6 +46,10 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    loss, where 4 needs a sustained change). While a tripod runs, the four-legged evidence (3, 4) stands
    still and only the signature judges the three working legs, against the tripod's own levels. A log or
    stream of unknown gait is judged by 1-7 alone.
+9. **Joint signature, for data with joint channels** (:mod:`.joint_signature`, the A1's logs): a limb whose
+   knee carries no load, or one of whose joints does not move, against the other limbs over the last
+   quarter second; a CUSUM per limb against levels fitted on the intact calibration ticks; when it fires, the
+   alarm is up and that limb is locked in. Off for the Minitaur's logs (they have no joint channels).
 
 The parts, each in its own module and testable alone: :mod:`.gate` (1), :mod:`.normaliser` (2),
 :mod:`.evidence` (3), :mod:`.classifier` and :mod:`.sequential` (4), :mod:`.isolation` (5, 6), fitted
@@ -78,6 +82,8 @@ from limbwatch.diagnose.config import DIAGNOSER_JSON, DiagnoserConfig
 from limbwatch.diagnose.evidence import ewma_alphas, limb_evidence
 from limbwatch.diagnose.gate import MotionGate, motion_gate, trial_gate, trial_presence
 from limbwatch.diagnose.isolation import argmax_posterior
+from limbwatch.diagnose.joint_signature import JointSignatureTest, joint_inputs, joint_signature_index, \
+    joint_trial_inputs
 from limbwatch.diagnose.kind import FaultKindClassifier, StreamKind, trial_kind
 from limbwatch.diagnose.normaliser import LogScoreNormaliser
 from limbwatch.diagnose.sequential import LLR_K_GRID, SequentialTest, calibrated_h
@@ -123,6 +129,7 @@ class Diagnoser:
         self._scorer = None  # the detector's stream scorer, made on the first tick of the layout
         self._fused = None  # (scorer, its compiled walk's arguments) when the tick runs in one call
         self._sig_idx: tuple[int, int, int] | None = None  # the stream's loss-signature channels
+        self._jsig_idx: np.ndarray | None = None  # the stream's joint-signature channels
         self._state: StreamState | None = None
         self._alpha = ewma_alphas(self.config.spans_ticks)
         self._k_alpha = np.ascontiguousarray(self._alpha[:, 0])
@@ -130,9 +137,13 @@ class Diagnoser:
     # ------------------------------------------------------------------ fitted state
     def _fitted(self, normaliser: LogScoreNormaliser, classifier: EvidenceClassifier | None,
                 sequential: SequentialTest, report: dict, kind: FaultKindClassifier | None = None,
-                signature: SignatureTest | None = None) -> Diagnoser:
+                signature: SignatureTest | None = None,
+                joint_signature: JointSignatureTest | None = None) -> Diagnoser:
         # the loss signature (None: off, not fittable on the data, or an older model folder)
         self.signature_ = signature if signature is not None and signature.levels_ else None
+        # the joint signature (None: off, data without joint channels, or an older model folder)
+        self.joint_signature_ = joint_signature if joint_signature is not None and joint_signature.levels_ \
+            else None
         self._judged = {}
         self.normaliser_ = normaliser
         self.classifier_ = classifier
@@ -240,7 +251,9 @@ class Diagnoser:
         report["fault_kind"] = kind.report()
         sig = self._fit_signature(runs) if cfg.signature else None
         report["signature"] = sig.report() if sig is not None else None
-        return self._fitted(norm, clf, test, report, kind, sig)
+        jsig = self._fit_joint_signature(runs, norm.active_) if cfg.joint_signature else None
+        report["joint_signature"] = jsig.report() if jsig is not None else None
+        return self._fitted(norm, clf, test, report, kind, sig, jsig)
 
     def _fit_signature(self, runs) -> SignatureTest | None:
         """The loss signature's levels per gait from the calibration trials (None: a trial lacks its channels)."""
@@ -257,6 +270,22 @@ class Diagnoser:
                              extension_quantile=cfg.signature_extension_quantile, margin=cfg.signature_margin,
                              current_a=cfg.signature_current_a).fit(rows)
         return test if test.levels_ else None
+
+    def _fit_joint_signature(self, runs, judged: np.ndarray) -> JointSignatureTest | None:
+        """The joint signature's levels from the intact ticks of the calibration trials (None: a trial lacks its
+        channels, or too little intact motion)."""
+        cfg = self.config
+        rows = []
+        for f, _, gate in runs:
+            g = f.grid
+            inp = joint_trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
+            if inp is None:
+                return None
+            rows.append((inp[0], gate, _before_fault(f), g.rate_hz))
+        test = JointSignatureTest(window_s=cfg.joint_signature_window_s, quantile=cfg.joint_signature_quantile,
+                                  factor=cfg.joint_signature_factor, hold_s=cfg.joint_signature_hold_s,
+                                  margin=cfg.joint_signature_margin).fit(rows, judged)
+        return test if test.levels_ is not None else None
 
     # ------------------------------------------------------------------ batch pieces
     def gate_of(self, features: TrialFeatures) -> np.ndarray:
@@ -286,6 +315,8 @@ class Diagnoser:
         channels, motion, rate = self._layout
         sig = self.signature_.state() if getattr(self, "signature_", None) is not None else None
         self._state = StreamState(self.config, self.gate_class(self.config, rate, motion), sig)
+        if getattr(self, "joint_signature_", None) is not None:
+            self._state.jsig = self.joint_signature_.state()
         if self._scorer is not None:
             self._scorer.reset()
 
@@ -366,6 +397,8 @@ class Diagnoser:
                     st.alarmed = True
         if st.sig is not None:
             self._signature(sig_gate)
+        if st.jsig is not None:
+            self._joint_signature(gate)
         return self._decide(gate, present_share_ok, time_ms)
 
     def _judged_of(self, key: str) -> np.ndarray:
@@ -387,6 +420,19 @@ class Diagnoser:
         limb = self.signature_.step(sg, sg.x, sg.cur2, sg.pres, self._judged_of(sg.gait), gate)
         if limb is not None and sg.fired is None:
             sg.fired = limb
+            st.alarmed = True
+            if st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
+                st.post = np.zeros(4)
+                st.post[limb.code] = 1.0
+
+    def _joint_signature(self, gate: bool) -> None:
+        """One tick of the joint signature (inputs already in ``jsig``; off while a tripod runs, as the
+        quadrupedal evidence); when it first fires, the alarm is up and the limb it names is locked in."""
+        st = self._state
+        js = st.jsig
+        limb = self.joint_signature_.step(js, self.normaliser_.active_, gate)
+        if limb is not None and js.fired is None:
+            js.fired = limb
             st.alarmed = True
             if st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
                 st.post = np.zeros(4)
@@ -482,6 +528,11 @@ class Diagnoser:
             sig_in = trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
             if sig_in is None:  # the trial lacks the signature's channels
                 st.sig = None
+        jsig_in = None
+        if st.jsig is not None:
+            jsig_in = joint_trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
+            if jsig_in is None:  # the trial lacks the joint signature's channels
+                st.jsig = None
         if gait is not None:
             self.set_gait(gait)
         verdict = np.zeros(T, dtype=np.int8)
@@ -493,6 +544,9 @@ class Diagnoser:
             if sig_in is not None:
                 sg = st.sig
                 sg.x[:], sg.cur2[:], sg.pres[:] = sig_in[0][k], sig_in[1][k], sig_in[2][k]
+            if jsig_in is not None:
+                js = st.jsig
+                js.vals[:], js.pres[:] = jsig_in[0][k], jsig_in[1][k]
             v, cf = self._advance(scores[k], z[k], bool(gate[k]), bool(ok_share[k]), float(time_ms[k]))
             if rearm and st.alarmed:
                 st.alarms.append(k)
@@ -524,6 +578,7 @@ class Diagnoser:
         (default: gait log format v1, the Minitaur's). A robot profile's stream sets its own."""
         self._layout = (tuple(c.name if isinstance(c, Channel) else str(c) for c in channels), motion, rate_hz)
         self._sig_idx = None
+        self._jsig_idx = None
         self._scorer = None
         self.reset()
         if hasattr(self, "sequential_"):
@@ -542,6 +597,7 @@ class Diagnoser:
                                  f"channel {motion.channel!r}; the stream carries {have}") from None
             self._scorer = stream_scorer_for(self.detector)
             self._sig_idx = signature_index(have)
+            self._jsig_idx = joint_signature_index(have)
             walk = getattr(self._scorer, "_walk", None)
             fused = walk is not None and getattr(self._scorer, "_kernel", None) is level_stacked_scores
             self._fused = (self._scorer, self._scorer._codes, self._scorer._tree_start, self._scorer._n_trees,
@@ -571,6 +627,13 @@ class Diagnoser:
             else:
                 signature_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
                                  st.codes, *self._sig_idx, sg.x, sg.cur2, sg.pres)
+        js = st.jsig
+        if js is not None:
+            if self._jsig_idx is None:  # the stream lacks the joint signature's channels
+                st.jsig = js = None
+            else:
+                joint_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
+                             st.codes, self._jsig_idx, js.vals, js.pres)
         if fz is not None and fz[0] is scorer and g.__class__ is MotionGate and "step" not in g.__dict__ \
                 and self.sequential_.detection == "learned" and (st.gait is None or st.gait.missing_limb is None):
             # the default configuration: the whole tick's arithmetic in one compiled call (the same functions)
@@ -588,6 +651,8 @@ class Diagnoser:
                 st.alarmed = True
             if sg is not None:
                 self._signature(gate)
+            if js is not None:
+                self._joint_signature(gate)
             v, conf = self._decide(gate, ok_share, t)
             fault = None if v is Verdict.N or v is Verdict.UNKNOWN else self._stream_fault(tick, v, gate)
             return Assessment(verdict=v, confidence=conf, per_limb=ev.summary(active), time_ms=t, fault=fault)
@@ -635,6 +700,7 @@ class Diagnoser:
                 "fit_report": self.fit_report_,
                 "fault_kind": self.kind_.to_state(),
                 "signature": None if self.signature_ is None else self.signature_.to_state(),
+                "joint_signature": None if self.joint_signature_ is None else self.joint_signature_.to_state(),
             },
         }
 
@@ -674,8 +740,14 @@ class Diagnoser:
             sig = SignatureTest.from_state(st["signature"]) if st.get("signature") is not None else None
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the loss signature's state is malformed ({exc!r})") from None
+        # and one written before the joint signature, or for data without joint channels, none of that
+        try:
+            jsig = JointSignatureTest.from_state(st["joint_signature"]) if st.get("joint_signature") is not None \
+                else None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{where}: the joint signature's state is malformed ({exc!r})") from None
         return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report,
-                                             kind, sig)
+                                             kind, sig, jsig)
 
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):

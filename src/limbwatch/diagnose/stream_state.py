@@ -48,6 +48,7 @@ class StreamState:
         self.kind = None  # the fault kind since a limb was named (a kind.StreamKind, made then)
         self.gait = None  # the gait the controller says it runs (a verdict.Gait; None: not told, quadrupedal)
         self.sig = signature  # the loss signature's state (a signature.SignatureState), None without the test
+        self.jsig = None  # the joint signature's state (a joint_signature.JointSignatureState), None without it
 
     @property
     def E(self) -> np.ndarray:
@@ -63,6 +64,8 @@ class StreamState:
         self.lock.release()
         if self.sig is not None:
             self.sig.rearm()
+        if self.jsig is not None:
+            self.jsig.rearm()
 
 
 __all__ = ["StreamState"]
