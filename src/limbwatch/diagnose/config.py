@@ -70,6 +70,11 @@ class DiagnoserConfig:
     joint_signature_factor: float = 0.5
     joint_signature_hold_s: float = 0.1  # h at least this long at the clipped evidence
     joint_signature_margin: float = 1.5  # h at least margin x the largest intact CUSUM
+    # The current ceiling (issue 13, :mod:`.ceiling`): a motor whose current is cut off below its mirror's (a weak
+    # motor), from the gated ticks since the stream began, after ceiling_min_motion_s of motion. False: off.
+    ceiling: bool = True
+    ceiling_min_motion_s: float = 10.0
+    ceiling_margin: float = 1.2  # levels: margin x the largest intact plateau share and mirror ratio
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

@@ -50,6 +50,10 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    knee carries no load, or one of whose joints does not move, against the other limbs over the last
    quarter second; a CUSUM per limb against levels fitted on the intact calibration ticks; when it fires, the
    alarm is up and that limb is locked in. Off for the Minitaur's logs (they have no joint channels).
+10. **Current ceiling** (:mod:`.ceiling`, a weak motor): a motor whose current sits at a plateau, or whose mirror
+   leg's motor draws more than it ever does, over the gated ticks since the stream began (after 10 s of
+   motion), against levels above the intact calibration trials' largest; when it fires and no verdict is
+   locked in yet, the alarm is up and that limb is locked in. Both robots (every current channel).
 
 The parts, each in its own module and testable alone: :mod:`.gate` (1), :mod:`.normaliser` (2),
 :mod:`.evidence` (3), :mod:`.classifier` and :mod:`.sequential` (4), :mod:`.isolation` (5, 6), fitted
@@ -77,6 +81,7 @@ from limbwatch.diagnose.calibration import (
     detection_mode,
     label_traces,
 )
+from limbwatch.diagnose.ceiling import CeilingTest, ceiling_inputs, ceiling_trial_inputs, current_channels
 from limbwatch.diagnose.classifier import EvidenceClassifier
 from limbwatch.diagnose.config import DIAGNOSER_JSON, DiagnoserConfig
 from limbwatch.diagnose.evidence import ewma_alphas, limb_evidence
@@ -130,6 +135,7 @@ class Diagnoser:
         self._fused = None  # (scorer, its compiled walk's arguments) when the tick runs in one call
         self._sig_idx: tuple[int, int, int] | None = None  # the stream's loss-signature channels
         self._jsig_idx: np.ndarray | None = None  # the stream's joint-signature channels
+        self._ceil_idx: np.ndarray | None = None  # the stream's current channels of the current ceiling
         self._state: StreamState | None = None
         self._alpha = ewma_alphas(self.config.spans_ticks)
         self._k_alpha = np.ascontiguousarray(self._alpha[:, 0])
@@ -138,12 +144,14 @@ class Diagnoser:
     def _fitted(self, normaliser: LogScoreNormaliser, classifier: EvidenceClassifier | None,
                 sequential: SequentialTest, report: dict, kind: FaultKindClassifier | None = None,
                 signature: SignatureTest | None = None,
-                joint_signature: JointSignatureTest | None = None) -> Diagnoser:
+                joint_signature: JointSignatureTest | None = None, ceiling: CeilingTest | None = None) -> Diagnoser:
         # the loss signature (None: off, not fittable on the data, or an older model folder)
         self.signature_ = signature if signature is not None and signature.levels_ else None
         # the joint signature (None: off, data without joint channels, or an older model folder)
         self.joint_signature_ = joint_signature if joint_signature is not None and joint_signature.levels_ \
             else None
+        # the current ceiling (None: off, no current channel, or an older model folder)
+        self.ceiling_ = ceiling if ceiling is not None and ceiling.levels_ is not None else None
         self._judged = {}
         self.normaliser_ = normaliser
         self.classifier_ = classifier
@@ -253,7 +261,9 @@ class Diagnoser:
         report["signature"] = sig.report() if sig is not None else None
         jsig = self._fit_joint_signature(runs, norm.active_) if cfg.joint_signature else None
         report["joint_signature"] = jsig.report() if jsig is not None else None
-        return self._fitted(norm, clf, test, report, kind, sig, jsig)
+        ceil = self._fit_ceiling(runs, norm.active_) if cfg.ceiling else None
+        report["ceiling"] = ceil.report() if ceil is not None else None
+        return self._fitted(norm, clf, test, report, kind, sig, jsig, ceil)
 
     def _fit_signature(self, runs) -> SignatureTest | None:
         """The loss signature's levels per gait from the calibration trials (None: a trial lacks its channels)."""
@@ -287,6 +297,23 @@ class Diagnoser:
                                   margin=cfg.joint_signature_margin).fit(rows, judged)
         return test if test.levels_ is not None else None
 
+    def _fit_ceiling(self, runs, judged: np.ndarray) -> CeilingTest | None:
+        """The current ceiling's levels from the intact ticks of the calibration trials (None: no current channel,
+        trials with other channels, or too little intact motion)."""
+        cfg = self.config
+        rows, want = [], None
+        for f, _, gate in runs:
+            g = f.grid
+            names = [c.name for c in g.channels]
+            want = current_channels(names) if want is None else want
+            inp = ceiling_trial_inputs(g.values, g.present, g.limbs, names, want) if want else None
+            if inp is None:
+                return None
+            rows.append((*inp, gate, _before_fault(f), g.rate_hz))
+        test = CeilingTest(min_motion_s=cfg.ceiling_min_motion_s, margin=cfg.ceiling_margin).fit(rows, judged,
+                                                                                                want or ())
+        return test if test.levels_ is not None else None
+
     # ------------------------------------------------------------------ batch pieces
     def gate_of(self, features: TrialFeatures) -> np.ndarray:
         """The motion gate of a trial (T,)."""
@@ -317,6 +344,8 @@ class Diagnoser:
         self._state = StreamState(self.config, self.gate_class(self.config, rate, motion), sig)
         if getattr(self, "joint_signature_", None) is not None:
             self._state.jsig = self.joint_signature_.state()
+        if getattr(self, "ceiling_", None) is not None:
+            self._state.ceil = self.ceiling_.state()
         if self._scorer is not None:
             self._scorer.reset()
 
@@ -399,6 +428,8 @@ class Diagnoser:
             self._signature(sig_gate)
         if st.jsig is not None:
             self._joint_signature(gate)
+        if st.ceil is not None:
+            self._ceiling(gate)
         return self._decide(gate, present_share_ok, time_ms)
 
     def _judged_of(self, key: str) -> np.ndarray:
@@ -435,6 +466,21 @@ class Diagnoser:
             js.fired = limb
             st.alarmed = True
             if st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
+                st.post = np.zeros(4)
+                st.post[limb.code] = 1.0
+
+    def _ceiling(self, gate: bool) -> None:
+        """One tick of the current ceiling (inputs already in ``ceil``); when it first fires and no verdict is
+        locked in yet (a limb named by the other rules keeps its verdict: a stump's flat current is no weak
+        motor), the alarm is up and the limb it names is locked in."""
+        st = self._state
+        cs = st.ceil
+        limb = self.ceiling_.step(cs, self.normaliser_.active_, gate)
+        if limb is not None and cs.fired is None:
+            cs.fired = limb
+            if st.lock.locked is None:
+                st.alarmed = True
+                st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE)
                 st.post = np.zeros(4)
                 st.post[limb.code] = 1.0
 
@@ -533,6 +579,12 @@ class Diagnoser:
             jsig_in = joint_trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
             if jsig_in is None:  # the trial lacks the joint signature's channels
                 st.jsig = None
+        ceil_in = None
+        if st.ceil is not None:
+            ceil_in = ceiling_trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels],
+                                           self.ceiling_.levels_.channels)
+            if ceil_in is None:  # the trial lacks the model's current channels
+                st.ceil = None
         if gait is not None:
             self.set_gait(gait)
         verdict = np.zeros(T, dtype=np.int8)
@@ -547,6 +599,9 @@ class Diagnoser:
             if jsig_in is not None:
                 js = st.jsig
                 js.vals[:], js.pres[:] = jsig_in[0][k], jsig_in[1][k]
+            if ceil_in is not None:
+                cs = st.ceil
+                cs.cur[:], cs.pres[:] = ceil_in[0][k], ceil_in[1][k]
             v, cf = self._advance(scores[k], z[k], bool(gate[k]), bool(ok_share[k]), float(time_ms[k]))
             if rearm and st.alarmed:
                 st.alarms.append(k)
@@ -579,6 +634,7 @@ class Diagnoser:
         self._layout = (tuple(c.name if isinstance(c, Channel) else str(c) for c in channels), motion, rate_hz)
         self._sig_idx = None
         self._jsig_idx = None
+        self._ceil_idx = None
         self._scorer = None
         self.reset()
         if hasattr(self, "sequential_"):
@@ -598,6 +654,9 @@ class Diagnoser:
             self._scorer = stream_scorer_for(self.detector)
             self._sig_idx = signature_index(have)
             self._jsig_idx = joint_signature_index(have)
+            ceil = getattr(self, "ceiling_", None)
+            self._ceil_idx = None if ceil is None or not set(ceil.levels_.channels) <= set(have) else \
+                np.asarray([have.index(c) for c in ceil.levels_.channels], dtype=np.int64)
             walk = getattr(self._scorer, "_walk", None)
             fused = walk is not None and getattr(self._scorer, "_kernel", None) is level_stacked_scores
             self._fused = (self._scorer, self._scorer._codes, self._scorer._tree_start, self._scorer._n_trees,
@@ -634,6 +693,13 @@ class Diagnoser:
             else:
                 joint_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
                              st.codes, self._jsig_idx, js.vals, js.pres)
+        cs = st.ceil
+        if cs is not None:
+            if self._ceil_idx is None:  # the stream lacks the model's current channels
+                st.ceil = cs = None
+            else:
+                ceiling_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
+                               st.codes, self._ceil_idx, cs.cur, cs.pres)
         if fz is not None and fz[0] is scorer and g.__class__ is MotionGate and "step" not in g.__dict__ \
                 and self.sequential_.detection == "learned" and (st.gait is None or st.gait.missing_limb is None):
             # the default configuration: the whole tick's arithmetic in one compiled call (the same functions)
@@ -653,6 +719,8 @@ class Diagnoser:
                 self._signature(gate)
             if js is not None:
                 self._joint_signature(gate)
+            if cs is not None:
+                self._ceiling(gate)
             v, conf = self._decide(gate, ok_share, t)
             fault = None if v is Verdict.N or v is Verdict.UNKNOWN else self._stream_fault(tick, v, gate)
             return Assessment(verdict=v, confidence=conf, per_limb=ev.summary(active), time_ms=t, fault=fault)
@@ -701,6 +769,7 @@ class Diagnoser:
                 "fault_kind": self.kind_.to_state(),
                 "signature": None if self.signature_ is None else self.signature_.to_state(),
                 "joint_signature": None if self.joint_signature_ is None else self.joint_signature_.to_state(),
+                "ceiling": None if self.ceiling_ is None else self.ceiling_.to_state(),
             },
         }
 
@@ -746,8 +815,12 @@ class Diagnoser:
                 else None
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the joint signature's state is malformed ({exc!r})") from None
+        try:
+            ceil = CeilingTest.from_state(st["ceiling"]) if st.get("ceiling") is not None else None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{where}: the current ceiling's state is malformed ({exc!r})") from None
         return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report,
-                                             kind, sig, jsig)
+                                             kind, sig, jsig, ceil)
 
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):

@@ -49,6 +49,7 @@ class StreamState:
         self.gait = None  # the gait the controller says it runs (a verdict.Gait; None: not told, quadrupedal)
         self.sig = signature  # the loss signature's state (a signature.SignatureState), None without the test
         self.jsig = None  # the joint signature's state (a joint_signature.JointSignatureState), None without it
+        self.ceil = None  # the current ceiling's state (a ceiling.CeilingState), None without it
 
     @property
     def E(self) -> np.ndarray:
@@ -66,6 +67,8 @@ class StreamState:
             self.sig.rearm()
         if self.jsig is not None:
             self.jsig.rearm()
+        if self.ceil is not None:
+            self.ceil.rearm()
 
 
 __all__ = ["StreamState"]

@@ -1,0 +1,296 @@
+"""The current ceiling: a motor whose current is cut off below what its mirror leg's motor draws (issue 13,
+the ``weak`` fault: a driver's current limit at 30-50 % of its rating).
+
+A weak motor shows in neither the mean nor the spread of its current, nor in the leg's posture (the
+leg sags by a few millimetres at most): only the top of its current distribution is cut. Two numbers per
+motor, over the gated ticks since the stream began (a weak motor is weak for good, so the evidence is
+cumulative, from a histogram of ``|current|`` in ``bin_a`` bins):
+
+* the plateau ``P``: the share of ticks within ``plateau_a`` below the motor's own 99.5th percentile (a
+  clipped current sits at its limit; an intact one passes its peak);
+* the ratio ``R``: the mirror leg's (left <-> right, same end: the same phase of a symmetric gait) 99th
+  percentile of the same motor over this motor's own (the mirror needs more than this motor can give).
+
+A motor whose 99.5th percentile is below ``min_current_a`` (a stump, a leg in the air) is not judged.
+Every ``every_s`` of gated motion, once a limb has ``min_motion_s`` of it, the statistic
+``e = max(P / level_P, R / level_R)`` per limb (the largest over its motors, levels per current channel)
+is computed; the test fires for the limb with the largest ``e`` above 1. ``level = margin x`` the largest
+value over the intact calibration ticks (every limb, every evaluation point), so the intact calibration
+trials never reach it.
+
+Off for data with fewer than one current channel; the channels are those whose name holds ``current``.
+One evaluation's arithmetic is :func:`ceiling_step` (compiled), the same in batch and streaming.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from limbwatch.limbs import ARRAY_ORDER, Limb
+
+#: The largest current a bin holds (A); beyond it the last bin.
+MAX_CURRENT_A = 80.0
+
+
+def current_channels(channels: Sequence[str]) -> tuple[str, ...]:
+    """The current channels among a layout's channel names (Minitaur: both motors; A1: each joint's)."""
+    return tuple(c for c in channels if "current" in c)
+
+
+@njit(cache=True, nogil=True)
+def ceiling_inputs(tv, tp, codes, idx, cur, pres):  # pragma: no cover - compiled
+    """A tick's rows (L, C) into ``cur`` (4, M) ``|current|`` in array order and ``pres`` (4,)."""
+    M = idx.shape[0]
+    for j in range(4):
+        pres[j] = False
+    for i in range(codes.shape[0]):
+        if tp[i]:
+            ok = True
+            for q in range(M):
+                if not np.isfinite(tv[i, idx[q]]):
+                    ok = False
+            if ok:
+                r = codes[i]
+                for q in range(M):
+                    cur[r, q] = abs(tv[i, idx[q]])
+                pres[r] = True
+
+
+@njit(cache=True, nogil=True)
+def _upper(h, n, frac):  # pragma: no cover - compiled
+    """The bin of the ``1 - frac`` quantile of a histogram (n entries), walked from the top."""
+    need = max(1.0, frac * n)
+    cum = 0.0
+    for b in range(h.shape[0] - 1, -1, -1):
+        cum += h[b]
+        if cum >= need:
+            return b
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, lvP, lvR,
+                 P, R, E):  # pragma: no cover - compiled
+    """Add a gated tick's ``cur`` (4, M) to the histograms (4, M, NB); every ``every`` ticks of a limb, its
+    ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). Returns True when this tick evaluated."""
+    if not gate:
+        return False
+    NB = hist.shape[2]
+    M = hist.shape[1]
+    for j in range(4):
+        if pres[j] and judged[j]:
+            for q in range(M):
+                b = int(cur[j, q] / bin_a)
+                if b >= NB:
+                    b = NB - 1
+                hist[j, q, b] += 1.0
+            n[j] += 1.0
+    # evaluate on the ticks where the first judged limb's count reaches a multiple of `every`
+    lead = -1
+    for j in range(4):
+        if judged[j]:
+            lead = j
+            break
+    if lead < 0 or not pres[lead] or n[lead] < min_n or (int(n[lead]) % every) != 0:
+        return False
+    for j in range(4):
+        E[j] = np.nan
+        for q in range(M):
+            P[j, q] = np.nan
+            R[j, q] = np.nan
+    for j in range(4):
+        mj = j ^ 2  # the mirror: LF <-> RF, LB <-> RB (codes 0 <-> 2, 1 <-> 3)
+        if not judged[j] or n[j] < min_n:
+            continue
+        e = -1.0
+        for q in range(M):
+            b995 = _upper(hist[j, q], n[j], 0.005)
+            if b995 < min_bin:
+                continue
+            lo = max(0, b995 - plateau_bins)
+            s = 0.0
+            for b in range(lo, b995 + 1):
+                s += hist[j, q, b]
+            P[j, q] = s / n[j]
+            v = P[j, q] / lvP[q]
+            if judged[mj] and n[mj] >= min_n:
+                own = (_upper(hist[j, q], n[j], 0.01) + 0.5) * bin_a
+                mir = (_upper(hist[mj, q], n[mj], 0.01) + 0.5) * bin_a
+                R[j, q] = mir / own
+                v = max(v, R[j, q] / lvR[q])
+            if v > e:
+                e = v
+        if e > -1.0:
+            E[j] = e
+    return True
+
+
+class CeilingState:
+    """One stream's current ceiling: the histograms, the counts, the last statistics."""
+
+    __slots__ = ("hist", "n", "P", "R", "E", "cur", "pres", "fired")
+
+    def __init__(self, n_motors: int, n_bins: int):
+        self.hist = np.zeros((4, n_motors, n_bins))
+        self.n = np.zeros(4)
+        self.P = np.full((4, n_motors), np.nan)
+        self.R = np.full((4, n_motors), np.nan)
+        self.E = np.full(4, np.nan)
+        self.cur = np.zeros((4, n_motors))
+        self.pres = np.zeros(4, dtype=np.bool_)
+        self.fired: Limb | None = None
+
+    def rearm(self) -> None:
+        self.fired = None
+
+
+@dataclass(frozen=True)
+class CeilingLevels:
+    channels: tuple[str, ...]  # the current channels, in the order of the levels
+    level_p: tuple[float, ...]
+    level_r: tuple[float, ...]
+    peak_p: tuple[float, ...]  # the largest intact values
+    peak_r: tuple[float, ...]
+    rate_hz: float
+
+
+class CeilingTest:
+    """The current ceiling's settings and fitted levels (see the module doc)."""
+
+    def __init__(self, *, bin_a: float = 0.1, plateau_a: float = 0.5, min_current_a: float = 2.0,
+                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.2):
+        if not (bin_a > 0 and plateau_a >= bin_a and min_current_a >= 0 and min_motion_s > 0 and every_s > 0
+                and margin > 0):
+            raise ValueError("bad current ceiling settings")
+        self.bin_a = float(bin_a)
+        self.plateau_a = float(plateau_a)
+        self.min_current_a = float(min_current_a)
+        self.min_motion_s = float(min_motion_s)
+        self.every_s = float(every_s)
+        self.margin = float(margin)
+        self.levels_: CeilingLevels | None = None
+
+    @property
+    def n_bins(self) -> int:
+        return int(np.ceil(MAX_CURRENT_A / self.bin_a)) + 1
+
+    def _args(self, rate_hz: float):
+        return (self.bin_a, int(round(self.plateau_a / self.bin_a)), int(self.min_current_a / self.bin_a),
+                max(1.0, round(self.min_motion_s * rate_hz)), max(1, int(round(self.every_s * rate_hz))))
+
+    def state(self) -> CeilingState:
+        return CeilingState(len(self.levels_.channels), self.n_bins)
+
+    def step(self, st: CeilingState, judged: np.ndarray, gate: bool) -> Limb | None:
+        lv = self.levels_
+        if not ceiling_step(st.cur, st.pres, st.hist, st.n, gate, judged, *self._args(lv.rate_hz),
+                            self._lvP, self._lvR, st.P, st.R, st.E):
+            return None
+        if not np.isfinite(st.E).any():
+            return None
+        j = int(np.nanargmax(st.E))
+        return ARRAY_ORDER[j] if st.E[j] > 1.0 else None
+
+    def fit(self, trials: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]], judged: np.ndarray,
+            channels: Sequence[str]) -> CeilingTest:
+        """``trials``: ``(cur (T, 4, M), pres (T, 4), gate (T,), intact (T,), rate_hz)`` per calibration trial.
+        No levels without a current channel, without an intact trial long enough, or at rates 2 % apart."""
+        self.levels_ = None
+        M = len(channels)
+        if M == 0 or not trials:
+            return self
+        rates = np.asarray([float(t[4]) for t in trials])
+        rate = float(np.median(rates))
+        if not (rate > 0 and np.all(np.abs(rates / rate - 1.0) < 0.02)):
+            return self
+        ones = np.ones(M)
+        pk_p, pk_r = np.zeros(M), np.zeros(M)
+        seen = False
+        for cur, pres, gate, intact, _ in trials:
+            st = CeilingState(M, self.n_bins)
+            use = gate & intact
+            for t in range(cur.shape[0]):
+                st.cur[:] = cur[t]
+                st.pres[:] = pres[t]
+                if ceiling_step(st.cur, st.pres, st.hist, st.n, bool(use[t]), judged, *self._args(rate), ones, ones,
+                                st.P, st.R, st.E):
+                    seen = True
+                    with np.errstate(invalid="ignore"):
+                        pk_p = np.fmax(pk_p, np.nanmax(np.where(np.isfinite(st.P), st.P, -np.inf), axis=0))
+                        pk_r = np.fmax(pk_r, np.nanmax(np.where(np.isfinite(st.R), st.R, -np.inf), axis=0))
+        if not seen or not (np.all(pk_p > 0) and np.all(pk_r > 0)):
+            return self
+        self.levels_ = CeilingLevels(channels=tuple(channels), level_p=tuple(float(x) for x in self.margin * pk_p),
+                                     level_r=tuple(float(x) for x in self.margin * pk_r),
+                                     peak_p=tuple(float(x) for x in pk_p), peak_r=tuple(float(x) for x in pk_r),
+                                     rate_hz=rate)
+        self._set()
+        return self
+
+    def _set(self) -> None:
+        self._lvP = np.asarray(self.levels_.level_p)
+        self._lvR = np.asarray(self.levels_.level_r)
+
+    # ---------------------------------------------------------------- persistence
+    def to_state(self) -> dict:
+        lv = self.levels_
+        return {"bin_a": self.bin_a, "plateau_a": self.plateau_a, "min_current_a": self.min_current_a,
+                "min_motion_s": self.min_motion_s, "every_s": self.every_s, "margin": self.margin,
+                "levels": None if lv is None else {
+                    "channels": list(lv.channels), "level_p": list(lv.level_p), "level_r": list(lv.level_r),
+                    "peak_p": list(lv.peak_p), "peak_r": list(lv.peak_r), "rate_hz": lv.rate_hz}}
+
+    @classmethod
+    def from_state(cls, d: Mapping) -> CeilingTest:
+        t = cls(bin_a=float(d["bin_a"]), plateau_a=float(d["plateau_a"]), min_current_a=float(d["min_current_a"]),
+                min_motion_s=float(d["min_motion_s"]), every_s=float(d["every_s"]), margin=float(d["margin"]))
+        v = d["levels"]
+        if v is not None:
+            lv = CeilingLevels(channels=tuple(str(c) for c in v["channels"]),
+                               level_p=tuple(float(x) for x in v["level_p"]),
+                               level_r=tuple(float(x) for x in v["level_r"]),
+                               peak_p=tuple(float(x) for x in v["peak_p"]), peak_r=tuple(float(x) for x in v["peak_r"]),
+                               rate_hz=float(v["rate_hz"]))
+            M = len(lv.channels)
+            nums = np.asarray([*lv.level_p, *lv.level_r, lv.rate_hz])
+            if not (M and len(lv.level_p) == M and len(lv.level_r) == M and np.isfinite(nums).all()
+                    and (nums > 0).all()):
+                raise ValueError("bad current ceiling levels")
+            t.levels_ = lv
+            t._set()
+        return t
+
+    def report(self) -> dict | None:
+        lv = self.levels_
+        if lv is None:
+            return None
+        return {c: {"level_p": round(p, 4), "level_r": round(r, 4)}
+                for c, p, r in zip(lv.channels, lv.level_p, lv.level_r, strict=True)}
+
+
+def ceiling_trial_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[Limb], channels: Sequence[str],
+                         want: Sequence[str]):
+    """(cur (T, 4, M) ``|current|``, pres (T, 4)) of a grid in array order for the channels ``want``; None when one
+    is missing."""
+    names = list(channels)
+    try:
+        idx = [names.index(c) for c in want]
+    except ValueError:
+        return None
+    T = values.shape[0]
+    cur = np.zeros((T, 4, len(idx)))
+    pres = np.zeros((T, 4), dtype=bool)
+    for j, lb in enumerate(limbs):
+        v = values[:, j][:, idx]
+        ok = present[:, j] & np.isfinite(v).all(axis=1)
+        pres[:, lb.code] = ok
+        cur[:, lb.code] = np.where(ok[:, None], np.abs(v), 0.0)
+    return cur, pres
+
+
+__all__ = ["CeilingLevels", "CeilingState", "CeilingTest", "ceiling_inputs", "ceiling_step", "ceiling_trial_inputs",
+           "current_channels"]

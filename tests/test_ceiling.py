@@ -1,0 +1,142 @@
+"""The current ceiling (issue 13, the weak motor): a motor whose current is cut off below its mirror's.
+
+The plateau share and the mirror ratio against a hand computation; the levels' round trip; then on the
+Minitaur's physics (a small set of the pronk with weak motors, 14 s of gait so that the test's 10 s of
+motion are in, simulator seeds 0 for the levels and 1 judged): every weak motor of the judged seed named
+by its limb, no intact trial reaching a level; and the Diagnoser's state saved and loaded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from limbwatch.dataset import load_dataset
+from limbwatch.diagnose.ceiling import CeilingTest, ceiling_step, ceiling_trial_inputs, current_channels
+from limbwatch.limbs import FaultKind, Limb
+from limbwatch.sim.dataset import FaultPreset, simulate_dataset
+
+#: Eight intact trials and each limb's weak motor once, whole-trial, 14 s of gait.
+WEAK = FaultPreset("weak-test", intact=8, per_limb_kind=1, midrun_per_kind=0, gait_s=(14.0, 14.0),
+                   stand_s=(0.8, 0.8), kinds=(FaultKind.WEAK,))
+
+
+def _sine(T: int, amp: float, rate: float = 60.0) -> np.ndarray:
+    return np.abs(amp * np.sin(2 * np.pi * 2.0 * np.arange(T) / rate))
+
+
+def test_plateau_and_mirror_ratio_against_a_hand_computation():
+    T, bin_a = 600, 0.1
+    cur = np.zeros((T, 4, 1))
+    for lb in Limb:
+        cur[:, lb.code, 0] = _sine(T, 20.0)
+    cur[:, Limb.LB.code, 0] = np.minimum(cur[:, Limb.LB.code, 0], 8.0)  # LB's motor clipped at 8 A
+    hist = np.zeros((4, 1, 801))
+    n = np.zeros(4)
+    P, R, E = np.zeros((4, 1)), np.zeros((4, 1)), np.zeros(4)
+    judged = np.ones(4, dtype=np.bool_)
+    lv = np.ones(1)
+    done = False
+    for t in range(T):
+        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, n, True, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
+                            P, R, E)
+    assert done and n[0] == T
+    for lb in Limb:
+        x = cur[:, lb.code, 0]
+        p995 = np.sort(x)[::-1][int(np.ceil(0.005 * T)) - 1]
+        b = int(p995 / bin_a)
+        share = np.mean((x >= (b - 5) * bin_a) & (x < (b + 1) * bin_a))
+        assert P[lb.code, 0] == pytest.approx(share)
+        mir = cur[:, lb.code ^ 2, 0]
+        q = lambda v: (int(np.sort(v)[::-1][int(np.ceil(0.01 * T)) - 1] / bin_a) + 0.5) * bin_a  # noqa: E731
+        assert R[lb.code, 0] == pytest.approx(q(mir) / q(x))
+    assert np.nanargmax(E) == Limb.LB.code and P[Limb.LB.code, 0] > 5 * P[Limb.LF.code, 0]
+    assert R[Limb.LB.code, 0] == pytest.approx(20.0 / 8.0, rel=0.02)
+    # off the gate nothing is added
+    assert not ceiling_step(cur[0], np.ones(4, np.bool_), hist, n, False, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
+                            P, R, E) and n[0] == T
+
+
+def test_levels_round_trip_and_refuse_damage():
+    rng = np.random.default_rng(0)
+    rows = []
+    for _ in range(2):
+        T = 900
+        cur = np.stack([_sine(T, 20.0 + rng.normal(0, 0.5)) + rng.normal(0, 0.2, T) for _ in range(4)], axis=1)[:, :, None]
+        rows.append((np.abs(cur), np.ones((T, 4), bool), np.ones(T, bool), np.ones(T, bool), 60.0))
+    ct = CeilingTest(min_motion_s=5.0).fit(rows, np.ones(4, bool), ["current_A"])
+    lv = ct.levels_
+    assert lv is not None and lv.level_p[0] == pytest.approx(1.2 * lv.peak_p[0]) and lv.level_r[0] > 1.0
+    back = CeilingTest.from_state(ct.to_state())
+    assert back.levels_ == lv
+    bad = ct.to_state()
+    bad["levels"]["level_r"] = [0.0]
+    with pytest.raises(ValueError):
+        CeilingTest.from_state(bad)
+    assert CeilingTest().fit(rows, np.ones(4, bool), []).levels_ is None  # no current channel
+
+
+def _inputs(folder):
+    ds = load_dataset(folder)
+    out = []
+    for info in ds.labeled():
+        g = ds.load(info).grid()
+        names = [c.name for c in g.channels]
+        cur, pres = ceiling_trial_inputs(g.values, g.present, g.limbs, names, current_channels(names))
+        from limbwatch.motion import in_motion
+
+        out.append((info, cur, pres, in_motion(g), g.rate_hz))
+    return out
+
+
+@pytest.fixture(scope="module")
+def weak_sets(tmp_path_factory):
+    base = tmp_path_factory.mktemp("weak")
+    return (_inputs(simulate_dataset(base / "s0", preset=WEAK, seed=0, jobs=2)),
+            _inputs(simulate_dataset(base / "s1", preset=WEAK, seed=1, jobs=2)))
+
+
+def test_every_weak_minitaur_motor_of_another_seed_is_named_and_no_intact_trial_fires(weak_sets):
+    fit_on, judged = weak_sets
+    intact = [(c, p, m, np.ones(len(m), bool), r) for info, c, p, m, r in fit_on if info.condition.is_intact]
+    ct = CeilingTest().fit(intact, np.ones(4, bool), ["current_alpha_A", "current_beta_A"])
+    assert ct.levels_ is not None
+    named = {}
+    for info, cur, pres, moving, _ in judged:
+        st = ct.state()
+        first = None
+        for t in range(cur.shape[0]):
+            st.cur[:], st.pres[:] = cur[t], pres[t]
+            lb = ct.step(st, np.ones(4, bool), bool(moving[t]))
+            first = lb if first is None else first
+        named[info.name] = (info.condition, first)
+    for cond, first in named.values():
+        if cond.is_intact:
+            assert first is None, named
+        else:
+            assert first is cond.limb, named
+
+
+def test_the_diagnoser_saves_and_loads_it(a1_model):
+    from limbwatch.diagnose.diagnoser import Diagnoser
+    from limbwatch.errors import ModelError
+    from limbwatch.workflow.model import Model
+
+    d = Model.load(a1_model).diagnoser
+    # the test's A1 trials are 2.5 s of gait, short of the ceiling's 10 s: it has no levels there; fitted here
+    assert d.ceiling_ is None and d.fit_report_["ceiling"] is None
+    chans = ("hip_current_A", "thigh_current_A", "calf_current_A")
+    rng = np.random.default_rng(3)
+    T = 800
+    cur = np.abs(rng.normal(10.0, 3.0, (T, 4, 3)))
+    d.ceiling_ = CeilingTest(min_motion_s=1.0).fit([(cur, np.ones((T, 4), bool), np.ones(T, bool), np.ones(T, bool),
+                                                     500.0)], np.ones(4, bool), chans)
+    assert d.ceiling_.levels_.channels == chans
+    state = d.to_dict()
+    assert Diagnoser.from_dict(d.detector, state).ceiling_.levels_ == d.ceiling_.levels_
+    state["state"].pop("ceiling")
+    assert Diagnoser.from_dict(d.detector, state).ceiling_ is None  # an older folder
+    bad = d.to_dict()
+    bad["state"]["ceiling"]["levels"]["rate_hz"] = -1
+    with pytest.raises(ModelError, match="current ceiling"):
+        Diagnoser.from_dict(d.detector, bad)
