@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from limbwatch.dataset import load_dataset
-from limbwatch.diagnose.ceiling import CeilingTest, ceiling_step, ceiling_trial_inputs, current_channels
+from limbwatch.diagnose.ceiling import CeilingLevels, CeilingTest, ceiling_step, ceiling_trial_inputs, current_channels
 from limbwatch.limbs import FaultKind, Limb
 from limbwatch.sim.dataset import FaultPreset, simulate_dataset
 
@@ -140,3 +140,43 @@ def test_the_diagnoser_saves_and_loads_it(a1_model):
     bad["state"]["ceiling"]["levels"]["rate_hz"] = -1
     with pytest.raises(ModelError, match="current ceiling"):
         Diagnoser.from_dict(d.detector, bad)
+
+
+def test_it_fires_after_confirm_evaluations_in_a_row_and_the_kind_then_holds_weak():
+    from limbwatch.diagnose.diagnoser import _with_ceiling
+    from limbwatch.diagnose.stream_state import StreamState
+
+    T = 1200
+    cur = np.zeros((T, 4, 1))
+    for lb in Limb:
+        cur[:, lb.code, 0] = _sine(T, 20.0)
+    cur[:, Limb.RF.code, 0] = np.minimum(cur[:, Limb.RF.code, 0], 8.0)
+    ct = CeilingTest(min_motion_s=2.0, every_s=0.5, confirm=3)
+    ct.levels_ = CeilingLevels(channels=("current_A",), level_p=(0.2,), level_r=(1.5,), peak_p=(0.1,),
+                               peak_r=(1.2,), rate_hz=60.0)
+    ct._set()
+    st = ct.state()
+    fired = None
+    for t in range(T):
+        st.cur[:], st.pres[:] = cur[t], True
+        lb = ct.step(st, np.ones(4, bool), True)
+        if lb is not None:
+            fired = (t, lb)
+            break
+    # the first evaluation at 2 s (tick 119), then every 30 ticks: the third in a row fires
+    assert fired == (119 + 2 * 30, Limb.RF)
+    # the kind: weak joined in when the ceiling locked the named limb in, and only then
+    from limbwatch.diagnose.config import DiagnoserConfig
+    from limbwatch.diagnose.gate import MotionGate
+    from limbwatch.trial import MINITAUR_MOTION
+    from limbwatch.verdict import Verdict
+
+    ss = StreamState(DiagnoserConfig(), MotionGate(DiagnoserConfig(), 60.0, MINITAUR_MOTION))
+    ss.ceil = st
+    st.fired = Limb.RF
+    kinds = (FaultKind.LOST, FaultKind.LOCKED, FaultKind.WEAK)
+    assert _with_ceiling((FaultKind.LOST,), ss, Verdict.RF, kinds) == (FaultKind.LOST,)  # not locked by it
+    st.locked = True
+    assert _with_ceiling((FaultKind.LOST,), ss, Verdict.RF, kinds) == (FaultKind.LOST, FaultKind.WEAK)
+    assert _with_ceiling((FaultKind.LOST,), ss, Verdict.LF, kinds) == (FaultKind.LOST,)  # another limb
+    assert _with_ceiling((FaultKind.LOST,), ss, Verdict.RF, (FaultKind.LOST,)) == (FaultKind.LOST,)

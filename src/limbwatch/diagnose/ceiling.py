@@ -14,9 +14,10 @@ cumulative, from a histogram of ``|current|`` in ``bin_a`` bins):
 A motor whose 99.5th percentile is below ``min_current_a`` (a stump, a leg in the air) is not judged.
 Every ``every_s`` of gated motion, once a limb has ``min_motion_s`` of it, the statistic
 ``e = max(P / level_P, R / level_R)`` per limb (the largest over its motors, levels per current channel)
-is computed; the test fires for the limb with the largest ``e`` above 1. ``level = margin x`` the largest
-value over the intact calibration ticks (every limb, every evaluation point), so the intact calibration
-trials never reach it.
+is computed; the test fires for the limb with the largest ``e`` above 1 at ``confirm`` evaluations in a row
+(the early estimates, from few ticks, are the noisiest). ``level = margin x`` the largest value over the
+intact calibration ticks (every limb, every evaluation point), so the intact calibration trials never
+reach it.
 
 Off for data with fewer than one current channel; the channels are those whose name holds ``current``.
 One evaluation's arithmetic is :func:`ceiling_step` (compiled), the same in batch and streaming.
@@ -132,7 +133,7 @@ def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin,
 class CeilingState:
     """One stream's current ceiling: the histograms, the counts, the last statistics."""
 
-    __slots__ = ("hist", "n", "P", "R", "E", "cur", "pres", "fired")
+    __slots__ = ("hist", "n", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked")
 
     def __init__(self, n_motors: int, n_bins: int):
         self.hist = np.zeros((4, n_motors, n_bins))
@@ -143,9 +144,14 @@ class CeilingState:
         self.cur = np.zeros((4, n_motors))
         self.pres = np.zeros(4, dtype=np.bool_)
         self.fired: Limb | None = None
+        self.run_limb: Limb | None = None  # the limb over its level at the last evaluations, and how many
+        self.run_n = 0
+        self.locked = False  # the Diagnoser locked its verdict in (the kind then holds weak)
 
     def rearm(self) -> None:
         self.fired = None
+        self.run_limb, self.run_n = None, 0
+        self.locked = False
 
 
 @dataclass(frozen=True)
@@ -162,9 +168,9 @@ class CeilingTest:
     """The current ceiling's settings and fitted levels (see the module doc)."""
 
     def __init__(self, *, bin_a: float = 0.1, plateau_a: float = 0.5, min_current_a: float = 2.0,
-                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.2):
+                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.2, confirm: int = 4):
         if not (bin_a > 0 and plateau_a >= bin_a and min_current_a >= 0 and min_motion_s > 0 and every_s > 0
-                and margin > 0):
+                and margin > 0 and confirm >= 1):
             raise ValueError("bad current ceiling settings")
         self.bin_a = float(bin_a)
         self.plateau_a = float(plateau_a)
@@ -172,6 +178,7 @@ class CeilingTest:
         self.min_motion_s = float(min_motion_s)
         self.every_s = float(every_s)
         self.margin = float(margin)
+        self.confirm = int(confirm)
         self.levels_: CeilingLevels | None = None
 
     @property
@@ -190,10 +197,16 @@ class CeilingTest:
         if not ceiling_step(st.cur, st.pres, st.hist, st.n, gate, judged, *self._args(lv.rate_hz),
                             self._lvP, self._lvR, st.P, st.R, st.E):
             return None
-        if not np.isfinite(st.E).any():
+        over = None
+        if np.isfinite(st.E).any():
+            j = int(np.nanargmax(st.E))
+            over = ARRAY_ORDER[j] if st.E[j] > 1.0 else None
+        if over is None or over is not st.run_limb:
+            st.run_limb, st.run_n = over, 0
+        if over is None:
             return None
-        j = int(np.nanargmax(st.E))
-        return ARRAY_ORDER[j] if st.E[j] > 1.0 else None
+        st.run_n += 1
+        return over if st.run_n >= self.confirm else None
 
     def fit(self, trials: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]], judged: np.ndarray,
             channels: Sequence[str]) -> CeilingTest:
@@ -240,6 +253,7 @@ class CeilingTest:
         lv = self.levels_
         return {"bin_a": self.bin_a, "plateau_a": self.plateau_a, "min_current_a": self.min_current_a,
                 "min_motion_s": self.min_motion_s, "every_s": self.every_s, "margin": self.margin,
+                "confirm": self.confirm,
                 "levels": None if lv is None else {
                     "channels": list(lv.channels), "level_p": list(lv.level_p), "level_r": list(lv.level_r),
                     "peak_p": list(lv.peak_p), "peak_r": list(lv.peak_r), "rate_hz": lv.rate_hz}}
@@ -247,7 +261,8 @@ class CeilingTest:
     @classmethod
     def from_state(cls, d: Mapping) -> CeilingTest:
         t = cls(bin_a=float(d["bin_a"]), plateau_a=float(d["plateau_a"]), min_current_a=float(d["min_current_a"]),
-                min_motion_s=float(d["min_motion_s"]), every_s=float(d["every_s"]), margin=float(d["margin"]))
+                min_motion_s=float(d["min_motion_s"]), every_s=float(d["every_s"]), margin=float(d["margin"]),
+                confirm=int(d["confirm"]))
         v = d["levels"]
         if v is not None:
             lv = CeilingLevels(channels=tuple(str(c) for c in v["channels"]),

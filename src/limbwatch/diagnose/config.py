@@ -75,6 +75,7 @@ class DiagnoserConfig:
     ceiling: bool = True
     ceiling_min_motion_s: float = 10.0
     ceiling_margin: float = 1.2  # levels: margin x the largest intact plateau share and mirror ratio
+    ceiling_confirm: int = 4  # evaluations in a row (every 0.5 s) with the same limb over its level
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

@@ -310,8 +310,8 @@ class Diagnoser:
             if inp is None:
                 return None
             rows.append((*inp, gate, _before_fault(f), g.rate_hz))
-        test = CeilingTest(min_motion_s=cfg.ceiling_min_motion_s, margin=cfg.ceiling_margin).fit(rows, judged,
-                                                                                                want or ())
+        test = CeilingTest(min_motion_s=cfg.ceiling_min_motion_s, margin=cfg.ceiling_margin,
+                           confirm=cfg.ceiling_confirm).fit(rows, judged, want or ())
         return test if test.levels_ is not None else None
 
     # ------------------------------------------------------------------ batch pieces
@@ -480,6 +480,7 @@ class Diagnoser:
             cs.fired = limb
             if st.lock.locked is None:
                 st.alarmed = True
+                cs.locked = True
                 st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE)
                 st.post = np.zeros(4)
                 st.post[limb.code] = 1.0
@@ -619,7 +620,8 @@ class Diagnoser:
             final, fconf = TRACE_VERDICTS[int(verdict[-1])], float(conf[-1])
         fault = None
         if final.limb is not None:  # the kind, from the named limb's channels since the first alarm
-            fault = self.kind_.predict(features, final.limb, trace.first_alarm() or 0)
+            fault = _with_ceiling(self.kind_.predict(features, final.limb, trace.first_alarm() or 0), st, final,
+                                  self.kind_.kinds_)
         a = TrialAssessment(verdict=final, confidence=fconf, per_limb=self.evidence(),
                             time_ms=float(time_ms[-1]) if T else None, trace=trace,
                             alarm_time_ms=st.alarm_time_ms, name=features.name, fault=fault)
@@ -747,7 +749,8 @@ class Diagnoser:
         st = self._state
         if st.kind is None:
             st.kind = StreamKind(self.kind_, self._layout[0], self._layout[2])
-        return st.kind.update(tick.values, tick.present, st.codes, gate, _LIMB_OF[v])
+        return _with_ceiling(st.kind.update(tick.values, tick.present, st.codes, gate, _LIMB_OF[v]), st, v,
+                             self.kind_.kinds_)
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict:
@@ -841,6 +844,17 @@ def _parts_of(st: Mapping, config: DiagnoserConfig):
     feat_mean, feat_scale = _mat(st["feat_mean"], (nf,)), _mat(st["feat_scale"], (nf,))
     clf = None if coef is None or intercept is None else (classes, coef, intercept, feat_mean, feat_scale, hidden)
     return norm, clf, detection, h, k
+
+
+def _with_ceiling(fault, st: StreamState, verdict: Verdict, kinds) -> tuple[FaultKind, ...]:
+    """The kinds reported for the named limb, with ``weak`` joined in when the current ceiling named it (a current
+    cut off at a limit is a weak motor's, which the kind stage may not see: it judges the limb's channels since
+    the alarm, not their top) and the model knows the kind."""
+    cs = st.ceil
+    if fault is None or cs is None or not cs.locked or cs.fired is not verdict.limb or FaultKind.WEAK not in kinds \
+            or FaultKind.WEAK in fault:
+        return fault
+    return tuple(k for k in kinds if k in fault or k is FaultKind.WEAK)
 
 
 def _before_fault(f: TrialFeatures) -> np.ndarray:
