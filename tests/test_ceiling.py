@@ -180,3 +180,33 @@ def test_it_fires_after_confirm_evaluations_in_a_row_and_the_kind_then_holds_wea
     assert _with_ceiling((FaultKind.LOST,), ss, Verdict.RF, kinds) == (FaultKind.LOST, FaultKind.WEAK)
     assert _with_ceiling((FaultKind.LOST,), ss, Verdict.LF, kinds) == (FaultKind.LOST,)  # another limb
     assert _with_ceiling((FaultKind.LOST,), ss, Verdict.RF, (FaultKind.LOST,)) == (FaultKind.LOST,)
+
+
+def test_batch_and_stream_agree_with_the_ceiling_on(a1_model, train_f, judged_f):
+    """The A1 test trials are too short for the default 10 s: the ceiling is fitted here with 1 s on the training
+    seed's intact trials, then a judged weak trial runs through the Diagnoser in batch and tick by tick."""
+    from limbwatch.diagnose.diagnoser import _before_fault
+    from limbwatch.diagnose.kind import trial_kind
+    from limbwatch.diagnose.trace import VERDICT_CODE
+    from limbwatch.workflow.model import Model
+
+    d = Model.load(a1_model).diagnoser
+    chans = ("hip_current_A", "thigh_current_A", "calf_current_A")
+    rows = []
+    for f in train_f:
+        if f.condition.is_intact:
+            g = f.grid
+            cur, pres = ceiling_trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels], chans)
+            rows.append((cur, pres, d.gate_of(f), _before_fault(f), g.rate_hz))
+    d.ceiling_ = CeilingTest(min_motion_s=1.0, every_s=0.1, confirm=2).fit(rows, d.normaliser_.active_, chans)
+    assert d.ceiling_ is not None and d.ceiling_.levels_ is not None
+    d.reset()
+    fired = 0
+    for f in [f for f in judged_f if trial_kind(f) is FaultKind.WEAK]:
+        batch = d.diagnose_trial(f).trace.verdict
+        d.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
+        stream = np.array([VERDICT_CODE[d.update_one(t).verdict] for t in f.grid.ticks()])
+        assert np.array_equal(batch, stream), f.name
+        fired += d.stream_state.ceil.fired is not None
+    assert fired >= 1  # the comparison saw the ceiling fire
+    d.reset()

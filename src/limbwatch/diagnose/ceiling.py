@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from limbwatch.diagnose.joint_signature import joint_inputs as ceiling_inputs  # a tick's rows, the same way
 from limbwatch.limbs import ARRAY_ORDER, Limb
 
 #: The largest current a bin holds (A); beyond it the last bin.
@@ -40,25 +41,6 @@ MAX_CURRENT_A = 80.0
 def current_channels(channels: Sequence[str]) -> tuple[str, ...]:
     """The current channels among a layout's channel names (Minitaur: both motors; A1: each joint's)."""
     return tuple(c for c in channels if "current" in c)
-
-
-@njit(cache=True, nogil=True)
-def ceiling_inputs(tv, tp, codes, idx, cur, pres):  # pragma: no cover - compiled
-    """A tick's rows (L, C) into ``cur`` (4, M) ``|current|`` in array order and ``pres`` (4,)."""
-    M = idx.shape[0]
-    for j in range(4):
-        pres[j] = False
-    for i in range(codes.shape[0]):
-        if tp[i]:
-            ok = True
-            for q in range(M):
-                if not np.isfinite(tv[i, idx[q]]):
-                    ok = False
-            if ok:
-                r = codes[i]
-                for q in range(M):
-                    cur[r, q] = abs(tv[i, idx[q]])
-                pres[r] = True
 
 
 @njit(cache=True, nogil=True)
@@ -76,7 +58,7 @@ def _upper(h, n, frac):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, lvP, lvR,
                  P, R, E):  # pragma: no cover - compiled
-    """Add a gated tick's ``cur`` (4, M) to the histograms (4, M, NB); every ``every`` ticks of a limb, its
+    """Add a gated tick's ``|cur|`` (4, M) to the histograms (4, M, NB); every ``every`` ticks of a limb, its
     ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). Returns True when this tick evaluated."""
     if not gate:
         return False
@@ -85,7 +67,7 @@ def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin,
     for j in range(4):
         if pres[j] and judged[j]:
             for q in range(M):
-                b = int(cur[j, q] / bin_a)
+                b = int(abs(cur[j, q]) / bin_a)
                 if b >= NB:
                     b = NB - 1
                 hist[j, q, b] += 1.0

@@ -448,42 +448,38 @@ class Diagnoser:
         gait, the alarm is up and the limb it names is locked in."""
         st = self._state
         sg = st.sig
-        limb = self.signature_.step(sg, sg.x, sg.cur2, sg.pres, self._judged_of(sg.gait), gate)
-        if limb is not None and sg.fired is None:
-            sg.fired = limb
-            st.alarmed = True
-            if st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
-                st.post = np.zeros(4)
-                st.post[limb.code] = 1.0
+        self._fire(sg, self.signature_.step(sg, sg.x, sg.cur2, sg.pres, self._judged_of(sg.gait), gate))
+
+    def _fire(self, rule_state, limb: Limb | None, *, unless_locked: bool = False) -> bool:
+        """A rule that names one limb from its own signals (rules 8-10) fired for ``limb`` (None: it did not):
+        the first time, the alarm is up and the limb is locked in (``unless_locked``: only when no verdict is
+        locked yet). True when this call locked it in."""
+        if limb is None or rule_state.fired is not None:
+            return False
+        rule_state.fired = limb
+        st = self._state
+        if unless_locked and st.lock.locked is not None:
+            return False
+        st.alarmed = True
+        if not st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
+            return False
+        st.post = np.zeros(4)
+        st.post[limb.code] = 1.0
+        return True
 
     def _joint_signature(self, gate: bool) -> None:
         """One tick of the joint signature (inputs already in ``jsig``; off while a tripod runs, as the
         quadrupedal evidence); when it first fires, the alarm is up and the limb it names is locked in."""
-        st = self._state
-        js = st.jsig
-        limb = self.joint_signature_.step(js, self.normaliser_.active_, gate)
-        if limb is not None and js.fired is None:
-            js.fired = limb
-            st.alarmed = True
-            if st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
-                st.post = np.zeros(4)
-                st.post[limb.code] = 1.0
+        js = self._state.jsig
+        self._fire(js, self.joint_signature_.step(js, self.normaliser_.active_, gate))
 
     def _ceiling(self, gate: bool) -> None:
         """One tick of the current ceiling (inputs already in ``ceil``); when it first fires and no verdict is
         locked in yet (a limb named by the other rules keeps its verdict: a stump's flat current is no weak
         motor), the alarm is up and the limb it names is locked in."""
-        st = self._state
-        cs = st.ceil
-        limb = self.ceiling_.step(cs, self.normaliser_.active_, gate)
-        if limb is not None and cs.fired is None:
-            cs.fired = limb
-            if st.lock.locked is None:
-                st.alarmed = True
-                cs.locked = True
-                st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE)
-                st.post = np.zeros(4)
-                st.post[limb.code] = 1.0
+        cs = self._state.ceil
+        if self._fire(cs, self.ceiling_.step(cs, self.normaliser_.active_, gate), unless_locked=True):
+            cs.locked = True
 
     def set_gait(self, gait: Gait | None) -> None:
         """The gait the controller runs from this tick on (streaming; None: not told, the quadrupedal gait).
