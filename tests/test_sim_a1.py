@@ -249,5 +249,5 @@ def test_tiny_preset_same_bytes_whatever_the_jobs(tmp_path, capsys):
 def test_a_minitaur_preset_is_a_simulation_error_for_the_a1(tmp_path, capsys):
     from limbwatch.cli import main
 
-    assert main(["simulate", "--robot", "a1", "--preset", "intact-hour", "--out", str(tmp_path / "x")]) == 4
-    assert "not 'intact-hour'" in capsys.readouterr().err
+    assert main(["simulate", "--robot", "a1", "--preset", "closed-loop", "--out", str(tmp_path / "x")]) == 4
+    assert "not 'closed-loop'" in capsys.readouterr().err
