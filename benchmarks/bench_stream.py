@@ -192,6 +192,13 @@ def _run(small: bool) -> list[Section]:
             scorers[f"{name} + Diagnoser, before the tail fix (node walk, step of 310aabc)"] = \
                 _before_tail_fix().from_dict(d.detector, d.to_dict())
             scorers[f"{name} + Diagnoser, previous NumPy step (before issue 14)"] = NumpyReferenceDiagnoser.of(d)
+            if d.ceiling_ is not None:  # issue 13's current ceiling (rule 10): its cost, side by side
+                off = type(d).from_dict(d.detector, d.to_dict())
+                off.ceiling_ = None
+                off.reset()
+                scorers[f"{name} + Diagnoser, without the current ceiling (rule 10)"] = off
+            sec.notes.append(f"The current ceiling (rule 10) is {'on' if d.ceiling_ is not None else 'off: no levels'} "
+                             f"in `{name} + Diagnoser`.")
             told = f"{name} + Diagnoser, told the pronk (loss signature on, as in the closed loop)"
             scorers[told] = d
             gaits[told] = Gait.PRONK

@@ -32,15 +32,16 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
         cur[:, lb.code, 0] = _sine(T, 20.0)
     cur[:, Limb.LB.code, 0] = np.minimum(cur[:, Limb.LB.code, 0], 8.0)  # LB's motor clipped at 8 A
     hist = np.zeros((4, 1, 801))
+    top = np.zeros((4, 1), dtype=np.int64)
     n = np.zeros(4)
     P, R, E = np.zeros((4, 1)), np.zeros((4, 1)), np.zeros(4)
     judged = np.ones(4, dtype=np.bool_)
     lv = np.ones(1)
     done = False
     for t in range(T):
-        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, n, True, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
+        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, True, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
                             P, R, E)
-    assert done and n[0] == T
+    assert done == Limb.LB.code and n[0] == T  # evaluated: the limb with the largest statistic over 1
     for lb in Limb:
         x = cur[:, lb.code, 0]
         p995 = np.sort(x)[::-1][int(np.ceil(0.005 * T)) - 1]
@@ -53,8 +54,8 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     assert np.nanargmax(E) == Limb.LB.code and P[Limb.LB.code, 0] > 5 * P[Limb.LF.code, 0]
     assert R[Limb.LB.code, 0] == pytest.approx(20.0 / 8.0, rel=0.02)
     # off the gate nothing is added
-    assert not ceiling_step(cur[0], np.ones(4, np.bool_), hist, n, False, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
-                            P, R, E) and n[0] == T
+    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, False, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
+                        P, R, E) == -2 and n[0] == T
 
 
 def test_levels_round_trip_and_refuse_damage():

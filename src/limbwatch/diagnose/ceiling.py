@@ -44,11 +44,12 @@ def current_channels(channels: Sequence[str]) -> tuple[str, ...]:
 
 
 @njit(cache=True, nogil=True)
-def _upper(h, n, frac):  # pragma: no cover - compiled
-    """The bin of the ``1 - frac`` quantile of a histogram (n entries), walked from the top."""
+def _upper(h, n, frac, top):  # pragma: no cover - compiled
+    """The bin of the ``1 - frac`` quantile of a histogram (n entries), walked down from its highest filled bin
+    ``top`` (the walk is the tail's length, not the histogram's)."""
     need = max(1.0, frac * n)
     cum = 0.0
-    for b in range(h.shape[0] - 1, -1, -1):
+    for b in range(top, -1, -1):
         cum += h[b]
         if cum >= need:
             return b
@@ -56,12 +57,13 @@ def _upper(h, n, frac):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, lvP, lvR,
+def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, lvP, lvR,
                  P, R, E):  # pragma: no cover - compiled
-    """Add a gated tick's ``|cur|`` (4, M) to the histograms (4, M, NB); every ``every`` ticks of a limb, its
-    ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). Returns True when this tick evaluated."""
+    """Add a gated tick's ``|cur|`` (4, M) to the histograms (4, M, NB) (``top`` (4, M): each one's highest filled
+    bin); every ``every`` ticks of a limb, its ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). Returns
+    -2 when this tick did not evaluate, else the code of the limb with the largest ``E`` above 1, or -1."""
     if not gate:
-        return False
+        return -2
     NB = hist.shape[2]
     M = hist.shape[1]
     for j in range(4):
@@ -71,6 +73,8 @@ def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin,
                 if b >= NB:
                     b = NB - 1
                 hist[j, q, b] += 1.0
+                if b > top[j, q]:
+                    top[j, q] = b
             n[j] += 1.0
     # evaluate on the ticks where the first judged limb's count reaches a multiple of `every`
     lead = -1
@@ -79,7 +83,7 @@ def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin,
             lead = j
             break
     if lead < 0 or not pres[lead] or n[lead] < min_n or (int(n[lead]) % every) != 0:
-        return False
+        return -2
     for j in range(4):
         E[j] = np.nan
         for q in range(M):
@@ -91,7 +95,7 @@ def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin,
             continue
         e = -1.0
         for q in range(M):
-            b995 = _upper(hist[j, q], n[j], 0.005)
+            b995 = _upper(hist[j, q], n[j], 0.005, top[j, q])
             if b995 < min_bin:
                 continue
             lo = max(0, b995 - plateau_bins)
@@ -101,24 +105,29 @@ def ceiling_step(cur, pres, hist, n, gate, judged, bin_a, plateau_bins, min_bin,
             P[j, q] = s / n[j]
             v = P[j, q] / lvP[q]
             if judged[mj] and n[mj] >= min_n:
-                own = (_upper(hist[j, q], n[j], 0.01) + 0.5) * bin_a
-                mir = (_upper(hist[mj, q], n[mj], 0.01) + 0.5) * bin_a
+                own = (_upper(hist[j, q], n[j], 0.01, top[j, q]) + 0.5) * bin_a
+                mir = (_upper(hist[mj, q], n[mj], 0.01, top[mj, q]) + 0.5) * bin_a
                 R[j, q] = mir / own
                 v = max(v, R[j, q] / lvR[q])
             if v > e:
                 e = v
         if e > -1.0:
             E[j] = e
-    return True
+    best, arg = 1.0, -1
+    for j in range(4):
+        if E[j] > best:  # NaN compares False
+            best, arg = E[j], j
+    return arg
 
 
 class CeilingState:
     """One stream's current ceiling: the histograms, the counts, the last statistics."""
 
-    __slots__ = ("hist", "n", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked")
+    __slots__ = ("hist", "top", "n", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked")
 
     def __init__(self, n_motors: int, n_bins: int):
         self.hist = np.zeros((4, n_motors, n_bins))
+        self.top = np.zeros((4, n_motors), dtype=np.int64)
         self.n = np.zeros(4)
         self.P = np.full((4, n_motors), np.nan)
         self.R = np.full((4, n_motors), np.nan)
@@ -168,21 +177,22 @@ class CeilingTest:
         return int(np.ceil(MAX_CURRENT_A / self.bin_a)) + 1
 
     def _args(self, rate_hz: float):
-        return (self.bin_a, int(round(self.plateau_a / self.bin_a)), int(self.min_current_a / self.bin_a),
+        if getattr(self, "_argv", None) is not None and self._argv[0] == rate_hz:
+            return self._argv[1]
+        args = (self.bin_a, int(round(self.plateau_a / self.bin_a)), int(self.min_current_a / self.bin_a),
                 max(1.0, round(self.min_motion_s * rate_hz)), max(1, int(round(self.every_s * rate_hz))))
+        self._argv = (rate_hz, args)
+        return args
 
     def state(self) -> CeilingState:
         return CeilingState(len(self.levels_.channels), self.n_bins)
 
     def step(self, st: CeilingState, judged: np.ndarray, gate: bool) -> Limb | None:
-        lv = self.levels_
-        if not ceiling_step(st.cur, st.pres, st.hist, st.n, gate, judged, *self._args(lv.rate_hz),
-                            self._lvP, self._lvR, st.P, st.R, st.E):
+        arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, gate, judged, *self._args(self.levels_.rate_hz),
+                           self._lvP, self._lvR, st.P, st.R, st.E)
+        if arg == -2:
             return None
-        over = None
-        if np.isfinite(st.E).any():
-            j = int(np.nanargmax(st.E))
-            over = ARRAY_ORDER[j] if st.E[j] > 1.0 else None
+        over = ARRAY_ORDER[arg] if arg >= 0 else None
         if over is None or over is not st.run_limb:
             st.run_limb, st.run_n = over, 0
         if over is None:
@@ -211,8 +221,8 @@ class CeilingTest:
             for t in range(cur.shape[0]):
                 st.cur[:] = cur[t]
                 st.pres[:] = pres[t]
-                if ceiling_step(st.cur, st.pres, st.hist, st.n, bool(use[t]), judged, *self._args(rate), ones, ones,
-                                st.P, st.R, st.E):
+                if ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, bool(use[t]), judged, *self._args(rate), ones,
+                                ones, st.P, st.R, st.E) != -2:
                     seen = True
                     with np.errstate(invalid="ignore"):
                         pk_p = np.fmax(pk_p, np.nanmax(np.where(np.isfinite(st.P), st.P, -np.inf), axis=0))
