@@ -171,13 +171,14 @@ class CeilingTest:
         self.margin = float(margin)
         self.confirm = int(confirm)
         self.levels_: CeilingLevels | None = None
+        self._argv: tuple | None = None  # (rate_hz, the step's settings at that rate), computed once
 
     @property
     def n_bins(self) -> int:
         return int(np.ceil(MAX_CURRENT_A / self.bin_a)) + 1
 
     def _args(self, rate_hz: float):
-        if getattr(self, "_argv", None) is not None and self._argv[0] == rate_hz:
+        if self._argv is not None and self._argv[0] == rate_hz:
             return self._argv[1]
         args = (self.bin_a, int(round(self.plateau_a / self.bin_a)), int(self.min_current_a / self.bin_a),
                 max(1.0, round(self.min_motion_s * rate_hz)), max(1, int(round(self.every_s * rate_hz))))
