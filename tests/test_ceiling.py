@@ -37,10 +37,11 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     P, R, E = np.zeros((4, 1)), np.zeros((4, 1)), np.zeros(4)
     judged = np.ones(4, dtype=np.bool_)
     lv = np.ones(1)
+    cap = np.full(1, 1e9)  # no driver limit in the way
     done = False
     for t in range(T):
-        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, True, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
-                            P, R, E)
+        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, True, judged, bin_a, 5, 20, 600.0, 600, cap,
+                            lv, lv, P, R, E)
     assert done == Limb.LB.code and n[0] == T  # evaluated: the limb with the largest statistic over 1
     for lb in Limb:
         x = cur[:, lb.code, 0]
@@ -54,8 +55,15 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     assert np.nanargmax(E) == Limb.LB.code and P[Limb.LB.code, 0] > 5 * P[Limb.LF.code, 0]
     assert R[Limb.LB.code, 0] == pytest.approx(20.0 / 8.0, rel=0.02)
     # off the gate nothing is added
-    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, False, judged, bin_a, 5, 20, 600.0, 600, lv, lv,
-                        P, R, E) == -2 and n[0] == T
+    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, False, judged, bin_a, 5, 20, 600.0, 600, cap,
+                        lv, lv, P, R, E) == -2 and n[0] == T
+    # a plateau at or above the cap (the driver's own limit, which intact motors reach) is no evidence: under a
+    # 15 A cap LB's 8 A plateau counts, the other limbs' peaks at 20 A count 0
+    hist2, top2, n2 = np.zeros((4, 1, 801)), np.zeros((4, 1), dtype=np.int64), np.zeros(4)
+    for t in range(T):
+        ceiling_step(cur[t], np.ones(4, np.bool_), hist2, top2, n2, True, judged, bin_a, 5, 20, 600.0, 600,
+                     np.full(1, 15.0), lv, lv, P, R, E)
+    assert P[Limb.LB.code, 0] > 0.1 and P[Limb.LF.code, 0] == 0.0
 
 
 def test_levels_round_trip_and_refuse_damage():
@@ -153,7 +161,7 @@ def test_it_fires_after_confirm_evaluations_in_a_row_and_the_kind_then_holds_wea
         cur[:, lb.code, 0] = _sine(T, 20.0)
     cur[:, Limb.RF.code, 0] = np.minimum(cur[:, Limb.RF.code, 0], 8.0)
     ct = CeilingTest(min_motion_s=2.0, every_s=0.5, confirm=3)
-    ct.levels_ = CeilingLevels(channels=("current_A",), level_p=(0.2,), level_r=(1.5,), peak_p=(0.1,),
+    ct.levels_ = CeilingLevels(channels=("current_A",), cap_a=(1e9,), level_p=(0.2,), level_r=(1.5,), peak_p=(0.1,),
                                peak_r=(1.2,), rate_hz=60.0)
     ct._set()
     st = ct.state()

@@ -7,7 +7,9 @@ motor, over the gated ticks since the stream began (a weak motor is weak for goo
 cumulative, from a histogram of ``|current|`` in ``bin_a`` bins):
 
 * the plateau ``P``: the share of ticks within ``plateau_a`` below the motor's own 99.5th percentile (a
-  clipped current sits at its limit; an intact one passes its peak);
+  clipped current sits at its limit; an intact one passes its peak), counted only below ``plateau_below`` x the
+  largest current of the intact calibration ticks (an intact motor in a hard gait reaches its driver's own
+  limit and sits there too: a weak one's plateau is at 30-50 % of it);
 * the ratio ``R``: the mirror leg's (left <-> right, same end: the same phase of a symmetric gait) 99th
   percentile of the same motor over this motor's own (the mirror needs more than this motor can give).
 
@@ -36,6 +38,9 @@ from limbwatch.limbs import ARRAY_ORDER, Limb
 
 #: The largest current a bin holds (A); beyond it the last bin.
 MAX_CURRENT_A = 80.0
+#: The smallest plateau level: a share of ticks no intact motor below its driver's limit was seen near (5 %;
+#: the intact Minitaur's median is ~1 %, a weak motor's 13-50 %).
+MIN_PLATEAU_SHARE = 0.05
 
 
 def current_channels(channels: Sequence[str]) -> tuple[str, ...]:
@@ -57,10 +62,11 @@ def _upper(h, n, frac, top):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, lvP, lvR,
+def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, cap, lvP, lvR,
                  P, R, E):  # pragma: no cover - compiled
     """Add a gated tick's ``|cur|`` (4, M) to the histograms (4, M, NB) (``top`` (4, M): each one's highest filled
-    bin); every ``every`` ticks of a limb, its ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). Returns
+    bin); every ``every`` ticks of a limb, its ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). A plateau
+    at or above ``cap`` (M,) A is the driver's own limit, which intact motors reach too: ``P`` 0 there. Returns
     -2 when this tick did not evaluate, else the code of the limb with the largest ``E`` above 1, or -1."""
     if not gate:
         return -2
@@ -102,7 +108,7 @@ def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min
             s = 0.0
             for b in range(lo, b995 + 1):
                 s += hist[j, q, b]
-            P[j, q] = s / n[j]
+            P[j, q] = s / n[j] if (b995 + 0.5) * bin_a < cap[q] else 0.0
             v = P[j, q] / lvP[q]
             if judged[mj] and n[mj] >= min_n:
                 own = (_upper(hist[j, q], n[j], 0.01, top[j, q]) + 0.5) * bin_a
@@ -148,6 +154,7 @@ class CeilingState:
 @dataclass(frozen=True)
 class CeilingLevels:
     channels: tuple[str, ...]  # the current channels, in the order of the levels
+    cap_a: tuple[float, ...]  # plateaus at or above this current (A) are the driver's own limit
     level_p: tuple[float, ...]
     level_r: tuple[float, ...]
     peak_p: tuple[float, ...]  # the largest intact values
@@ -159,9 +166,10 @@ class CeilingTest:
     """The current ceiling's settings and fitted levels (see the module doc)."""
 
     def __init__(self, *, bin_a: float = 0.1, plateau_a: float = 0.5, min_current_a: float = 2.0,
-                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.2, confirm: int = 4):
+                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.2, confirm: int = 4,
+                 plateau_below: float = 0.8):
         if not (bin_a > 0 and plateau_a >= bin_a and min_current_a >= 0 and min_motion_s > 0 and every_s > 0
-                and margin > 0 and confirm >= 1):
+                and margin > 0 and confirm >= 1 and 0 < plateau_below <= 1):
             raise ValueError("bad current ceiling settings")
         self.bin_a = float(bin_a)
         self.plateau_a = float(plateau_a)
@@ -170,6 +178,7 @@ class CeilingTest:
         self.every_s = float(every_s)
         self.margin = float(margin)
         self.confirm = int(confirm)
+        self.plateau_below = float(plateau_below)
         self.levels_: CeilingLevels | None = None
         self._argv: tuple | None = None  # (rate_hz, the step's settings at that rate), computed once
 
@@ -190,7 +199,7 @@ class CeilingTest:
 
     def step(self, st: CeilingState, judged: np.ndarray, gate: bool) -> Limb | None:
         arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, gate, judged, *self._args(self.levels_.rate_hz),
-                           self._lvP, self._lvR, st.P, st.R, st.E)
+                           self._cap, self._lvP, self._lvR, st.P, st.R, st.E)
         if arg == -2:
             return None
         over = ARRAY_ORDER[arg] if arg >= 0 else None
@@ -214,6 +223,12 @@ class CeilingTest:
         if not (rate > 0 and np.all(np.abs(rates / rate - 1.0) < 0.02)):
             return self
         ones = np.ones(M)
+        imax = np.zeros(M)  # the largest |current| of the intact gated ticks, per channel
+        for cur, pres, gate, intact, _ in trials:
+            use = (gate & intact)[:, None] & pres
+            if use.any():
+                imax = np.fmax(imax, np.abs(cur)[use].max(axis=0))
+        cap = self.plateau_below * imax
         pk_p, pk_r = np.zeros(M), np.zeros(M)
         seen = False
         for cur, pres, gate, intact, _ in trials:
@@ -222,15 +237,19 @@ class CeilingTest:
             for t in range(cur.shape[0]):
                 st.cur[:] = cur[t]
                 st.pres[:] = pres[t]
-                if ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, bool(use[t]), judged, *self._args(rate), ones,
-                                ones, st.P, st.R, st.E) != -2:
+                if ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, bool(use[t]), judged, *self._args(rate), cap,
+                                ones, ones, st.P, st.R, st.E) != -2:
                     seen = True
                     with np.errstate(invalid="ignore"):
                         pk_p = np.fmax(pk_p, np.nanmax(np.where(np.isfinite(st.P), st.P, -np.inf), axis=0))
                         pk_r = np.fmax(pk_r, np.nanmax(np.where(np.isfinite(st.R), st.R, -np.inf), axis=0))
-        if not seen or not (np.all(pk_p > 0) and np.all(pk_r > 0)):
+        # a channel whose intact plateaus all sit at the driver's limit has no plateau peak: a plateau then needs
+        # MIN_PLATEAU_SHARE of the ticks
+        pk_p = np.maximum(pk_p, MIN_PLATEAU_SHARE / self.margin)
+        if not seen or not np.all(pk_r > 0):
             return self
-        self.levels_ = CeilingLevels(channels=tuple(channels), level_p=tuple(float(x) for x in self.margin * pk_p),
+        self.levels_ = CeilingLevels(channels=tuple(channels), cap_a=tuple(float(x) for x in cap),
+                                     level_p=tuple(float(x) for x in self.margin * pk_p),
                                      level_r=tuple(float(x) for x in self.margin * pk_r),
                                      peak_p=tuple(float(x) for x in pk_p), peak_r=tuple(float(x) for x in pk_r),
                                      rate_hz=rate)
@@ -238,6 +257,7 @@ class CeilingTest:
         return self
 
     def _set(self) -> None:
+        self._cap = np.asarray(self.levels_.cap_a)
         self._lvP = np.asarray(self.levels_.level_p)
         self._lvR = np.asarray(self.levels_.level_r)
 
@@ -246,26 +266,28 @@ class CeilingTest:
         lv = self.levels_
         return {"bin_a": self.bin_a, "plateau_a": self.plateau_a, "min_current_a": self.min_current_a,
                 "min_motion_s": self.min_motion_s, "every_s": self.every_s, "margin": self.margin,
-                "confirm": self.confirm,
+                "confirm": self.confirm, "plateau_below": self.plateau_below,
                 "levels": None if lv is None else {
-                    "channels": list(lv.channels), "level_p": list(lv.level_p), "level_r": list(lv.level_r),
+                    "channels": list(lv.channels), "cap_a": list(lv.cap_a), "level_p": list(lv.level_p), "level_r": list(lv.level_r),
                     "peak_p": list(lv.peak_p), "peak_r": list(lv.peak_r), "rate_hz": lv.rate_hz}}
 
     @classmethod
     def from_state(cls, d: Mapping) -> CeilingTest:
         t = cls(bin_a=float(d["bin_a"]), plateau_a=float(d["plateau_a"]), min_current_a=float(d["min_current_a"]),
                 min_motion_s=float(d["min_motion_s"]), every_s=float(d["every_s"]), margin=float(d["margin"]),
-                confirm=int(d["confirm"]))
+                confirm=int(d["confirm"]), plateau_below=float(d["plateau_below"]))
         v = d["levels"]
         if v is not None:
             lv = CeilingLevels(channels=tuple(str(c) for c in v["channels"]),
+                               cap_a=tuple(float(x) for x in v["cap_a"]),
                                level_p=tuple(float(x) for x in v["level_p"]),
                                level_r=tuple(float(x) for x in v["level_r"]),
                                peak_p=tuple(float(x) for x in v["peak_p"]), peak_r=tuple(float(x) for x in v["peak_r"]),
                                rate_hz=float(v["rate_hz"]))
             M = len(lv.channels)
-            nums = np.asarray([*lv.level_p, *lv.level_r, lv.rate_hz])
-            if not (M and len(lv.level_p) == M and len(lv.level_r) == M and np.isfinite(nums).all()
+            nums = np.asarray([*lv.level_p, *lv.level_r, *lv.cap_a, lv.rate_hz])
+            if not (M and len(lv.level_p) == M and len(lv.level_r) == M and len(lv.cap_a) == M
+                    and np.isfinite(nums).all()
                     and (nums > 0).all()):
                 raise ValueError("bad current ceiling levels")
             t.levels_ = lv
