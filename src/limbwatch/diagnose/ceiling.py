@@ -19,9 +19,9 @@ Every ``every_s`` of gated motion, once a limb has ``min_motion_s`` of it, the s
 is computed; the test fires for the limb with the largest ``e`` above 1 at ``confirm`` evaluations in a row
 (the early estimates, from few ticks, are the noisiest). ``level = margin x`` the largest value over the
 intact calibration ticks (every limb, every evaluation point), so the intact calibration trials never
-reach it.
+reach it; ``level_P`` is at least :data:`MIN_PLATEAU_SHARE`.
 
-Off for data with fewer than one current channel; the channels are those whose name holds ``current``.
+Off for data without a current channel; the channels are those whose name holds ``current``.
 One evaluation's arithmetic is :func:`ceiling_step` (compiled), the same in batch and streaming.
 """
 
