@@ -33,7 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from limbwatch.diagnose.joint_signature import joint_inputs as ceiling_inputs  # a tick's rows, the same way
+# a tick's rows and a trial's, the same way as the joint signature's (signed and held: the step takes |current|
+# and counts only the ticks with a record)
+from limbwatch.diagnose.joint_signature import joint_inputs as ceiling_inputs
+from limbwatch.diagnose.joint_signature import limb_inputs as ceiling_trial_inputs
 from limbwatch.limbs import ARRAY_ORDER, Limb
 
 #: The largest current a bin holds (A); beyond it the last bin.
@@ -212,7 +215,8 @@ class CeilingTest:
 
     def fit(self, trials: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]], judged: np.ndarray,
             channels: Sequence[str]) -> CeilingTest:
-        """``trials``: ``(cur (T, 4, M), pres (T, 4), gate (T,), intact (T,), rate_hz)`` per calibration trial.
+        """``trials``: ``(cur (T, 4, M), pres (T, 4), gate (T,), intact (T,), rate_hz)`` per calibration trial (the
+        currents as :func:`ceiling_trial_inputs` gives them).
         No levels without a current channel, without an intact trial long enough, or at rates 2 % apart."""
         self.levels_ = None
         M = len(channels)
@@ -300,26 +304,6 @@ class CeilingTest:
             return None
         return {c: {"level_p": round(p, 4), "level_r": round(r, 4)}
                 for c, p, r in zip(lv.channels, lv.level_p, lv.level_r, strict=True)}
-
-
-def ceiling_trial_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[Limb], channels: Sequence[str],
-                         want: Sequence[str]):
-    """(cur (T, 4, M) ``|current|``, pres (T, 4)) of a grid in array order for the channels ``want``; None when one
-    is missing."""
-    names = list(channels)
-    try:
-        idx = [names.index(c) for c in want]
-    except ValueError:
-        return None
-    T = values.shape[0]
-    cur = np.zeros((T, 4, len(idx)))
-    pres = np.zeros((T, 4), dtype=bool)
-    for j, lb in enumerate(limbs):
-        v = values[:, j][:, idx]
-        ok = present[:, j] & np.isfinite(v).all(axis=1)
-        pres[:, lb.code] = ok
-        cur[:, lb.code] = np.where(ok[:, None], np.abs(v), 0.0)
-    return cur, pres
 
 
 __all__ = ["CeilingLevels", "CeilingState", "CeilingTest", "ceiling_inputs", "ceiling_step", "ceiling_trial_inputs",

@@ -268,13 +268,10 @@ class Diagnoser:
     def _fit_signature(self, runs) -> SignatureTest | None:
         """The loss signature's levels per gait from the calibration trials (None: a trial lacks its channels)."""
         cfg = self.config
-        rows = []
-        for f, _, gate in runs:
-            g = f.grid
-            inp = trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
-            if inp is None:
-                return None
-            rows.append((*inp, gate, _before_fault(f), tripod_condition(f, trial_kind(f))))
+        got = _run_inputs(runs, lambda g, names: trial_inputs(g.values, g.present, g.limbs, names))
+        if got is None:
+            return None
+        rows = [(*inp, gate, _before_fault(f), tripod_condition(f, trial_kind(f))) for f, gate, inp in got]
         test = SignatureTest(window_ticks=cfg.signature_window_ticks, k=cfg.signature_k,
                              load_quantile=cfg.signature_load_quantile,
                              extension_quantile=cfg.signature_extension_quantile, margin=cfg.signature_margin,
@@ -285,13 +282,10 @@ class Diagnoser:
         """The joint signature's levels from the intact ticks of the calibration trials (None: a trial lacks its
         channels, or too little intact motion)."""
         cfg = self.config
-        rows = []
-        for f, _, gate in runs:
-            g = f.grid
-            inp = joint_trial_inputs(g.values, g.present, g.limbs, [c.name for c in g.channels])
-            if inp is None:
-                return None
-            rows.append((inp[0], gate, _before_fault(f), g.rate_hz))
+        got = _run_inputs(runs, lambda g, names: joint_trial_inputs(g.values, g.present, g.limbs, names))
+        if got is None:
+            return None
+        rows = [(inp[0], gate, _before_fault(f), f.grid.rate_hz) for f, gate, inp in got]
         test = JointSignatureTest(window_s=cfg.joint_signature_window_s, quantile=cfg.joint_signature_quantile,
                                   factor=cfg.joint_signature_factor, hold_s=cfg.joint_signature_hold_s,
                                   margin=cfg.joint_signature_margin).fit(rows, judged)
@@ -301,17 +295,14 @@ class Diagnoser:
         """The current ceiling's levels from the intact ticks of the calibration trials (None: no current channel,
         trials with other channels, or too little intact motion)."""
         cfg = self.config
-        rows, want = [], None
-        for f, _, gate in runs:
-            g = f.grid
-            names = [c.name for c in g.channels]
-            want = current_channels(names) if want is None else want
-            inp = ceiling_trial_inputs(g.values, g.present, g.limbs, names, want) if want else None
-            if inp is None:
-                return None
-            rows.append((*inp, gate, _before_fault(f), g.rate_hz))
+        want = current_channels([c.name for c in runs[0][0].grid.channels]) if runs else ()
+        got = _run_inputs(runs, lambda g, names: ceiling_trial_inputs(g.values, g.present, g.limbs, names, want)) \
+            if want else None
+        if got is None:
+            return None
+        rows = [(*inp, gate, _before_fault(f), f.grid.rate_hz) for f, gate, inp in got]
         test = CeilingTest(min_motion_s=cfg.ceiling_min_motion_s, margin=cfg.ceiling_margin,
-                           confirm=cfg.ceiling_confirm).fit(rows, judged, want or ())
+                           confirm=cfg.ceiling_confirm).fit(rows, judged, want)
         return test if test.levels_ is not None else None
 
     # ------------------------------------------------------------------ batch pieces
@@ -677,33 +668,32 @@ class Diagnoser:
         vals, pres, active = st.vals, st.pres, self.normaliser_.active_
         g = st.gate
         fz = self._fused
+        tv = np.asarray(tick.values, dtype=np.float64)  # the tick's rows, for every kernel below
+        tp = np.asarray(tick.present, dtype=np.bool_)
         sg = st.sig
         if sg is not None:
             if self._sig_idx is None:  # the stream lacks the signature's channels
                 st.sig = sg = None
             else:
-                signature_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
-                                 st.codes, *self._sig_idx, sg.x, sg.cur2, sg.pres)
+                signature_inputs(tv, tp, st.codes, *self._sig_idx, sg.x, sg.cur2, sg.pres)
         js = st.jsig
         if js is not None:
             if self._jsig_idx is None:  # the stream lacks the joint signature's channels
                 st.jsig = js = None
             else:
-                joint_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
-                             st.codes, self._jsig_idx, js.vals, js.pres)
+                joint_inputs(tv, tp, st.codes, self._jsig_idx, js.vals, js.pres)
         cs = st.ceil
         if cs is not None:
             if self._ceil_idx is None:  # the stream lacks the model's current channels
                 st.ceil = cs = None
             else:
-                ceiling_inputs(np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_),
-                               st.codes, self._ceil_idx, cs.cur, cs.pres)
+                ceiling_inputs(tv, tp, st.codes, self._ceil_idx, cs.cur, cs.pres)
         if fz is not None and fz[0] is scorer and g.__class__ is MotionGate and "step" not in g.__dict__ \
                 and self.sequential_.detection == "learned" and (st.gait is None or st.gait.missing_limb is None):
             # the default configuration: the whole tick's arithmetic in one compiled call (the same functions)
             n, test, clf, ev = self.normaliser_, self.sequential_, self.classifier_, st.evidence
             st.pres_pos, st.pres_n, ok_share, g.pos, g.off_run, g.since_on, gate, st.L = fused_forest_tick(
-                np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_), st.codes,
+                tv, tp, st.codes,
                 self._ch_idx, self._vel_idx, vals, pres, st.vel, st.pres_ring, st.pres_count, st.pres_pos,
                 st.pres_n, active, float(self.config.min_present_share),
                 g.v2, g.n, g.pos, g.off_run, g.since_on, g.ws, g.wl, g.thr, g.ratio, g.rest, g.warm,
@@ -723,7 +713,7 @@ class Diagnoser:
             fault = None if v is Verdict.N or v is Verdict.UNKNOWN else self._stream_fault(tick, v, gate)
             return Assessment(verdict=v, confidence=conf, per_limb=ev.summary(active), time_ms=t, fault=fault)
         st.pres_pos, st.pres_n, ok_share = tick_inputs(
-            np.asarray(tick.values, dtype=np.float64), np.asarray(tick.present, dtype=np.bool_), st.codes,
+            tv, tp, st.codes,
             self._ch_idx, self._vel_idx, vals, pres, st.vel, st.pres_ring, st.pres_count, st.pres_pos,
             st.pres_n, active, float(self.config.min_present_share))
         gate = st.gate.step(st.vel, pres)
@@ -840,6 +830,18 @@ def _parts_of(st: Mapping, config: DiagnoserConfig):
     feat_mean, feat_scale = _mat(st["feat_mean"], (nf,)), _mat(st["feat_scale"], (nf,))
     clf = None if coef is None or intercept is None else (classes, coef, intercept, feat_mean, feat_scale, hidden)
     return norm, clf, detection, h, k
+
+
+def _run_inputs(runs, inputs_of):
+    """Per calibration run ``(features, scores, gate)``: ``(features, gate, inputs_of(grid, channel names))``; None
+    when a run lacks the inputs (its channels)."""
+    out = []
+    for f, _, gate in runs:
+        inp = inputs_of(f.grid, [c.name for c in f.grid.channels])
+        if inp is None:
+            return None
+        out.append((f, gate, inp))
+    return out
 
 
 def _with_ceiling(fault, st: StreamState, verdict: Verdict, kinds) -> tuple[FaultKind, ...]:

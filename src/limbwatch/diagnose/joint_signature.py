@@ -128,12 +128,14 @@ def joint_signature_index(channels: Sequence[str]) -> np.ndarray | None:
         return None
 
 
-def joint_trial_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[Limb],
-                       channels: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
-    """(vals (T, 4, Q), pres (T, 4)) of a grid, in array order, held over missing records as :func:`joint_inputs`
-    holds them; None when the channels lack one of :data:`JOINT_SIGNATURE_CHANNELS`."""
-    idx = joint_signature_index(channels)
-    if idx is None:
+def limb_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[Limb], channels: Sequence[str],
+                want: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vals (T, 4, Q), pres (T, 4)) of a grid's channels ``want``, in array order, held over missing records as
+    :func:`joint_inputs` holds them (zeros before a limb's first); None when ``channels`` lack one of them."""
+    names = list(channels)
+    try:
+        idx = [names.index(c) for c in want]
+    except ValueError:
         return None
     T = values.shape[0]
     vals = np.zeros((T, 4, len(idx)))
@@ -142,12 +144,16 @@ def joint_trial_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[
         v = values[:, j][:, idx]
         ok = present[:, j] & np.isfinite(v).all(axis=1)
         pres[:, lb.code] = ok
-        # hold the last finite record (zeros before the first), as the per-tick kernel does
         last = np.where(ok, np.arange(T), -1)
         np.maximum.accumulate(last, out=last)
-        held = np.where(last[:, None] >= 0, v[np.maximum(last, 0)], 0.0)
-        vals[:, lb.code] = held
+        vals[:, lb.code] = np.where(last[:, None] >= 0, v[np.maximum(last, 0)], 0.0)
     return vals, pres
+
+
+def joint_trial_inputs(values: np.ndarray, present: np.ndarray, limbs: Sequence[Limb],
+                       channels: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`limb_inputs` of :data:`JOINT_SIGNATURE_CHANNELS`."""
+    return limb_inputs(values, present, limbs, channels, JOINT_SIGNATURE_CHANNELS)
 
 
 class JointSignatureState:
@@ -298,4 +304,4 @@ class JointSignatureTest:
 
 
 __all__ = ["JOINT_SIGNATURE_CHANNELS", "JointSignatureLevels", "JointSignatureState", "JointSignatureTest",
-           "joint_inputs", "joint_signature_index", "joint_step", "joint_trial_inputs"]
+           "joint_inputs", "joint_signature_index", "joint_step", "joint_trial_inputs", "limb_inputs"]
