@@ -1,9 +1,10 @@
 """The current ceiling (issue 13, the weak motor): a motor whose current is cut off below its mirror's.
 
 The plateau share and the mirror ratio against a hand computation; the levels' round trip; then on the
-Minitaur's physics (a small set of the pronk with weak motors, 14 s of gait so that the test's 10 s of
-motion are in, simulator seeds 0 for the levels and 1 judged): every weak motor of the judged seed named
-by its limb, no intact trial reaching a level; and the Diagnoser's state saved and loaded.
+Minitaur's physics (a small set of the pronk with weak motors, 24 s of gait so that the test's 10 s of
+motion and 10 s of confirmation are in, simulator seeds 0 for the levels and 1 judged): every weak motor of
+the judged seed named by its limb, no intact trial reaching a level; the Diagnoser's state saved and loaded;
+and a motor gone weak mid-run named only when its intact past is forgotten.
 """
 
 from __future__ import annotations
@@ -12,12 +13,14 @@ import numpy as np
 import pytest
 
 from limbwatch.dataset import load_dataset
-from limbwatch.diagnose.ceiling import CeilingLevels, CeilingTest, ceiling_step, ceiling_trial_inputs, current_channels
+from limbwatch.diagnose.ceiling import (CeilingLevels, CeilingTest, ceiling_run, ceiling_step, ceiling_trial_inputs,
+                                      current_channels)
 from limbwatch.limbs import FaultKind, Limb
 from limbwatch.sim.dataset import FaultPreset, simulate_dataset
 
-#: Eight intact trials and each limb's weak motor once, whole-trial, 14 s of gait.
-WEAK = FaultPreset("weak-test", intact=8, per_limb_kind=1, midrun_per_kind=0, gait_s=(14.0, 14.0),
+#: Eight intact trials and each limb's weak motor once, whole-trial, 24 s of gait (10 s of motion before the first
+#: evaluation, then 10 s of confirmation).
+WEAK = FaultPreset("weak-test", intact=8, per_limb_kind=1, midrun_per_kind=0, gait_s=(24.0, 24.0),
                    stand_s=(0.8, 0.8), kinds=(FaultKind.WEAK,))
 
 
@@ -33,14 +36,14 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     cur[:, Limb.LB.code, 0] = np.minimum(cur[:, Limb.LB.code, 0], 8.0)  # LB's motor clipped at 8 A
     hist = np.zeros((4, 1, 801))
     top = np.zeros((4, 1), dtype=np.int64)
-    n = np.zeros(4)
+    n, m = np.zeros(4), np.zeros(4)
     P, R, E = np.zeros((4, 1)), np.zeros((4, 1)), np.zeros(4)
     judged = np.ones(4, dtype=np.bool_)
     lv = np.ones(1)
     cap = np.full(1, 1e9)  # no driver limit in the way
     done = False
     for t in range(T):
-        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, True, judged, bin_a, 5, 20, 600.0, 600, cap,
+        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, m, True, judged, bin_a, 5, 20, 600.0, 600, 1.0, cap,
                             lv, lv, P, R, E)
     assert done == Limb.LB.code and n[0] == T  # evaluated: the limb with the largest statistic over 1
     for lb in Limb:
@@ -55,13 +58,13 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     assert np.nanargmax(E) == Limb.LB.code and P[Limb.LB.code, 0] > 5 * P[Limb.LF.code, 0]
     assert R[Limb.LB.code, 0] == pytest.approx(20.0 / 8.0, rel=0.02)
     # off the gate nothing is added
-    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, False, judged, bin_a, 5, 20, 600.0, 600, cap,
+    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, m, False, judged, bin_a, 5, 20, 600.0, 600, 1.0, cap,
                         lv, lv, P, R, E) == -2 and n[0] == T
     # a plateau at or above the cap (the driver's own limit, which intact motors reach) is no evidence: under a
     # 15 A cap LB's 8 A plateau counts, the other limbs' peaks at 20 A count 0
-    hist2, top2, n2 = np.zeros((4, 1, 801)), np.zeros((4, 1), dtype=np.int64), np.zeros(4)
+    hist2, top2, n2, m2 = np.zeros((4, 1, 801)), np.zeros((4, 1), dtype=np.int64), np.zeros(4), np.zeros(4)
     for t in range(T):
-        ceiling_step(cur[t], np.ones(4, np.bool_), hist2, top2, n2, True, judged, bin_a, 5, 20, 600.0, 600,
+        ceiling_step(cur[t], np.ones(4, np.bool_), hist2, top2, n2, m2, True, judged, bin_a, 5, 20, 600.0, 600, 1.0,
                      np.full(1, 15.0), lv, lv, P, R, E)
     assert P[Limb.LB.code, 0] > 0.1 and P[Limb.LF.code, 0] == 0.0
 
@@ -75,7 +78,7 @@ def test_levels_round_trip_and_refuse_damage():
         rows.append((np.abs(cur), np.ones((T, 4), bool), np.ones(T, bool), np.ones(T, bool), 60.0))
     ct = CeilingTest(min_motion_s=5.0).fit(rows, np.ones(4, bool), ["current_A"])
     lv = ct.levels_
-    assert lv is not None and lv.level_p[0] == pytest.approx(1.2 * lv.peak_p[0]) and lv.level_r[0] > 1.0
+    assert lv is not None and lv.level_p[0] == pytest.approx(ct.margin * lv.peak_p[0]) and lv.level_r[0] > 1.0
     back = CeilingTest.from_state(ct.to_state())
     assert back.levels_ == lv
     bad = ct.to_state()
@@ -219,3 +222,56 @@ def test_batch_and_stream_agree_with_the_ceiling_on(a1_model, train_f, judged_f)
         fired += d.stream_state.ceil.fired is not None
     assert fired >= 1  # the comparison saw the ceiling fire
     d.reset()
+
+
+def _noisy_sines(rng, T: int, rate: float = 60.0) -> np.ndarray:
+    """(T, 4, 1) |current| of four legs in a gait at 2 Hz, each with its own amplitude near 20 A and noise."""
+    t = np.arange(T) / rate
+    return np.stack([np.abs((20.0 + rng.normal(0, 0.5)) * np.sin(2 * np.pi * 2.0 * t + rng.uniform(0, 6.3))
+                            + rng.normal(0, 0.3, T)) for _ in range(4)], axis=1)[:, :, None]
+
+
+def test_a_motor_gone_weak_mid_run_is_named_only_when_the_past_is_forgotten():
+    """RF's motor is clipped at 8 A from 20 s of a 60 s gait. Counted since the stream began, its 20 s of intact
+    peaks keep its top where the others' is: never named. Forgotten at a 3 s half-life, it is named once its
+    intact past weighs under its top percent (about six half-lives) and the confirmation (10 s) has passed,
+    within 35 s of the onset; and the compiled trial loop agrees with the stream's step tick for tick."""
+    rng = np.random.default_rng(7)
+    T, onset = 3600, 1200
+    fit_rows = [(c, np.ones((T, 4), bool), np.ones(T, bool), np.ones(T, bool), 60.0)
+                for c in (_noisy_sines(rng, T) for _ in range(6))]
+    judged = _noisy_sines(rng, T)
+    judged[onset:, Limb.RF.code, 0] = np.minimum(judged[onset:, Limb.RF.code, 0], 8.0)
+    first = {}
+    for hl in (None, 3.0):
+        ct = CeilingTest(half_life_s=hl).fit(fit_rows, np.ones(4, bool), ["current_A"])
+        assert ct.levels_ is not None
+        st, fired = ct.state(), None
+        for t in range(T):
+            st.cur[:], st.pres[:] = judged[t], True
+            lb = ct.step(st, np.ones(4, bool), True)
+            if lb is not None and fired is None:
+                fired = (t, lb)
+        first[hl] = fired
+        lv = ct.levels_
+        _, _, ft, fl = ceiling_run(judged, np.ones((T, 4), bool), np.ones(T, bool), np.ones(4, bool), *ct._args(60.0),
+                                   np.asarray(lv.cap_a), np.asarray(lv.level_p), np.asarray(lv.level_r), ct.confirm,
+                                   ct.n_bins)
+        assert (ft, fl) == ((-1, -1) if fired is None else (fired[0], fired[1].code))
+        # and no intact trial it was fitted on fires
+        for c, *_ in fit_rows:
+            assert ceiling_run(c, np.ones((T, 4), bool), np.ones(T, bool), np.ones(4, bool), *ct._args(60.0),
+                               np.asarray(lv.cap_a), np.asarray(lv.level_p), np.asarray(lv.level_r), ct.confirm,
+                               ct.n_bins)[2] == -1
+    assert first[None] is None
+    assert first[3.0] is not None and first[3.0][1] is Limb.RF and onset + 900 < first[3.0][0] < onset + 2100
+
+
+def test_an_older_folder_without_a_half_life_counts_since_the_start():
+    ct = CeilingTest(half_life_s=3.0)
+    state = ct.to_state()
+    assert state["half_life_s"] == 3.0 and CeilingTest.from_state(state).half_life_s == 3.0
+    state.pop("half_life_s")
+    assert CeilingTest.from_state(state).half_life_s is None
+    with pytest.raises(ValueError):
+        CeilingTest(half_life_s=0.0)

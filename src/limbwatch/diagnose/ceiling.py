@@ -3,8 +3,9 @@ the ``weak`` fault: a driver's current limit at 30-50 % of its rating).
 
 A weak motor shows in neither the mean nor the spread of its current, nor in the leg's posture (the
 leg sags by a few millimetres at most): only the top of its current distribution is cut. Two numbers per
-motor, over the gated ticks since the stream began (a weak motor is weak for good, so the evidence is
-cumulative, from a histogram of ``|current|`` in ``bin_a`` bins):
+motor, over the recent gated ticks (a histogram of ``|current|`` in ``bin_a`` bins whose counts are forgotten at
+``half_life_s``, so that a motor gone weak mid-run is not diluted by its intact past; None: every tick since the
+stream began):
 
 * the plateau ``P``: the share of ticks within ``plateau_a`` below the motor's own 99.5th percentile (a
   clipped current sits at its limit; an intact one passes its peak), counted only below ``plateau_below`` x the
@@ -65,12 +66,14 @@ def _upper(h, n, frac, top):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, cap, lvP, lvR,
-                 P, R, E):  # pragma: no cover - compiled
+def ceiling_step(cur, pres, hist, top, n, m, gate, judged, bin_a, plateau_bins, min_bin, min_n, every, decay, cap,
+                 lvP, lvR, P, R, E):  # pragma: no cover - compiled
     """Add a gated tick's ``|cur|`` (4, M) to the histograms (4, M, NB) (``top`` (4, M): each one's highest filled
-    bin); every ``every`` ticks of a limb, its ``P``, ``R`` (4, M) and ``E`` (4,) (NaN where not judged). A plateau
-    at or above ``cap`` (M,) A is the driver's own limit, which intact motors reach too: ``P`` 0 there. Returns
-    -2 when this tick did not evaluate, else the code of the limb with the largest ``E`` above 1, or -1."""
+    bin; ``n`` (4,) their weights, ``m`` (4,) the gated ticks counted); every ``every`` ticks of a limb, the
+    histograms and weights are multiplied by ``decay`` (1: the evidence since the stream began), then its ``P``,
+    ``R`` (4, M) and ``E`` (4,) (NaN where not judged). A plateau at or above ``cap`` (M,) A is the driver's own
+    limit, which intact motors reach too: ``P`` 0 there. Returns -2 when this tick did not evaluate, else the code
+    of the limb with the largest ``E`` above 1, or -1."""
     if not gate:
         return -2
     NB = hist.shape[2]
@@ -85,14 +88,21 @@ def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min
                 if b > top[j, q]:
                     top[j, q] = b
             n[j] += 1.0
+            m[j] += 1.0
     # evaluate on the ticks where the first judged limb's count reaches a multiple of `every`
     lead = -1
     for j in range(4):
         if judged[j]:
             lead = j
             break
-    if lead < 0 or not pres[lead] or n[lead] < min_n or (int(n[lead]) % every) != 0:
+    if lead < 0 or not pres[lead] or m[lead] < min_n or (int(m[lead]) % every) != 0:
         return -2
+    if decay < 1.0:
+        for j in range(4):
+            n[j] *= decay
+            for q in range(M):
+                for b in range(top[j, q] + 1):
+                    hist[j, q, b] *= decay
     for j in range(4):
         E[j] = np.nan
         for q in range(M):
@@ -100,7 +110,7 @@ def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min
             R[j, q] = np.nan
     for j in range(4):
         mj = j ^ 2  # the mirror: LF <-> RF, LB <-> RB (codes 0 <-> 2, 1 <-> 3)
-        if not judged[j] or n[j] < min_n:
+        if not judged[j] or m[j] < min_n:
             continue
         e = -1.0
         for q in range(M):
@@ -113,7 +123,7 @@ def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min
                 s += hist[j, q, b]
             P[j, q] = s / n[j] if (b995 + 0.5) * bin_a < cap[q] else 0.0
             v = P[j, q] / lvP[q]
-            if judged[mj] and n[mj] >= min_n:
+            if judged[mj] and m[mj] >= min_n:
                 own = (_upper(hist[j, q], n[j], 0.01, top[j, q]) + 0.5) * bin_a
                 mir = (_upper(hist[mj, q], n[mj], 0.01, top[mj, q]) + 0.5) * bin_a
                 R[j, q] = mir / own
@@ -129,15 +139,54 @@ def ceiling_step(cur, pres, hist, top, n, gate, judged, bin_a, plateau_bins, min
     return arg
 
 
+@njit(cache=True, nogil=True)
+def ceiling_run(cur, pres, use, judged, bin_a, plateau_bins, min_bin, min_n, every, decay, cap, lvP, lvR, confirm,
+                n_bins):  # pragma: no cover - compiled
+    """A whole trial through :func:`ceiling_step` from a fresh state (``cur`` (T, 4, M), ``pres`` (T, 4), ``use``
+    (T,) the gate): the largest ``P`` and ``R`` per channel over its evaluations (M,) each (-inf where none), and
+    the tick and limb code at which the test first fired (``confirm`` evaluations in a row naming the same limb;
+    -1, -1 if never). The stream's :meth:`CeilingTest.step` does the same tick by tick."""
+    T, M = cur.shape[0], cur.shape[2]
+    hist = np.zeros((4, M, n_bins))
+    top = np.zeros((4, M), dtype=np.int64)
+    n = np.zeros(4)
+    m = np.zeros(4)
+    P = np.full((4, M), np.nan)
+    R = np.full((4, M), np.nan)
+    E = np.full(4, np.nan)
+    pkP = np.full(M, -np.inf)
+    pkR = np.full(M, -np.inf)
+    run_limb, run_n, fire_t, fire_l = -1, 0, -1, -1
+    for t in range(T):
+        arg = ceiling_step(cur[t], pres[t], hist, top, n, m, use[t], judged, bin_a, plateau_bins, min_bin, min_n,
+                           every, decay, cap, lvP, lvR, P, R, E)
+        if arg == -2:
+            continue
+        for j in range(4):
+            for q in range(M):
+                if P[j, q] > pkP[q]:  # NaN compares False
+                    pkP[q] = P[j, q]
+                if R[j, q] > pkR[q]:
+                    pkR[q] = R[j, q]
+        if arg < 0 or arg != run_limb:
+            run_limb, run_n = arg, 0
+        if arg >= 0:
+            run_n += 1
+            if run_n >= confirm and fire_t < 0:
+                fire_t, fire_l = t, arg
+    return pkP, pkR, fire_t, fire_l
+
+
 class CeilingState:
     """One stream's current ceiling: the histograms, the counts, the last statistics."""
 
-    __slots__ = ("hist", "top", "n", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked")
+    __slots__ = ("hist", "top", "n", "m", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked")
 
     def __init__(self, n_motors: int, n_bins: int):
         self.hist = np.zeros((4, n_motors, n_bins))
         self.top = np.zeros((4, n_motors), dtype=np.int64)
-        self.n = np.zeros(4)
+        self.n = np.zeros(4)  # the histograms' weights (the gated ticks, forgotten at the half-life)
+        self.m = np.zeros(4)  # the gated ticks counted
         self.P = np.full((4, n_motors), np.nan)
         self.R = np.full((4, n_motors), np.nan)
         self.E = np.full(4, np.nan)
@@ -169,11 +218,13 @@ class CeilingTest:
     """The current ceiling's settings and fitted levels (see the module doc)."""
 
     def __init__(self, *, bin_a: float = 0.1, plateau_a: float = 0.5, min_current_a: float = 2.0,
-                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.2, confirm: int = 4,
-                 plateau_below: float = 0.8):
+                 min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.1, confirm: int = 20,
+                 plateau_below: float = 0.8, half_life_s: float | None = 3.0):
         if not (bin_a > 0 and plateau_a >= bin_a and min_current_a >= 0 and min_motion_s > 0 and every_s > 0
-                and margin > 0 and confirm >= 1 and 0 < plateau_below <= 1):
+                and margin > 0 and confirm >= 1 and 0 < plateau_below <= 1
+                and (half_life_s is None or half_life_s > 0)):
             raise ValueError("bad current ceiling settings")
+        self.half_life_s = None if half_life_s is None else float(half_life_s)
         self.bin_a = float(bin_a)
         self.plateau_a = float(plateau_a)
         self.min_current_a = float(min_current_a)
@@ -192,8 +243,10 @@ class CeilingTest:
     def _args(self, rate_hz: float):
         if self._argv is not None and self._argv[0] == rate_hz:
             return self._argv[1]
+        every = max(1, int(round(self.every_s * rate_hz)))
+        decay = 1.0 if self.half_life_s is None else 0.5 ** (every / rate_hz / self.half_life_s)
         args = (self.bin_a, int(round(self.plateau_a / self.bin_a)), int(self.min_current_a / self.bin_a),
-                max(1.0, round(self.min_motion_s * rate_hz)), max(1, int(round(self.every_s * rate_hz))))
+                max(1.0, round(self.min_motion_s * rate_hz)), every, decay)
         self._argv = (rate_hz, args)
         return args
 
@@ -201,7 +254,7 @@ class CeilingTest:
         return CeilingState(len(self.levels_.channels), self.n_bins)
 
     def step(self, st: CeilingState, judged: np.ndarray, gate: bool) -> Limb | None:
-        arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, gate, judged, *self._args(self.levels_.rate_hz),
+        arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, st.m, gate, judged, *self._args(self.levels_.rate_hz),
                            self._cap, self._lvP, self._lvR, st.P, st.R, st.E)
         if arg == -2:
             return None
@@ -233,20 +286,15 @@ class CeilingTest:
             if use.any():
                 imax = np.fmax(imax, np.abs(cur)[use].max(axis=0))
         cap = self.plateau_below * imax
-        pk_p, pk_r = np.zeros(M), np.zeros(M)
-        seen = False
+        pk_p, pk_r = np.full(M, -np.inf), np.full(M, -np.inf)
         for cur, pres, gate, intact, _ in trials:
-            st = CeilingState(M, self.n_bins)
-            use = gate & intact
-            for t in range(cur.shape[0]):
-                st.cur[:] = cur[t]
-                st.pres[:] = pres[t]
-                if ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, bool(use[t]), judged, *self._args(rate), cap,
-                                ones, ones, st.P, st.R, st.E) != -2:
-                    seen = True
-                    with np.errstate(invalid="ignore"):
-                        pk_p = np.fmax(pk_p, np.nanmax(np.where(np.isfinite(st.P), st.P, -np.inf), axis=0))
-                        pk_r = np.fmax(pk_r, np.nanmax(np.where(np.isfinite(st.R), st.R, -np.inf), axis=0))
+            p, r, _t, _l = ceiling_run(np.ascontiguousarray(cur, dtype=np.float64), np.ascontiguousarray(pres),
+                                       np.ascontiguousarray(gate & intact), judged, *self._args(rate), cap, ones,
+                                       ones, 1 << 30, self.n_bins)
+            pk_p, pk_r = np.maximum(pk_p, p), np.maximum(pk_r, r)
+        seen = bool(np.isfinite(pk_p).any() or np.isfinite(pk_r).any())
+        pk_p = np.where(np.isfinite(pk_p), pk_p, 0.0)
+        pk_r = np.where(np.isfinite(pk_r), pk_r, 0.0)
         # a channel whose intact plateaus all sit at the driver's limit has no plateau peak: a plateau then needs
         # MIN_PLATEAU_SHARE of the ticks
         pk_p = np.maximum(pk_p, MIN_PLATEAU_SHARE / self.margin)
@@ -270,7 +318,7 @@ class CeilingTest:
         lv = self.levels_
         return {"bin_a": self.bin_a, "plateau_a": self.plateau_a, "min_current_a": self.min_current_a,
                 "min_motion_s": self.min_motion_s, "every_s": self.every_s, "margin": self.margin,
-                "confirm": self.confirm, "plateau_below": self.plateau_below,
+                "confirm": self.confirm, "plateau_below": self.plateau_below, "half_life_s": self.half_life_s,
                 "levels": None if lv is None else {
                     "channels": list(lv.channels), "cap_a": list(lv.cap_a), "level_p": list(lv.level_p), "level_r": list(lv.level_r),
                     "peak_p": list(lv.peak_p), "peak_r": list(lv.peak_r), "rate_hz": lv.rate_hz}}
@@ -279,7 +327,8 @@ class CeilingTest:
     def from_state(cls, d: Mapping) -> CeilingTest:
         t = cls(bin_a=float(d["bin_a"]), plateau_a=float(d["plateau_a"]), min_current_a=float(d["min_current_a"]),
                 min_motion_s=float(d["min_motion_s"]), every_s=float(d["every_s"]), margin=float(d["margin"]),
-                confirm=int(d["confirm"]), plateau_below=float(d["plateau_below"]))
+                confirm=int(d["confirm"]), plateau_below=float(d["plateau_below"]),
+                half_life_s=None if d.get("half_life_s") is None else float(d["half_life_s"]))  # older: None
         v = d["levels"]
         if v is not None:
             lv = CeilingLevels(channels=tuple(str(c) for c in v["channels"]),
@@ -306,5 +355,5 @@ class CeilingTest:
                 for c, p, r in zip(lv.channels, lv.level_p, lv.level_r, strict=True)}
 
 
-__all__ = ["CeilingLevels", "CeilingState", "CeilingTest", "ceiling_inputs", "ceiling_step", "ceiling_trial_inputs",
+__all__ = ["CeilingLevels", "CeilingState", "CeilingTest", "ceiling_inputs", "ceiling_run", "ceiling_step", "ceiling_trial_inputs",
            "current_channels"]

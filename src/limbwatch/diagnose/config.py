@@ -71,11 +71,19 @@ class DiagnoserConfig:
     joint_signature_hold_s: float = 0.1  # h at least this long at the clipped evidence
     joint_signature_margin: float = 1.5  # h at least margin x the largest intact CUSUM
     # The current ceiling (issue 13, :mod:`.ceiling`): a motor whose current is cut off below its mirror's (a weak
-    # motor), from the gated ticks since the stream began, after ceiling_min_motion_s of motion. False: off.
+    # motor), from the recent gated ticks, after ceiling_min_motion_s of motion. False: off.
     ceiling: bool = True
     ceiling_min_motion_s: float = 10.0
-    ceiling_margin: float = 1.2  # levels: margin x the largest intact plateau share and mirror ratio
-    ceiling_confirm: int = 4  # evaluations in a row (every 0.5 s) with the same limb over its level
+    # levels: margin x the largest intact plateau share and mirror ratio; fires after ceiling_confirm evaluations in
+    # a row (every 0.5 s) with the same limb over its level. The three settings chosen together on the calibration
+    # splits of the Minitaur `faults` seed 0 and the A1 `paper` seeds 0 and 1 (docs/diagnosis.md, rule 10): the most
+    # weak motors named with no alarm in the held-out intact sets (the A1 `intact-hour` seed 7, each A1 seed's intact
+    # trials under the other seed's levels, the Minitaur `paper` seed 0's 70 intact trials)
+    ceiling_margin: float = 1.1
+    ceiling_confirm: int = 20
+    # the evidence forgotten at this half-life (None: since the stream began), so that a motor gone weak mid-run is
+    # not diluted by its intact past
+    ceiling_half_life_s: float | None = 3.0
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

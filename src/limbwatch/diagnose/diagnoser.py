@@ -51,7 +51,7 @@ The rule (the same tick by tick in batch and in streaming; ``docs/diagnosis.md``
    quarter second; a CUSUM per limb against levels fitted on the intact calibration ticks; when it fires, the
    alarm is up and that limb is locked in. Off for the Minitaur's logs (they have no joint channels).
 10. **Current ceiling** (:mod:`.ceiling`, a weak motor): a motor whose current sits at a plateau, or whose mirror
-   leg's motor draws more than it ever does, over the gated ticks since the stream began (after 10 s of
+   leg's motor draws more than it ever does, over the recent gated ticks (forgotten at a 3 s half-life; after 10 s of
    motion), against levels above the intact calibration trials' largest; when it fires and no verdict is
    locked in yet, the alarm is up and that limb is locked in. Both robots (every current channel).
 
@@ -302,7 +302,7 @@ class Diagnoser:
             return None
         rows = [(*inp, gate, _before_fault(f), f.grid.rate_hz) for f, gate, inp in got]
         test = CeilingTest(min_motion_s=cfg.ceiling_min_motion_s, margin=cfg.ceiling_margin,
-                           confirm=cfg.ceiling_confirm).fit(rows, judged, want)
+                           confirm=cfg.ceiling_confirm, half_life_s=cfg.ceiling_half_life_s).fit(rows, judged, want)
         return test if test.levels_ is not None else None
 
     # ------------------------------------------------------------------ batch pieces
