@@ -43,8 +43,8 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     cap = np.full(1, 1e9)  # no driver limit in the way
     done = False
     for t in range(T):
-        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, m, True, judged, bin_a, 5, 20, 600.0, 600, 1.0, cap,
-                            lv, lv, P, R, E)
+        done = ceiling_step(cur[t], np.ones(4, np.bool_), hist, top, n, m, True, judged, bin_a, 5, 20, 600.0, 600,
+                            1.0, cap, lv, lv, P, R, E)
     assert done == Limb.LB.code and n[0] == T  # evaluated: the limb with the largest statistic over 1
     for lb in Limb:
         x = cur[:, lb.code, 0]
@@ -58,8 +58,8 @@ def test_plateau_and_mirror_ratio_against_a_hand_computation():
     assert np.nanargmax(E) == Limb.LB.code and P[Limb.LB.code, 0] > 5 * P[Limb.LF.code, 0]
     assert R[Limb.LB.code, 0] == pytest.approx(20.0 / 8.0, rel=0.02)
     # off the gate nothing is added
-    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, m, False, judged, bin_a, 5, 20, 600.0, 600, 1.0, cap,
-                        lv, lv, P, R, E) == -2 and n[0] == T
+    assert ceiling_step(cur[0], np.ones(4, np.bool_), hist, top, n, m, False, judged, bin_a, 5, 20, 600.0, 600,
+                        1.0, cap, lv, lv, P, R, E) == -2 and n[0] == T
     # a plateau at or above the cap (the driver's own limit, which intact motors reach) is no evidence: under a
     # 15 A cap LB's 8 A plateau counts, the other limbs' peaks at 20 A count 0
     hist2, top2, n2, m2 = np.zeros((4, 1, 801)), np.zeros((4, 1), dtype=np.int64), np.zeros(4), np.zeros(4)

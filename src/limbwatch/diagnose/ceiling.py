@@ -254,8 +254,8 @@ class CeilingTest:
         return CeilingState(len(self.levels_.channels), self.n_bins)
 
     def step(self, st: CeilingState, judged: np.ndarray, gate: bool) -> Limb | None:
-        arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, st.m, gate, judged, *self._args(self.levels_.rate_hz),
-                           self._cap, self._lvP, self._lvR, st.P, st.R, st.E)
+        arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, st.m, gate, judged,
+                           *self._args(self.levels_.rate_hz), self._cap, self._lvP, self._lvR, st.P, st.R, st.E)
         if arg == -2:
             return None
         over = ARRAY_ORDER[arg] if arg >= 0 else None
@@ -355,5 +355,5 @@ class CeilingTest:
                 for c, p, r in zip(lv.channels, lv.level_p, lv.level_r, strict=True)}
 
 
-__all__ = ["CeilingLevels", "CeilingState", "CeilingTest", "ceiling_inputs", "ceiling_run", "ceiling_step", "ceiling_trial_inputs",
-           "current_channels"]
+__all__ = ["CeilingLevels", "CeilingState", "CeilingTest", "ceiling_inputs", "ceiling_run", "ceiling_step",
+           "ceiling_trial_inputs", "current_channels"]
