@@ -287,19 +287,16 @@ class CeilingTest:
                 imax = np.fmax(imax, np.abs(cur)[use].max(axis=0))
         cap = self.plateau_below * imax
         pk_p, pk_r = np.full(M, -np.inf), np.full(M, -np.inf)
-        for cur, pres, gate, intact, _ in trials:
+        for cur, pres, gate, intact, _ in trials:  # the peaks only: a confirmation never reached
             p, r, _t, _l = ceiling_run(np.ascontiguousarray(cur, dtype=np.float64), np.ascontiguousarray(pres),
                                        np.ascontiguousarray(gate & intact), judged, *self._args(rate), cap, ones,
                                        ones, 1 << 30, self.n_bins)
             pk_p, pk_r = np.maximum(pk_p, p), np.maximum(pk_r, r)
-        seen = bool(np.isfinite(pk_p).any() or np.isfinite(pk_r).any())
-        pk_p = np.where(np.isfinite(pk_p), pk_p, 0.0)
-        pk_r = np.where(np.isfinite(pk_r), pk_r, 0.0)
+        if not np.all(pk_r > 0):  # a channel never judged (-inf: no evaluation) or without a mirror ratio
+            return self
         # a channel whose intact plateaus all sit at the driver's limit has no plateau peak: a plateau then needs
         # MIN_PLATEAU_SHARE of the ticks
         pk_p = np.maximum(pk_p, MIN_PLATEAU_SHARE / self.margin)
-        if not seen or not np.all(pk_r > 0):
-            return self
         self.levels_ = CeilingLevels(channels=tuple(channels), cap_a=tuple(float(x) for x in cap),
                                      level_p=tuple(float(x) for x in self.margin * pk_p),
                                      level_r=tuple(float(x) for x in self.margin * pk_r),
