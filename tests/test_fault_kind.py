@@ -208,11 +208,18 @@ def test_the_limb_x_kind_confusion_adds_up_and_evaluate_prints_it(a1_model, a1_j
     for kind, v in sec["per_kind"].items():
         assert v["n"] == 4 and 0 <= v["limb_and_kind_right"] <= v["limb_right_kind_in_set"] <= v["limb_right"] \
             <= v["flagged"] <= 1
+    # the weak trials split by the simulator's ground truth (the manifest's weak_limited_s)
+    truth = [float(f.info.meta["weak_limited_s"]) for f in judged_f if trial_kind(f) and trial_kind(f).value == "weak"]
+    lim = sec["per_kind"]["weak"]["limited"]
+    assert lim["n"] == sum(x > 0 for x in truth) and lim["n"] + lim["never_limited"] == 4
+    limited = [t for t in rep["trials"] if t.get("kind") == "weak" and t["weak_limited_s"] > 0]
+    assert lim["flagged"] == sum(t["verdict"] != "N" for t in limited) / len(limited)
     capsys.readouterr()
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(a1_model), str(a1_judged), "--split", "all", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "fault kinds (20 trials)" in text and "LF weak" in text
+    assert f"weak, by the simulator's ground truth: {lim['n']} limited" in text
     doc = json.loads(out.read_text())
     assert doc["diagnosis"]["fault_kind"]["confusion"] == json.loads(json.dumps(sec["confusion"]))
 

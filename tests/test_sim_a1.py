@@ -12,7 +12,7 @@ from limbwatch.jointcsv import format_joint_csv, is_joint_csv, parse_joint_csv
 from limbwatch.limbs import Limb
 from limbwatch.sim.a1 import motor as mot
 from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
-from limbwatch.sim.a1.gait import leg_fk, leg_ik
+from limbwatch.sim.a1.gait import Gait, leg_fk, leg_ik
 from limbwatch.limbs import FaultKind
 from limbwatch.sim.a1.robot import JOINTS
 
@@ -185,6 +185,21 @@ def test_weak_motor_torque_saturates_at_its_limit(runs):
     assert np.abs(_gait(ok, Limb.RF, "calf_tau_Nm")).max() > limit + margin  # the healthy motor goes beyond
 
 
+def test_weak_ground_truth_counts_the_clipped_gait_time(runs):
+    """``weak_limited_s`` is the gait time at which the weak limit clips; a limit that never clips leaves the
+    log byte for byte as an intact motor's (the same trial with the limit at 100 %), so it is invisible."""
+    r = runs["weak"]
+    assert r.weak_fault_s == pytest.approx(r.spec.gait_s, abs=1e-3)
+    assert 0.0 < r.weak_limited_s < r.weak_fault_s
+    assert runs["intact"].weak_limited_s is None and runs["locked"].weak_fault_s is None
+    walk = A1TrialSpec(0, limb=Limb.LF, fault=FaultKind.WEAK, fault_joint="calf", weak_scale=0.9,
+                       **{**BASE, "speed_mps": 0.2, "gait": Gait.WALK})
+    never = run_a1_trial(walk)
+    assert never.weak_limited_s == 0.0 and never.weak_fault_s > 0.0
+    assert never.csv == run_a1_trial(dataclasses.replace(walk, weak_scale=1.0)).csv
+    assert r.csv != run_a1_trial(dataclasses.replace(r.spec, weak_scale=1.0)).csv
+
+
 def test_lost_limb_motors_carry_no_load(runs):
     r, ok = runs["lost"], runs["intact"]
     for j in ("thigh", "calf"):
@@ -242,7 +257,7 @@ def test_tiny_preset_same_bytes_whatever_the_jobs(tmp_path, capsys):
     for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     rows = (a / "manifest.csv").read_text().splitlines()
-    assert rows[0].endswith(",fault,fault_joint,gait,robot")
+    assert rows[0].endswith(",fault,fault_joint,gait,robot,weak_limited_s")
     assert any(",locked," in r for r in rows) and any(",lost," in r for r in rows)
 
 

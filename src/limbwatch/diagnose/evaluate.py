@@ -125,6 +125,9 @@ class _Tally:
         if f.condition is not None:
             rec["truth_label"], rec["kind"] = true_label(f)
             rec["midrun"] = f.info is not None and f.info.is_midrun
+            limited = (f.info.meta.get("weak_limited_s") or "") if f.info is not None else ""
+            if limited:  # a simulated weak motor's ground truth: seconds its driver clipped at the weak limit
+                rec["weak_limited_s"] = float(limited)
             if f.condition.limb is not None:  # the kind stage alone: told the true limb, from the fault onset
                 onset = np.flatnonzero(f.damaged)
                 rec["fault_given_limb"] = fault_text(diagnoser.kind_.predict(

@@ -84,6 +84,8 @@ def kind_section(trials: Sequence[Mapping], rate_hz: float, false_alarms_per_hou
         per_kind[kind] = {"n": n, "flagged": sum(1 for t in mine if t["verdict"] != "N") / n,
                           "limb_right": len(limb_right) / n, "limb_and_kind_right": exact / n,
                           "limb_right_kind_in_set": in_set / n, "confident_wrong": wrong}
+        if kind == "weak" and any("weak_limited_s" in t for t in mine):
+            per_kind[kind]["limited"] = _limited(mine)
         mid = [t for t in mine if t.get("midrun")]
         d = np.asarray([t["delay_samples"] for t in mid if t["delay_samples"] is not None], dtype=float)
         delay[kind] = {"n_midrun": len(mid), "detected": int(d.size),
@@ -107,6 +109,17 @@ def kind_section(trials: Sequence[Mapping], rate_hz: float, false_alarms_per_hou
     return {"rows": rows, "columns": cols, "confusion": confusion, "per_kind": per_kind, "delay": delay,
             "kind_given_limb": kind_given_limb, "false_alarms_per_hour": false_alarms_per_hour,
             "n": len(labelled)}
+
+
+def _limited(weak: Sequence[Mapping]) -> dict:
+    """Weak-motor trials split by the simulator's ground truth: those whose driver clipped at the weak limit
+    (``weak_limited_s`` > 0) and those whose limit never clipped (their logs are an intact motor's)."""
+    lim = [t for t in weak if t.get("weak_limited_s", 0.0) > 0.0]
+    return {"n": len(lim), "never_limited": len(weak) - len(lim),
+            "flagged": sum(1 for t in lim if t["verdict"] != "N") / len(lim) if lim else None,
+            "limb_right": sum(1 for t in lim if t["verdict"] == t["truth"]) / len(lim) if lim else None,
+            "flagged_never_limited": sum(1 for t in weak if t.get("weak_limited_s", 0.0) <= 0.0
+                                         and t["verdict"] != "N")}
 
 
 def _pc(v) -> str:
@@ -147,6 +160,12 @@ def format_kind_section(sec: Mapping) -> str:
         L.append(f"  {kind:8s} {v['n']:3d}  {_pc(v['flagged'])}     {_pc(v['limb_right'])}        "
                  f"{_pc(v['limb_and_kind_right'])}            {_pc(v['limb_right_kind_in_set'])}   "
                  f"{len(v['confident_wrong']):8d}        {dl}")
+    lim = sec["per_kind"].get("weak", {}).get("limited")
+    if lim:
+        L.append(f"  weak, by the simulator's ground truth: {lim['n']} limited (the driver clipped at the weak "
+                 f"limit): flagged {_pc(lim['flagged']).strip()}%, limb right {_pc(lim['limb_right']).strip()}%; "
+                 f"{lim['never_limited']} never limited (an intact motor's logs), {lim['flagged_never_limited']} "
+                 f"of them flagged")
     kg = sec.get("kind_given_limb") or {}
     if kg:
         cols = list(next(iter(kg.values())))

@@ -8,7 +8,7 @@ whatever ``jobs`` ran them.
 Files: ``<condition>/trial_<index>.csv`` (condition ``N`` or the faulty limb, as for the
 Minitaur), JointState CSV (:mod:`limbwatch.jointcsv`). The manifest has the Minitaur's
 columns plus ``fault`` (``lost``, ``lower``, ``locked``, ``weak``; empty when intact),
-``fault_joint`` (hip, thigh or calf for locked and weak), ``gait`` and ``robot``; the
+``fault_joint`` (hip, thigh or calf for locked and weak), ``gait``, ``robot`` and ``weak_limited_s``; the
 condition stays the limb, so the detectors and the Diagnoser read it unchanged.
 """
 
@@ -30,7 +30,9 @@ from limbwatch.limbs import FaultKind
 from limbwatch.sim.a1.robot import JOINTS
 from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
 
-A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot")
+#: ``weak_limited_s``: a weak motor's seconds of gait with its driver clipping at the weak limit (the simulator's
+#: ground truth: 0 means the logs are an intact motor's); empty for the other kinds.
+A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot", "weak_limited_s")
 FAULT_KINDS = (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED, FaultKind.WEAK)
 
 
@@ -126,7 +128,9 @@ def write_a1_manifest(path: Path, specs: list[A1TrialSpec], summaries: dict[int,
     write_csv(path, [A1_MANIFEST_COLUMNS, *(
         [trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_mps:.2f}",
          f"{summaries[s.index]['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
-         "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait.value, "a1"] for s in specs)])
+         "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait.value, "a1",
+         "" if summaries[s.index].get("weak_limited_s") is None else f"{summaries[s.index]['weak_limited_s']:.3f}"]
+        for s in specs)])
 
 
 def simulate_a1_dataset(out_dir, *, preset: str | A1Preset = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,

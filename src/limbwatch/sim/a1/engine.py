@@ -121,6 +121,11 @@ class A1Run:
     steps: int
     fell_at_s: float | None = None
     rms_current_a: dict = field(default_factory=dict)
+    #: A weak motor's ground truth: the gait time (s) with the fault on, and the part of it its driver clipped the
+    #: commanded current at the weak limit (a limit that never clips leaves the logs as an intact motor's); None
+    #: for the other kinds.
+    weak_fault_s: float | None = None
+    weak_limited_s: float | None = None
 
     @property
     def trial(self) -> Trial:
@@ -134,7 +139,8 @@ class A1Run:
                 "upright": self.upright, "distance_m": round(self.distance_m, 4),
                 "gait_frequency_hz": round(self.gait_frequency_hz, 4), "tripod": s.tripod,
                 "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
-                "rms_current_a": self.rms_current_a, "steps": self.steps}
+                "rms_current_a": self.rms_current_a, "steps": self.steps,
+                "weak_fault_s": self.weak_fault_s, "weak_limited_s": self.weak_limited_s}
 
 
 def run_a1_trial(spec: A1TrialSpec) -> A1Run:
@@ -168,7 +174,7 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
     if spec.fault is not None and not spec.is_midrun and spec.fault is not FaultKind.LOCKED:
         robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
     ctl = _A1Controller(spec)
-    true, thigh_log, stats = _integrate(spec, plan, robot, ctl, stand_q)
+    true, thigh_log, stats, weak = _integrate(spec, plan, robot, ctl, stand_q)
     freq = _gait_frequency(thigh_log, ctl.lost_leg)
     t_ms, values = _sensors(spec, true)
     comments = [f"limbwatch simulated Unitree A1 (pybullet_data/a1/a1.urdf), log {LOG_RATE_HZ:.0f} Hz, "
@@ -178,7 +184,8 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
     return A1Run(spec=spec, csv=csv, upright=stats.upright, forward_speed_mps=stats.forward_speed_mps,
                  gait_frequency_hz=freq, distance_m=stats.distance_m, steps=plan.settle + plan.n_steps,
                  fell_at_s=stats.fell_at_s,
-                 rms_current_a={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(LEGS, rms, strict=True)})
+                 rms_current_a={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(LEGS, rms, strict=True)},
+                 **weak.fields())
 
 
 @dataclass(frozen=True)
@@ -256,14 +263,16 @@ def _start_fault(spec: A1TrialSpec, robot: A1Robot, lost_leg: int | None, limit_
 
 
 def _integrate(spec: A1TrialSpec, plan: _A1Plan, robot: A1Robot, ctl: _A1Controller, stand_q: np.ndarray):
-    """Settle, then run the trial: ``(true, thigh_log, stats)``, the true (q, dq, current) of every logged row
-    (n_log, 4 legs, 3 joints, 3), the thigh angles (4,) of the gait's logged rows, the :class:`GaitStats`."""
+    """Settle, then run the trial: ``(true, thigh_log, stats, weak)``, the true (q, dq, current) of every logged
+    row (n_log, 4 legs, 3 joints, 3), the thigh angles (4,) of the gait's logged rows, the :class:`GaitStats`,
+    the :class:`_WeakTruth`."""
     dt = spec.physics.dt_s
     limit_scale = np.ones(12)
     strength = np.asarray(spec.motor_strength, dtype=float)
     true = np.zeros((plan.n_log, 4, 3, 3))
     thigh_log = []
     stats = GaitStats(plan.gait_start, plan.gait_stop, ctl.ramp_steps, dt, FALLEN_UP_Z)
+    weak = _WeakTruth(spec, ctl.lost_leg, dt)
     for k in range(-plan.settle, plan.n_steps):
         q, dq = robot.joint_state()
         b = robot.body_state()
@@ -280,13 +289,38 @@ def _integrate(spec: A1TrialSpec, plan: _A1Plan, robot: A1Robot, ctl: _A1Control
         robot.step()
         if k < 0:
             continue
+        if in_gait:
+            weak.observe(tau_cmd, limit_scale)
         stats.observe(k, b, lambda: (current.reshape(4, 3) ** 2).sum(axis=1), 3)
         if k % plan.log_every == 0 and k // plan.log_every < plan.n_log:
             true[k // plan.log_every] = np.stack([q.reshape(4, 3), dq.reshape(4, 3), current.reshape(4, 3)], axis=-1)
             if in_gait:
                 thigh_log.append(q.reshape(4, 3)[:, 1])
     stats.finish(robot.body_state())
-    return true, thigh_log, stats
+    return true, thigh_log, stats, weak
+
+
+class _WeakTruth:
+    """Counts, over the gait, the physics steps with a weak motor's fault on and those at which its driver
+    clipped the commanded current at the weak limit (the only steps at which the motor acts unlike an intact one)."""
+
+    def __init__(self, spec: A1TrialSpec, leg: int | None, dt_s: float):
+        self.joint = 3 * leg + JOINTS.index(spec.fault_joint) if spec.fault is FaultKind.WEAK else None
+        self.dt_s = dt_s
+        self.on = self.limited = 0
+
+    def observe(self, tau_cmd: np.ndarray, limit_scale: np.ndarray) -> None:
+        j = self.joint
+        if j is None or limit_scale[j] >= 1.0:
+            return
+        self.on += 1
+        self.limited += int(abs(tau_cmd[j]) / mot.A1_MOTOR.joint_torque_per_amp
+                            > mot.A1_MOTOR.current_limit_a * limit_scale[j])
+
+    def fields(self) -> dict:
+        if self.joint is None:
+            return {"weak_fault_s": None, "weak_limited_s": None}
+        return {"weak_fault_s": round(self.on * self.dt_s, 3), "weak_limited_s": round(self.limited * self.dt_s, 3)}
 
 
 def _gait_frequency(thigh_log: list, lost_leg: int | None) -> float:
