@@ -275,3 +275,50 @@ def test_an_older_folder_without_a_half_life_counts_since_the_start():
     assert CeilingTest.from_state(state).half_life_s is None
     with pytest.raises(ValueError):
         CeilingTest(half_life_s=0.0)
+
+
+@pytest.mark.parametrize("over_learned", [True, False])
+def test_the_ceiling_replaces_only_a_limb_the_learned_isolation_locked(a1_model, over_learned):
+    """The learned isolation's run of ticks locks a limb in; the ceiling naming another limb replaces it (the
+    per-sample detectors name a weak A1 knee's diagonal partner), unless ``over_learned`` is off. A limb locked in
+    by rules 8-9 or the controller (``lock_in``) stays, and so does the same limb."""
+    from types import SimpleNamespace
+
+    from limbwatch.diagnose.gate import MotionGate
+    from limbwatch.diagnose.stream_state import StreamState
+    from limbwatch.trial import MINITAUR_MOTION
+    from limbwatch.verdict import Verdict
+    from limbwatch.workflow.model import Model
+
+    d = Model.load(a1_model).diagnoser
+    d.ceiling_ = CeilingTest(over_learned=over_learned)
+    fire = lambda limb: d._fire(SimpleNamespace(fired=None), limb, unless_locked=True,  # noqa: E731
+                                over_learned=d.ceiling_.over_learned)
+
+    def learned_lock(limb):
+        d._state = StreamState(d.config, MotionGate(d.config, 60.0, MINITAUR_MOTION))
+        post = np.zeros(4)
+        post[limb.code] = 1.0
+        for _ in range(d.config.confirm_ticks):
+            d._state.lock.step(post, True, True, True)
+        assert d._state.lock.locked is Verdict.of(limb) and not d._state.lock.by_rule
+        return d._state.lock
+
+    lock = learned_lock(Limb.LF)
+    assert fire(Limb.RB) is over_learned
+    assert lock.locked is (Verdict.RB if over_learned else Verdict.LF)
+    assert lock.by_rule is over_learned
+    lock = learned_lock(Limb.LF)
+    assert not fire(Limb.LF) and lock.locked is Verdict.LF  # the same limb: nothing changes
+    lock = learned_lock(Limb.LF)
+    lock.lock_in(Verdict.LB, 1.0)  # a rule, or the controller's tripod
+    assert lock.by_rule and not fire(Limb.RB) and lock.locked is Verdict.LB
+    lock.release()
+    assert lock.locked is None and not lock.by_rule
+
+
+def test_an_older_folder_without_the_policy_yields_to_every_lock():
+    state = CeilingTest().to_state()
+    assert state["over_learned"] is True and CeilingTest.from_state(state).over_learned
+    state.pop("over_learned")
+    assert CeilingTest.from_state(state).over_learned is False

@@ -106,7 +106,7 @@ class NumpyReferenceDiagnoser(Diagnoser):
                 else:
                     lock.run_v, lock.run_n = v, 1
                 if v is not Verdict.UNKNOWN and lock.run_n >= cfg.confirm_ticks:
-                    lock.locked, lock.locked_conf = v, conf
+                    lock.locked, lock.locked_conf, lock.by_rule = v, conf, False
         elif not ev.n_upd[self.active_].any():
             v, conf = Verdict.N, 0.5
         else:

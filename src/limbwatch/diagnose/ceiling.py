@@ -219,12 +219,15 @@ class CeilingTest:
 
     def __init__(self, *, bin_a: float = 0.1, plateau_a: float = 0.5, min_current_a: float = 2.0,
                  min_motion_s: float = 10.0, every_s: float = 0.5, margin: float = 1.1, confirm: int = 20,
-                 plateau_below: float = 0.8, half_life_s: float | None = 3.0):
+                 plateau_below: float = 0.8, half_life_s: float | None = 3.0, over_learned: bool = True):
         if not (bin_a > 0 and plateau_a >= bin_a and min_current_a >= 0 and min_motion_s > 0 and every_s > 0
                 and margin > 0 and confirm >= 1 and 0 < plateau_below <= 1
                 and (half_life_s is None or half_life_s > 0)):
             raise ValueError("bad current ceiling settings")
         self.half_life_s = None if half_life_s is None else float(half_life_s)
+        #: the limb named here replaces one the learned isolation locked in (not one named by rules 8-9 or told by
+        #: the controller); False: it yields to every lock
+        self.over_learned = bool(over_learned)
         self.bin_a = float(bin_a)
         self.plateau_a = float(plateau_a)
         self.min_current_a = float(min_current_a)
@@ -316,7 +319,7 @@ class CeilingTest:
         return {"bin_a": self.bin_a, "plateau_a": self.plateau_a, "min_current_a": self.min_current_a,
                 "min_motion_s": self.min_motion_s, "every_s": self.every_s, "margin": self.margin,
                 "confirm": self.confirm, "plateau_below": self.plateau_below, "half_life_s": self.half_life_s,
-                "levels": None if lv is None else {
+                "over_learned": self.over_learned, "levels": None if lv is None else {
                     "channels": list(lv.channels), "cap_a": list(lv.cap_a), "level_p": list(lv.level_p), "level_r": list(lv.level_r),
                     "peak_p": list(lv.peak_p), "peak_r": list(lv.peak_r), "rate_hz": lv.rate_hz}}
 
@@ -325,7 +328,8 @@ class CeilingTest:
         t = cls(bin_a=float(d["bin_a"]), plateau_a=float(d["plateau_a"]), min_current_a=float(d["min_current_a"]),
                 min_motion_s=float(d["min_motion_s"]), every_s=float(d["every_s"]), margin=float(d["margin"]),
                 confirm=int(d["confirm"]), plateau_below=float(d["plateau_below"]),
-                half_life_s=None if d.get("half_life_s") is None else float(d["half_life_s"]))  # older: None
+                half_life_s=None if d.get("half_life_s") is None else float(d["half_life_s"]),  # older: None
+                over_learned=bool(d.get("over_learned", False)))  # older: yields to every lock
         v = d["levels"]
         if v is not None:
             lv = CeilingLevels(channels=tuple(str(c) for c in v["channels"]),

@@ -84,6 +84,9 @@ class DiagnoserConfig:
     # the evidence forgotten at this half-life (None: since the stream began), so that a motor gone weak mid-run is
     # not diluted by its intact past
     ceiling_half_life_s: float | None = 3.0
+    # the limb the ceiling names replaces one locked in by the learned isolation (the per-sample detectors, which on
+    # the A1 name the weak leg's diagonal partner), never one named by rules 8-9 or told by the controller
+    ceiling_over_learned: bool = True
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

@@ -302,7 +302,8 @@ class Diagnoser:
             return None
         rows = [(*inp, gate, _before_fault(f), f.grid.rate_hz) for f, gate, inp in got]
         test = CeilingTest(min_motion_s=cfg.ceiling_min_motion_s, margin=cfg.ceiling_margin,
-                           confirm=cfg.ceiling_confirm, half_life_s=cfg.ceiling_half_life_s).fit(rows, judged, want)
+                           confirm=cfg.ceiling_confirm, half_life_s=cfg.ceiling_half_life_s,
+                           over_learned=cfg.ceiling_over_learned).fit(rows, judged, want)
         return test if test.levels_ is not None else None
 
     # ------------------------------------------------------------------ batch pieces
@@ -441,15 +442,17 @@ class Diagnoser:
         sg = st.sig
         self._fire(sg, self.signature_.step(sg, sg.x, sg.cur2, sg.pres, self._judged_of(sg.gait), gate))
 
-    def _fire(self, rule_state, limb: Limb | None, *, unless_locked: bool = False) -> bool:
+    def _fire(self, rule_state, limb: Limb | None, *, unless_locked: bool = False, over_learned: bool = False) -> bool:
         """A rule that names one limb from its own signals (rules 8-10) fired for ``limb`` (None: it did not):
         the first time, the alarm is up and the limb is locked in (``unless_locked``: only when no verdict is
-        locked yet). True when this call locked it in."""
+        locked yet; with ``over_learned`` also when the learned isolation's run locked another limb). True when
+        this call locked it in."""
         if limb is None or rule_state.fired is not None:
             return False
         rule_state.fired = limb
         st = self._state
-        if unless_locked and st.lock.locked is not None:
+        lk = st.lock
+        if unless_locked and lk.locked is not None and (lk.by_rule or not over_learned or lk.locked.limb is limb):
             return False
         st.alarmed = True
         if not st.lock.lock_in(Verdict.of(limb), SIGNATURE_CONFIDENCE):
@@ -465,11 +468,12 @@ class Diagnoser:
         self._fire(js, self.joint_signature_.step(js, self.normaliser_.active_, gate))
 
     def _ceiling(self, gate: bool) -> None:
-        """One tick of the current ceiling (inputs already in ``ceil``); when it first fires and no verdict is
-        locked in yet (a limb named by the other rules keeps its verdict: a stump's flat current is no weak
-        motor), the alarm is up and the limb it names is locked in."""
+        """One tick of the current ceiling (inputs already in ``ceil``); when it first fires, the alarm is up and
+        the limb it names is locked in, unless a verdict is locked in already by rules 8-9 or the controller (a
+        stump's flat current is no weak motor) or, with ``over_learned`` off, by the learned isolation."""
         cs = self._state.ceil
-        if self._fire(cs, self.ceiling_.step(cs, self.normaliser_.active_, gate), unless_locked=True):
+        if self._fire(cs, self.ceiling_.step(cs, self.normaliser_.active_, gate), unless_locked=True,
+                      over_learned=self.ceiling_.over_learned):
             cs.locked = True
 
     def set_gait(self, gait: Gait | None) -> None:

@@ -38,7 +38,7 @@ def isolate(post: np.ndarray, unknown_below: float) -> tuple[Verdict, float]:
 class IsolationLock:
     """The alarmed verdict of one stream, with hysteresis: ``confirm_ticks`` gated ticks in a row lock it."""
 
-    __slots__ = ("confirm_ticks", "unknown_below", "locked", "locked_conf", "run_v", "run_n")
+    __slots__ = ("confirm_ticks", "unknown_below", "locked", "locked_conf", "run_v", "run_n", "by_rule")
 
     def __init__(self, confirm_ticks: int = 15, unknown_below: float = 0.5):
         self.confirm_ticks = confirm_ticks
@@ -49,6 +49,9 @@ class IsolationLock:
         """Forget the lock and the run of the same verdict (the stream's reset, or re-arming after an alarm)."""
         self.locked: Verdict | None = None
         self.locked_conf = 0.0
+        #: the lock came from :meth:`lock_in` (a rule that names a limb from its own signals, or the
+        #: controller having acted), not from the learned isolation's run of ticks
+        self.by_rule = False
         self.run_v: Verdict | None = None
         self.run_n = 0
 
@@ -56,8 +59,10 @@ class IsolationLock:
         """Lock ``verdict`` in now (evidence that needs no run of ticks: the loss signature, or the controller
         having acted on it), unless it is locked already; True when the lock changed."""
         if self.locked is verdict:
+            self.by_rule = True
             return False
         self.locked, self.locked_conf = verdict, float(confidence)
+        self.by_rule = True
         return True
 
     def step(self, post: np.ndarray, gate: bool, alarmed: bool, present_ok: bool) -> tuple[Verdict, float] | None:
@@ -78,7 +83,7 @@ class IsolationLock:
             else:
                 self.run_v, self.run_n = v, 1
             if v is not Verdict.UNKNOWN and self.run_n >= self.confirm_ticks:
-                self.locked, self.locked_conf = v, conf
+                self.locked, self.locked_conf, self.by_rule = v, conf, False
         return v, conf
 
 
