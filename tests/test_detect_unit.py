@@ -96,7 +96,9 @@ def test_score_one_matches_batch(paper, data):
     _, (_, _, test) = data
     x = test[0].limb_values(Limb.RB)[:5]
     m = paper.models_[Limb.RB]
-    np.testing.assert_allclose([m.score_one(v) for v in x], m.anomaly_score(x), rtol=1e-5)  # float32 BLAS order
+    # float32, and the BLAS orders one row and a batch differently: the residual x - x_hat carries ~1e-7 of the
+    # scaled input (~1), so a squared-residual score ~1e-4 differs by a few 1e-9 (seen on one CPU: 2.8e-9)
+    np.testing.assert_allclose([m.score_one(v) for v in x], m.anomaly_score(x), rtol=1e-5, atol=1e-8)
 
 
 def test_training_history_and_architecture(paper):
