@@ -71,6 +71,23 @@ def test_malformed_manifest_names_the_row(tmp_path, extra, message):
         load_dataset(tmp_path, cache=False)
 
 
+@pytest.mark.parametrize("value, message", [("abc", r"weak_limited_s 'abc' is not a number"),
+                                            ("-1", r"weak_limited_s -1\.0 is negative")])
+def test_a_bad_weak_ground_truth_names_the_row(tmp_path, value, message):
+    """The simulator's ``weak_limited_s`` column (seconds a weak motor clipped) must be a number >= 0."""
+    _manifest_dataset(tmp_path)
+    lines = (tmp_path / "manifest.csv").read_text().splitlines()
+    out = [lines[0] + ",fault,weak_limited_s"] + [ln + ",," for ln in lines[1:]]
+    out.append("d.txt,LB,4,,,,,weak," + value)
+    (tmp_path / "manifest.csv").write_text("\n".join(out) + "\n")
+    with pytest.raises(DatasetError, match=r"manifest\.csv:5: row 5: " + message):
+        load_dataset(tmp_path, cache=False)
+    out[-1] = "d.txt,LB,4,,,,,weak,1.25"
+    (tmp_path / "manifest.csv").write_text("\n".join(out) + "\n")
+    info = {i.path.name: i for i in load_dataset(tmp_path, cache=False)}
+    assert info["d.txt"].meta["weak_limited_s"] == "1.25" and info["a.txt"].meta["weak_limited_s"] == ""
+
+
 def test_manifest_without_condition_column(tmp_path):
     (tmp_path / "manifest.csv").write_text("file,trial\na.txt,1\n")
     with pytest.raises(DatasetError, match=r"manifest\.csv:1: .*'condition'"):

@@ -172,6 +172,9 @@ def read_manifest(path: str | Path) -> list[TrialInfo]:
         if fault is not None and (condition is None or condition.is_intact):
             raise DatasetError(f"row {row}: fault_time_ms is set but the condition is {cond_text or 'empty'}",
                                path=path, line=row)
+        limited = _parse_optional_float(get.get("weak_limited_s", ""), "weak_limited_s", path, row)
+        if limited is not None and limited < 0:
+            raise DatasetError(f"row {row}: weak_limited_s {limited} is negative", path=path, line=row)
         meta = {c: get[c] for c in cols if c not in ("file", "condition", "trial", "fault_time_ms")}
         infos.append(TrialInfo(path=fpath, condition=condition, fault_time_ms=fault,
                                trial_id=get.get("trial", ""), meta=meta, row=row))
