@@ -58,11 +58,10 @@ class IsolationLock:
     def lock_in(self, verdict: Verdict, confidence: float) -> bool:
         """Lock ``verdict`` in now (evidence that needs no run of ticks: the loss signature, or the controller
         having acted on it), unless it is locked already; True when the lock changed."""
+        self.by_rule = True
         if self.locked is verdict:
-            self.by_rule = True
             return False
         self.locked, self.locked_conf = verdict, float(confidence)
-        self.by_rule = True
         return True
 
     def step(self, post: np.ndarray, gate: bool, alarmed: bool, present_ok: bool) -> tuple[Verdict, float] | None:

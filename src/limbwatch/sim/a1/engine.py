@@ -314,8 +314,7 @@ class _WeakTruth:
         if j is None or limit_scale[j] >= 1.0:
             return
         self.on += 1
-        self.limited += int(abs(tau_cmd[j]) / mot.A1_MOTOR.joint_torque_per_amp
-                            > mot.A1_MOTOR.current_limit_a * limit_scale[j])
+        self.limited += int(mot.driver_clips(tau_cmd[j], limit_scale[j]))
 
     def fields(self) -> dict:
         if self.joint is None:

@@ -68,6 +68,17 @@ class A1MotorParams:
 A1_MOTOR = A1MotorParams()
 
 
+def driver_limit_a(current_limit_scale=1.0, params: A1MotorParams = A1_MOTOR) -> np.ndarray:
+    """The driver's current limit (A) per joint: the stall current times ``current_limit_scale``."""
+    return params.current_limit_a * np.asarray(current_limit_scale, dtype=float)
+
+
+def driver_clips(tau_cmd_nm, current_limit_scale=1.0, params: A1MotorParams = A1_MOTOR) -> np.ndarray:
+    """Where the driver clips the current command of :func:`motor_step` at its limit (the torque asks more)."""
+    return np.abs(np.asarray(tau_cmd_nm, dtype=float)) / params.joint_torque_per_amp \
+        > driver_limit_a(current_limit_scale, params)
+
+
 def motor_step(tau_cmd_nm, omega_rad_s, *, battery_v=BATTERY_V, current_limit_scale=1.0, strength=1.0,
                params: A1MotorParams = A1_MOTOR):
     """``(current_A, torque_Nm)`` per joint for commanded torques at joint speeds ``omega``.
@@ -79,7 +90,7 @@ def motor_step(tau_cmd_nm, omega_rad_s, *, battery_v=BATTERY_V, current_limit_sc
     omega = np.asarray(omega_rad_s, dtype=float)
     kg = params.joint_torque_per_amp
     r = params.resistance_ohm
-    i_max = params.current_limit_a * np.asarray(current_limit_scale, dtype=float)
+    i_max = driver_limit_a(current_limit_scale, params)
     i_cmd = np.minimum(np.maximum(tau_cmd / kg, -i_max), i_max)
     emf = kg * omega  # k_e * G * omega (k_e = k_t in SI)
     v = np.minimum(np.maximum(i_cmd * r + emf, -battery_v), battery_v)
