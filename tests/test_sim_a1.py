@@ -216,6 +216,39 @@ def test_lower_leg_gone_unloads_the_knee(runs):
     assert _rms(_gait(r, Limb.RF, "thigh_tau_Nm")) < 0.25 * _rms(_gait(runs["intact"], Limb.RF, "thigh_tau_Nm"))
 
 
+@pytest.mark.parametrize("kind", [None, FaultKind.LOWER, FaultKind.LOST])
+def test_a_gone_calf_takes_the_knee_stop_with_it(kind):
+    # The URDF's knee limit (-0.916 rad) is the calf's stop against the thigh: an intact knee pushed
+    # to straighten stays at it; with the calf gone (lower leg or whole leg) the motor turns past it.
+    import pybullet as p
+
+    from limbwatch.sim.a1.gait import GaitParams, stand_pose
+    from limbwatch.sim.a1.robot import JOINT_LIMITS_RAD, A1Robot
+
+    cid = p.connect(p.DIRECT)
+    try:
+        robot = A1Robot(p, cid, friction=0.8, stand_q=stand_pose(GaitParams()))
+        p.resetBasePositionAndOrientation(robot.body, (0, 0, 1.0), (0, 0, 0, 1), physicsClientId=cid)
+        p.createConstraint(robot.body, -1, -1, -1, p.JOINT_FIXED, (0, 0, 0), (0, 0, 0), (0, 0, 1.0),
+                           physicsClientId=cid)  # held in the air: no ground contact
+        if kind is not None:
+            robot.apply_fault(Limb.RF, kind)
+        tau = np.zeros(12)
+        tau[2] = 2.0  # FR knee: towards straight
+        for _ in range(400):
+            robot.apply_torques(tau)
+            robot.step()
+        q, _ = robot.joint_state()
+    finally:
+        p.disconnect(cid)
+    stop = JOINT_LIMITS_RAD["calf"][1]
+    if kind is None:
+        assert q[2] == pytest.approx(stop, abs=0.02)
+    else:
+        assert q[2] > stop + 0.5
+    assert q[5] < stop + 0.02  # the other knees keep their stop (FL)
+
+
 def test_midrun_lock_is_at_the_angle_of_the_moment():
     spec = A1TrialSpec(0, limb=Limb.LF, fault=FaultKind.LOCKED, fault_joint="calf", fault_time_s=1.0,
                        **{**BASE, "gait_s": 2.0})

@@ -10,6 +10,11 @@ Faults change the plant, never the logging:
 * ``lost``: the leg below the hip (thigh, calf and foot links) is gone: those links
   get a negligible mass and no collision; the thigh and calf motors turn unloaded.
 * ``lower``: the lower leg (calf and foot) is gone; the thigh link stays.
+
+  A gone link's joint loses its URDF limit too: a URDF joint limit is the stop of the child
+  link against its parent (the calf against the thigh at -0.916 rad), and with the child gone
+  nothing stops the motor's output. Kept, the limit pinned an unloaded stump at the stop with
+  its motor at 33.5 N·m whenever the gait asked it to reach for the ground (docs/simulator.md).
 * ``locked``: one joint seized at its angle of the moment (a jammed gearbox): a
   stiff position constraint holds it whatever its motor does.
 * ``weak``: one motor's current (torque) limit at 30-50 % (the motor model's job,
@@ -41,6 +46,8 @@ LOST_LINK_MASS_KG = 0.02
 LOST_LINK_INERTIA = (2e-3, 2e-3, 2e-3)
 #: A seized joint's holding torque (N·m): far above any motor's.
 LOCK_FORCE_NM = 500.0
+#: A gone link's joint limit (rad): wide enough never to be reached, i.e. none.
+FREE_JOINT_LIMIT_RAD = 1e3
 
 
 @dataclass(frozen=True)
@@ -131,6 +138,10 @@ class A1Robot:
             p.changeDynamics(self.body, link, mass=LOST_LINK_MASS_KG, localInertiaDiagonal=LOST_LINK_INERTIA,
                              physicsClientId=cid)
             p.setCollisionFilterGroupMask(self.body, link, 0, 0, physicsClientId=cid)
+            if p.getJointInfo(self.body, link, physicsClientId=cid)[2] == p.JOINT_REVOLUTE:
+                # the stop was the child link's against its parent: gone with it
+                p.changeDynamics(self.body, link, jointLowerLimit=-FREE_JOINT_LIMIT_RAD,
+                                 jointUpperLimit=FREE_JOINT_LIMIT_RAD, physicsClientId=cid)
 
     def apply_fault(self, limb: Limb, kind: FaultKind, joint: str | None = None) -> None:
         """Break ``limb`` now. ``joint`` (hip, thigh or calf) for ``locked`` and ``weak``."""
