@@ -36,6 +36,15 @@ def _cell(text: str) -> str:
     return str(text).replace("\\|", "|").replace("|", "\\|")
 
 
+def _other_machine(splice: dict, meta: dict) -> str:
+    """`` on <cpu>, <n> cores`` when a re-run's machine is not the one the header names (older records
+    kept no machine: nothing)."""
+    m, main = splice.get("machine"), meta["machine"]
+    if not m or (m["cpu"], m["cores"]) == (main["cpu"], main["cores"]):
+        return ""
+    return f" on {m['cpu']}, {m['cores']} cores"
+
+
 def render(sections: list[Section], meta: dict) -> str:
     out = [
         "# limbwatch benchmarks",
@@ -44,9 +53,9 @@ def render(sections: list[Section], meta: dict) -> str:
         f"({meta['wall_s']:.0f} s).",
         "",
         *[line for s in meta.get("spliced", []) for line in (
-            f"Re-run alone on {s['date']} ({s['wall_s']:.0f} s, `python benchmarks/run.py --splice "
-            f"--only {' '.join(s['modules'])}`): {', '.join(f'*{t}*' for t in s['titles'])}; every comparison "
-            "in a section is still from one run.", "")],
+            f"Re-run alone on {s['date']}{_other_machine(s, meta)} ({s['wall_s']:.0f} s, `python benchmarks/run.py "
+            f"--splice --only {' '.join(s['modules'])}`): {', '.join(f'*{t}*' for t in s['titles'])}; every "
+            "comparison in a section is still from one run.", "")],
         f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores, Python "
         f"{meta['machine']['python']}, {meta['machine']['platform']}. The machine is shared and noisy: "
         "every timing is the median of repeats, *spread* is the range of the repeats relative to the median.",
@@ -87,7 +96,8 @@ def _splice(old_json: Path, new: list[Section], meta: dict, modules: list[str]) 
     rerun = {s.title for s in new}
     kept = [{**x, "titles": [t for t in x["titles"] if t not in rerun]} for x in m.get("spliced", [])]
     m["spliced"] = [x for x in kept if x["titles"]] + [
-        {"date": meta["date"], "wall_s": meta["wall_s"], "modules": list(modules), "titles": [s.title for s in new]}]
+        {"date": meta["date"], "wall_s": meta["wall_s"], "modules": list(modules), "titles": [s.title for s in new],
+         **({"machine": meta["machine"]} if "machine" in meta else {})}]
     return merged, m
 
 

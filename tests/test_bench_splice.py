@@ -36,7 +36,13 @@ def test_splice_replaces_the_rerun_section_keeps_the_others_and_says_so(tmp_path
     (tmp_path / "B.json").write_text(json.dumps({"meta": meta, "sections": [
         {"title": s.title, "rows": [r.__dict__ for r in s.rows], "notes": s.notes,
          "tables": [{"caption": c, "header": h, "rows": r} for c, h, r in s.tables]} for s in secs]}))
-    secs3, meta3 = _splice(tmp_path / "B.json", [new_b], {"date": "2026-03-03 00:00 UTC", "wall_s": 1.0}, ["bench_b"])
+    other = {"cpu": "d", "cores": 2, "python": "3.11", "platform": "p"}
+    secs3, meta3 = _splice(tmp_path / "B.json", [new_b], {"date": "2026-03-03 00:00 UTC", "wall_s": 1.0,
+                                                          "machine": other}, ["bench_b"])
     assert [s.title for s in secs3] == ["A", "B", "C"]
     assert [(x["date"], x["titles"]) for x in meta3["spliced"]] == [
         ("2026-02-02 00:00 UTC", ["C"]), ("2026-03-03 00:00 UTC", ["B"])]
+    # a re-run on another machine says which; one on the header's machine (or with no record) does not
+    md3 = render(secs3, meta3)
+    assert "Re-run alone on 2026-03-03 00:00 UTC on d, 2 cores (1 s" in md3
+    assert "Re-run alone on 2026-02-02 00:00 UTC (5 s" in md3
