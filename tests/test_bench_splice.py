@@ -46,3 +46,6 @@ def test_splice_replaces_the_rerun_section_keeps_the_others_and_says_so(tmp_path
     md3 = render(secs3, meta3)
     assert "Re-run alone on 2026-03-03 00:00 UTC on d, 2 cores (1 s" in md3
     assert "Re-run alone on 2026-02-02 00:00 UTC (5 s" in md3
+    secs4, meta4 = _splice(tmp_path / "B.json", [new_b], {"date": "2026-04-04 00:00 UTC", "wall_s": 2.0,
+                                                          "machine": meta["machine"]}, ["bench_b"])
+    assert "Re-run alone on 2026-04-04 00:00 UTC (2 s" in render(secs4, meta4)
