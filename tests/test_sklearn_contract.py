@@ -59,9 +59,11 @@ def test_scikit_learn_estimator_checks(estimator, check):
 def split(tmp_path_factory):
     from helpers import synthetic_split
 
+    # three trials per lost limb: the 60:20:20 split by trial then puts one of each in the test part (with two,
+    # `_allocate(2)` gives [1, 1, 0] and the quality checks below would see no fault at all)
     return synthetic_split(tmp_path_factory.mktemp("sk") / "data", seed=5, duration_s=8.0,
-                           trials_per_condition={Condition.N: 4, Condition.LF: 2, Condition.RF: 2,
-                                                 Condition.LB: 2, Condition.RB: 2})[1]
+                           trials_per_condition={Condition.N: 4, Condition.LF: 3, Condition.RF: 3,
+                                                 Condition.LB: 3, Condition.RB: 3})[1]
 
 
 def test_sample_estimators_follow_the_outlier_conventions():
@@ -139,8 +141,8 @@ def test_pyod_estimator_in_a_pipeline_drops_in(split):
         sc, st = pooled[limb]
         fault = st == np.int8(list(Condition).index(Condition.of(limb)))
         intact = st == 0
-        if fault.any():
-            assert np.median(sc[fault]) > np.median(sc[intact])
+        assert fault.any() and intact.any(), limb  # the test part holds the limb's loss and intact trials
+        assert np.median(sc[fault]) > np.median(sc[intact]), limb
 
 
 def test_scikit_learn_isolation_forest_drops_in_with_per_limb_seeds(split):
@@ -213,8 +215,8 @@ def _faulty_limbs_stand_out(det, test) -> None:
     for limb in det.limbs_:
         sc, st = pooled[limb]
         fault = st == np.int8(list(Condition).index(Condition.of(limb)))
-        if fault.any():
-            assert np.median(sc[fault]) > np.median(sc[st == 0]), limb
+        assert fault.any() and (st == 0).any(), limb  # the test part holds the limb's loss and intact trials
+        assert np.median(sc[fault]) > np.median(sc[st == 0]), limb
 
 
 @pytest.mark.parametrize("label", ["pyod.IForest", "pyod.ECOD", "river.HalfSpaceTrees"])
