@@ -242,6 +242,7 @@ def test_a_motor_gone_weak_mid_run_is_named_only_when_the_past_is_forgotten():
                 for c in (_noisy_sines(rng, T) for _ in range(6))]
     judged = _noisy_sines(rng, T)
     judged[onset:, Limb.RF.code, 0] = np.minimum(judged[onset:, Limb.RF.code, 0], 8.0)
+    fresh_intact = [_noisy_sines(rng, T) for _ in range(4)]
     first = {}
     for hl in (None, 3.0):
         ct = CeilingTest(half_life_s=hl).fit(fit_rows, np.ones(4, bool), ["current_A"])
@@ -258,8 +259,8 @@ def test_a_motor_gone_weak_mid_run_is_named_only_when_the_past_is_forgotten():
                                    np.asarray(lv.cap_a), np.asarray(lv.level_p), np.asarray(lv.level_r), ct.confirm,
                                    ct.n_bins)
         assert (ft, fl) == ((-1, -1) if fired is None else (fired[0], fired[1].code))
-        # and no intact trial it was fitted on fires
-        for c, *_ in fit_rows:
+        # and no fresh intact trial (drawn after the judged one: never fitted on) fires
+        for c in fresh_intact:
             assert ceiling_run(c, np.ones((T, 4), bool), np.ones(T, bool), np.ones(4, bool), *ct._args(60.0),
                                np.asarray(lv.cap_a), np.asarray(lv.level_p), np.asarray(lv.level_r), ct.confirm,
                                ct.n_bins)[2] == -1

@@ -170,10 +170,12 @@ def test_classifier_alone(kind):
     X, y = _blobs()
     clf = EvidenceClassifier(kind, mlp_epochs=200).fit(X, y)
     assert clf.classes_ == [Verdict.N, Verdict.of(Limb.from_code(0)), Verdict.of(Limb.from_code(2))]
-    llr = clf.llr(X, clip=10.0)
-    assert np.mean(llr[y == 0] < 0) > 0.95 and np.mean(llr[y > 0] > 0) > 0.95
-    iso = clf.isolated_limbs(X[y > 0])
-    assert np.mean(iso + 1 == y[y > 0]) > 0.95
+    # judged on fresh draws of the same blobs (another seed): samples the fit never saw
+    Xh, yh = _blobs(seed=1)
+    llr = clf.llr(Xh, clip=10.0)
+    assert np.mean(llr[yh == 0] < 0) > 0.95 and np.mean(llr[yh > 0] > 0) > 0.95
+    iso = clf.isolated_limbs(Xh[yh > 0])
+    assert np.mean(iso + 1 == yh[yh > 0]) > 0.95
     again = EvidenceClassifier.from_state(clf.classes_, clf.coef_, clf.intercept_, clf.feat_mean_,
                                           clf.feat_scale_, clf.hidden_)
     np.testing.assert_array_equal(again.logits(X), clf.logits(X))
