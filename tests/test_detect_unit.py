@@ -133,10 +133,21 @@ def test_training_without_fault_trials(tmp_path):
     ds = load_dataset(root)
     val = dataset_features(ds, split_trials(ds.labeled(), seed=0).val)
     pooled = det.pooled_scores(val)
+    # fresh intact trials (another seed) that neither the fit nor the threshold saw
+    fresh_root = write_synthetic_dataset(tmp_path / "fresh", seed=40, trials_per_condition={Condition.N: 4},
+                                         duration_s=10.0)
+    fds = load_dataset(fresh_root)
+    fresh = det.pooled_scores(dataset_features(fds, fds.labeled()))
+    target = det.threshold_rule.target_false_alarm_rate
     for lb, c in det.thresholds_.items():
         assert c.rule == "target_false_alarm_rate" and c.n_val_fault == 0
         s, st = pooled[lb]
-        assert np.mean(s[st == STATE_INDEX[Condition.N]] > c.threshold) <= det.threshold_rule.target_false_alarm_rate
+        # the rule itself: on the validation trials it was set on, at most the target
+        assert np.mean(s[st == STATE_INDEX[Condition.N]] > c.threshold) <= target
+        # held out: measured 0.061-0.093 per limb (target 0.05; one validation trial sets it); the bound is
+        # 3x the target, 0.057 above the worst measured limb
+        s, st = fresh[lb]
+        assert np.mean(s[st == STATE_INDEX[Condition.N]] > c.threshold) <= 3 * target, lb
 
 
 # ------------------------------------------------------------------------------ bundle errors

@@ -179,20 +179,29 @@ def test_intact_only_threshold_follows_the_false_alarm_target(intact_and_faults)
     from limbwatch.detect.registry import get_detector_class
     from limbwatch.diagnose.unlabeled import IntactCalibration, calibrate_intact, cusum_max_trace
 
-    train, _ = intact_and_faults
+    train, test = intact_and_faults
     ds = load_dataset(train)
     feats = dataset_features(ds, ds.labeled())
+    tds = load_dataset(test)
+    unseen = [f for f in dataset_features(tds, tds.labeled()) if f.condition.is_intact]  # seed 32: no fit saw them
     cls = get_detector_class("winstats")
     det = cls(cls.quick_config()).fit(feats[:6], feats[6:])
-    hs = []
+    hs, peaks = [], []
     for target in (10.0, 1.0, 0.1):
         d = calibrate_intact(det, feats[6:], calibration=IntactCalibration(target))
         hs.append(d.h_)
-        # never alarms on its own calibration trials
+        # the rule: never alarms on its own calibration trials
         for f in feats[6:]:
             s, g = cusum_max_trace(d, f)
             assert s[g].max(initial=0.0) < d.h_
+        # held out: the six unseen intact trials (1 min of gait) at 1 and 0.1 false alarms per hour alarm none
+        # (measured peaks 0.62 and 0.52 of the level; 0.79 at 10/h)
+        peak = max(float(cusum_max_trace(d, f)[0][cusum_max_trace(d, f)[1]].max(initial=0.0)) for f in unseen)
+        peaks.append(peak / d.h_)
+        if target <= 1.0:
+            assert peak < d.h_, f"target {target}/h: an unseen intact trial reached {peak / d.h_:.2f} h"
     assert hs[0] <= hs[1] <= hs[2] and hs[0] < hs[2]
+    print("unseen intact peak / h per target:", [round(x, 3) for x in peaks])
 
 
 def test_train_cli_intact_only_flag_ignores_fault_trials(intact_and_faults, tmp_path, capsys):

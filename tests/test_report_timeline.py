@@ -32,7 +32,7 @@ def synth(tmp_path_factory):
     root = write_synthetic_dataset(base / "data", seed=7,
                                    trials_per_condition={Condition.N: 6, Condition.LF: 3, Condition.RF: 3,
                                                          Condition.LB: 3, Condition.RB: 3},
-                                   midrun_per_fault=2, duration_s=10.0)
+                                   midrun_per_fault=3, duration_s=10.0)  # 3: one mid-run per limb in the test part
     model = base / "iforest"
     train_model(root, model, model="iforest", seed=0, log=lambda m: None)
     ds = load_dataset(root)
@@ -164,7 +164,13 @@ def test_trial_timeline_of_a_midrun_fault(synth):
     from limbwatch.workflow.model import read_diagnoser
 
     diag = read_diagnoser(synth.model)
-    f = next(f for f in synth.test + synth.val if f.info.is_midrun)
+    midrun = [f for f in synth.test if f.info.is_midrun]  # the test part: no fit or calibration saw them
+    assert {f.condition.value for f in midrun} == {"LF", "RF", "LB", "RB"}
+    for f in midrun:
+        _check_midrun_timeline(diag, f)
+
+
+def _check_midrun_timeline(diag, f):
     a, d = trial_timeline(diag, f)
     g = f.grid
     assert d.fault_time_s == pytest.approx((f.info.fault_time_ms - g.t0_ms) / 1000.0)
