@@ -104,13 +104,19 @@ def _monitor(model: Path, capture: Path, jsonl: str) -> subprocess.CompletedProc
 
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 64 KiB tmpfs, nearly full (root can mount one); None where mounting is not allowed."""
+    """A 64 KiB tmpfs, nearly full (root can mount one). Where mounting is not allowed the test is skipped,
+    said so, and under CI (which runs as root) that is a failure: the "events intact" half must run there."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
-                      capture_output=True).returncode != 0:
-        yield None
-        return
+    try:
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True,
+                              text=True)
+        why = done.stderr.strip() if done.returncode else ""
+    except FileNotFoundError as exc:  # no mount(8)
+        why = str(exc)
+    if why:
+        assert not os.environ.get("CI"), f"CI is set and a tmpfs cannot be mounted: {why}"
+        pytest.skip(f"cannot mount a small tmpfs here: {why}")
     try:
         (mnt / "filler").write_bytes(b"\0" * (64 - 4) * 1024)  # 4 KiB left: some events fit, then the disk is full
         yield mnt
@@ -118,13 +124,12 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
 
-def test_monitor_jsonl_on_a_full_disk_stops_clearly_with_the_events_so_far_intact(tiny_model, tmp_path, small_disk):
-    """Real ENOSPC: a small tmpfs when the test may mount one (root), else /dev/full (every write
-    fails with ENOSPC; then there are no earlier events to check)."""
+def _full_disk_run(model: Path, tmp_path: Path, target: str) -> int:
+    """The monitor writing its events to ``target`` until ENOSPC: the one clear error, the exit code, and
+    every event printed; returns how many events were written before the one that did not fit."""
     capture = tmp_path / "capture.txt"
     _capture(capture)
-    target = str(small_disk / "events.jsonl") if small_disk is not None else "/dev/full"
-    done = _monitor(tiny_model, capture, target)
+    done = _monitor(model, capture, target)
     assert done.returncode == 1, done.stderr
     err = [ln for ln in done.stderr.splitlines() if ln.startswith("limbwatch: error:")]
     assert len(err) == 1 and "Traceback" not in done.stderr
@@ -132,12 +137,23 @@ def test_monitor_jsonl_on_a_full_disk_stops_clearly_with_the_events_so_far_intac
     n = int(err[0].split("cannot write event ")[1].split(":")[0]) - 1
     printed = [ln for ln in done.stdout.splitlines() if ln.strip()]
     assert len(printed) == n + 1  # the event that did not fit was printed, not written
-    if small_disk is not None:
-        raw = Path(target).read_bytes()
-        assert raw.endswith(b"\n")
-        written = [json.loads(ln) for ln in raw.decode().splitlines()]
-        assert len(written) == n > 10
-        assert all(e["event"] in ("verdict", "sensor_fault") for e in written)
+    return n
+
+
+def test_monitor_jsonl_on_dev_full_stops_clearly(tiny_model, tmp_path):
+    """/dev/full: every write fails with ENOSPC (no earlier events to check)."""
+    assert _full_disk_run(tiny_model, tmp_path, "/dev/full") == 0
+
+
+def test_monitor_jsonl_on_a_full_disk_stops_clearly_with_the_events_so_far_intact(small_disk, tiny_model, tmp_path):
+    """Real ENOSPC on a small tmpfs: some events fit, then the disk is full; the ones written are whole."""
+    target = str(small_disk / "events.jsonl")
+    n = _full_disk_run(tiny_model, tmp_path, target)
+    raw = Path(target).read_bytes()
+    assert raw.endswith(b"\n")
+    written = [json.loads(ln) for ln in raw.decode().splitlines()]
+    assert len(written) == n > 10
+    assert all(e["event"] in ("verdict", "sensor_fault") for e in written)
 
 
 def test_monitor_jsonl_on_an_unwritable_path_is_bad_usage(tiny_model, tmp_path):
