@@ -233,4 +233,92 @@ def test_default_model_names_the_held_out_quick_trials(default_model, quick_data
         if truth[r["file"]] == "N":
             assert r["verdict"] == "N", r
         right += r["verdict"] == truth[r["file"]]
+    print(f"\nheld-out trials named right: {right} of {len(out)}")
     assert right >= guess_floor(len(out), p=0.2), f"{right} of {len(out)} held-out trials named right"
+
+# ------------------------------------------------------------------ refusals of a consistently re-sealed folder
+def _reseal(folder, edit) -> None:
+    """Apply ``edit`` to ``bundle.json``'s content and write it back with a consistent content hash: what a user
+    (or a tool) that rewrites the file properly produces; only the checks past the hash can refuse it."""
+    from limbwatch.detect.bundle import BUNDLE_JSON, _seal, read_bundle_json
+
+    meta = read_bundle_json(folder)
+    edit(meta)
+    (folder / BUNDLE_JSON).write_text(json.dumps(_seal(meta), indent=1, sort_keys=True) + "\n")
+
+
+def test_a_resealed_bundle_naming_an_unknown_model_is_refused_naming_the_file(saved_model):
+    from limbwatch.detect.bundle import load_bundle, read_bundle_json
+    from limbwatch.errors import ModelError
+
+    _reseal(saved_model, lambda m: m.update(model="nosuchmodel"))
+    read_bundle_json(saved_model)  # the hash is consistent
+    with pytest.raises(ModelError, match=r"m/bundle\.json: unknown model 'nosuchmodel'"):
+        load_bundle(saved_model)
+    with pytest.raises(ModelError, match=r"m/bundle\.json"):
+        read_diagnoser(saved_model)
+
+
+@pytest.mark.parametrize("how", ["drop_row", "transpose", "flatten", "missing", "int32"])
+def test_resealed_weights_of_the_wrong_shape_are_refused_naming_the_file(saved_model, how):
+    """Every array of the weights file in turn, rewritten with another shape (or dtype, or gone), and listed
+    in ``bundle.json`` with its new sha256 and size: a ModelError naming the folder's bundle, never a
+    NumPy error or a model that scores garbage."""
+    import hashlib
+
+    from safetensors.numpy import load as st_load, save as st_save
+
+    from limbwatch.detect.bundle import WEIGHTS, load_bundle
+    from limbwatch.errors import ModelError
+
+    wpath = saved_model / WEIGHTS
+    arrays = st_load(wpath.read_bytes())
+    assert arrays
+    for name in sorted(arrays):
+        bad = dict(arrays)
+        a = arrays[name]
+        if how == "drop_row":
+            bad[name] = a[:-1] if len(a) > 1 else np.zeros((0,) + a.shape[1:], a.dtype)
+        elif how == "transpose":
+            if a.ndim < 2 or a.shape[0] == a.shape[1]:
+                continue
+            bad[name] = np.ascontiguousarray(a.T)
+        elif how == "flatten":
+            if a.ndim < 2:
+                bad[name] = a.reshape(1, -1)
+            else:
+                bad[name] = a.reshape(-1)
+        elif how == "missing":
+            del bad[name]
+        else:
+            bad[name] = a.astype(np.int32)
+        raw = st_save(bad)
+        wpath.write_bytes(raw)
+        _reseal(saved_model, lambda m: m["files"].update({WEIGHTS: {"sha256": hashlib.sha256(raw).hexdigest(),
+                                                                    "bytes": len(raw)}}))
+        with pytest.raises(ModelError, match=rf"{saved_model}"):
+            load_bundle(saved_model)
+    wpath.write_bytes(st_save(arrays))
+
+
+def test_a_resealed_diagnoser_json_of_another_model_or_version_is_refused_naming_the_file(saved_model):
+    from limbwatch.detect.bundle import attach_file
+    from limbwatch.errors import ModelError
+
+    path = saved_model / "diagnoser.json"
+    good = json.loads(path.read_text())
+    for key, value, words in (("model", "iforest", r"made for model 'iforest', the bundle holds 'pca'"),
+                              ("format_version", 99, r"format version 99"),
+                              ("format", "something-else", r"not a limbwatch diagnoser file")):
+        d = dict(good, **{key: value})
+        attach_file(saved_model, "diagnoser.json", (json.dumps(d, indent=1, sort_keys=True) + "\n").encode())
+        with pytest.raises(ModelError, match=rf"m/diagnoser\.json: {words}"):
+            read_diagnoser(saved_model)
+    # a state of another shape (the normaliser of a robot with other limbs), consistently listed
+    d = json.loads(json.dumps(good))
+    st = d["state"]
+    bad_key = next(k for k in sorted(st) if isinstance(st[k], list) and st[k])
+    st[bad_key] = st[bad_key][:-1]
+    attach_file(saved_model, "diagnoser.json", (json.dumps(d, indent=1, sort_keys=True) + "\n").encode())
+    with pytest.raises(ModelError, match=r"m/diagnoser\.json"):
+        read_diagnoser(saved_model)
