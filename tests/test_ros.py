@@ -22,7 +22,7 @@ from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
 from limbwatch.logs import parse_log_bytes, read_log
 from limbwatch.profiles import ProfileError, load_profile, shipped_profiles
 from limbwatch.readers import read_any, read_joint_csv, write_joint_csv
-from limbwatch.trial import Trial
+from limbwatch.trial import LimbRecords, Trial
 
 SAMPLE = Path(__file__).resolve().parent.parent / "src" / "limbwatch" / "data" / "sample_trial.txt"
 VALUE_KEYS = {"score", "threshold", "confidence", "verdict", "fault", "recovery_gait"}
@@ -549,3 +549,68 @@ def test_diagnostics_carry_the_fault_kind_and_its_recovery_gait():
     assert vals["fault"] == "lost|lower" and vals["recovery_gait"] == "tripod_no_RB"
     ok = statuses(Snapshot(time_ms=0.0, verdict=Verdict.N, confidence=0.9, thresholds=thr))
     assert ok[0]["level"] == OK and {v["key"]: v["value"] for v in ok[0]["values"]}["fault"] == ""
+
+
+# ------------------------------------------------------------------------------------------- the A1's bag
+def _a1_trial(seed: int = 3) -> Trial:
+    """A synthetic A1 log (the `a1` profile's channels: q, dq, tau and current per motor) whose torque and
+    current differ everywhere, so that a reader giving one for the other is seen."""
+    prof = load_profile("a1")
+    rng = np.random.default_rng(seed)
+    n = 400
+    t = np.round(np.arange(n) * 2.0, 3)  # 500 Hz
+    records = {}
+    for lb in ARRAY_ORDER:
+        cols = []
+        for _role in prof.roles:
+            q = 0.3 * np.sin(2 * np.pi * 2.0 * t / 1000 + lb.code) + 0.01 * rng.standard_normal(n)
+            tau = 5.0 * np.cos(2 * np.pi * 2.0 * t / 1000 + lb.code) + 0.1 * rng.standard_normal(n)
+            cols += [q, np.gradient(q, t / 1000), tau, 1.0 + 3.0 * np.abs(tau)]
+        records[lb] = LimbRecords(t.copy(), np.column_stack(cols))
+    return Trial(records=records, channels=prof.channels, motion=prof.motion)
+
+
+def test_an_a1_bag_carries_the_torque_as_effort_and_no_current(tmp_path):
+    """A JointState message has one effort per joint: the A1's bag holds tau (N m) there, and its winding
+    current (source "none" in a1.toml) is in the joint CSV only, never read back as torque or written as effort."""
+    from limbwatch.profiles import ProfileError
+
+    trial = _a1_trial()
+    prof = load_profile("a1")
+    assert [s.channel.name for s in prof.sources if s.field == "none"] == ["hip_current_A", "thigh_current_A",
+                                                                            "calf_current_A"]
+    bag = write_joint_bag(trial, tmp_path / "a1bag", profile="a1")
+    msgs = list(read_bag_messages(bag))
+    assert msgs and all(len(m.effort) == 12 for m in msgs)
+    for profile in ("a1", None):  # named, and found from the joint names
+        got = read_any(bag, profile=profile)
+        names = [c.name for c in got.channels]
+        assert names == ["hip_q_rad", "hip_dq_radps", "hip_tau_Nm", "thigh_q_rad", "thigh_dq_radps", "thigh_tau_Nm",
+                         "calf_q_rad", "calf_dq_radps", "calf_tau_Nm"], names
+        src_names = [c.name for c in trial.channels]
+        for lb in ARRAY_ORDER:
+            want = trial.records[lb].values[:, [src_names.index(nm) for nm in names]]
+            np.testing.assert_array_equal(got.records[lb].values, want)  # tau is tau, not the current
+    # the joint CSV keeps all four channels per motor
+    write_joint_csv(trial, tmp_path / "a1.csv", profile="a1")
+    back = read_joint_csv(tmp_path / "a1.csv", profile="a1")
+    assert [c.name for c in back.channels] == [c.name for c in trial.channels]
+    for lb in ARRAY_ORDER:
+        np.testing.assert_allclose(back.records[lb].values, trial.records[lb].values, rtol=0, atol=1e-6)
+    # a profile that maps two channels of a joint to one JointState field is refused, naming the key
+    path = tmp_path / "two.toml"
+    path.write_text(_profile_text(head='name = "bot"\nrate_hz = 100\n[motion]\nchannel = "knee_dq"\n'
+                                       'rms_threshold = 1.0\n[joints.knee]\nchannels = [{ name = "dq", source = '
+                                       '"velocity", unit = "rad/s" }, { name = "tau", source = "effort", unit = "N m" }'
+                                       ', { name = "i", source = "effort", unit = "A" }]\n'))
+    with pytest.raises(ProfileError, match=r"two\.toml.*joints\.knee\.channels\[2\]\.source: 'effort' is already"):
+        load_profile(str(path))
+
+
+def read_bag_messages(bag: Path):
+    """The JointState messages of a rosbag2 folder, decoded by rosbags (independent of limbwatch's reader)."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as r:
+        for conn, _t, raw in r.messages(connections=[c for c in r.connections if c.msgtype.endswith("JointState")]):
+            yield r.deserialize(raw, conn.msgtype)

@@ -125,7 +125,7 @@ class JointMapper:
     """
 
     def __init__(self, profile: Profile):
-        self.profile = profile
+        self.profile = profile.bag_view()  # the channels a JointState message carries
         self._layouts: dict[tuple[str, ...], list] = {}
         self.seen: set[str] = set()
         self.last_t = [-np.inf] * len(profile.limbs)
@@ -187,7 +187,7 @@ def stamp_ms(msg, receive_ns: int) -> float:
 
 
 def _read_messages(reader, conns, path: Path, profile) -> Trial:
-    prof = None if profile is None else load_profile(profile)
+    prof = None if profile is None else load_profile(profile).bag_view()
     report = ParseReport(source=str(path))
     report.skipped_by_reason.update({r: 0 for r in BAG_SKIP_REASONS if r not in report.skipped_by_reason})
     mapper = None
@@ -212,7 +212,7 @@ def _read_messages(reader, conns, path: Path, profile) -> Trial:
             report.skip("malformed_message", n)
             continue
         if mapper is None:
-            prof = prof if prof is not None else detect_profile(names, where=path)
+            prof = prof if prof is not None else detect_profile(names, where=path).bag_view()
             mapper = JointMapper(prof)
             L = len(prof.limbs)
             times, vals, nums = [[] for _ in range(L)], [[] for _ in range(L)], [[] for _ in range(L)]
@@ -332,7 +332,7 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
 
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
-    prof = load_profile(profile)
+    prof = load_profile(profile).bag_view()  # a channel with source "none" is not written (no JointState field)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))

@@ -4,7 +4,9 @@ A profile names the robot's limbs and maps each to a :class:`~limbwatch.limbs.Li
 (``LF/RF/LB/RB``), lists each limb's joints (a *role* shared by all limbs, such as
 ``hip``, and the joint's name in the log, such as ``FR_hip_joint``), the channels of
 each role (name, unit, and the JointState field it comes from: ``position``,
-``velocity`` or ``effort``), the nominal rate, and which channel tells that the robot
+``velocity`` or ``effort``; ``none`` for a channel that is in the robot's joint CSV but in no
+JointState message, such as the A1's winding current: a bag has one effort per joint), the
+nominal rate, and which channel tells that the robot
 is in motion. A limb's channels in a :class:`~limbwatch.trial.Trial` are
 ``<role>_<channel>`` (``hip_q``, ``hip_dq``, ...) unless the channel says ``as``
 (the Minitaur's keep the v1 log's names). A CSV log names its columns
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
@@ -28,7 +30,10 @@ from limbwatch.limbs import ARRAY_ORDER, Limb
 from limbwatch.trial import Channel, MotionSpec
 
 DEFAULT_PROFILE = "minitaur"
-SOURCES = ("position", "velocity", "effort")
+#: The fields of a sensor_msgs/JointState message a channel can come from.
+JOINT_STATE_FIELDS = ("position", "velocity", "effort")
+#: A channel's ``source``: a JointState field, or ``none`` (logged in the joint CSV only; a bag has no such field).
+SOURCES = (*JOINT_STATE_FIELDS, "none")
 
 _TOP_KEYS = {"name", "description", "rate_hz", "motion", "joints", "limbs"}
 _MOTION_KEYS = {"channel", "rms_threshold"}
@@ -51,7 +56,7 @@ class ChannelSource:
 
     channel: Channel
     role: str  # the joint role (hip, thigh, ...)
-    field: str  # position | velocity | effort
+    field: str  # position | velocity | effort | none (not in a JointState message: joint CSV only)
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,14 @@ class Profile:
     @property
     def channels(self) -> tuple[Channel, ...]:
         return tuple(s.channel for s in self.sources)
+
+    def bag_view(self) -> Profile:
+        """The profile as a JointState bag (or a live JointState stream) carries it: only the channels with a
+        JointState field (``source`` other than ``none``). Itself when every channel has one."""
+        if all(s.field in JOINT_STATE_FIELDS for s in self.sources):
+            return self
+        kept = tuple(s for s in self.sources if s.field in JOINT_STATE_FIELDS)
+        return replace(self, sources=kept)
 
     def limb_map(self, limb: Limb) -> LimbMap:
         for m in self.limbs:
@@ -132,6 +145,9 @@ def parse_profile(data: Mapping, *, path: str | Path | None = None) -> Profile:
     channel_names = _unique_channels(sources, p)
     maps = _limbs(_table(data.get("limbs", {}), p, "limbs"), roles, p)
     motion = _motion(_table(data.get("motion", {}), p, "motion"), channel_names, p)
+    if next(s for s in sources if s.channel.name == motion.channel).field not in JOINT_STATE_FIELDS:
+        raise ProfileError(f"channel {motion.channel!r} has source \"none\": a bag could not tell motion",
+                           path=p, key="motion.channel")
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ProfileError("must be a string", path=p, key="description")
@@ -158,6 +174,14 @@ def _roles(joints: Mapping, path) -> dict[str, list[ChannelSource]]:
         if not isinstance(chans, list) or not chans:
             raise ProfileError("needs a non-empty list of channels", path=path, key=f"{key}.channels")
         per_role[role] = [_channel(role, cd, path, f"{key}.channels[{i}]") for i, cd in enumerate(chans)]
+        field_of: dict[str, str] = {}
+        for i, s in enumerate(per_role[role]):
+            if s.field in field_of:  # a JointState message has one position, velocity and effort per joint
+                raise ProfileError(f"{s.field!r} is already the source of channel {field_of[s.field]!r}: a JointState "
+                                   f"message has one {s.field} per joint (a channel logged only in the joint CSV "
+                                   f"says source = \"none\")", path=path, key=f"{key}.channels[{i}].source")
+            if s.field in JOINT_STATE_FIELDS:
+                field_of[s.field] = s.channel.name
     return per_role
 
 
@@ -168,7 +192,8 @@ def _channel(role: str, cd, path, key: str) -> ChannelSource:
     cname = _str(cd, "name", path, key)
     field = _str(cd, "source", path, key)
     if field not in SOURCES:
-        raise ProfileError(f"{field!r} is not a JointState field ({', '.join(SOURCES)})", path=path,
+        raise ProfileError(f"{field!r} is not a JointState field ({', '.join(JOINT_STATE_FIELDS)}) nor \"none\"",
+                           path=path,
                            key=f"{key}.source")
     unit = _str(cd, "unit", path, key)
     trial_name = _str(cd, "as", path, key, required=False, default=f"{role}_{cname}")

@@ -131,7 +131,7 @@ class McapFollowSource:
     def __init__(self, path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None,
                  clock: Clock | None = None, poll_s: float = 0.05, stop_after_idle_s: float | None = None):
         self.path = Path(path)
-        self.profile = None if profile is None else load_profile(profile)
+        self.profile = None if profile is None else load_profile(profile).bag_view()
         self.topic = topic
         self.clock = clock if clock is not None else MonotonicClock()
         self.poll_s = poll_s
@@ -184,7 +184,7 @@ class McapFollowSource:
                     yield Skipped("malformed_message")
                     continue
                 if self.mapper is None:
-                    self.profile = detect_profile(tuple(msg.name), where=self.path)
+                    self.profile = detect_profile(tuple(msg.name), where=self.path).bag_view()
                     self.mapper = JointMapper(self.profile)
                 t = stamp_ms(msg, rec.log_time)
                 for j, got in self.mapper.map(tuple(msg.name), t, msg.position, msg.velocity, msg.effort):
