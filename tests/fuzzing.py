@@ -263,14 +263,22 @@ def check_monitor(scorer, data: bytes) -> list[dict]:
     return events
 
 
-def check_all(data: bytes, *, tmp: Path, diagnoser=None) -> None:
-    """Every in-process entry point on one input (the atheris target and the broad Hypothesis test)."""
+def check_all(data: bytes, *, tmp: Path, diagnoser=None) -> bool:
+    """Every in-process entry point on one input (the atheris target and the broad Hypothesis test); with a
+    Diagnoser also the monitor-vs-batch oracle (on a clean capture the monitor ends on ``diagnose``'s
+    verdict). Returns whether that oracle applied."""
+    from fuzzing_inputs import check_monitor_matches_batch
+
     trial = check_reader(data, source=str(tmp / "fuzz.txt"))
     if trial is not None:
         check_grid(trial)
         check_inspect_row(trial)
-    if diagnoser is not None:
-        path = tmp / "fuzz.txt"
-        path.write_bytes(data)
-        check_diagnose(diagnoser, path)
-        check_monitor(diagnoser, data)
+    if diagnoser is None:
+        return False
+    path = tmp / "fuzz.txt"
+    path.write_bytes(data)
+    batch = check_diagnose(diagnoser, path)
+    diagnoser.reset()
+    events = check_monitor(diagnoser, data)
+    diagnoser.reset()
+    return check_monitor_matches_batch(diagnoser, path, events, batch)

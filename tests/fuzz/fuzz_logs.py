@@ -4,7 +4,8 @@
 
 Each input goes through the oracle of ``tests/fuzzing.py``: the batch reader (fast and slow
 path) against the stream's line parser, ``Trial.grid()``, the ``inspect`` row; with
-``LIMBWATCH_FUZZ_MODEL=MODEL_DIR`` also ``diagnose`` and the monitor. A failed check or any
+``LIMBWATCH_FUZZ_MODEL=MODEL_DIR`` also ``diagnose``, the monitor, and the monitor-vs-batch verdict oracle
+(on a clean capture the monitor ends on ``diagnose``'s verdict). A failed check or any
 exception other than the clear errors the oracle allows (a NumPy RuntimeWarning too) is a crash: libFuzzer writes the
 input to ``OUT/crash-*`` and exits non-zero. ``tests/test_fuzz.py`` runs this for a bounded
 time in the suite; ``make fuzz`` runs it longer.
@@ -22,6 +23,8 @@ import atheris
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # tests/: the oracle
 
+import limbwatch.diagnose  # noqa: E402,F401  (numba kernels: imported before, not instrumented)
+
 with atheris.instrument_imports(include=["limbwatch"]):
     import limbwatch.inspect  # noqa: F401
     import limbwatch.logs  # noqa: F401
@@ -38,8 +41,18 @@ if os.environ.get("LIMBWATCH_FUZZ_MODEL"):
     _DIAGNOSER = read_diagnoser(Path(os.environ["LIMBWATCH_FUZZ_MODEL"]))
 
 
+_REACHED = {"diagnosed": 0, "agreed": 0}
+
+
 def test_one_input(data: bytes) -> None:
-    fuzzing.check_all(data, tmp=_TMP, diagnoser=_DIAGNOSER)
+    agreed = fuzzing.check_all(data, tmp=_TMP, diagnoser=_DIAGNOSER)
+    if _DIAGNOSER is not None:  # how many inputs reached diagnose + the monitor, and the verdict oracle
+        _REACHED["diagnosed"] += 1
+        _REACHED["agreed"] += bool(agreed)
+        n = _REACHED["diagnosed"]
+        if n & (n - 1) == 0:  # at 1, 2, 4, 8, ...: libFuzzer's exit skips atexit
+            print(f"limbwatch-fuzz: diagnosed {n} inputs, monitor = batch on {_REACHED['agreed']} clean ones",
+                  file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -219,6 +219,8 @@ def load_bundle(folder: str | Path) -> Bundle:
     files = meta.get("files")
     if not isinstance(files, dict) or WEIGHTS not in files:
         raise ModelError(f"{folder / BUNDLE_JSON}: does not list {WEIGHTS}")
+    if not isinstance(meta.get("data", {}), dict):  # found by fuzzing a re-sealed bundle.json (issue 32)
+        raise ModelError(f"{folder / BUNDLE_JSON}: 'data' is not a JSON object")
     wpath = folder / WEIGHTS
     if not wpath.is_file():
         raise ModelError(f"{wpath}: missing")
