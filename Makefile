@@ -34,7 +34,7 @@ test: $(STAMP)
 
 # The fuzz harness of the suite, longer: 20x the Hypothesis examples, atheris for 10 minutes.
 fuzz: $(STAMP)
-	LIMBWATCH_FUZZ_SCALE=20 LIMBWATCH_FUZZ_SECONDS=600 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_fuzz.py
+	LIMBWATCH_FUZZ_SCALE=20 LIMBWATCH_FUZZ_SECONDS=600 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_fuzz.py tests/test_fuzz_inputs.py
 
 # The monitor's soak on a full hour of 60 Hz capture (stdin and --follow); the suite replays 4 and 2 minutes.
 soak: $(STAMP)
