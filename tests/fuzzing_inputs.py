@@ -312,7 +312,9 @@ def check_target(target: str, data: bytes, tmp: Path, *, reseal: bool = False):
 # ------------------------------------------------------------------------------ monitor = batch
 def clean_capture(trial) -> bool:
     """The conditions under which the monitor must end on the batch verdict (tests/test_batch_stream_monitor.py's
-    docstring): nothing skipped, every record on the grid, every limb present at every tick."""
+    docstring): nothing skipped, every record on the grid, every limb present at every tick, and at least the
+    monitor's guard window of ticks (30: on a shorter log the monitor may say unknown where ``diagnose`` says N,
+    found by this oracle on a one-tick log; not a claim either makes)."""
     r = trial.report
     if r.skipped or r.comment_lines:
         return False
@@ -320,7 +322,7 @@ def clean_capture(trial) -> bool:
         g = trial.grid()
     except InputError:
         return False
-    return bool(g.n_ticks > 0 and g.present.all() and g.off_grid == 0 and g.duplicates == 0)
+    return bool(g.n_ticks >= 30 and g.present.all() and g.off_grid == 0 and g.duplicates == 0)
 
 
 def nothing_to_judge(batch: dict) -> bool:
