@@ -57,11 +57,13 @@ def default_model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory)
 @pytest.fixture(scope="session")
 def midrun_heldout(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Eight short mid-run lost-limb trials (two per limb; the quadrupedal controller keeps pronking after
-    the loss, no switch), simulator seed 7: no model trained on the `quick` data (seed 0) has seen them.
-    `quick` itself puts its four mid-run trials in the training split, so none of them is held out."""
+    the loss, no switch), simulator seed 23: no model trained on the `quick` data (seed 0) has seen them.
+    `quick` itself puts its four mid-run trials in the training split, so none of them is held out.
+    Seed 7 is retired (issue 32): five files used it and docstrings quoted results measured on it, so it
+    had become a tuning set. Quote no result measured on these trials in a docstring or a floor."""
     from helpers import simulate_midrun_trials
 
-    return simulate_midrun_trials(tmp_path_factory.mktemp("midrun") / "data", seed=7, per_limb=2, gait_s=8.0,
+    return simulate_midrun_trials(tmp_path_factory.mktemp("midrun") / "data", seed=23, per_limb=2, gait_s=8.0,
                                   jobs=2)
 
 

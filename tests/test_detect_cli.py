@@ -77,11 +77,24 @@ def test_evaluate_json_has_the_table_for_every_limb(evaluation):
     assert evaluation["split"]["name"] == "test" and evaluation["split"]["same_dataset_as_training"]
 
 
+STUDY_FILE = Path("shared") / "reference" / "000_2380b6709bdc1c90.txt"
+
+
+def study_reference() -> Path | None:
+    """The study's text: ``shared/`` beside the clone (CI keeps a copy there; a worktree may sit deeper, so
+    every ancestor of the repository root is looked in), or None."""
+    root = Path(__file__).resolve().parents[1]
+    return next((d / STUDY_FILE for d in (root, *root.parents) if (d / STUDY_FILE).is_file()), None)
+
+
 def test_study_reference_holds_the_quoted_sentence():
-    ref = Path(__file__).resolve().parents[2] / "shared" / "reference" / "000_2380b6709bdc1c90.txt"
-    if ref.is_file():  # beside the repository on a developer's machine and in CI
-        assert STUDY_SENTENCE in ref.read_text(encoding="utf-8")
     assert STUDY_AUC_FLOOR == pytest.approx(0.9686 * 0.8248)
+    ref = study_reference()
+    if ref is None:
+        # CI has shared/ beside the clone: there a missing study is a failure, not a skip
+        assert not os.environ.get("CI"), f"CI is set and {STUDY_FILE} is in no ancestor of the repository"
+        pytest.skip(f"{STUDY_FILE} is not beside this clone")
+    assert STUDY_SENTENCE in ref.read_text(encoding="utf-8"), ref
 
 
 def test_roc_auc_on_every_limbs_own_fault_clears_the_studys_operating_point(evaluation):
@@ -98,9 +111,9 @@ def test_roc_auc_on_every_limbs_own_fault_clears_the_studys_operating_point(eval
         assert r["roc_auc"] > STUDY_AUC_FLOOR, f"{limb}: ROC-AUC {r['roc_auc']:.3f}"
 
 
-def test_evaluate_prints_the_study_table_and_compares_models(trained, dataset, tmp_path, capsys):
+def test_evaluate_prints_the_study_table_and_compares_models(trained, dataset, default_model, tmp_path, capsys):
     second = tmp_path / "second"
-    assert main(["train", str(dataset), "--out", str(second), "--seed", "1"]) == 0  # the default model
+    shutil.copytree(default_model, second)  # the shared default model (conftest), not a third training of it
     capsys.readouterr()
     js = tmp_path / "both.json"
     assert main(["evaluate", str(trained), str(second), str(dataset), "--json", str(js)]) == 0
@@ -111,13 +124,10 @@ def test_evaluate_prints_the_study_table_and_compares_models(trained, dataset, t
     assert set(doc["comparison"]["second"]) == {"LF", "RF", "LB", "RB"}
 
 
-def test_diagnosis_section_when_the_diagnosis_module_is_there(evaluation, trained, dataset, capsys):
-    try:
-        import limbwatch.diagnose.evaluate  # noqa: F401
-    except ModuleNotFoundError:
-        assert "diagnosis" not in evaluation
-        return
-    assert isinstance(evaluation["diagnosis"], dict)
+def test_evaluate_has_a_diagnosis_section(evaluation, trained, dataset, capsys):
+    import limbwatch.diagnose.evaluate  # noqa: F401  (part of the package: a missing module is a failure)
+
+    assert isinstance(evaluation["diagnosis"], dict) and evaluation["diagnosis"]
     assert main(["evaluate", str(trained), str(dataset)]) == 0
     assert "\ndiagnosis\n" in capsys.readouterr().out
 

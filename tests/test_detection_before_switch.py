@@ -19,10 +19,10 @@ Floors, and where they come from:
   count that a guess (one of four limbs, uniformly) reaches with probability < 1 %
   (for n = 8: k = 6).
 
-Not required, and measured rather than assumed: the per-sample own-limb ROC-AUC. On
-these trials the default model's per-limb scores are near chance on their own (about
-0.43-0.66 on seed 7); the verdict comes from the Diagnoser's classifier reading all
-four limbs together (losing one limb disturbs the other three).
+Not required: the per-sample own-limb ROC-AUC. The default model's per-limb scores are near
+chance on their own on mid-run losses (measured on the retired seed 7, not on these trials); the
+verdict comes from the Diagnoser's classifier reading all four limbs together (losing one limb
+disturbs the other three).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The simulator's whole-trial losses run the tripedal gait with the stump folded, so a model can pass by
 recognising the recovery gait's pose (issue 17). Here the quadrupedal pronk runs from the first hop with
 the leg missing (``tripedal=False``, :func:`helpers.simulate_unaware_trials`), which is what the robot
-does until its detector fires. The trials are simulated with seed 7; the default model is trained on
+does until its detector fires. The trials are simulated with seed 24; the default model is trained on
 the shared `quick` data (seed 0), so none of them was seen in training, validation or calibration.
 
 Floors, and where they come from:
@@ -13,10 +13,10 @@ Floors, and where they come from:
   with a leg gone, and the study's detector flags 96.86-99.89 % of damaged samples; a loss missed for
   a whole trial is not what the method claims.
 
-Measured, not asserted: naming the lost limb. The default model named 5 of these 8 trials on seed 7,
-below the 6 of 8 that a uniform guess reaches with probability < 1 % (the floor of the mid-run test),
-so the naming of controller-unaware losses is an open gap of the generalisation issue, not a floor
-set under today's result. The robot often falls within 1-3 s of unaware pronking (``inspect``'s
+Not asserted: naming the lost limb. On the retired seed 7 (five of the suite's files shared it, so it
+was retired, issue 32) the default model named fewer than the 6 of 8 that a uniform guess reaches with
+probability < 1 % (the floor of the mid-run test): the naming of controller-unaware losses is an open gap
+of the generalisation issue, not a floor set under today's result. The robot often falls within 1-3 s of unaware pronking (``inspect``'s
 time in motion), so the alarm comes late in the trial.
 """
 
@@ -35,7 +35,7 @@ from limbwatch.limbs import Condition
 def unaware_heldout(tmp_path_factory):
     from helpers import simulate_unaware_trials
 
-    return simulate_unaware_trials(tmp_path_factory.mktemp("unaware") / "data", seed=7, intact=2, per_limb=2,
+    return simulate_unaware_trials(tmp_path_factory.mktemp("unaware") / "data", seed=24, intact=2, per_limb=2,
                                    gait_s=8.0, jobs=2)
 
 

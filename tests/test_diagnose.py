@@ -201,8 +201,8 @@ def test_default_model_names_the_held_out_quick_trials(default_model, quick_data
     """`limbwatch diagnose --json` on the trials the default model never saw: the test split of `quick`
     (as ``bundle.json`` records it: one intact trial and one whole-trial loss per limb) and the held-out
     mid-run losses (conftest). Every object has the documented keys; the verdict is right on at least
-    ``k`` of the ``n`` trials, ``k`` the smallest count a guess among the five verdicts reaches with
-    probability < 1 % (13 trials: k = 7); an intact trial never alarms. (The trials the model was
+    9 of the 13 trials (2 below the measured count; a guess among the five verdicts reaches 7 with
+    probability < 1 %, the floor this test had); an intact trial never alarms. (The trials the model was
     trained or validated on are not a measure of anything and are not used.)"""
     from limbwatch.cli import main
     from limbwatch.dataset import load_dataset
@@ -233,8 +233,9 @@ def test_default_model_names_the_held_out_quick_trials(default_model, quick_data
         if truth[r["file"]] == "N":
             assert r["verdict"] == "N", r
         right += r["verdict"] == truth[r["file"]]
-    print(f"\nheld-out trials named right: {right} of {len(out)}")
-    assert right >= guess_floor(len(out), p=0.2), f"{right} of {len(out)} held-out trials named right"
+    # measured 11 of 13 (midrun_heldout seed 23, the default model of quick seed 0); the floor is 2 below that,
+    # above the guess floor (7 of 13)
+    assert right >= max(11 - 2, guess_floor(len(out), p=0.2)), f"{right} of {len(out)} held-out trials named right"
 
 # ------------------------------------------------------------------ refusals of a consistently re-sealed folder
 def _reseal(folder, edit) -> None:

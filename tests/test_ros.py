@@ -16,6 +16,7 @@ import pytest
 from limbwatch.bags import JOINT_STATE, read_bag, write_joint_bag
 from limbwatch.cli import main
 from limbwatch.dataset import discover_logs, load_dataset, write_manifest
+from limbwatch.detect.bundle import read_bundle_json
 from limbwatch.diagnostics import SCHEMA_NAME, TOPIC, read_diagnostics
 from limbwatch.errors import InputError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
@@ -251,11 +252,9 @@ def test_simulate_writes_the_text_logs_records_as_a_bag(tmp_path):
 
 # ------------------------------------------------------------------------------------------- the pipeline
 @pytest.fixture(scope="module")
-def quick_pair(quick_dataset, tmp_path_factory):
-    """The quick dataset as text logs and as rosbag2 bags (what --format rosbag2 writes), and a default model."""
-    from limbwatch.workflow.model import train_model
-    from limbwatch.workflow.defaults import DEFAULT_MODEL
-
+def quick_pair(quick_dataset, default_model, tmp_path_factory):
+    """The quick dataset as text logs and as rosbag2 bags (what --format rosbag2 writes), and the shared default
+    model (conftest: trained on the text logs, split seed 0)."""
     root = tmp_path_factory.mktemp("quickbags")
     bags = root / "bags"
     rows = []
@@ -265,14 +264,17 @@ def quick_pair(quick_dataset, tmp_path_factory):
         rows.append({"file": rel.as_posix(), "condition": info.condition.value,
                      "fault_time_ms": info.fault_time_ms})
     write_manifest(bags / "manifest.csv", rows)
-    model = root / "model"
-    train_model(quick_dataset, model, model=DEFAULT_MODEL, seed=0, log=lambda m: None)
-    return quick_dataset, bags, model
+    return quick_dataset, bags, default_model
 
 
 def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_path, capsys):
     text, bags, model = quick_pair
-    picks = ("N/trial_000", "LF/trial_005", "RF/trial_008", "LB/trial_011", "RB/trial_014", "RB/trial_020")
+    # the model's test part (one intact trial, one whole-trial loss per limb: no fit or setting saw them) and a
+    # mid-run fault of the training part (bag and text log must agree on it too; it is not scored)
+    held_out = [str(Path(p["file"]).with_suffix("").as_posix()) for p in
+                read_bundle_json(model)["data"]["parts"]["test"]]
+    assert len(held_out) == 5
+    picks = (*held_out, "RB/trial_020")
     tfiles = [str(text / f"{p}.txt") for p in picks]  # each condition, and a mid-run fault
     bfiles = [str(bags / p) for p in picks]
     assert [Path(f).stem for f in tfiles] == [Path(f).name for f in bfiles]
@@ -285,8 +287,8 @@ def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_p
     for a, b in zip(t_out, b_out, strict=True):
         assert {k: v for k, v in a.items() if k != "file"} == {k: v for k, v in b.items() if k != "file"}
     truth = {Path(i.path).name: i.condition.value for i in load_dataset(bags).infos}
-    # every verdict right: the bar test_diagnose sets for the default model on quick's text logs
-    assert all(r["verdict"] == truth[Path(r["file"]).name] for r in b_out), b_out
+    # every verdict right on the held-out trials (the mid-run one was trained on: not a measure)
+    assert all(r["verdict"] == truth[Path(r["file"]).name] for r in b_out[:len(held_out)]), b_out
     assert any(r["verdict"] != "N" for r in b_out) and any(r["verdict"] == "N" for r in b_out)
     # the DiagnosticArray file: read back with mcap and its ROS 2 decoder
     msgs = read_diagnostics(out)

@@ -54,6 +54,9 @@ def test_closed_loop_switches_to_the_verdicts_tripod_after_the_fault(short_runs)
         assert alarms and alarms[0]["time_ms"] >= r.fault_time_ms
         tripods = [e for e in alarms if Verdict.parse(e["verdict"]).limb is not None]
         assert tripods, r.events
+        # the first limb the monitor names is the one that was lost (a Diagnoser naming a working leg fails here)
+        assert tripods[0]["verdict"] == r.limb, (r.limb, tripods[0])
+        assert r.switched_to == f"tripod_no_{r.limb}"
         # the controller did what the first lost-limb verdict asked, at that tick
         assert r.switched_ms == tripods[0]["time_ms"]
         assert r.switched_to == str(recovery_gait(Verdict.parse(tripods[0]["verdict"]))) == tripods[0]["recovery_gait"]
@@ -79,9 +82,10 @@ def test_staged_response_cautions_at_the_alarm_and_folds_only_the_lost_leg(short
             assert r.switched_to == f"tripod_no_{r.limb}", r.events
             named = [e for e in alarms if e["recovery_gait"] == r.switched_to and e["time_ms"] <= r.switched_ms]
             assert named and r.switched_ms - named[0]["time_ms"] >= pol.hold_ms - 1e-6
-        # when the monitor named the lost limb, the tripod followed
-        if r.detected_ms is not None:
-            assert r.switched_ms is not None and r.switched_ms >= r.detected_ms
+        # the monitor names the lost limb, and the tripod of that limb follows
+        assert r.detected_ms is not None, r.events
+        assert r.switched_to == f"tripod_no_{r.limb}", r.switch_log
+        assert r.switched_ms is not None and r.switched_ms >= r.detected_ms
         wrong = [e for e in alarms if e["recovery_gait"].startswith("tripod_no_")
                  and not e["recovery_gait"].endswith(r.limb)]
         if wrong:
@@ -92,7 +96,7 @@ def test_staged_response_cautions_at_the_alarm_and_folds_only_the_lost_leg(short
             after = [e for e in alarms if e["time_ms"] > r.switched_ms]
             assert all(e["verdict"] == r.limb for e in after), after
     s = summary(results)
-    assert s["wrong_switches"] == 0 and s["switches_max"] <= 1
+    assert s["wrong_switches"] == 0 and s["switches_max"] <= 1 and s["detected"] == s["trials"] == len(results), s
     print("\n" + render_table(results))
 
 
