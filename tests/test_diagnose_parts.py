@@ -73,6 +73,23 @@ def test_gate_warm_up_starts_only_after_a_rest():
     np.testing.assert_array_equal(got, want)
 
 
+def test_gate_a_rest_of_exactly_rest_ticks_restarts_the_warm_up():
+    """The boundary (a mutant ``>`` for ``>=`` survived the suite, issue 32): 29 ticks without motion keep the
+    bout, exactly ``rest_ticks`` (30) start a new one, whose first ``warmup_ticks`` are not evidence."""
+    cfg = DiagnoserConfig(warmup_ticks=5, steady_ratio=0.0, gate_window_s=1 / 60, rest_ticks=30)
+    x = np.zeros(300)
+    x[100:150] = 0.5
+    x[179:200] = 0.5  # after a 29-tick pause: the same bout
+    x[230:260] = 0.5  # after a 30-tick pause: a new bout
+    vel = np.repeat(x[:, None], 4, axis=1)
+    got = _gate_both(cfg, vel, np.ones_like(vel, dtype=bool))
+    want = np.zeros(300, dtype=bool)
+    want[105:150] = True
+    want[179:200] = True
+    want[235:260] = True
+    np.testing.assert_array_equal(got, want)
+
+
 def test_gate_averages_only_the_limbs_with_records():
     # one limb moving, the other three without records: the mean RMS is that limb's; with the other
     # three present and still it is a quarter (0.5 sqrt(1/15) / 4 = 0.032 < 0.1 at the first tick).
@@ -207,6 +224,17 @@ def test_cusum_z_against_a_hand_computation():
     assert t.statistic(0.0, S) == pytest.approx(8 / 5) and t.alarm(0.0, S)
     # the statistic is capped at 10 h
     assert t.step_z(np.full(4, 49.5), np.full(4, 3.0), np.ones(4, bool)).tolist() == [50.0] * 4
+
+
+def test_the_alarm_is_raised_above_h_not_at_it():
+    """``statistic() > 1`` alarms, ``== 1`` does not (a mutant ``>=`` survived the suite, issue 32)."""
+    for det in ("cusum_z", "learned"):
+        t = SequentialTest(det, k=0.0, h=5.0, z_clip=3.0, cusum_k=1.0)
+        at, above = (5.0, np.zeros(4)), (5.0 + 1e-9, np.zeros(4))
+        if det == "cusum_z":
+            at, above = (0.0, np.array([5.0, 0.0, 1.0, 0.0])), (0.0, np.array([5.0 + 1e-9, 0.0, 1.0, 0.0]))
+        assert t.statistic(*at) == 1.0 and not t.alarm(*at)
+        assert t.alarm(*above)
 
 
 def test_learned_cusum_against_a_hand_computation():
