@@ -292,6 +292,10 @@ def test_isolation_unknown_and_poor_data():
     assert lock.locked is None
     assert lock.step(_post(Limb.LB), True, True, False) == (Verdict.UNKNOWN, 0.0)  # data too poor
     assert isolate(np.zeros(4), 0.5) == (Verdict.UNKNOWN, 0.0)
+    # the boundary (a mutant '<=' for '<' survived the suite, issue 32): a posterior of exactly unknown_below names
+    # the limb; just under it is unknown
+    assert isolate(np.array([0.5, 0.5 - 1e-9, 0.0, 0.0]), 0.5) == (Verdict.LF, 0.5)
+    assert isolate(np.array([0.5 - 1e-9, 0.0, 0.0, 0.0]), 0.5)[0] is Verdict.UNKNOWN
     p = argmax_posterior(np.array([0.0, math.log(3.0), 5.0, 0.0]), np.array([True, True, False, False]))
     np.testing.assert_allclose(p, [0.25, 0.75, 0.0, 0.0])  # softmax over the active limbs only
 
