@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from limbwatch.errors import InputError
-from limbwatch.profiles import Profile, load_profile, shipped_profiles
+from limbwatch.profiles import Profile, detectable_profiles, load_profile, shipped_profiles
 from limbwatch.trial import LimbRecords, ParseReport, Trial
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -90,7 +90,7 @@ def detect_profile(joint_names: Sequence[str], *, where: str | Path | None = Non
     named, or all the names are the profile's (a message may carry some limbs only)."""
     names = set(joint_names)
     fits = []
-    for n in shipped_profiles():
+    for n in detectable_profiles():
         joints = set(load_profile(n).joint_names())
         if names and (joints <= names or names <= joints):
             fits.append(n)

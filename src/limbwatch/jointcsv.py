@@ -28,7 +28,7 @@ import numpy as np
 
 from limbwatch.errors import InputError, ParseError
 from limbwatch.limbs import Limb
-from limbwatch.profiles import Profile, load_profile, shipped_profiles
+from limbwatch.profiles import Profile, detectable_profiles, load_profile, shipped_profiles
 from limbwatch.trial import Channel, LimbRecords, ParseReport, Trial
 
 TIME_COLUMN = "time_ms"
@@ -123,7 +123,7 @@ def _read_text(text: str, source: str | None, profile: str | Path | Profile | No
 def detect_csv_profile(header: list[str], path: str | Path | None, *, line: int = 1) -> Profile:
     """The one shipped profile whose CSV columns the ``header`` has (else an error: give a profile)."""
     cols = set(header)
-    fits = [n for n in shipped_profiles()
+    fits = [n for n in detectable_profiles()
             if all(set(load_profile(n).csv_columns(m.limb)) <= cols for m in load_profile(n).limbs)]
     if len(fits) != 1:
         raise InputError(f"the CSV header fits {'several' if fits else 'no'} shipped profile(s) "

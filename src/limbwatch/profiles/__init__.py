@@ -11,7 +11,9 @@ is in motion. A limb's channels in a :class:`~limbwatch.trial.Trial` are
 ``<limb>_<trial channel>`` (``FR_hip_q``).
 
 Shipped: ``minitaur`` (the default: the text log's four channels), ``unitree-go1``
-and ``ghost-vision60`` (12 joints each). A user's own profile is a file path.
+and ``ghost-vision60`` (12 joints each), the simulators' ``a1``, ``aliengo`` and ``b2``
+(the last two with ``autodetect = false``: their joint names are Unitree's, which
+``unitree-go1`` reads, so they are used when named or found as a dataset's ``profile.toml``). A user's own profile is a file path.
 Bad profiles are refused with the file and the key named (:class:`ProfileError`).
 """
 
@@ -30,7 +32,7 @@ from limbwatch.trial import Channel, MotionSpec
 DEFAULT_PROFILE = "minitaur"
 SOURCES = ("position", "velocity", "effort")
 
-_TOP_KEYS = {"name", "description", "rate_hz", "motion", "joints", "limbs"}
+_TOP_KEYS = {"name", "description", "rate_hz", "motion", "joints", "limbs", "autodetect"}
 _MOTION_KEYS = {"channel", "rms_threshold"}
 _JOINT_KEYS = {"channels"}
 _CHANNEL_KEYS = {"name", "as", "source", "unit", "description"}
@@ -76,6 +78,9 @@ class Profile:
     sources: tuple[ChannelSource, ...]  # per limb, in trial channel order
     limbs: tuple[LimbMap, ...]  # in array order of their Limb
     path: str | None = None
+    #: Chosen from a log's joint names or CSV header alone (``autodetect = false``: only when named, or as a
+    #: dataset's ``profile.toml``; for a robot whose joint names another profile reads too).
+    autodetect: bool = True
 
     @property
     def channels(self) -> tuple[Channel, ...]:
@@ -135,8 +140,11 @@ def parse_profile(data: Mapping, *, path: str | Path | None = None) -> Profile:
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ProfileError("must be a string", path=p, key="description")
+    auto = data.get("autodetect", True)
+    if not isinstance(auto, bool):
+        raise ProfileError("must be true or false", path=p, key="autodetect")
     return Profile(name=name, description=desc, rate_hz=rate, motion=motion, roles=roles, sources=sources,
-                   limbs=tuple(maps[lb] for lb in ARRAY_ORDER if lb in maps), path=p)
+                   limbs=tuple(maps[lb] for lb in ARRAY_ORDER if lb in maps), path=p, autodetect=auto)
 
 
 def _positive(v, path, key: str, unit: str) -> float:
@@ -246,6 +254,11 @@ def shipped_profiles() -> tuple[str, ...]:
     return tuple(sorted(f.name[:-5] for f in files.iterdir() if f.name.endswith(".toml")))
 
 
+def detectable_profiles() -> tuple[str, ...]:
+    """The shipped profiles a log's joint names or CSV header may choose (not those with ``autodetect = false``)."""
+    return tuple(n for n in shipped_profiles() if load_profile(n).autodetect)
+
+
 _CACHE: dict[str, Profile] = {}
 
 
@@ -280,5 +293,6 @@ def load_profile(name_or_path: str | Path | Profile | None = None) -> Profile:
     return prof
 
 
-__all__ = ["DEFAULT_PROFILE", "ChannelSource", "LimbMap", "Profile", "ProfileError", "load_profile",
+__all__ = ["DEFAULT_PROFILE", "ChannelSource", "LimbMap", "Profile", "ProfileError", "detectable_profiles",
+           "load_profile",
            "parse_profile", "shipped_profiles"]

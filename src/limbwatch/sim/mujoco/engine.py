@@ -1,0 +1,283 @@
+"""One simulated MuJoCo trial: standing, a gait, standing again; logged as a JointState bag.
+
+Physics and control run every ``dt_s`` (1 kHz): the controller (:mod:`limbwatch.sim.mujoco.control`)
+gives joint targets, a PD servo the torque commands, the driver clips them at the actuator's limit
+(the XML's ``ctrlrange``; a weak knee's at ``weak_scale`` of it) and the motor applies
+``strength`` times the clipped torque (a per-motor spread the driver does not know). Logged at
+the robot's rate (``log_rate_hz``): position with encoder noise and quantisation, velocity with
+noise, effort = the driver's torque estimate (the clipped command) with a per-motor offset, noise
+and quantisation; unless ``clean``, time-stamp jitter and lost messages (a whole message lost, as
+on a recorded topic). Every message carries all 12 joints.
+
+All randomness comes from ``numpy.random.default_rng([seed, index, stream])``: same spec, same bytes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from limbwatch.errors import SimulationError
+from limbwatch.limbs import FaultKind, Limb
+from limbwatch.sim.mujoco import control as ctl
+from limbwatch.sim.mujoco.models import MjRobot, robot as robot_config
+from limbwatch.sim.mujoco.robot import JOINTS, LEG_LIMB, LIMB_LEG, MjQuadruped
+from limbwatch.sim.runs import GaitStats, TrialTimeline
+
+SETTLE_S = 0.5
+FALLEN_UP_Z = 0.5
+STAND_RAMP_S = 0.3
+#: The fault kinds of the MuJoCo robots (the knee for locked and weak).
+MJ_FAULT_KINDS = (FaultKind.LOST, FaultKind.LOCKED, FaultKind.WEAK)
+
+
+@dataclass(frozen=True)
+class MjTrialSpec(TrialTimeline):
+    """Everything that defines one MuJoCo trial; the bag is a pure function of it."""
+
+    index: int
+    seed: int
+    robot: str = "aliengo"
+    limb: Limb | None = None
+    fault: FaultKind | None = None
+    weak_scale: float = 0.4  # a weak knee's torque limit, share of the XML's
+    stump_fraction: float = 0.4  # a lost lower leg: the share of the calf left
+    fault_time_s: float | None = None  # gait time of a mid-run fault; None: the whole trial
+    controller: ctl.Controller = ctl.Controller.CLOSED
+    gait: ctl.MjGait = ctl.MjGait.TROT  # the closed-loop family's gait (the CPG always trots)
+    speed_mps: float = 0.4  # the closed loop's command
+    cpg_freq_hz: float = 2.2
+    cpg_thigh_amp_rad: float = 0.15
+    gait_s: float = 8.0
+    stand_before_s: float = 1.0
+    stand_after_s: float = 1.0
+    friction: float = 0.9
+    payload_kg: float = 0.0
+    motor_strength: tuple[float, ...] = (1.0,) * 12
+    start_yaw_rad: float = 0.0
+    boot_ms: int = 3000
+    clean: bool = False
+
+    def __post_init__(self):
+        robot_config(self.robot)
+        if (self.limb is None) != (self.fault is None):
+            raise SimulationError("a trial has both a faulty limb and a fault kind, or neither")
+        if self.fault is not None and self.fault not in MJ_FAULT_KINDS:
+            raise SimulationError(f"the MuJoCo robots' faults are {', '.join(k.value for k in MJ_FAULT_KINDS)}, "
+                                  f"not {self.fault.value}")
+
+    @property
+    def has_fault(self) -> bool:
+        return self.fault is not None
+
+    @property
+    def cfg(self) -> MjRobot:
+        return robot_config(self.robot)
+
+    @property
+    def fault_joint(self) -> str | None:
+        return "calf" if self.fault in (FaultKind.LOCKED, FaultKind.WEAK) else None
+
+    @property
+    def gait_name(self) -> str:
+        return "cpg-trot" if self.controller is ctl.Controller.CPG else self.gait.value
+
+    @property
+    def speed_cmd_mps(self) -> float:
+        if self.controller is ctl.Controller.CPG:
+            return ctl.CpgGait.nominal_speed_mps(self.cfg, self.cpg_freq_hz, self.cpg_thigh_amp_rad)
+        return self.speed_mps
+
+
+@dataclass
+class MjRun:
+    spec: MjTrialSpec
+    time_ms: np.ndarray  # (T,) the messages' stamps
+    values: np.ndarray  # (T, 4 legs (XML order), 3 joints, 3: position, velocity, effort)
+    joint_names: tuple[str, ...]
+    upright: bool
+    forward_speed_mps: float
+    gait_frequency_hz: float
+    distance_m: float
+    steps: int
+    fell_at_s: float | None = None
+    rms_effort_nm: dict = field(default_factory=dict)
+    weak_fault_s: float | None = None
+    weak_limited_s: float | None = None
+    locked_angle_rad: float | None = None
+
+    def summary(self) -> dict:
+        s = self.spec
+        return {"index": s.index, "robot": s.robot, "condition": "N" if s.limb is None else s.limb.name,
+                "fault": "" if s.fault is None else s.fault.value, "midrun": s.is_midrun,
+                "controller": s.controller.value, "gait": s.gait_name,
+                "speed_cmd_mps": round(s.speed_cmd_mps, 4), "speed_mps": round(self.forward_speed_mps, 4),
+                "upright": self.upright, "distance_m": round(self.distance_m, 4),
+                "gait_frequency_hz": round(self.gait_frequency_hz, 4),
+                "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
+                "rms_effort_nm": self.rms_effort_nm, "steps": self.steps,
+                "stump_fraction": s.stump_fraction if s.fault is FaultKind.LOST else None,
+                "weak_fault_s": self.weak_fault_s, "weak_limited_s": self.weak_limited_s}
+
+    def trial(self, profile):
+        """The logged records as a :class:`~limbwatch.trial.Trial` of ``profile`` (hip/thigh/calf q, dq, tau)."""
+        from limbwatch.profiles import load_profile
+        from limbwatch.trial import LimbRecords, Trial
+
+        prof = load_profile(profile)
+        legs = [n.split("_")[0] for n in self.joint_names[::3]]
+        records = {}
+        for m in prof.limbs:
+            leg = legs.index(LIMB_LEG[m.limb])
+            cols = []
+            for src in prof.sources:
+                cols.append(self.values[:, leg, JOINTS.index(src.role), ("position", "velocity", "effort")
+                                        .index(src.field)])
+            records[m.limb] = LimbRecords(self.time_ms.copy(), np.column_stack(cols))
+        return Trial(records=records, channels=prof.channels, source=f"sim-{self.spec.robot}:{self.spec.seed}:"
+                     f"{self.spec.index}", motion=prof.motion, limb_names={m.limb: m.name for m in prof.limbs})
+
+    def write_bag(self, path: str | Path, profile) -> Path:
+        from limbwatch.bags import write_joint_bag
+
+        return write_joint_bag(self.trial(profile), path, profile=profile, storage="mcap", frame_id="base")
+
+
+@dataclass(frozen=True)
+class _Plan:
+    settle: int
+    n_steps: int
+    gait_start: int
+    gait_stop: int
+    fault_step: int | None
+    log_every: int
+    n_log: int
+
+    @classmethod
+    def of(cls, spec: MjTrialSpec) -> _Plan:
+        cfg = spec.cfg
+        dt = cfg.dt_s
+        every = (1.0 / dt) / cfg.log_rate_hz
+        if abs(every - round(every)) > 1e-9:
+            raise SimulationError(f"{cfg.name}: the log rate {cfg.log_rate_hz} Hz does not divide the physics rate")
+        n_steps = int(round(spec.duration_s / dt))
+        gait_start = int(round(spec.stand_before_s / dt))
+        fault_step = None
+        if spec.fault is not None:
+            fault_step = gait_start + int(round(float(spec.fault_time_s) / dt)) if spec.is_midrun else 0
+        return cls(settle=int(round(SETTLE_S / dt)), n_steps=n_steps, gait_start=gait_start,
+                   gait_stop=gait_start + int(round(spec.gait_s / dt)), fault_step=fault_step,
+                   log_every=int(round(every)), n_log=n_steps // int(round(every)))
+
+
+def make_controller(spec: MjTrialSpec, geom):
+    cfg = spec.cfg
+    if spec.controller is ctl.Controller.CPG:
+        phase0 = spec.rng(5).random(4)
+        return ctl.CpgGait(cfg, geom, spec.cpg_freq_hz, spec.cpg_thigh_amp_rad, phase0, cfg.dt_s)
+    return ctl.ClosedLoopGait(cfg, geom, spec.gait, spec.speed_mps, cfg.dt_s)
+
+
+def run_mj_trial(spec: MjTrialSpec) -> MjRun:
+    """Simulate ``spec`` (a fresh model and data)."""
+    cfg, plan = spec.cfg, _Plan.of(spec)
+    dt = cfg.dt_s
+    probe = MjQuadruped(cfg)
+    stand_q = ctl.stand_pose(probe.geometry, cfg.body_height_m)
+    robot = MjQuadruped(cfg, friction=spec.friction, payload_kg=spec.payload_kg, start_yaw_rad=spec.start_yaw_rad,
+                        stand_q=stand_q)
+    if spec.fault is FaultKind.LOST and not spec.is_midrun:
+        robot.lose_lower_leg(spec.limb, spec.stump_fraction)
+    control = make_controller(spec, robot.geometry)
+    limit = robot.ctrl_limit_nm.copy()
+    strength = np.asarray(spec.motor_strength, dtype=float)
+    knee = None if spec.limb is None else 3 * robot.legs.index(LIMB_LEG[spec.limb]) + 2
+    scale = np.ones(12)
+    true = np.zeros((plan.n_log, 4, 3, 3))
+    thigh_log = []
+    stats = GaitStats(plan.gait_start, plan.gait_stop, int(round(ctl.SPEED_RAMP_S / dt)), dt, FALLEN_UP_Z)
+    weak_on = weak_clip = 0
+    locked_angle = None
+    stand_ramp = int(round(STAND_RAMP_S / dt))
+    q0, _ = robot.joint_state()
+    for k in range(-plan.settle, plan.n_steps):
+        if k == plan.fault_step:
+            if spec.fault is FaultKind.WEAK:
+                scale[knee] = spec.weak_scale
+            elif spec.fault is FaultKind.LOCKED:
+                locked_angle = robot.lock_knee(spec.limb)
+            elif spec.fault is FaultKind.LOST and spec.is_midrun:
+                robot.lose_lower_leg(spec.limb, spec.stump_fraction)
+        q, dq = robot.joint_state()
+        b = robot.body_state()
+        in_gait = plan.gait_start <= k < plan.gait_stop
+        qd = control.targets(k - plan.gait_start if in_gait else None, b)
+        if k < 0:
+            qd = q0 + (qd - q0) * min(1.0, (k + plan.settle) / max(stand_ramp, 1))
+        tau_cmd = ctl.servo(qd, q, dq, control.kp, control.kd)
+        lim = limit * scale
+        tau = np.minimum(np.maximum(tau_cmd, -lim), lim)
+        robot.step(strength * tau)
+        if k < 0:
+            continue
+        if in_gait and knee is not None and scale[knee] < 1.0:
+            weak_on += 1
+            weak_clip += int(abs(tau_cmd[knee]) > lim[knee])
+        stats.observe(k, b, lambda: (tau.reshape(4, 3) ** 2).sum(axis=1), 3)
+        if k % plan.log_every == 0 and k // plan.log_every < plan.n_log:
+            true[k // plan.log_every] = np.stack([q.reshape(4, 3), dq.reshape(4, 3), tau.reshape(4, 3)], axis=-1)
+            if in_gait:
+                thigh_log.append(q.reshape(4, 3)[:, 1])
+    stats.finish(robot.body_state())
+    t_ms, values = _sensors(spec, true)
+    healthy = [k for k in range(4) if knee is None or k != knee // 3]
+    th = np.asarray(thigh_log)
+    freq = float(np.median([_dominant_frequency(th[:, k], cfg.log_rate_hz) for k in healthy])) if th.size else 0.0
+    rms = stats.rms_current_a  # the per-limb RMS of what GaitStats was given: the torques (N m)
+    weak = {"weak_fault_s": None, "weak_limited_s": None}
+    if spec.fault is FaultKind.WEAK:
+        weak = {"weak_fault_s": round(weak_on * dt, 3), "weak_limited_s": round(weak_clip * dt, 3)}
+    return MjRun(spec=spec, time_ms=t_ms, values=values, joint_names=robot.joint_names, upright=stats.upright,
+                 forward_speed_mps=stats.forward_speed_mps, gait_frequency_hz=freq, distance_m=stats.distance_m,
+                 steps=plan.settle + plan.n_steps, fell_at_s=stats.fell_at_s,
+                 rms_effort_nm={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(robot.legs, rms, strict=True)},
+                 locked_angle_rad=locked_angle, **weak)
+
+
+def _dominant_frequency(x: np.ndarray, rate_hz: float) -> float:
+    x = x - x.mean()
+    if x.size < 16 or not np.any(x):
+        return 0.0
+    spec = np.abs(np.fft.rfft(x * np.hanning(x.size)))
+    f = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
+    spec[f < 0.5] = 0.0
+    return float(f[int(np.argmax(spec))])
+
+
+def _sensors(spec: MjTrialSpec, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    cfg = spec.cfg
+    rng = spec.rng(1)
+    T = true.shape[0]
+    q = true[..., 0] + rng.normal(0.0, cfg.encoder_rad, (T, 4, 3))
+    q = np.round(q / cfg.encoder_lsb_rad) * cfg.encoder_lsb_rad
+    dq = true[..., 1] + rng.normal(0.0, cfg.velocity_rad_s, (T, 4, 3))
+    offset = rng.normal(0.0, cfg.effort_offset_nm, (4, 3))
+    tau = true[..., 2] + offset + rng.normal(0.0, cfg.effort_nm, (T, 4, 3))
+    tau = np.round(tau / cfg.effort_lsb_nm) * cfg.effort_lsb_nm
+    values = np.stack([q, dq, tau], axis=-1)
+    t_ms = spec.boot_ms + np.arange(T) * (1000.0 / cfg.log_rate_hz)
+    if not spec.clean:
+        art = spec.rng(3)
+        t_ms = np.maximum.accumulate(t_ms + np.clip(art.normal(0.0, cfg.jitter_ms, T), -2 * cfg.jitter_ms,
+                                                    2 * cfg.jitter_ms))
+        keep = art.random(T) >= cfg.drop_message_prob
+        keep[0] = keep[-1] = True
+        t_ms, values = t_ms[keep], values[keep]
+    return np.round(t_ms, 6), values
+
+
+def with_spec(spec: MjTrialSpec, **changes) -> MjTrialSpec:
+    return dataclasses.replace(spec, **changes)
