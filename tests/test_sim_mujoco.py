@@ -185,7 +185,7 @@ def test_same_seed_same_bytes_whatever_the_jobs(tiny):
     assert all(r.split(",")[13] == "mujoco" for r in rows[1:])
 
 
-@pytest.mark.parametrize("name,rate", [("aliengo", 500.0), ("b2", 200.0)])
+@pytest.mark.parametrize("name,rate", [("aliengo", 500.0), ("b2", 250.0)])
 def test_the_bags_read_back_with_the_shipped_profile(tiny, name, rate):
     from rosbags.highlevel import AnyReader
 

@@ -1,6 +1,6 @@
 """One simulated MuJoCo trial: standing, a gait, standing again; logged as a JointState bag.
 
-Physics and control run every ``dt_s`` (1 kHz): the controller (:mod:`limbwatch.sim.mujoco.control`)
+Physics and control run every ``dt_s`` (2 ms: the models' own step, 500 Hz): the controller (:mod:`limbwatch.sim.mujoco.control`)
 gives joint targets, a PD servo the torque commands, the driver clips them at the actuator's limit
 (the XML's ``ctrlrange``; a weak knee's at ``weak_scale`` of it) and the motor applies
 ``strength`` times the clipped torque (a per-motor spread the driver does not know). Logged at
