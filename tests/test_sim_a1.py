@@ -262,6 +262,31 @@ def test_midrun_lock_is_at_the_angle_of_the_moment():
     assert _rms(dq[after]) < 0.05
 
 
+def test_the_cpg_family_walks_the_a1_and_knows_of_no_fault():
+    """The second controller family (issue 28): the open-loop CPG trot moves the A1 forward upright at its own
+    frequency; with a leg lost for the whole trial it keeps trotting (no tripod gait: it knows of no fault)."""
+    spec = A1TrialSpec(0, controller="cpg", cpg_freq_hz=2.4, cpg_thigh_amp_rad=0.15, **{**BASE, "gait_s": 4.0})
+    r = run_a1_trial(spec)
+    assert r.upright and r.forward_speed_mps > 0.33 * spec.speed_cmd_mps
+    assert r.gait_frequency_hz == pytest.approx(2.4, abs=0.3)
+    lost = dataclasses.replace(spec, limb=Limb.RF, fault=FaultKind.LOST)
+    assert not lost.tripod and dataclasses.replace(lost, controller="closed").tripod
+    with pytest.raises(SimulationError, match="controller"):
+        dataclasses.replace(spec, controller="mpc")
+
+
+def test_the_pool_preset_runs_both_families_and_both_gaits():
+    from limbwatch.sim.a1.dataset import a1_preset_specs
+
+    specs = a1_preset_specs("pool", seed=0)
+    assert len(specs) == 16 + 4 * 4 * 4 + 4 * 8
+    closed = [s for s in specs if s.controller == "closed"]
+    assert {s.controller for s in specs} == {"closed", "cpg"} and {s.gait.value for s in closed} == {"trot", "walk"}
+    # the closed-loop presets are as they were (the CPG's draws come last)
+    quick = a1_preset_specs("quick", seed=0)
+    assert all(s.controller == "closed" for s in quick)
+
+
 # --- determinism ---------------------------------------------------------------------------
 
 
@@ -290,7 +315,8 @@ def test_tiny_preset_same_bytes_whatever_the_jobs(tmp_path, capsys):
     for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     rows = (a / "manifest.csv").read_text().splitlines()
-    assert rows[0].endswith(",fault,fault_joint,gait,robot,weak_limited_s")
+    assert rows[0].endswith(",fault,fault_joint,gait,robot,weak_limited_s,controller,engine")
+    assert all(r.endswith(",closed,pybullet") for r in rows[1:])
     assert any(",locked," in r for r in rows) and any(",lost," in r for r in rows)
 
 

@@ -32,7 +32,10 @@ from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_cs
 
 #: ``weak_limited_s``: a weak motor's seconds of gait with its driver clipping at the weak limit (the simulator's
 #: ground truth: 0 means the logs are an intact motor's); empty for the other kinds.
-A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot", "weak_limited_s")
+#: ``controller`` (``closed``, ``cpg``) and ``engine`` (``pybullet``): the columns every simulated 12-joint robot has
+#: (issue 28; the MuJoCo robots' manifests too).
+A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot", "weak_limited_s", "controller",
+                       "engine")
 FAULT_KINDS = (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED, FaultKind.WEAK)
 
 
@@ -46,6 +49,8 @@ class A1Preset:
     stand_s: tuple[float, float]
     kinds: tuple[FaultKind, ...] = FAULT_KINDS
     gaits: tuple[Gait, ...] = (Gait.TROT, Gait.WALK)
+    #: The controller families in turn (issue 28's pool: both; the other presets: the closed loop only).
+    controllers: tuple[str, ...] = ("closed",)
 
 
 A1_PRESETS: dict[str, A1Preset] = {
@@ -63,11 +68,15 @@ A1_PRESETS: dict[str, A1Preset] = {
     # An hour of intact motion for false alarms per hour: 120 intact trials of 27-33 s, trot and walk in turn.
     "intact-hour": A1Preset("intact-hour", intact=120, per_limb_kind=0, midrun_per_kind=0, gait_s=(27.0, 33.0),
                             stand_s=(2.0, 4.0)),
+    # The A1's share of issue 28's evaluation pool: both controller families (the closed loop's trot and walk, the
+    # open-loop CPG), 16 intact, 4 per limb x kind, 8 mid-run per kind; 10-15 s of gait (as the MuJoCo robots').
+    "pool": A1Preset("pool", intact=16, per_limb_kind=4, midrun_per_kind=8, gait_s=(10.0, 15.0), stand_s=(1.0, 2.0),
+                     controllers=("closed", "cpg")),
 }
 
 
 def _spec(index: int, seed: int, pr: A1Preset, limb: Limb | None, kind: FaultKind | None, midrun: bool,
-          clean: bool, gait: Gait) -> A1TrialSpec:
+          clean: bool, gait: Gait, controller: str = "closed") -> A1TrialSpec:
     rng = np.random.default_rng([seed, index])
     gait_s = float(np.round(rng.uniform(*pr.gait_s), 1))
     lo, hi = (0.15, 0.3) if gait is Gait.WALK else (0.2, 0.45)
@@ -88,7 +97,10 @@ def _spec(index: int, seed: int, pr: A1Preset, limb: Limb | None, kind: FaultKin
         friction=float(rng.uniform(0.7, 1.1)), payload_kg=float(rng.uniform(0.0, 1.0)),
         battery_v=float(rng.uniform(20.5, 22.5)),
         motor_strength=tuple(float(x) for x in rng.uniform(0.97, 1.03, 12)),
-        start_yaw_rad=float(rng.uniform(-0.1, 0.1)), boot_ms=int(rng.integers(1500, 9000)), clean=clean)
+        start_yaw_rad=float(rng.uniform(-0.1, 0.1)), boot_ms=int(rng.integers(1500, 9000)), clean=clean,
+        # drawn last: the closed-loop presets' specs are as they were before the CPG came
+        controller=controller, cpg_freq_hz=float(np.round(rng.uniform(2.0, 2.8), 2)),
+        cpg_thigh_amp_rad=float(np.round(rng.uniform(0.12, 0.2), 3)))
 
 
 def a1_preset_specs(preset: str | A1Preset, *, seed: int = 0, clean: bool = False) -> list[A1TrialSpec]:
@@ -106,7 +118,8 @@ def a1_preset_specs(preset: str | A1Preset, *, seed: int = 0, clean: bool = Fals
             plan += [(limb, kind, False)] * pr.per_limb_kind
     for kind in pr.kinds:
         plan += [(DISPLAY_ORDER[(k + FAULT_KINDS.index(kind)) % 4], kind, True) for k in range(pr.midrun_per_kind)]
-    return [_spec(i, seed, pr, limb, kind, midrun, clean, pr.gaits[i % len(pr.gaits)])
+    nc = len(pr.controllers)
+    return [_spec(i, seed, pr, limb, kind, midrun, clean, pr.gaits[(i // nc) % len(pr.gaits)], pr.controllers[i % nc])
             for i, (limb, kind, midrun) in enumerate(plan)]
 
 
@@ -126,10 +139,11 @@ def simulate_a1_one(spec: A1TrialSpec) -> tuple[int, bytes, dict]:
 
 def write_a1_manifest(path: Path, specs: list[A1TrialSpec], summaries: dict[int, dict]) -> None:
     write_csv(path, [A1_MANIFEST_COLUMNS, *(
-        [trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_mps:.2f}",
+        [trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_cmd_mps:.2f}",
          f"{summaries[s.index]['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
-         "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait.value, "a1",
-         "" if summaries[s.index].get("weak_limited_s") is None else f"{summaries[s.index]['weak_limited_s']:.3f}"]
+         "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait_name, "a1",
+         "" if summaries[s.index].get("weak_limited_s") is None else f"{summaries[s.index]['weak_limited_s']:.3f}",
+         s.controller, "pybullet"]
         for s in specs)])
 
 
@@ -171,13 +185,22 @@ def a1_validation(summaries: list[dict]) -> dict:
     groups: dict[str, list[dict]] = {}
     for s in summaries:
         key = f"N/{s['gait']}" if not s["fault"] else s["fault"] + ("@midrun" if s["midrun"] else "")
+        if s.get("controller") == "cpg" and s["fault"]:
+            key += "/cpg"
         groups.setdefault(key, []).append(s)
     per = {k: _group(v) for k, v in sorted(groups.items())}
-    intact = [s for s in summaries if not s["fault"]]
+    intact = [s for s in summaries if not s["fault"] and s.get("controller", "closed") == "closed"]
+    cpg = [s for s in summaries if not s["fault"] and s.get("controller") == "cpg"]
     checks = {}
     if intact:
         checks.update(intact_checks(_group(intact), upright_min=A1_THRESHOLDS["intact_upright_share"],
                                     speed_tolerance=A1_THRESHOLDS["intact_speed_tolerance"]))
+    if cpg:  # the open-loop CPG has no speed loop: upright, and forward at a third of its nominal speed or more
+        g = _group(cpg)
+        checks["cpg_upright"] = {"value": g["upright_share"], "min": A1_THRESHOLDS["intact_upright_share"],
+                                 "ok": g["upright_share"] >= A1_THRESHOLDS["intact_upright_share"]}
+        checks["cpg_forward"] = {"value": g["speed_ratio_min"], "min": 0.33,
+                                 "ok": g["speed_ratio_min"] is not None and g["speed_ratio_min"] >= 0.33}
     return {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
             "trials": [{k: v for k, v in s.items() if k != "wall_s"} for s in summaries]}
 

@@ -30,6 +30,7 @@ from limbwatch.limbs import FaultKind, Limb
 from limbwatch.sim.a1 import gait as gt
 from limbwatch.sim.a1 import motor as mot
 from limbwatch.sim.a1.robot import JOINTS, LEG_LIMB, LEGS, LIMB_LEG, A1Physics, A1Robot
+from limbwatch.sim.legs import CpgGait, CpgParams, LegGeometry
 from limbwatch.sim.runs import GaitStats, TrialTimeline
 from limbwatch.trial import Trial
 
@@ -48,6 +49,14 @@ TRIPOD_SHIFT_M = 0.05
 TRIPOD_SHIFT_LOWER_M = 0.07
 TRIPOD_STEP_HEIGHT_M = 0.015
 TRIPOD_ATTITUDE_GAIN_M_PER_RAD = 0.3
+#: The controller families (issue 28): ``closed``, the gaits above; ``cpg``, the open-loop CPG trot of
+#: :mod:`limbwatch.sim.legs` (unaware of faults: no tripod gait). The CPG's settings on the A1: its stance
+#: height, a knee lift of 0.45 rad in the swing, softer servo gains than the closed loop's.
+CONTROLLERS = ("closed", "cpg")
+A1_CPG = CpgParams(body_height_m=0.27, calf_lift_rad=0.45, kp_nm_per_rad=100.0, kd_nm_s_per_rad=1.5)
+#: The A1's legs for the CPG: 0.2 m links, joint angles as the URDF's (the A1's own IK, gait.leg_ik).
+A1_LEG_GEOMETRY = tuple(LegGeometry(l1=gt.THIGH_M, l2=gt.CALF_M, a1=0.0, a2=0.0, s1=1.0, s2=1.0, hip_sign=1.0,
+                                    fore=float(gt.FORE[k]), left=float(gt.LEFT[k]), knee_sign=-1.0) for k in range(4))
 
 
 @dataclass(frozen=True)
@@ -93,8 +102,13 @@ class A1TrialSpec(TrialTimeline):
     noise: A1Noise = A1Noise()
     artefacts: A1Artefacts = A1Artefacts()
     params: gt.GaitParams = gt.GaitParams(kp_nm_per_rad=150.0, hip_kp_nm_per_rad=150.0)
+    controller: str = "closed"  # closed | cpg
+    cpg_freq_hz: float = 2.4
+    cpg_thigh_amp_rad: float = 0.15
 
     def __post_init__(self):
+        if self.controller not in CONTROLLERS:
+            raise SimulationError(f"an A1 controller is one of {', '.join(CONTROLLERS)}, not {self.controller!r}")
         if (self.limb is None) != (self.fault is None):
             raise SimulationError("an A1 trial has both a faulty limb and a fault kind, or neither")
         if self.fault in (FaultKind.LOCKED, FaultKind.WEAK) and self.fault_joint not in JOINTS:
@@ -106,8 +120,20 @@ class A1TrialSpec(TrialTimeline):
 
     @property
     def tripod(self) -> bool:
-        """The controller knows a leg is gone (whole-trial lost or lower leg) and runs the tripod gait."""
-        return self.fault in (FaultKind.LOST, FaultKind.LOWER) and not self.is_midrun
+        """The controller knows a leg is gone (whole-trial lost or lower leg) and runs the tripod gait (the closed
+        loop only: the CPG knows of no fault)."""
+        return self.fault in (FaultKind.LOST, FaultKind.LOWER) and not self.is_midrun and self.controller == "closed"
+
+    @property
+    def speed_cmd_mps(self) -> float:
+        """The closed loop's command; the CPG's nominal speed (it has no speed loop)."""
+        if self.controller == "cpg":
+            return CpgGait.nominal_speed_mps(A1_CPG.body_height_m, self.cpg_freq_hz, self.cpg_thigh_amp_rad)
+        return self.speed_mps
+
+    @property
+    def gait_name(self) -> str:
+        return "cpg-trot" if self.controller == "cpg" else self.gait.value
 
 
 @dataclass
@@ -134,8 +160,8 @@ class A1Run:
     def summary(self) -> dict:
         s = self.spec
         return {"index": s.index, "condition": "N" if s.limb is None else s.limb.name,
-                "fault": "" if s.fault is None else s.fault.value, "midrun": s.is_midrun, "gait": s.gait.value,
-                "speed_cmd_mps": s.speed_mps, "speed_mps": round(self.forward_speed_mps, 4),
+                "fault": "" if s.fault is None else s.fault.value, "midrun": s.is_midrun, "gait": s.gait_name,
+                "controller": s.controller, "speed_cmd_mps": s.speed_cmd_mps, "speed_mps": round(self.forward_speed_mps, 4),
                 "upright": self.upright, "distance_m": round(self.distance_m, 4),
                 "gait_frequency_hz": round(self.gait_frequency_hz, 4), "tripod": s.tripod,
                 "fell_at_s": None if self.fell_at_s is None else round(self.fell_at_s, 3),
@@ -231,6 +257,12 @@ class _A1Controller:
                                                  else TRIPOD_SHIFT_M)
         else:
             self.dx, self.dy = np.zeros(4), np.zeros(4)
+        self.cpg = None
+        if spec.controller == "cpg":
+            gp = dataclasses.replace(gp, kp_nm_per_rad=A1_CPG.kp_nm_per_rad, hip_kp_nm_per_rad=A1_CPG.kp_nm_per_rad,
+                                     kd_nm_s_per_rad=A1_CPG.kd_nm_s_per_rad)
+            self.cpg = CpgGait(A1_CPG, A1_LEG_GEOMETRY, spec.cpg_freq_hz, spec.cpg_thigh_amp_rad, spec.rng(5).random(4),
+                               spec.physics.dt_s)
         self.gp = gp
         self.ramp_steps = int(round(gp.speed_ramp_s / spec.physics.dt_s))
         self.stand_ramp = int(round(gp.stand_ramp_s / spec.physics.dt_s))
@@ -239,6 +271,8 @@ class _A1Controller:
     def targets(self, k_gait: int | None, b) -> np.ndarray:
         """The joint targets (12,) at gait step ``k_gait`` (``None``: standing) for the body state ``b``."""
         spec, gp, dt = self.spec, self.gp, self.spec.physics.dt_s
+        if self.cpg is not None:
+            return self.cpg.targets(k_gait, b)
         if k_gait is None or k_gait < 0:
             x, z = np.zeros(4), np.full(4, -gp.body_height_m)
         else:

@@ -16,14 +16,12 @@ Pure functions and small classes: joint targets from the time and the body state
 
 from __future__ import annotations
 
-import dataclasses
 import enum
-import math
 
 import numpy as np
 
+from limbwatch.sim.legs import CpgGait, CpgParams, LegGeometry, leg_fk, leg_ik, servo, stacked, stand_pose
 from limbwatch.sim.mujoco.models import MjRobot
-from limbwatch.sim.mujoco.robot import LegGeometry
 
 
 class Controller(enum.Enum):
@@ -51,39 +49,6 @@ SPEED_RAMP_S = 1.0
 #: 0.55, 1.0 and 2.0 on hand-run trials: 2.0 slows the intact trot to ~60 % of its command, 0.55 lets
 #: a robot with a short stump roll over while it stands; 1.0 keeps the intact trot within 10 % of its command.
 ATTITUDE_GAIN_PER_M = 1.0
-#: The CPG's coupling (1/s) and its levelling reflex (leg length per rad of tilt, per metre of height).
-CPG_COUPLING_PER_S = 4.0
-CPG_REFLEX_PER_M = 0.8
-
-
-def stacked(geom: tuple[LegGeometry, ...]) -> LegGeometry:
-    """The legs' geometries as one :class:`LegGeometry` of (4,) arrays (for :func:`leg_ik` on all legs at once)."""
-    return LegGeometry(*(np.array([getattr(g, f.name) for g in geom]) for f in dataclasses.fields(LegGeometry)))
-
-
-def leg_ik(x: np.ndarray, z: np.ndarray, g: LegGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """Thigh and calf joint angles (rad) that put the foot at ``(x, z)`` (m) below the thigh joint (``g``: one
-    leg's geometry, or :func:`stacked` for arrays of legs)."""
-    c = np.minimum(np.maximum((x**2 + z**2 - g.l1**2 - g.l2**2) / (2 * g.l1 * g.l2), -1.0), 1.0)
-    p2 = g.knee_sign * np.arccos(c)
-    p1 = np.arctan2(-x, -z) + np.arctan2(g.l2 * np.sin(-p2), g.l1 + g.l2 * np.cos(p2))
-    return (p1 - g.a1) / g.s1, (p2 - g.a2) / g.s2
-
-
-def leg_fk(q_thigh, q_calf, g: LegGeometry) -> tuple[np.ndarray, np.ndarray]:
-    p1 = g.s1 * np.asarray(q_thigh) + g.a1
-    p2 = p1 + g.s2 * np.asarray(q_calf) + g.a2
-    return -g.l1 * np.sin(p1) - g.l2 * np.sin(p2), -g.l1 * np.cos(p1) - g.l2 * np.cos(p2)
-
-
-def stand_pose(geom: tuple[LegGeometry, ...], height_m: float) -> np.ndarray:
-    """The 12 joint targets of the standing robot: feet under the thigh joints, ``height_m`` below."""
-    th, ca = leg_ik(np.zeros(4), np.full(4, -height_m), stacked(geom))
-    return np.column_stack([np.zeros(4), th, ca]).reshape(-1)
-
-
-def servo(q_des: np.ndarray, q: np.ndarray, dq: np.ndarray, kp: float, kd: float) -> np.ndarray:
-    return kp * (q_des - q) - kd * dq
 
 
 class ClosedLoopGait:
@@ -126,51 +91,11 @@ class ClosedLoopGait:
         return np.column_stack([np.zeros(4), th, ca]).reshape(-1)
 
 
-class CpgGait:
-    """Coupled phase oscillators at ``freq_hz`` towards a trot; thigh sines of amplitude ``thigh_amp_rad``, the
-    knee bent by ``calf_lift_rad`` at the middle of a swing; a levelling reflex on roll and pitch."""
 
-    TROT_OFFSETS = (0.5, 0.0, 0.0, 0.5)
 
-    def __init__(self, cfg: MjRobot, geom: tuple[LegGeometry, ...], freq_hz: float, thigh_amp_rad: float,
-                 phase0: np.ndarray, dt_s: float):
-        self.cfg, self.geom, self.f, self.amp, self.dt = cfg, geom, freq_hz, thigh_amp_rad, dt_s
-        self.theta = 2 * math.pi * np.asarray(phase0, dtype=float)
-        self.g4 = stacked(geom)
-        self.want = 2 * math.pi * np.array(self.TROT_OFFSETS)
-        self.stand = stand_pose(geom, cfg.body_height_m)
-        self.fore = np.array([g.fore for g in geom])
-        self.left = np.array([g.left for g in geom])
-        self.kp, self.kd = cfg.cpg_kp_nm_per_rad, cfg.cpg_kd_nm_s_per_rad
-        self.ramp = int(round(SPEED_RAMP_S / dt_s))
+def cpg_params(cfg: MjRobot) -> CpgParams:
+    return CpgParams(cfg.body_height_m, cfg.cpg_calf_lift_rad, cfg.cpg_kp_nm_per_rad, cfg.cpg_kd_nm_s_per_rad)
 
-    @staticmethod
-    def nominal_speed_mps(cfg: MjRobot, freq_hz: float, thigh_amp_rad: float) -> float:
-        """The speed of a foot that sweeps ``2 amp`` of thigh angle at the standing height in each stance half."""
-        return 4.0 * thigh_amp_rad * cfg.body_height_m * freq_hz
 
-    def _advance(self) -> None:
-        r = self.theta - self.want  # in phase when the oscillators keep the trot's offsets
-        dtheta = 2 * math.pi * self.f + CPG_COUPLING_PER_S * np.sin(r[None, :] - r[:, None]).sum(axis=1)
-        self.theta = self.theta + dtheta * self.dt
-
-    def targets(self, k_gait: int | None, body) -> np.ndarray:
-        q = self.stand.copy()
-        h, g4 = self.cfg.body_height_m, self.g4
-        if k_gait is not None and k_gait >= 0:
-            self._advance()
-            a = self.amp * min(1.0, k_gait / max(self.ramp, 1))
-            s, c = np.sin(self.theta), np.cos(self.theta)
-            lift = self.cfg.cpg_calf_lift_rad * np.maximum(-c, 0.0) * min(1.0, k_gait / max(self.ramp, 1))
-            q[1::3] += a * s / g4.s1
-            q[2::3] += g4.knee_sign * lift / g4.s2
-        # levelling reflex: lengthen the low legs (a knee less bent), the thigh half as much back
-        dl = CPG_REFLEX_PER_M * h * (self.fore * body.pitch_rad - self.left * body.roll_rad)
-        p2 = g4.s2 * q[2::3] + g4.a2
-        L = np.sqrt(g4.l1**2 + g4.l2**2 + 2 * g4.l1 * g4.l2 * np.cos(p2))
-        dL_dp2 = -g4.l1 * g4.l2 * np.sin(p2) / L
-        safe = np.where(np.abs(dL_dp2) > 1e-3, dL_dp2, np.inf)
-        dp2 = np.minimum(np.maximum(dl / safe, -0.4), 0.4)
-        q[2::3] += dp2 / g4.s2
-        q[1::3] -= 0.5 * dp2 / g4.s1
-        return q
+__all__ = ["ClosedLoopGait", "Controller", "CpgGait", "MjGait", "cpg_params", "leg_fk", "leg_ik", "servo",
+           "stand_pose"]

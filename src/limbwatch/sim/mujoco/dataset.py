@@ -24,7 +24,7 @@ from limbwatch.dataset import MANIFEST_COLUMNS
 from limbwatch.errors import SimulationError
 from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import DISPLAY_ORDER, FaultKind, Limb
-from limbwatch.sim.mujoco.control import Controller, CpgGait, MjGait
+from limbwatch.sim.mujoco.control import Controller, MjGait
 from limbwatch.sim.mujoco.engine import MJ_FAULT_KINDS, MjTrialSpec, run_mj_trial
 from limbwatch.sim.mujoco.models import ROBOTS, robot as robot_config
 from limbwatch.sim.mujoco.robot import STUMP_FRACTION
@@ -212,4 +212,4 @@ def format_mj_validation(report: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["MJ_PRESETS", "MJ_MANIFEST_COLUMNS", "ROBOTS", "mj_preset_specs", "simulate_mj_dataset", "CpgGait"]
+__all__ = ["MJ_PRESETS", "MJ_MANIFEST_COLUMNS", "ROBOTS", "mj_preset_specs", "simulate_mj_dataset"]

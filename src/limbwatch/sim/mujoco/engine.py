@@ -88,7 +88,7 @@ class MjTrialSpec(TrialTimeline):
     @property
     def speed_cmd_mps(self) -> float:
         if self.controller is ctl.Controller.CPG:
-            return ctl.CpgGait.nominal_speed_mps(self.cfg, self.cpg_freq_hz, self.cpg_thigh_amp_rad)
+            return ctl.CpgGait.nominal_speed_mps(self.cfg.body_height_m, self.cpg_freq_hz, self.cpg_thigh_amp_rad)
         return self.speed_mps
 
 
@@ -177,7 +177,7 @@ def make_controller(spec: MjTrialSpec, geom):
     cfg = spec.cfg
     if spec.controller is ctl.Controller.CPG:
         phase0 = spec.rng(5).random(4)
-        return ctl.CpgGait(cfg, geom, spec.cpg_freq_hz, spec.cpg_thigh_amp_rad, phase0, cfg.dt_s)
+        return ctl.CpgGait(ctl.cpg_params(cfg), geom, spec.cpg_freq_hz, spec.cpg_thigh_amp_rad, phase0, cfg.dt_s)
     return ctl.ClosedLoopGait(cfg, geom, spec.gait, spec.speed_mps, cfg.dt_s)
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from limbwatch.errors import SimulationError
 from limbwatch.limbs import Limb
+from limbwatch.sim.legs import LegGeometry
 from limbwatch.sim.mujoco.models import MjRobot, import_mujoco, model_path
 
 JOINTS: tuple[str, ...] = ("hip", "thigh", "calf")
@@ -41,26 +42,6 @@ LIMB_LEG: dict[Limb, str] = {v: k for k, v in LEG_LIMB.items()}
 LOCK_SOLREF = (0.004, 1.0)
 LOCK_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 STUMP_FRACTION = (0.25, 0.65)
-
-
-@dataclass(frozen=True)
-class LegGeometry:
-    """A leg in its sagittal plane, probed from the compiled model at zero joint angles (base frame).
-
-    The foot below the thigh joint is ``x = -l1 sin(p1) - l2 sin(p1 + p2)``, ``z = -l1 cos(p1) - l2 cos(p1 + p2)``
-    with ``p1 = s1 q_thigh + a1`` and ``p2 = s2 q_calf + a2`` (``s``: the joint axis' sign about the base's y,
-    ``a``: the link's angle from straight down at zero); ``fore``/``left`` the leg's corner (+1/-1)."""
-
-    l1: float
-    l2: float
-    a1: float
-    a2: float
-    s1: float
-    s2: float
-    hip_sign: float  # hip axis' sign about the base's x
-    fore: float
-    left: float
-    knee_sign: float  # the sign of p2 in the robot's stance (the knee's bending direction)
 
 
 @dataclass(frozen=True)
