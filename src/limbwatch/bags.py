@@ -328,11 +328,21 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
     """Write ``trial`` as a bag of JointState messages, atomically: rosbag2 with ``mcap`` or ``sqlite3``
     storage (a folder with ``metadata.yaml``), or a ROS 1 ``.bag`` file (``ros1``). ``joint_fields``: the
     fields the profile does not read (see :func:`joint_state_messages`); NaN without it."""
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    prof = load_profile(profile)
+    return write_joint_state_messages(joint_state_messages(trial, prof, joint_fields), path, storage=storage,
+                                      topic=topic, frame_id=frame_id)
+
+
+def write_joint_state_messages(messages, path: str | Path, *, storage: str = "mcap", topic: str = "/joint_states",
+                               frame_id: str = "base") -> Path:
+    """Write ``messages`` (``(time_ms, names, position, velocity, effort)`` in time order, as
+    :func:`joint_state_messages` yields them) as a bag, atomically (see :func:`write_joint_bag`)."""
     from rosbags.typesys import Stores, get_typestore
 
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
-    prof = load_profile(profile)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
@@ -344,7 +354,7 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
             target = tmpdir / path.name
             with Writer1(target) as w:
                 conn = w.add_connection(topic, JOINT_STATE, typestore=ts)
-                for seq, (t, names, pos, vel, eff) in enumerate(joint_state_messages(trial, prof, joint_fields)):
+                for seq, (t, names, pos, vel, eff) in enumerate(messages):
                     sec, nsec, ns = _stamp(t)
                     msg = _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id, seq=seq)
                     w.write(conn, ns, ts.serialize_ros1(msg, JOINT_STATE))
@@ -357,7 +367,7 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
             with Writer2(target, version=9, storage_plugin=plugin) as w:
                 conn = w.add_connection(topic, JOINT_STATE, typestore=ts)
-                for t, names, pos, vel, eff in joint_state_messages(trial, prof, joint_fields):
+                for t, names, pos, vel, eff in messages:
                     sec, nsec, ns = _stamp(t)
                     msg = _joint_state(ts, names, pos, vel, eff, sec, nsec, frame_id)
                     w.write(conn, ns, ts.serialize_cdr(msg, JOINT_STATE))

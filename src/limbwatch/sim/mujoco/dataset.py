@@ -54,8 +54,8 @@ MJ_PRESETS: dict[str, MjPreset] = {
     # kind (2 per limb); 10-15 s of gait: 6 trials per condition x kind, a half/half labelled split.
     "pool": MjPreset("pool", intact=16, per_limb_kind=4, midrun_per_kind=8, gait_s=(10.0, 15.0),
                      stand_s=(1.0, 2.0)),
-    # Over an hour of intact motion (false alarms per hour): 120 trials of 27-33 s, both controllers, varied speeds.
-    "intact-hour": MjPreset("intact-hour", intact=120, per_limb_kind=0, midrun_per_kind=0, gait_s=(27.0, 33.0),
+    # Over an hour of intact motion (false alarms per hour): 120 trials of 29-35 s, both controllers, varied speeds.
+    "intact-hour": MjPreset("intact-hour", intact=120, per_limb_kind=0, midrun_per_kind=0, gait_s=(29.0, 35.0),
                             stand_s=(1.0, 3.0)),
 }
 
@@ -94,8 +94,8 @@ def mj_preset_specs(robot: str, preset: str | MjPreset, *, seed: int = 0, clean:
     if pr.name == "tiny":
         plan += [(Limb.RF, FaultKind.LOCKED, False, Controller.CPG), (Limb.LB, FaultKind.LOST, True, Controller.CLOSED)]
     for kind in MJ_FAULT_KINDS:
-        for limb in DISPLAY_ORDER:
-            plan += [(limb, kind, False, CONTROLLERS[r % 2]) for r in range(pr.per_limb_kind)]
+        for li, limb in enumerate(DISPLAY_ORDER):  # controllers in turn, starting with the other one per limb
+            plan += [(limb, kind, False, CONTROLLERS[(r + li) % 2]) for r in range(pr.per_limb_kind)]
     for kind in MJ_FAULT_KINDS:
         plan += [(DISPLAY_ORDER[(k + MJ_FAULT_KINDS.index(kind)) % 4], kind, True, CONTROLLERS[(k // 4 + k) % 2])
                  for k in range(pr.midrun_per_kind)]

@@ -140,10 +140,20 @@ class MjRun:
         return Trial(records=records, channels=prof.channels, source=f"sim-{self.spec.robot}:{self.spec.seed}:"
                      f"{self.spec.index}", motion=prof.motion, limb_names={m.limb: m.name for m in prof.limbs})
 
-    def write_bag(self, path: str | Path, profile) -> Path:
-        from limbwatch.bags import write_joint_bag
+    def messages(self):
+        """``(time_ms, names, position, velocity, effort)`` per message: all 12 joints in the XML's order."""
+        names = list(self.joint_names)
+        flat = self.values.reshape(self.values.shape[0], 12, 3)
+        for k, t in enumerate(self.time_ms.tolist()):
+            yield t, names, flat[k, :, 0].copy(), flat[k, :, 1].copy(), flat[k, :, 2].copy()
 
-        return write_joint_bag(self.trial(profile), path, profile=profile, storage="mcap", frame_id="base")
+    def write_bag(self, path: str | Path, profile=None) -> Path:
+        """The trial as a rosbag2 (MCAP) bag, topic ``/joint_states`` (``profile``: unused, the joints are the XML's;
+        :meth:`trial` maps them onto a profile)."""
+        from limbwatch.bags import write_joint_state_messages
+
+        return write_joint_state_messages(self.messages(), path, storage="mcap", topic="/joint_states",
+                                          frame_id="base")
 
 
 @dataclass(frozen=True)

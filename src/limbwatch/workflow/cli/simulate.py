@@ -37,7 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "robots (the policy column names the gait); zoo-quick: a small zoo; faults-quick: the "
                    "pronk with a lost limb, a weak motor and a locked motor, each limb x kind once and each "
                    "kind once mid-run, 19 short trials (manifest columns fault, fault_motor); faults: the same "
-                   "with 20 intact, 3 per limb x kind, 4 mid-run per kind, 25-40 s of gait (default quick)")
+                   "with 20 intact, 3 per limb x kind, 4 mid-run per kind, 25-40 s of gait; pool (a1, aliengo, b2): "
+                   "the robot's share of the evaluation pool, both controller families (closed loop and CPG), "
+                   "every fault kind whole-trial and mid-run, 6 trials per limb x kind (default quick)")
     p.add_argument("--gaits", metavar="G1,G2",
                    help="with a zoo preset: only these gaits (comma-separated: pronk, bound, trot, walk)")
     p.add_argument("--out", type=Path, help="dataset folder to write (required unless only --preview)")
