@@ -36,12 +36,26 @@ def _sim_s(robot: str, preset: str) -> float:
     return sum(s.duration_s + SETTLE_S for s in mj_preset_specs(robot, preset))
 
 
+def _a1_pool_estimate_s() -> float:
+    """The A1's ``pool`` preset on two cores, from one trial's rate."""
+    from limbwatch.sim.a1.dataset import a1_preset_specs
+    from limbwatch.sim.a1.engine import SETTLE_S as A1_SETTLE_S
+    from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
+
+    spec = A1TrialSpec(0, 0, controller="cpg", gait_s=4.0)
+    t0 = time.process_time()
+    run_a1_trial(spec)
+    rate = (spec.duration_s + A1_SETTLE_S) / (time.process_time() - t0)
+    return sum(s.duration_s + A1_SETTLE_S for s in a1_preset_specs("pool")) / (2 * rate)
+
+
 def run(small: bool = False) -> list[Section]:
     pin_one_core()
     sec = Section("MuJoCo robots' simulator (one core)")
     gait_s = 4.0 if small else 10.0
     rows, rates = [], {}
     with tempfile.TemporaryDirectory() as tmp:
+        _rate(MjTrialSpec(0, 0, gait_s=1.0), Path(tmp))  # warm-up: imports, the bag writer's type store
         for robot in ROBOTS:
             cfg = ROBOTS[robot]
             rs = []
@@ -62,8 +76,13 @@ def run(small: bool = False) -> list[Section]:
             sec.add(f"{robot} {preset}, --jobs 2 (estimate)", round(est / 60.0, 1), "min",
                     note=f"{len(mj_preset_specs(robot, preset))} trials, {sim:,.0f} s simulated")
         sec.add(f"both robots' {preset}, --jobs 2 (estimate)", round(total / 60.0, 1), "min",
-                note="on two free cores" + (" (issue 28: the whole pool, all robots, <= 30 min)"
-                                            if preset == "pool" else ""))
+                note="on two free cores")
+        if preset == "pool":
+            a1 = _a1_pool_estimate_s()
+            sec.add("the A1's pool (PyBullet, both families), --jobs 2 (estimate)", round(a1 / 60.0, 1), "min",
+                    note="from one 4 s CPG trial's rate (the closed loop's is about the same: bench_sim)")
+            sec.add("A1 + Aliengo + B2 pools, --jobs 2 (estimate)", round((a1 + total) / 60.0, 1), "min",
+                    note="issue 28: the whole pool <= 30 min on 2 cores (plus the Minitaur's share)")
     if os.environ.get("LIMBWATCH_BENCH_MJ_POOL") == "1":
         try:  # the workers inherit the affinity: give them every core again
             os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
