@@ -343,6 +343,33 @@ class _SnapshotScorer:
         return a
 
 
+def monitor_snapshot(monitor, scorer, last, time_ms: float, verdict):
+    """The :class:`~limbwatch.diagnostics.Snapshot` of a running monitor at ``time_ms``: ``verdict`` (None: the
+    monitor's current one), the scorer's thresholds and detection statistic, ``last`` (the scorer's latest
+    :class:`~limbwatch.verdict.Assessment`, or None) for the per-limb mean scores and the confidence; the
+    monitor's silent limbs are stale. (``monitor --diagnostics-mcap`` and the live ``/diagnostics``.)"""
+    from limbwatch.diagnostics import Snapshot
+    from limbwatch.verdict import Verdict
+
+    a = last
+    v = verdict if verdict is not None else (monitor.verdict_ or (a.verdict if a else Verdict.N))
+    thr = {}
+    t_arr = getattr(scorer, "_thr", None)
+    active = getattr(scorer, "active_", None)
+    if t_arr is not None and active is not None:
+        from limbwatch.limbs import ARRAY_ORDER
+
+        thr = {lb: float(t_arr[lb.code]) for lb in ARRAY_ORDER if active[lb.code]}
+    scores = {lb: float(ev.score) for lb, ev in (a.per_limb.items() if a else ())}
+    silent = getattr(monitor, "_silent", np.zeros(0, bool))
+    stale = frozenset(lb for j, lb in enumerate(monitor._limbs) if j < len(silent) and silent[j])
+    stat = float(scorer.statistic()) if hasattr(scorer, "statistic") else float("nan")
+    return Snapshot(time_ms=time_ms, verdict=v, confidence=float(a.confidence) if a else 0.5,
+                    statistic=stat, scores=scores, thresholds=thr, stale=stale,
+                    data_poor=bool(v is Verdict.UNKNOWN and stale),
+                    fault=a.fault if a is not None and a.verdict is v else None)
+
+
 class MonitorDiagnostics:
     """``monitor --diagnostics-mcap OUT``: snapshots at each event and every second of log time."""
 
@@ -355,26 +382,7 @@ class MonitorDiagnostics:
         self.last = None
 
     def snapshot(self, time_ms: float, verdict) -> None:
-        from limbwatch.diagnostics import Snapshot
-        from limbwatch.verdict import Verdict
-
-        a = self.last
-        v = verdict if verdict is not None else (self.monitor.verdict_ or (a.verdict if a else Verdict.N))
-        thr = {}
-        t_arr = getattr(self.scorer, "_thr", None)
-        active = getattr(self.scorer, "active_", None)
-        if t_arr is not None and active is not None:
-            from limbwatch.limbs import ARRAY_ORDER
-
-            thr = {lb: float(t_arr[lb.code]) for lb in ARRAY_ORDER if active[lb.code]}
-        scores = {lb: float(ev.score) for lb, ev in (a.per_limb.items() if a else ())}
-        silent = getattr(self.monitor, "_silent", np.zeros(0, bool))
-        stale = frozenset(lb for j, lb in enumerate(self.monitor._limbs) if j < len(silent) and silent[j])
-        stat = float(self.scorer.statistic()) if hasattr(self.scorer, "statistic") else float("nan")
-        self.out.write(Snapshot(time_ms=time_ms, verdict=v, confidence=float(a.confidence) if a else 0.5,
-                                statistic=stat, scores=scores, thresholds=thr, stale=stale,
-                                data_poor=bool(v is Verdict.UNKNOWN and stale),
-                                fault=a.fault if a is not None and a.verdict is v else None))
+        self.out.write(monitor_snapshot(self.monitor, self.scorer, self.last, time_ms, verdict))
 
     def event(self, ev) -> None:
         if ev.time_ms is None or ev.status is not None:

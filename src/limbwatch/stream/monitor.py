@@ -157,6 +157,10 @@ class Monitor:
         if callable(warm_up):
             warm_up()
         self.gait_: Gait | None = None
+        #: Called at the end of every scored tick as ``on_tick(tick, assessment, events)`` (the scorer's
+        #: assessment, the tick's events; ``verdict_`` is already this tick's): the live publisher's hook
+        #: (:mod:`limbwatch.stream.live`). None: nothing is called.
+        self.on_tick = None
         self.reset()
 
     def set_gait(self, gait: Gait | None) -> None:
@@ -283,6 +287,8 @@ class Monitor:
             events.append(Event(t, wall, epoch, verdict=verdict, confidence=float(a.confidence), detail=detail,
                                 fault=fault))
         self.stats.events += len(events)
+        if self.on_tick is not None:
+            self.on_tick(tick, a, events)
         return events
 
     # ------------------------------------------------------------------ lines

@@ -1,4 +1,5 @@
-"""``limbwatch monitor MODEL (--port DEV --baud B | --follow FILE | -) [--jsonl OUT]``."""
+"""``limbwatch monitor MODEL (--port DEV --baud B | --follow FILE | --bag B | -) [--jsonl OUT] [--foxglove
+[HOST:]PORT] [--record-mcap OUT] [--realtime] [--ros2]``, and ``limbwatch layout [--viewer]``."""
 
 from __future__ import annotations
 
@@ -46,7 +47,48 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the gait the robot's controller runs (pronk, or tripod_no_LF ...): the monitor then "
                         "judges by it too (the loss signature, within the first stance after a loss; a "
                         "tripod's own levels). Default: not told (a capture of any gait)")
+    live = p.add_argument_group("live view (docs/monitor.md, \"Watch it live\")")
+    live.add_argument("--foxglove", nargs="?", const="", default=None, metavar="[HOST:]PORT",
+                      help="serve the monitor live to Foxglove (a WebSocket server, foxglove-sdk) on HOST:PORT "
+                      "(default 127.0.0.1:8765; PORT 0: any free port, said on standard error): each limb's "
+                      "evidence and score against its threshold, the verdict, the recovery gait, the events, "
+                      "the input channels and /diagnostics. `limbwatch layout > limbwatch.json` is the layout")
+    live.add_argument("--record-mcap", metavar="OUT", default=None,
+                      help="record the same channels into the MCAP file OUT as the monitor runs (chunked, "
+                      "flushed every second: readable while it grows; a killed monitor leaves every chunk "
+                      "but the last second's)")
+    live.add_argument("--publish-hz", type=float, default=50.0, metavar="HZ",
+                      help="the per-tick channels (evidence, joints) at most HZ a second: every k-th tick "
+                      "(default 50: a 60 Hz stream is published at 30 Hz, a 500 Hz one at 50 Hz); events "
+                      "and /diagnostics are never decimated")
+    live.add_argument("--realtime", action="store_true",
+                      help="with --bag: replay at the recording's own speed (default: as fast as it can)")
+    live.add_argument("--wait-clients", type=int, default=0, metavar="N",
+                      help="with --foxglove: start reading the input once N clients have subscribed to "
+                      "/limbwatch/events (a replay watched from its first tick; default 0: at once)")
+    live.add_argument("--ros2", action="store_true",
+                      help="publish /diagnostics (DiagnosticArray) on the ROS 2 bus; needs ROS 2's rclpy "
+                      "(source your ROS 2 setup first): without it, exit 2")
     p.set_defaults(func=_run)
+    lay = sub.add_parser(
+        "layout",
+        help="print the Foxglove layout of the live view (or, --viewer, the project's own HTML page)",
+        description="Print the Foxglove layout file of `limbwatch monitor --foxglove` (import it in Foxglove: "
+        "a plot of each limb's evidence, one of the scores against their thresholds, the verdict and the "
+        "diagnostics panels), or with --viewer the shipped HTML page that plots the same WebSocket in a "
+        "browser (open it as FILE.html?ws=ws://127.0.0.1:8765).",
+    )
+    lay.add_argument("--viewer", action="store_true", help="print the HTML viewer page instead of the layout")
+    lay.set_defaults(func=_run_layout)
+
+
+def _run_layout(args: argparse.Namespace) -> int:
+    from importlib import resources
+
+    name = "viewer.html" if args.viewer else "foxglove_layout.json"
+    sys.stdout.write(resources.files("limbwatch").joinpath("data", name).read_text(encoding="utf-8"))
+    sys.stdout.flush()
+    return 0
 
 
 def build_scorer(model: str | Path, *, uncalibrated: bool = False) -> StreamScorer:
@@ -94,6 +136,14 @@ def _run(args: argparse.Namespace) -> int:
     from limbwatch.stream.clock import MonotonicClock
     from limbwatch.workflow.model import Model
 
+    if args.ros2:  # before anything slow: a clear message, exit 2
+        from limbwatch.stream.live import check_ros2
+
+        check_ros2()
+    if args.foxglove is not None:
+        from limbwatch.stream.live import parse_address
+
+        parse_address(args.foxglove)
     if not Path(args.model).exists():
         raise ModelError(f"{args.model}: no such model folder")
     clock = MonotonicClock()
@@ -106,23 +156,38 @@ def _run(args: argparse.Namespace) -> int:
     monitor, diag = model._monitor(source, clock=clock, rate_hz=args.rate_hz, options=args)
     if args.gait is not None:
         monitor.set_gait(_gait(args.gait))
+    live = _live(args, monitor, source, clock)
+    if args.realtime:
+        from limbwatch.stream.live import RealtimeSource
+
+        source = RealtimeSource(source, clock)
     # One whole line per event, on disk before the next; a full disk is an OutputError (exit 1)
     # that leaves the events before it intact. A path that cannot be opened is bad usage (2).
-    out = LineAppender(args.jsonl, what="event") if args.jsonl else None
+    try:
+        out = LineAppender(args.jsonl, what="event") if args.jsonl else None
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     signal.signal(signal.SIGTERM, _sigterm)
     try:
-        for ev in monitor.run(source):
-            if ev.status is not None:
-                print(f"limbwatch monitor: {ev.status}: {ev.detail}", file=sys.stderr, flush=True)
-                continue
-            print(ev.describe(), flush=True)
-            if diag is not None:
-                diag.event(ev)
-            if out is not None:
-                out.append(json.dumps(ev.to_json(), allow_nan=False))
+        if live is not None and args.wait_clients > 0:
+            print(f"limbwatch monitor: foxglove: waiting for {args.wait_clients} client(s)", file=sys.stderr,
+                  flush=True)
+            while live.clients < args.wait_clients:
+                clock.sleep(0.02)
+        for item in source:
+            for ev in monitor.feed(item):
+                _emit(ev, diag, live, out)
+            if live is not None:
+                live.after()
+        for ev in monitor.finish():
+            _emit(ev, diag, live, out)
     finally:
         if diag is not None:  # what was seen until the end (or Ctrl-C) is a valid file
             diag.close()
+        if live is not None:
+            live.close()
         if out is not None:
             out.close()
         s = monitor.stats
@@ -130,3 +195,43 @@ def _run(args: argparse.Namespace) -> int:
         print(f"limbwatch monitor: {s.lines} lines, {s.records} records, {s.ticks} ticks; "
               f"not records: {skipped}", file=sys.stderr, flush=True)
     return 0
+
+
+def _emit(ev, diag, live, out) -> None:
+    if ev.status is not None:
+        print(f"limbwatch monitor: {ev.status}: {ev.detail}", file=sys.stderr, flush=True)
+        return
+    print(ev.describe(), flush=True)
+    if diag is not None:
+        diag.event(ev)
+    if out is not None:
+        out.append(json.dumps(ev.to_json(), allow_nan=False))
+    if live is not None:
+        live.event(ev)
+
+
+def _live(args: argparse.Namespace, monitor, source, clock):
+    """The :class:`~limbwatch.stream.live.LivePublisher` of --foxglove / --record-mcap / --ros2 (None: none)."""
+    if args.realtime and getattr(args, "bag", None) is None:
+        raise InputError("--realtime replays a --bag at its own speed: give --bag FILE")
+    if args.wait_clients and args.foxglove is None:
+        raise InputError("--wait-clients needs --foxglove")
+    if args.foxglove is None and args.record_mcap is None and not args.ros2:
+        return None
+    from limbwatch.stream.live import LivePublisher, parse_address
+
+    address = parse_address(args.foxglove) if args.foxglove is not None else None
+    names = None
+    trial = getattr(source, "trial", None)
+    if trial is not None:
+        names = trial.limb_names
+    elif getattr(source, "profile", None) is not None and hasattr(source.profile, "limbs"):
+        names = {m.limb: m.name for m in source.profile.limbs}
+    name = getattr(args, "bag", None) or args.follow or args.port or "stdin"
+    live = LivePublisher(clock=clock, address=address, record_mcap=args.record_mcap, ros2=args.ros2,
+                         publish_hz=args.publish_hz, hardware_id=str(name), limb_names=names).attach(monitor)
+    if live.port is not None:
+        host = address[0]
+        print(f"limbwatch monitor: foxglove: ws://{host}:{live.port} (open it in Foxglove; "
+              "`limbwatch layout` is the layout)", file=sys.stderr, flush=True)
+    return live
