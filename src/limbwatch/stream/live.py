@@ -181,7 +181,7 @@ class LivePublisher:
     def __init__(self, *, clock, address: tuple[str, int] | None = None, record_mcap: str | Path | None = None,
                  ros2: bool = False, publish_hz: float = 50.0, diagnostics_every_ms: float = 1000.0,
                  flush_every_s: float = 1.0, hardware_id: str = "", limb_names: Mapping[Limb, str] | None = None,
-                 name: str = "limbwatch"):
+                 name: str = "limbwatch", drain_s: float = 0.5):
         import foxglove
 
         if not publish_hz > 0:
@@ -190,6 +190,7 @@ class LivePublisher:
         self.publish_hz = float(publish_hz)
         self.diagnostics_every_ms = float(diagnostics_every_ms)
         self.flush_every_s = float(flush_every_s)
+        self.drain_s = float(drain_s)
         self.hardware_id = hardware_id
         self.limb_names = dict(limb_names or {})
         self.ctx = foxglove.Context()
@@ -401,6 +402,8 @@ class LivePublisher:
             self.mcap.close()
             self.mcap = None
         if self.server is not None:
+            if self.clients:  # the server's threads send what is queued: the last tick reaches the viewers
+                self.clock.sleep(self.drain_s)
             self.server.stop()
             self.server = None
         if self.ros2 is not None:
