@@ -18,10 +18,15 @@ replaced, the previous NumPy walk (``_Forest.score_numpy``) and PyOD's own
 Throughput: the whole path from text lines (parse, tick assembly, scoring, events),
 ticks per second on one core. The models are trained here on the synthetic stand-in
 gait (:mod:`limbwatch.detect._synthetic`): latency does not depend on what was learned.
+Live view (issue 31): ``update_one`` of the default model + Diagnoser without the Foxglove server, with it
+(a real client subscribed to every channel, in another process) and with the live MCAP recording too, the
+three taking turns; and a 500 Hz stream paced on the wall clock with both on. ``BENCH_STREAM_ONLY=live``
+runs that section alone (``BENCH_STREAM_ONLY=live python benchmarks/run.py --splice --only bench_stream``).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
@@ -167,6 +172,8 @@ def run(small: bool = False) -> list[Section]:
 
 
 def _run(small: bool) -> list[Section]:
+    if os.environ.get("BENCH_STREAM_ONLY") == "live":  # the live view's section alone (spliced on its own)
+        return [_live_section(small)]
     from limbwatch.workflow.defaults import DEFAULT_MODEL
     from limbwatch.stream import IterSource, ManualClock, Monitor
 
@@ -253,7 +260,7 @@ def _run(small: bool) -> list[Section]:
                          "a p99 above the p50 by far is other processes' time slices and the caches they leave cold.")
     except OSError:
         pass
-    return [sec, _batch_section(small)]
+    return [sec, _batch_section(small), _live_section(small)]
 
 
 def _batch_section(small: bool) -> Section:
@@ -308,3 +315,179 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--small", action="store_true")
     run(ap.parse_args().small)
+
+
+# --------------------------------------------------------------------------------------------- issue 31
+#: The live view's client: a real WebSocket client (``websockets``) in its own process, subscribed to every
+#: channel, reading everything; prints what it received per topic when the server goes away.
+_CLIENT = r"""
+import json, struct, sys
+from websockets.sync.client import connect
+from websockets.exceptions import ConnectionClosed
+with connect(f"ws://127.0.0.1:{sys.argv[1]}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+             max_size=None) as ws:
+    ws.recv(timeout=30)
+    chans = {}
+    while len(chans) < 4:
+        m = json.loads(ws.recv(timeout=30))
+        chans.update({c["id"]: c["topic"] for c in m.get("channels", [])})
+    ids = sorted(chans, key=lambda c: chans[c] == "/limbwatch/events")  # the events channel last
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c, "channelId": c} for c in ids]}))
+    n = {}
+    try:
+        while True:
+            m = ws.recv(timeout=120)
+            if isinstance(m, bytes):
+                t = chans[struct.unpack_from("<I", m, 1)[0]]
+                n[t] = n.get(t, 0) + 1
+    except (ConnectionClosed, TimeoutError):
+        pass
+print(json.dumps(n))
+"""
+
+
+def _client(port: int):
+    import subprocess
+    import sys
+
+    def other_core():  # the client is not the monitor's machine: keep it off the monitor's core where there is one
+        try:
+            cores = os.sched_getaffinity(0)
+            all_cores = set(range(os.cpu_count() or 1))
+            if len(all_cores) > 1:
+                os.sched_setaffinity(0, all_cores - cores or all_cores)
+        except (AttributeError, OSError):
+            pass
+
+    return subprocess.Popen([sys.executable, "-c", _CLIENT, str(port)], stdout=subprocess.PIPE, text=True,
+                            preexec_fn=other_core)
+
+
+def _live_pass(scorer, ticks, pub=None, rate_hz: float = 60.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pass of the monitor over ``ticks``, per tick in ms: update_one's wall time, the deferred work's
+    (events and ``after``), and update_one's CPU time (this thread's)."""
+    from limbwatch.stream import ManualClock, Monitor, MonitorConfig
+    from limbwatch.stream.assembler import AssemblerConfig
+
+    m = Monitor(scorer, clock=ManualClock(), config=MonitorConfig(assembler=AssemblerConfig(rate_hz=rate_hz)))
+    if pub is not None:
+        pub.attach(m)
+    pc, tc = time.perf_counter_ns, time.thread_time_ns
+    upd, rest, cpu = np.empty(len(ticks)), np.empty(len(ticks)), np.empty(len(ticks))
+    for k, tk in enumerate(ticks):
+        c0 = tc()
+        t0 = pc()
+        m.update_one(tk)
+        t1 = pc()
+        cpu[k] = tc() - c0
+        if pub is not None:
+            for e in m.last_events:
+                pub.event(e)
+            pub.after()
+        rest[k] = pc() - t1
+        upd[k] = t1 - t0
+    return upd / 1e6, rest / 1e6, cpu / 1e6
+
+
+def _live_section(small: bool) -> Section:
+    import tempfile
+
+    from limbwatch.detect._synthetic import synthetic_trial
+    from limbwatch.stream import MonotonicClock
+    from limbwatch.stream.live import LivePublisher
+    from limbwatch.workflow.defaults import DEFAULT_MODEL
+
+    sec = Section("Live view (issue 31): update_one with and without the Foxglove server (one core)")
+    train, val = _features(small)
+    d = _scorer(DEFAULT_MODEL, train, val, small)
+    seconds = 30.0 if small else 120.0
+    ticks, _ = _ticks(seconds)
+    tr500 = synthetic_trial(Condition.RB, seed=778, rate_hz=500.0, duration_s=10.0 if small else 20.0,
+                            fault_time_s=5.0 if small else 10.0)
+    ticks500 = list(tr500.grid().ticks())
+    repeats = 2 if small else 5
+    tmp = Path(tempfile.mkdtemp(prefix="bench-live-"))
+    clock = MonotonicClock()
+    server = LivePublisher(clock=clock, address=("127.0.0.1", 0))
+    recording = LivePublisher(clock=clock, address=("127.0.0.1", 0), record_mcap=tmp / "live.mcap")
+    clients = [_client(server.port), _client(recording.port)]
+    deadline = time.monotonic() + 120
+    for pub in (server, recording):
+        _live_pass(d, ticks[:60], pub)  # the channels advertised (and the kernels compiled)
+    while (server.clients < 1 or recording.clients < 1) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    variants = {"without the server": None, "with the server (a client subscribed to every channel)": server,
+                "with the server and the live MCAP recording": recording}
+    timed: dict = {k: ([], [], []) for k in variants}
+    for _ in range(repeats):  # the variants take turns, one pass each per round
+        for label, pub in variants.items():
+            for x, y in zip(timed[label], _live_pass(d, ticks, pub)):
+                x.append(y)
+    rows = []
+    base = None
+    for label in variants:
+        u, r, c = (np.concatenate(x) for x in timed[label])
+        p50, p99, c99 = (np.percentile(x, q) * 1000 for x, q in ((u, 50), (u, 99), (c, 99)))
+        if base is None:
+            base = (p50, p99, c99)
+        tot = u + r
+        rows.append([label, p50, p99, p99 - base[1], c99, c99 - base[2], np.percentile(r, 99) * 1000,
+                     np.percentile(tot, 99) * 1000, r.mean() * 1000])
+        if variants[label] is not None:
+            sec.add(f"update_one p99 added by the live view, {label}", p99 - base[1], "us",
+                    note=f"wall p99 {p99:.1f} against {base[1]:.1f} us without (p50 {p50:.1f} against "
+                    f"{base[0]:.1f}); CPU p99 {c99:.1f} against {base[2]:.1f}; goal (issue 31): <= 20 us at 60 Hz")
+    sec.table(f"Per tick, the default model + Diagnoser, {len(ticks)} ticks at 60 Hz x {repeats}, the variants "
+              "taking turns; the per-tick channels at 30 Hz (every 2nd tick), /diagnostics every second of log "
+              "time; deferred: the events and `after()` (the /diagnostics snapshot, the MCAP flush), off the "
+              "verdict's path", ["variant", "update_one p50 us", "update_one p99 us", "p99 added us", "CPU p99 us",
+                                 "CPU p99 added us", "deferred p99 us", "tick total p99 us", "deferred mean us"],
+              rows)
+    # 500 Hz: paced on the wall clock (a tick every 2 ms), the server and the recording on, for the whole trial
+    pub = recording
+    from limbwatch.stream import ManualClock, Monitor, MonitorConfig
+    from limbwatch.stream.assembler import AssemblerConfig
+
+    before = dict(pub.published)
+    m = Monitor(d, clock=ManualClock(), config=MonitorConfig(assembler=AssemblerConfig(rate_hz=500.0)))
+    pub.attach(m)
+    period = 0.002
+    late = []
+    busy = 0.0
+    start = time.perf_counter()
+    for k, tk in enumerate(ticks500):
+        due = start + k * period
+        now = time.perf_counter()
+        if due > now:
+            time.sleep(due - now)
+        t0 = time.perf_counter()
+        late.append(max(0.0, t0 - due))
+        m.update_one(tk)
+        for e in m.last_events:
+            pub.event(e)
+        pub.after()
+        busy += time.perf_counter() - t0
+    span = time.perf_counter() - start
+    sent = {k: pub.published[k] - before[k] for k in before}
+    for p in (server, recording):
+        p.close()
+    got = [json.loads(c.communicate(timeout=120)[0] or "{}") for c in clients]
+    lag = np.asarray(late) * 1000
+    sec.add("500 Hz paced: ticks behind schedule at the end", lag[-1], "ms",
+            note=f"{len(ticks500)} ticks in {span:.2f} s (due {len(ticks500) * period:.2f} s); lateness p99 "
+            f"{np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; the loop busy {100 * busy / span:.0f}% "
+            "of the time (update_one, events, after), server and recording on")
+    sec.add("500 Hz paced: per-tick channels published", sent["evidence"], "messages",
+            note=f"every 10th tick (50 Hz) of {len(ticks500)}; the client received {got[1].get('/limbwatch/evidence', 0)} "
+            f"of the recording run's {pub.published['evidence']} evidence messages in all, the other client "
+            f"{got[0].get('/limbwatch/evidence', 0)} of {server.published['evidence']}")
+    sec.notes.append("The server is foxglove-sdk's (Rust, its own threads; on this benchmark's one core); each "
+                     "client is a `websockets` client in its own process, off that core where there is another. "
+                     "The per-tick channels are formatted from fixed templates on the publishing ticks; the "
+                     "/diagnostics snapshot (a DiagnosticArray in CDR) and the recording's chunk flush (once a "
+                     "second) run in `after()`, once the tick's events are out.")
+    try:
+        sec.notes.append(f"Load average while measuring (2 cores): {', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
+    except OSError:
+        pass
+    return sec

@@ -297,11 +297,11 @@ def live_run(to_kill, tiny_model, lf_bag, tmp_path_factory, artifacts_dir):
         time.sleep(BAG_S - 2.5)
         out["stalled_queues"] = (_tcp_queues(port, stalled_port), _tcp_queues(stalled_port, port))
         if browser is not None:
-            browser.js("1")
-            deadline = time.monotonic() + 30
-            while proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.1)
-            time.sleep(0.5)  # the last frames drawn
+            deadline = time.monotonic() + 30  # every tick's evidence in (the server is still up: it drains)
+            while browser.js("window.limbwatch.evidence.length") < 180 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            browser.call("Runtime.evaluate", awaitPromise=True,  # the last messages drawn
+                         expression="new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
             out["browser"] = {"early": json.loads(early), "late": json.loads(browser.js(
                 "JSON.stringify({n: window.limbwatch.evidence.length, "
                 "img: document.getElementById('evidence').toDataURL().length, "

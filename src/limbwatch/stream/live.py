@@ -28,10 +28,13 @@ Channels (JSON with a JSON schema unless said):
                           ``--diagnostics-mcap`` writes: at every event and every second of log time
 ========================  ===================================================================
 
-Cost on the tick: the evidence and joint messages are formatted from fixed templates (no dict, no
-``json.dumps``) on the publishing ticks only; the ``/diagnostics`` snapshot (a DiagnosticArray in CDR,
-~100 us) and the MCAP chunk flush are deferred to :meth:`after`, which the monitor's loop calls once the
-item's events are out (``benchmarks/bench_stream.py`` measures both). The server queues each client's
+Cost on the tick: on a publishing tick ``on_tick`` only copies the tick's numbers (a few microseconds);
+formatting them (one %-format per message from a fixed template: no dict, no ``json.dumps``), logging
+them to the sinks, the ``/diagnostics`` snapshot (a DiagnosticArray in CDR, ~100 us) and the MCAP chunk
+flush are deferred to :meth:`after`, which the monitor's loop calls once the item's events are out: the
+verdict is never late for them (``benchmarks/bench_stream.py`` measures ``update_one`` and the deferred
+work apart, and the whole tick). A caller of ``update_one`` alone that never calls :meth:`after` gets its
+messages published from ``on_tick`` every ``max_pending`` (64) ticks. The server queues each client's
 messages in its own thread and drops the oldest data messages of a client that does not read: a slow,
 stalled or hostile client never blocks the monitor.
 """
@@ -104,6 +107,10 @@ def _numbers(values: list[float]) -> tuple[str, ...]:
     if "N" in s or "I" in s:
         s = s.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")
     return tuple(s[1:-1].split(", ")) if len(values) else ()
+
+
+def _number_text(x: float) -> str:
+    return "%.10g" % x if math.isfinite(x) else "null"
 
 
 class _Listener:
@@ -191,6 +198,8 @@ class LivePublisher:
         self.diagnostics_every_ms = float(diagnostics_every_ms)
         self.flush_every_s = float(flush_every_s)
         self.drain_s = float(drain_s)
+        self.max_pending = 64
+        self._pending: list = []
         self.hardware_id = hardware_id
         self.limb_names = dict(limb_names or {})
         self.ctx = foxglove.Context()
@@ -271,13 +280,18 @@ class LivePublisher:
             self.joints.close()
         self.evidence = foxglove.Channel(EVIDENCE_TOPIC, schema=_evidence_schema(limbs), context=self.ctx)
         self.joints = foxglove.Channel(JOINTS_TOPIC, schema=_joints_schema(limbs, names), context=self.ctx)
+        self._ev_log = self.evidence.base.log  # the SDK's own call (bytes, log time): no wrapper on the tick
+        self._jt_log = self.joints.base.log
+        # One %-format per message, numbers as %.6g (time as %.10g): NaN and infinities come out as nan / inf,
+        # replaced by null afterwards, which is safe while no key or string of the message holds those letters
         ev_parts = ",".join(
-            f'"{lb.name}":{{"evidence":%s,"score":%s,"tick_score":%s,"threshold":%s,"present":%s}}'
+            f'"{lb.name}":{{"evidence":%.6g,"score":%.6g,"tick_score":%.6g,"threshold":%.6g,"present":%s}}'
             for lb in limbs)
-        self._ev_tmpl = ('{"time_ms":%s,"epoch":%d,"statistic":%s,"verdict":%s,"confidence":%s,"fault":%s,'
+        self._ev_tmpl = ('{"time_ms":%.10g,"epoch":%d,"statistic":%.6g,"verdict":%s,"confidence":%.6g,"fault":%s,'
                          '"recovery_gait":%s,"limbs":{' + ev_parts + "}}")
-        jt = ",".join(f'"{lb.name}":{{' + ",".join(f'"{c}":%s' for c in names) + "}" for lb in limbs)
-        self._jt_tmpl = '{"time_ms":%s,"limbs":{' + jt + "}}"
+        jt = ",".join(f'"{lb.name}":{{' + ",".join(f'"{c}":%.6g' for c in names) + "}" for lb in limbs)
+        self._jt_tmpl = '{"time_ms":%.10g,"limbs":{' + jt + "}}"
+        self._jt_safe = not any(w in self._jt_tmpl for w in ("nan", "inf"))
         self._codes = [lb.code for lb in limbs]
         self._layout = (limbs, n_ch, names)
         self._strings: dict = {}
@@ -295,7 +309,8 @@ class LivePublisher:
 
     # ------------------------------------------------------------------------------------------ tick
     def on_tick(self, tick, a, events) -> None:
-        """The monitor's hook: the tick's evidence and joint messages (every ``stride``-th tick)."""
+        """The monitor's hook: captures the tick's evidence and joint values (every ``stride``-th tick); they are
+        formatted and published by :meth:`after` (or here once ``max_pending`` ticks wait)."""
         self._last_a = a
         t = tick.time_ms
         if t - self._last_diag_ms >= self.diagnostics_every_ms:
@@ -315,29 +330,28 @@ class LivePublisher:
         m = self.monitor
         sc = self.scorer
         st = getattr(sc, "_state", None)
-        codes = self._codes
+        pres = tick.present
+        pres = pres.tolist() if isinstance(pres, np.ndarray) else list(pres)
+        args = [t, m.assembler.epoch_, 0.0]
         if st is not None and st.post is not None:
             ev = st.evidence
-            post, s = st.post, st.s
-            n = ev.n_scored
-            with np.errstate(invalid="ignore", divide="ignore"):
-                mean = ev.sum_score / n
-            thr = sc._thr
-            nums = []
-            for c in codes:
-                nums += (float(post[c]), float(mean[c]) if n[c] else math.nan,
-                         float(s[c]) if s is not None else math.nan, float(thr[c]))
-            stat = sc.sequential_.statistic(st.L, st.S)
+            post, ssum, n, thr = st.post.tolist(), ev.sum_score.tolist(), ev.n_scored.tolist(), sc._thr.tolist()
+            last = st.s.tolist() if st.s is not None else None
+            nan = math.nan
+            limb_args = []
+            for j, c in enumerate(self._codes):
+                k = n[c]
+                limb_args += (post[c], ssum[c] / k if k else nan, last[c] if last is not None else nan, thr[c],
+                              "true" if pres[j] else "false")
+            args[2] = sc.sequential_.statistic(st.L, st.S)
         else:  # another scorer: what its assessment says
             per = a.per_limb
-            nums = []
-            for lb in tick.limbs:
+            limb_args = []
+            for j, lb in enumerate(tick.limbs):
                 e = per.get(lb)
-                nums += (math.nan, e.score if e is not None else math.nan, math.nan, math.nan)
-            stat = sc.statistic() if hasattr(sc, "statistic") else math.nan
-        nums.append(float(stat))
-        nums.append(float(a.confidence))
-        txt = _numbers(nums)
+                limb_args += (math.nan, e.score if e is not None else math.nan, math.nan, math.nan,
+                              "true" if pres[j] else "false")
+            args[2] = sc.statistic() if hasattr(sc, "statistic") else math.nan
         v = m.verdict_
         key = (v, m.fault_)
         strs = self._strings.get(key)
@@ -347,22 +361,39 @@ class LivePublisher:
             strs = (json.dumps(None if v is None else str(v)), json.dumps(fault_label(v, m.fault_) if v else None),
                     json.dumps(None if v is None else str(recovery_gait(v, m.fault_))))
             self._strings[key] = strs
-        pres = tick.present
-        limb_args = []
-        for j in range(len(codes)):
-            limb_args += (*txt[4 * j:4 * j + 4], "true" if pres[j] else "false")
-        self.evidence.log(self._ev_tmpl % (repr(float(t)), m.assembler.epoch_, txt[-2], strs[0], txt[-1], strs[1],
-                                           strs[2], *limb_args), log_time=ns)
-        vals = np.asarray(tick.values, dtype=np.float64).ravel().tolist()
-        self.joints.log(self._jt_tmpl % (repr(float(t)), *_numbers(vals)), log_time=ns)
-        self.published["evidence"] += 1
-        self.published["joints"] += 1
+        vals = tick.values
+        vals = vals.ravel().tolist() if isinstance(vals, np.ndarray) else np.ravel(vals).tolist()
+        self._pending.append((ns, args, strs, a.confidence, limb_args, vals))
+        if len(self._pending) >= self.max_pending:  # a caller that never calls after(): publish here
+            self._publish_pending()
+
+    def _publish_pending(self) -> None:
+        """Format and log the ticks captured since the last call (in their order, each with its own log time)."""
+        pending, self._pending = self._pending, []
+        ev_log, jt_log, ev_tmpl, jt_tmpl = self._ev_log, self._jt_log, self._ev_tmpl, self._jt_tmpl
+        for ns, args, strs, conf, limb_args, vals in pending:
+            msg = ev_tmpl % (*args, strs[0], conf, strs[1], strs[2], *limb_args)
+            if "nan" in msg or "inf" in msg:
+                msg = msg.replace("-inf", "null").replace("inf", "null").replace("nan", "null")
+            ev_log(msg.encode(), ns)
+            msg = jt_tmpl % (args[0], *vals)
+            if "nan" in msg or "inf" in msg:
+                if self._jt_safe:
+                    msg = msg.replace("-inf", "null").replace("inf", "null").replace("nan", "null")
+                else:
+                    msg = jt_tmpl.replace("%.6g", "%s").replace("%.10g", "%s") % (_number_text(args[0]),
+                                                                                   *_numbers(vals))
+            jt_log(msg.encode(), ns)
+        self.published["evidence"] += len(pending)
+        self.published["joints"] += len(pending)
 
     # ---------------------------------------------------------------------------------------- events
     def event(self, ev) -> None:
         """One event of the monitor (the ``--jsonl`` object on ``/limbwatch/events``) and its diagnostics."""
         if ev.status is not None:
             return
+        if self._pending:  # the ticks before it first
+            self._publish_pending()
         d = ev.to_json()
         ns = int(ev.time_ms * 1e6) if ev.time_ms is not None and ev.time_ms > 0 else 0
         self.events.log(json.dumps(d, allow_nan=False), log_time=ns)
@@ -371,7 +402,10 @@ class LivePublisher:
             self._diagnostics(float(ev.time_ms), ev.verdict)
 
     def after(self) -> None:
-        """Deferred work, off the tick: the ``/diagnostics`` snapshot due, and the MCAP flush once a second."""
+        """Deferred work, off the tick's path: the captured ticks' messages, the ``/diagnostics`` snapshot due,
+        and the MCAP flush once a second."""
+        if self._pending:
+            self._publish_pending()
         if self._diag_due is not None:
             t, self._diag_due = self._diag_due, None
             self._diagnostics(t, None)
@@ -398,6 +432,8 @@ class LivePublisher:
 
     def close(self) -> None:
         """Finish the MCAP file (summary, footer), stop the server, leave the bus."""
+        if self._pending:
+            self._publish_pending()
         if self.mcap is not None:
             self.mcap.close()
             self.mcap = None
