@@ -296,7 +296,14 @@ def live_run(to_kill, tiny_model, lf_bag, tmp_path_factory, artifacts_dir):
                            "h: document.getElementById('evidence').toDataURL().slice(-200)})") if browser else None
         time.sleep(BAG_S - 2.5)
         out["stalled_queues"] = (_tcp_queues(port, stalled_port), _tcp_queues(stalled_port, port))
-        if browser is not None:
+        if browser is not None:  # the picture of the live view: mid-run, after the verdict, still connected
+            import base64
+
+            shot = base64.b64decode(browser.call("Page.captureScreenshot", format="png")["data"])
+            (artifacts_dir / "live-view.png").write_bytes(shot)
+            out["screenshot"] = shot
+            out["shot_state"] = json.loads(browser.js(
+                "JSON.stringify({connected: window.limbwatch.connected, verdict: window.limbwatch.verdict})"))
             deadline = time.monotonic() + 30  # every tick's evidence in (the server is still up: it drains)
             while browser.js("window.limbwatch.evidence.length") < 180 and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -310,11 +317,6 @@ def live_run(to_kill, tiny_model, lf_bag, tmp_path_factory, artifacts_dir):
                 "text: document.getElementById('verdict').textContent, "
                 "events: window.limbwatch.events, subprotocol: window.limbwatch.subprotocol, "
                 "maxLF: Math.max(...window.limbwatch.evidence.map(p => p.limbs.LF.evidence || 0))})"))}
-            import base64
-
-            shot = base64.b64decode(browser.call("Page.captureScreenshot", format="png")["data"])
-            (artifacts_dir / "live-view.png").write_bytes(shot)
-            out["screenshot"] = shot
         reader.join(60)
         rc = proc.wait(60)
         err += proc.stderr.readlines()
@@ -409,8 +411,9 @@ def test_the_viewer_page_plots_the_evidence_and_shows_the_verdict(live_run):
     assert early["h"] != late["h"]  # ... and the canvas changed
     assert late["verdict"] == "LF" and "tripod_no_LF" in late["text"] and late["maxLF"] > 0.5
     assert late["events"] == [json.loads(x) for x in live_run["jsonl"].read_bytes().splitlines()]
-    png = live_run["screenshot"]
+    png = live_run["screenshot"]  # taken mid-run, once the verdict named LF
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    assert live_run["shot_state"] == {"connected": True, "verdict": "LF"}
 
 
 # ------------------------------------------------------------------------------------------- a killed recorder
