@@ -481,6 +481,8 @@ def _live_section(small: bool) -> Section:
             note=f"every 10th tick (50 Hz) of {len(ticks500)}; the client received {got[1].get('/limbwatch/evidence', 0)} "
             f"of the recording run's {pub.published['evidence']} evidence messages in all, the other client "
             f"{got[0].get('/limbwatch/evidence', 0)} of {server.published['evidence']}")
+    sec.notes.append("Reproduce this section alone: `BENCH_STREAM_ONLY=live python benchmarks/run.py --splice "
+                     "--only bench_stream` (without the variable the module's other sections run too).")
     sec.notes.append("The server is foxglove-sdk's (Rust, its own threads; on this benchmark's one core); each "
                      "client is a `websockets` client in its own process, off that core where there is another. "
                      "The per-tick channels are formatted from fixed templates on the publishing ticks; the "
