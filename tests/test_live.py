@@ -489,14 +489,23 @@ def test_ros2_without_rclpy_is_a_clear_usage_error(capsys, tiny_model, lf_bag):
     assert err.startswith("limbwatch: error: --ros2 needs ROS 2") and "rclpy" in err and "setup.bash" in err
 
 
-def test_bad_live_options_are_usage_errors(capsys, tiny_model, lf_bag):
+def test_bad_live_options_are_usage_errors(capsys, tiny_model, lf_bag, tmp_path):
     assert parse_address(None) == ("127.0.0.1", 8765) and parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
     assert parse_address("9001") == ("127.0.0.1", 9001)
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    busy = taken.getsockname()[1]
+    (tmp_path / "a_folder.mcap").mkdir()
     for argv, words in ((["--foxglove", "localhost:99999"], "not [HOST:]PORT"),
+                        (["--bag", str(lf_bag), "--foxglove", f"127.0.0.1:{busy}"], "cannot start the WebSocket"),
+                        (["--bag", str(lf_bag), "--record-mcap", str(tmp_path / "a_folder.mcap")],
+                         "cannot write the recording"),
                         (["-", "--realtime"], "--realtime replays a --bag"),
                         (["--wait-clients", "1", "--bag", str(lf_bag)], "--wait-clients needs --foxglove")):
-        assert main(["monitor", str(tiny_model), *argv]) == 2
+        assert main(["monitor", str(tiny_model), *argv]) == 2, argv
         assert words in capsys.readouterr().err
+    taken.close()
 
 
 def test_realtime_replay_holds_each_record_until_its_time_on_the_clock_passed_in():

@@ -212,7 +212,7 @@ class LivePublisher:
         from mcap_ros2._dynamic import serialize_dynamic
 
         self._encode_diag = serialize_dynamic(SCHEMA_NAME, SCHEMA_TEXT)[SCHEMA_NAME]
-        self.evidence = self.joints = None  # made at the first tick (the layout is known then)
+        self.evidence = self.joints = None  # made by attach() (the monitor knows the layout then)
         self._layout = None
         self.mcap = None
         self.mcap_path = Path(record_mcap) if record_mcap is not None else None
@@ -235,8 +235,15 @@ class LivePublisher:
                 self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx,
                                                     server_listener=self.listener)
             except Exception as exc:
+                self.close()
                 raise InputError(f"--foxglove {host}:{port}: cannot start the WebSocket server: {exc}") from None
-        self.ros2 = Ros2Diagnostics() if ros2 else None
+        self.ros2 = None
+        if ros2:
+            try:
+                self.ros2 = Ros2Diagnostics()
+            except BaseException:
+                self.close()
+                raise
         self.monitor = None
         self.scorer = None
         self._n = 0
@@ -432,17 +439,17 @@ class LivePublisher:
 
     def close(self) -> None:
         """Finish the MCAP file (summary, footer), stop the server, leave the bus."""
-        if self._pending:
+        if getattr(self, "_pending", None) and self.evidence is not None:
             self._publish_pending()
         if self.mcap is not None:
             self.mcap.close()
             self.mcap = None
-        if self.server is not None:
+        if getattr(self, "server", None) is not None:
             if self.clients:  # the server's threads send what is queued: the last tick reaches the viewers
                 self.clock.sleep(self.drain_s)
             self.server.stop()
             self.server = None
-        if self.ros2 is not None:
+        if getattr(self, "ros2", None) is not None:
             self.ros2.close()
             self.ros2 = None
 
