@@ -398,8 +398,8 @@ def _live_section(small: bool) -> Section:
     from limbwatch.workflow.defaults import DEFAULT_MODEL
 
     sec = Section("Live view (issue 31): update_one with and without the Foxglove server (one core)")
-    train, val = _features(small)
-    d = _scorer(DEFAULT_MODEL, train, val, small)
+    train, val = _features(True)  # the small training set: the cost of a tick does not depend on what was learned
+    d = _scorer(DEFAULT_MODEL, train, val, True)
     seconds = 30.0 if small else 120.0
     ticks, _ = _ticks(seconds)
     tr500 = synthetic_trial(Condition.RB, seed=778, rate_hz=500.0, duration_s=10.0 if small else 20.0,
@@ -454,6 +454,7 @@ def _live_section(small: bool) -> Section:
     period = 0.002
     late = []
     busy = 0.0
+    cpu0 = time.thread_time()
     start = time.perf_counter()
     for k, tk in enumerate(ticks500):
         due = start + k * period
@@ -468,6 +469,7 @@ def _live_section(small: bool) -> Section:
         pub.after()
         busy += time.perf_counter() - t0
     span = time.perf_counter() - start
+    cpu_s = time.thread_time() - cpu0
     sent = {k: pub.published[k] - before[k] for k in before}
     for p in (server, recording):
         p.close()
@@ -477,10 +479,16 @@ def _live_section(small: bool) -> Section:
             note=f"{len(ticks500)} ticks in {span:.2f} s (due {len(ticks500) * period:.2f} s); lateness p99 "
             f"{np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; the loop busy {100 * busy / span:.0f}% "
             "of the time (update_one, events, after), server and recording on")
+    sec.add("500 Hz: ticks per CPU-second of the monitor's loop, server and recording on", len(ticks500) / cpu_s,
+            "ticks/s", note=f"update_one + events + after() on the paced run's {len(ticks500)} ticks, this thread's "
+            f"CPU time ({cpu_s:.2f} s; the server's own threads not counted): {len(ticks500) / cpu_s / 500:.1f}x "
+            "what 500 Hz needs")
     sec.add("500 Hz paced: per-tick channels published", sent["evidence"], "messages",
             note=f"every 10th tick (50 Hz) of {len(ticks500)}; the client received {got[1].get('/limbwatch/evidence', 0)} "
             f"of the recording run's {pub.published['evidence']} evidence messages in all, the other client "
             f"{got[0].get('/limbwatch/evidence', 0)} of {server.published['evidence']}")
+    sec.notes.append("The model: the default (`iforest`) + Diagnoser trained on the small synthetic set (4 training, "
+                     "3 validation trials) whatever `--small` says: a tick's cost does not depend on what was learned.")
     sec.notes.append("Reproduce this section alone: `BENCH_STREAM_ONLY=live python benchmarks/run.py --splice "
                      "--only bench_stream` (without the variable the module's other sections run too).")
     sec.notes.append("The server is foxglove-sdk's (Rust, its own threads; on this benchmark's one core); each "
