@@ -189,7 +189,11 @@ class LivePublisher:
                  ros2: bool = False, publish_hz: float = 50.0, diagnostics_every_ms: float = 1000.0,
                  flush_every_s: float = 1.0, hardware_id: str = "", limb_names: Mapping[Limb, str] | None = None,
                  name: str = "limbwatch", drain_s: float = 0.5):
-        import foxglove
+        try:
+            import foxglove
+            import mcap_ros2  # noqa: F401
+        except ImportError as exc:
+            raise InputError(f"the live view needs {exc.name or 'foxglove-sdk'}: pip install 'limbwatch[live]'") from None
 
         if not publish_hz > 0:
             raise InputError(f"--publish-hz must be positive, got {publish_hz}")
