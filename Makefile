@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch first, pinned: this CPU build lies on the machine's disk (a bare `torch` would pull CUDA).
 	$(BIN)/python -m pip install --quiet "torch==2.13.0"
-	$(BIN)/python -m pip install --quiet -e ".[torch,sim,ray,serial,onnx,bench,dev,ros]"
+	$(BIN)/python -m pip install --quiet -e ".[torch,sim,ray,serial,onnx,bench,dev,ros,live]"
 	touch $(STAMP)
 
 install: $(STAMP)
