@@ -408,8 +408,19 @@ def _live_section(small: bool) -> Section:
     repeats = 2 if small else 5
     tmp = Path(tempfile.mkdtemp(prefix="bench-live-"))
     clock = MonotonicClock()
-    server = LivePublisher(clock=clock, address=("127.0.0.1", 0))
-    recording = LivePublisher(clock=clock, address=("127.0.0.1", 0), record_mcap=tmp / "live.mcap")
+    # The server's threads (foxglove-sdk's runtime, made with the first server) are started with every core
+    # allowed, as in a monitor process that nobody pinned; the monitor's loop (this thread) stays on its core.
+    try:
+        pinned = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    except (AttributeError, OSError):
+        pinned = None
+    try:
+        server = LivePublisher(clock=clock, address=("127.0.0.1", 0))
+        recording = LivePublisher(clock=clock, address=("127.0.0.1", 0), record_mcap=tmp / "live.mcap")
+    finally:
+        if pinned is not None:
+            os.sched_setaffinity(0, pinned)
     clients = [_client(server.port), _client(recording.port)]
     deadline = time.monotonic() + 120
     for pub in (server, recording):
@@ -491,7 +502,8 @@ def _live_section(small: bool) -> Section:
                      "3 validation trials) whatever `--small` says: a tick's cost does not depend on what was learned.")
     sec.notes.append("Reproduce this section alone: `BENCH_STREAM_ONLY=live python benchmarks/run.py --splice "
                      "--only bench_stream` (without the variable the module's other sections run too).")
-    sec.notes.append("The server is foxglove-sdk's (Rust, its own threads; on this benchmark's one core); each "
+    sec.notes.append("The server is foxglove-sdk's (Rust, its own threads, started with both cores allowed: the "
+                     "monitor's loop alone is pinned to its core); each "
                      "client is a `websockets` client in its own process, off that core where there is another. "
                      "The per-tick channels are formatted from fixed templates on the publishing ticks; the "
                      "/diagnostics snapshot (a DiagnosticArray in CDR) and the recording's chunk flush (once a "
