@@ -505,9 +505,10 @@ def _live_section(small: bool) -> Section:
     sec.notes.append("The server is foxglove-sdk's (Rust, its own threads, started with both cores allowed: the "
                      "monitor's loop alone is pinned to its core); each "
                      "client is a `websockets` client in its own process, off that core where there is another. "
-                     "The per-tick channels are formatted from fixed templates on the publishing ticks; the "
-                     "/diagnostics snapshot (a DiagnosticArray in CDR) and the recording's chunk flush (once a "
-                     "second) run in `after()`, once the tick's events are out.")
+                     "On a publishing tick `update_one` (the monitor's hook) only copies the tick's numbers; "
+                     "formatting the messages from fixed templates, handing them to the sinks, the /diagnostics "
+                     "snapshot (a DiagnosticArray in CDR) and the recording's chunk flush (once a second) run in "
+                     "`after()`, once the tick's events are out.")
     try:
         sec.notes.append(f"Load average while measuring (2 cores): {', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
     except OSError:
