@@ -330,3 +330,13 @@ def test_fitted_state_only_after_fit_and_stream_state_apart():
     assert not any(k.endswith("_") and not k.startswith("_") for k in vars(first))  # no fitted names there
     again = Diagnoser.from_dict(_fake_detector(), d.to_dict())
     assert again.to_dict() == d.to_dict()
+
+
+def test_calibrated_h_is_the_margin_over_the_peak_never_below_h_min():
+    """``h = max(h_min, h_margin x peak)`` unless ``cusum_h`` is given (the floor's mutant survived, issue 32)."""
+    from limbwatch.diagnose.sequential import calibrated_h
+
+    cfg = DiagnoserConfig(h_margin=1.5, h_min=8.0)
+    assert calibrated_h(cfg, 10.0) == 15.0
+    assert calibrated_h(cfg, 2.0) == 8.0  # quiet intact trials: the floor, not 3.0
+    assert calibrated_h(DiagnoserConfig(cusum_h=4.0), 100.0) == 4.0

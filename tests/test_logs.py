@@ -251,3 +251,16 @@ def test_property_stream_line_parser_agrees_with_the_batch_reader(lines):
     kept = (trial.report.records_kept + trial.report.skipped_by_reason["time_backwards"]
             + trial.report.skipped_by_reason["time_outlier"])
     assert len(streamed) == kept
+
+
+def test_the_line_parser_and_the_batch_reader_agree_on_the_limb_codes_range():
+    """Limb codes 0-3 are records, 4 and -1 are ``limb_out_of_range`` for both readers (a mutant accepting 4 in
+    the stream's line parser survived the suite, issue 32)."""
+    from limbwatch.logs import Record, parse_line
+
+    for code, ok in ((0, True), (3, True), (4, False), (-1, False)):
+        line = f"{code},1000.0,0.15,0.01,2.0,2.5".encode()
+        got = parse_line(line)
+        assert isinstance(got, Record) if ok else got == "limb_out_of_range", (code, got)
+        rep = parse_log_bytes(b"0,983.3,0.15,0.01,2.0,2.5\n" + line + b"\n", source="x.txt").report
+        assert rep.skipped_by_reason["limb_out_of_range"] == (0 if ok else 1), code
