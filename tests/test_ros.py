@@ -616,3 +616,17 @@ def read_bag_messages(bag: Path):
     with AnyReader([bag]) as r:
         for conn, _t, raw in r.messages(connections=[c for c in r.connections if c.msgtype.endswith("JointState")]):
             yield r.deserialize(raw, conn.msgtype)
+
+
+def test_a_joint_csv_in_seconds_reads_as_milliseconds(tmp_path, sample):
+    """``time_s`` is scaled to the trial's ms (a mutant reading seconds as ms survived the readers' tests, issue 32)."""
+    write_joint_csv(sample, tmp_path / "ms.csv", profile="minitaur")
+    lines = (tmp_path / "ms.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    assert head[0] == "time_ms"
+    rows = [ln.split(",") for ln in lines[1:]]
+    sec = ["time_s," + ",".join(head[1:])] + [",".join([repr(float(r[0]) / 1000.0), *r[1:]]) for r in rows]
+    (tmp_path / "s.csv").write_text("\n".join(sec) + "\n")
+    a, b = read_any(tmp_path / "ms.csv"), read_any(tmp_path / "s.csv")
+    for lb in a.limbs:
+        np.testing.assert_allclose(b.records[lb].time_ms, a.records[lb].time_ms, rtol=0, atol=1e-6)
