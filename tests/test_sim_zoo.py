@@ -108,9 +108,9 @@ def test_the_height_field_has_the_drawn_slope():
 def test_each_cyclic_gait_stays_upright_and_walks_forward_on_flat_ground(kind, speed):
     run = run_trial(_flat(kind, speed))
     assert run.upright
-    # Floors from the robot's kinematics: the stride carries it forward; half the command at least
-    # (measured 0.85-1.07 on flat ground, docs/simulator.md).
-    assert run.forward_speed_mps > 0.5 * speed
+    # The stride carries it forward: measured 0.85-1.07 of the command on flat ground (docs/simulator.md); the
+    # floor is 0.10 below the lowest measured (it was 0.5, a robot crawling at half the command passed).
+    assert run.forward_speed_mps > 0.75 * speed, run.forward_speed_mps / speed
     # One cycle per period of the gait's clock.
     assert run.hop_frequency_hz == pytest.approx(CYCLIC_GAITS[kind].frequency_hz, rel=0.2)
     # All four legs carry load in turn (an unloaded leg's motors draw ~1-2 A RMS).
