@@ -103,9 +103,24 @@ def detect_profile(joint_names: Sequence[str], *, where: str | Path | None = Non
     raise InputError(f"the joints fit several profiles ({', '.join(fits)}): give --profile", path=where)
 
 
-def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None) -> Trial:
-    """One bag's JointState topic as a :class:`Trial` (``profile`` None: detected from the joint names)."""
+def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None,
+             engine: str = "auto") -> Trial:
+    """One bag's JointState topic as a :class:`Trial` (``profile`` None: detected from the joint names).
+
+    ``engine``: ``"auto"`` (the columnar reader, :mod:`limbwatch.bagcols`, and rosbags for what it does not
+    take), ``"columns"`` (that reader only: :class:`~limbwatch.bagcols.Fallback` when it cannot) or
+    ``"rosbags"`` (rosbags' ``AnyReader`` and ``deserialize``, message by message: the reference)."""
     path = Path(path)
+    if engine not in ("auto", "columns", "rosbags"):
+        raise ValueError(f"engine must be auto, columns or rosbags, got {engine!r}")
+    if engine != "rosbags":
+        from limbwatch.bagcols import Fallback, read_bag_columns
+
+        try:
+            return read_bag_columns(path, profile=profile, topic=topic)
+        except Fallback:
+            if engine == "columns":
+                raise
     reader = _open_reader(path)
     try:
         conns = _joint_state_connections(reader, path, topic)
