@@ -247,3 +247,29 @@ def test_a_wrong_schema_is_one_line_naming_the_bag(tmp_path, capsys):
     assert str(bag) in str(e.value) and "\n" not in str(e.value)
     code, row = _inspect_row(bag, capsys)
     assert code == 2 and str(bag) in row["error"]
+
+
+# ------------------------------------------------------------------------------------------- the cache
+def test_a_bag_is_cached_by_content_profile_and_topic(tmp_path):
+    from limbwatch.cache import TrialCache
+    from limbwatch.readers import read_any
+
+    bag = write_bag(tmp_path / "b", "mcap", _steady(90))
+    tc = TrialCache(tmp_path / "cache")
+    first = read_any(bag, cache=tc)
+    again = read_any(bag, cache=TrialCache(tmp_path / "cache"))  # a new process: from the Parquet entry
+    assert (tc.misses, tc.hits) == (1, 0)
+    for lb in first.limbs:
+        np.testing.assert_array_equal(first.records[lb].values, again.records[lb].values)
+        np.testing.assert_array_equal(first.records[lb].lines, again.records[lb].lines)
+    assert again.report.to_dict() == first.report.to_dict() and again.motion == first.motion
+    assert again.limb_names == first.limb_names and again.channels == first.channels
+    tc2 = TrialCache(tmp_path / "cache")
+    tc2.read_bag(bag, profile="minitaur")  # another profile argument: another entry
+    assert tc2.misses == 1
+    import shutil
+
+    shutil.rmtree(bag)
+    write_bag(tmp_path / "b", "mcap", _steady(91))  # the bag changed: a miss, and its new records
+    tc3 = TrialCache(tmp_path / "cache")
+    assert tc3.read_bag(bag).report.lines_read == 91 and tc3.misses == 1

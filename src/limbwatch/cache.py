@@ -11,6 +11,10 @@ content hashes>.parquet``, so that reading it again is one Parquet read. A
 changed file changes its hash and so the pack's: only that file is parsed again,
 and a new pack is written.
 
+Bags (issue 29) are kept the same way, :meth:`TrialCache.read_bag`: the key hashes every file of the
+bag (a rosbag2 folder's metadata.yaml and data files, or the one ``.mcap``/``.db3``/``.bag``), read
+1 MiB at a time, with the robot profile (its content) and the topic, since the records depend on them.
+
 Hashing is the largest cost of a hit, so, as git's index does, ``index.json``
 remembers each file's hash with its size, mtime (ns) and inode: while those are
 unchanged the hash is taken as known. ``TrialCache(verify=True)`` always hashes.
@@ -52,6 +56,44 @@ def content_key(data: bytes) -> str:
     return h.hexdigest()[:40]
 
 
+#: Bump when the bag reader changes what it keeps.
+BAG_READER_VERSION = "1"
+
+
+def bag_files(path: Path) -> list[Path]:
+    """The files whose bytes make a bag: a folder's regular files (sorted), or the file itself."""
+    path = Path(path)
+    if path.is_dir():
+        return sorted(p for p in path.iterdir() if p.is_file() and not p.name.startswith("."))
+    return [path]
+
+
+def files_key(files: list[Path]) -> str:
+    """The content hash of several files (names, sizes and bytes), read 1 MiB at a time."""
+    h = hashlib.sha256(b"limbwatch-bag-" + BAG_READER_VERSION.encode() + b"-" + PARSER_VERSION.encode())
+    for f in files:
+        h.update(f.name.encode() + b"\0" + str(f.stat().st_size).encode() + b"\0")
+        with open(f, "rb") as fh:
+            while True:
+                b = fh.read(1 << 20)
+                if not b:
+                    break
+                h.update(b)
+    return h.hexdigest()[:40]
+
+
+def profile_fingerprint(profile) -> str:
+    """What of a profile the records depend on (its content, not where it was read from); None: detected."""
+    if profile is None:
+        return "detect"
+    import dataclasses
+
+    from limbwatch.profiles import load_profile
+
+    prof = load_profile(profile)
+    return hashlib.sha256(repr(dataclasses.replace(prof, path=None)).encode()).hexdigest()[:16]
+
+
 def trial_to_table(trial: Trial) -> pa.Table:
     limbs, times, vals, lines = [], [], [], []
     for limb in trial.limbs:
@@ -72,7 +114,10 @@ def trial_to_table(trial: Trial) -> pa.Table:
         b"limbwatch.channels": json.dumps([[c.name, c.unit, c.description] for c in trial.channels]).encode(),
         b"limbwatch.report": json.dumps(trial.report.to_dict()).encode(),
         b"limbwatch.parser": PARSER_VERSION.encode(),
+        b"limbwatch.motion": json.dumps([trial.motion.channel, trial.motion.rms_threshold]).encode(),
     }
+    if trial.limb_names:
+        meta[b"limbwatch.limb_names"] = json.dumps({str(lb.code): n for lb, n in trial.limb_names.items()}).encode()
     # Non-nullable columns: Parquet then stores no definition levels, and decodes about twice as fast.
     schema = pa.schema([pa.field(k, v.type, nullable=False) for k, v in cols.items()], metadata=meta)
     return pa.table(cols, schema=schema)
@@ -104,7 +149,15 @@ def table_to_trial(table: pa.Table, source: str | None) -> Trial:
         a, b = int(bounds[i]), int(bounds[i + 1])
         if b > a:
             records[Limb(lb.code)] = LimbRecords(t[a:b], values[a:b], line[a:b])
-    return Trial(records=records, channels=channels, source=source, report=report)
+    extra = {}
+    if b"limbwatch.motion" in meta:
+        from limbwatch.trial import MotionSpec
+
+        ch, thr = json.loads(meta[b"limbwatch.motion"])
+        extra["motion"] = MotionSpec(ch, float(thr))
+    if b"limbwatch.limb_names" in meta:
+        extra["limb_names"] = {Limb(int(k)): v for k, v in json.loads(meta[b"limbwatch.limb_names"]).items()}
+    return Trial(records=records, channels=channels, source=source, report=report, **extra)
 
 
 class TrialCache:
@@ -202,6 +255,47 @@ class TrialCache:
             atomic_write_bytes(self.root / "index.json", json.dumps(self._load_index()).encode())
         except OSError:
             pass
+
+    def read_bag(self, path: str | Path, *, profile=None, topic: str | None = None) -> Trial:
+        """A bag's trial (:func:`limbwatch.bags.read_bag`) through the cache: read on a miss, Parquet on a hit."""
+        from limbwatch.bags import read_bag
+
+        path = Path(path)
+        try:
+            files = bag_files(path)
+            stamp = []
+            for f in files:
+                st = f.stat()
+                stamp.extend([st.st_size, st.st_mtime_ns, st.st_ino])
+        except OSError:
+            return read_bag(path, profile=profile, topic=topic)  # a missing bag: the reader's error
+        index = self._load_index()
+        ikey = "bag:" + str(path.resolve())
+        known = index.get(ikey)
+        try:
+            if not self.verify and known and known[:-1] == stamp:
+                content = str(known[-1])
+            else:
+                content = files_key(files)
+        except OSError as exc:
+            raise ParseError(f"cannot read: {exc.strerror or exc}", path=path, reason="io") from None
+        index[ikey] = [*stamp, content]
+        key = hashlib.sha256(f"{content}|{profile_fingerprint(profile)}|{topic or ''}".encode()).hexdigest()[:40]
+        entry = self.root / "bags" / f"{key}.parquet"
+        trial = self._read_entry(entry, path)
+        if trial is not None:
+            self.hits += 1
+            if known is None or known[:-1] != stamp:
+                self._save_index()
+            return trial
+        self.misses += 1
+        trial = read_bag(path, profile=profile, topic=topic)
+        try:
+            atomic_write_bytes(entry, _write_parquet(trial_to_table(trial)))
+        except OSError:
+            pass
+        self._save_index()
+        return trial
 
     def read(self, path: str | Path) -> Trial:
         path = Path(path)

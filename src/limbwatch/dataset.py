@@ -75,12 +75,12 @@ class Dataset:
     def load(self, info: TrialInfo) -> Trial:
         """The records of one trial (parsed once, then from memory or the Parquet cache).
 
-        Bags and joint CSVs (:func:`limbwatch.readers.read_any`) bypass the Parquet cache: it holds text logs."""
+        Bags go through the Parquet cache too (issue 29); joint CSVs are read (:func:`limbwatch.readers.read_any`)."""
         if info.path not in self._memo:
             from limbwatch.readers import is_joint_log, read_any
 
             if is_joint_log(info.path):
-                self._memo[info.path] = read_any(info.path)
+                self._memo[info.path] = read_any(info.path, cache=self.cache)
             elif self.cache is not None:
                 self._memo[info.path] = self.cache.read(info.path)  # type: ignore[attr-defined]
             else:

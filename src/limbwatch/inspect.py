@@ -65,8 +65,8 @@ def inspect_paths(paths: list[Path], *, cache: bool = True) -> list[dict]:
             infos = [_infos_for_file(p)]
         for info in infos:
             try:
-                if is_joint_log(info.path):  # bags and joint CSVs bypass the Parquet cache
-                    trial = read_any(info.path)
+                if is_joint_log(info.path):  # bags through the Parquet cache (issue 29); joint CSVs are read
+                    trial = read_any(info.path, cache=tc)
                 else:
                     trial = tc.read(info.path) if tc is not None else read_log(info.path)
                 rows.append(summarize(trial, info))

@@ -62,20 +62,32 @@ def is_joint_log(path: str | Path) -> bool:
     return is_bag(path) or is_joint_csv(path)
 
 
+def joint_profile(path: Path, profile: str | Path | Profile | None = None) -> str | Path | Profile | None:
+    """The profile a joint log is read with: the one given, else the default, else a ``profile.toml`` near it."""
+    prof = profile if profile is not None else _defaults["profile"]
+    if prof is None:
+        near = _profile_near(Path(path))
+        prof = str(near) if near is not None else None
+    return prof
+
+
 def read_any(path: str | Path, *, profile: str | Path | Profile | None = None, topic: str | None = None,
-             strict: bool = False) -> Trial:
-    """The :class:`Trial` of any log limbwatch reads (see the module's doc for the dispatch)."""
+             strict: bool = False, cache=None) -> Trial:
+    """The :class:`Trial` of any log limbwatch reads (see the module's doc for the dispatch); ``cache``: a
+    :class:`~limbwatch.cache.TrialCache` that text logs and bags are read through."""
     p = Path(path)
     if not p.exists():
         raise ParseError("no such file", path=p, reason="io")
     if is_joint_log(p):
-        prof = profile if profile is not None else _defaults["profile"]
-        if prof is None:
-            near = _profile_near(p)
-            prof = str(near) if near is not None else None
+        prof = joint_profile(p, profile)
         if is_bag(p):
-            return read_bag(p, profile=prof, topic=topic if topic is not None else _defaults["topic"])
+            tp = topic if topic is not None else _defaults["topic"]
+            if cache is not None:
+                return cache.read_bag(p, profile=prof, topic=tp)
+            return read_bag(p, profile=prof, topic=tp)
         return read_joint_csv(p, profile=prof)
+    if cache is not None and not strict:
+        return cache.read(p)
     from limbwatch.logs import read_log
 
     return read_log(p, strict=strict)
