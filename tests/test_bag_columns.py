@@ -273,3 +273,19 @@ def test_a_bag_is_cached_by_content_profile_and_topic(tmp_path):
     write_bag(tmp_path / "b", "mcap", _steady(91))  # the bag changed: a miss, and its new records
     tc3 = TrialCache(tmp_path / "cache")
     assert tc3.read_bag(bag).report.lines_read == 91 and tc3.misses == 1
+
+
+# ------------------------------------------------------------------------------------------- streaming
+def test_monitor_bag_streams_the_records_it_would_replay_before_the_bag_is_read(tmp_path):
+    from limbwatch.logs import Record
+    from limbwatch.stream.joints import BagReplaySource, BagStreamSource
+
+    bag = write_bag(tmp_path / "b", "plain_mcap_zstd", _steady(200))  # chunks of a few messages
+    src = BagStreamSource(bag, profile="minitaur")
+    it = iter(src)
+    first = next(x for x in it if isinstance(x, Record))
+    assert src.reader.n_read < 200  # the first record is out while most of the bag is unread
+    streamed = [first] + [x for x in it if isinstance(x, Record)]
+    replayed = [x for x in BagReplaySource(bag, profile="minitaur") if isinstance(x, Record)]
+    assert streamed == replayed
+    assert src.channels == load_profile("minitaur").channels and src.rate_hz == pytest.approx(60.0, abs=0.01)

@@ -97,6 +97,119 @@ class BagReplaySource:
             yield Record(limb, t, tuple(self.trial.records[limb].values[k].tolist()))
 
 
+#: Records of a limb the stream source reads before it starts, to estimate the rate (60 Hz: 2 s).
+RATE_RECORDS = 120
+
+
+class BagStreamSource:
+    """A bag replayed block by block (issue 29): the monitor scores the first block's records while the rest of
+    the bag is still unread, in memory bounded by a block (:mod:`limbwatch.bagcols`).
+
+    Within a block the records come in time order (limbs in array order within a time), as
+    :class:`BagReplaySource` gives the whole bag's; the channels and motion are the profile's (known after the
+    first blocks), the rate estimated from them. The joint checks of the batch reader (a joint of the profile no
+    message names, no valid record) are made at the end, as an :class:`InputError` naming the bag."""
+
+    def __init__(self, path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None):
+        from limbwatch.bagcols import ColumnReader
+
+        self.path = Path(path)
+        self.reader = ColumnReader(self.path, profile=profile, topic=topic)  # Fallback: a bag it does not take
+        self._blocks = self.reader.blocks()
+        self._first = None
+        self.profile = None
+        self.trial = None
+        self.rate_hz = None
+        self._closed = False
+        self._start()
+
+    def _start(self) -> None:
+        """Read the first blocks, up to :data:`RATE_RECORDS` records of a limb: the layout (channels, motion, rate)
+        comes from them (the rate estimated as a whole trial's; the profile's when they cannot tell)."""
+        self._pending = []
+        for blk in self._blocks:
+            self._pending.append(blk)
+            if any(len(lb.time_ms) for lb in blk.limbs):
+                self.profile = self.reader.profile
+                counts: dict[int, int] = {}
+                for b in self._pending:
+                    for lb in b.limbs:
+                        counts[lb.j] = counts.get(lb.j, 0) + len(lb.time_ms)
+                if max(counts.values()) >= RATE_RECORDS:
+                    break
+        if self.profile is None:
+            self._finish()
+            return
+        from limbwatch.trial import LimbRecords, Trial
+
+        prof = self.profile
+        parts: dict[int, list] = {}
+        for b in self._pending:
+            for lb in b.limbs:
+                parts.setdefault(lb.j, []).append(lb)
+        recs = {prof.limbs[j].limb: LimbRecords(np.concatenate([p.time_ms for p in ps]),
+                                                 np.concatenate([p.values for p in ps]))
+                for j, ps in parts.items()}
+        rate = float(np.round(Trial(records=recs, channels=prof.channels).rate_hz(), 3))
+        self.rate_hz = rate if np.isfinite(rate) and rate > 0 else float(prof.rate_hz)
+
+    @property
+    def channels(self):
+        return self.profile.channels if self.profile is not None else None
+
+    @property
+    def motion(self):
+        return self.profile.motion if self.profile is not None else None
+
+    def close(self) -> None:
+        self._closed = True
+
+    def _finish(self) -> None:
+        from limbwatch.bagcols import check_joints
+
+        r = self.reader
+        if r.mapper is None:
+            n = r.n_read
+            raise InputError("no JointState message could be read" if n else "the JointState topic has no messages",
+                             path=self.path)
+        check_joints(r.mapper.inner, r.profile, self.path)
+
+    def _items(self, blk) -> Iterator:
+        for reason, nums in blk.skips.items():
+            if len(nums):
+                yield Skipped(reason, int(len(nums)))
+        if not blk.limbs:
+            return
+        limbs = self.profile.limbs
+        t = np.concatenate([lb.time_ms for lb in blk.limbs])
+        code = np.concatenate([np.full(len(lb.time_ms), limbs[lb.j].limb.code) for lb in blk.limbs])
+        vals = np.concatenate([lb.values for lb in blk.limbs])
+        which = np.concatenate([np.full(len(lb.time_ms), lb.j) for lb in blk.limbs])
+        order = np.lexsort((code, t))
+        limb_of = [m.limb for m in limbs]
+        tl, vl, wl = t[order].tolist(), vals[order].tolist(), which[order].tolist()
+        for k in range(len(tl)):
+            if self._closed:
+                return
+            yield Record(limb_of[wl[k]], tl[k], tuple(vl[k]))
+
+    def __iter__(self) -> Iterator:
+        yield Link("connected", str(self.path))
+        kept = 0
+        for blk in self._pending:
+            kept += sum(len(lb.time_ms) for lb in blk.limbs)
+            yield from self._items(blk)
+        self._pending = []
+        for blk in self._blocks:
+            if self._closed:
+                return
+            kept += sum(len(lb.time_ms) for lb in blk.limbs)
+            yield from self._items(blk)
+        self._finish()
+        if not kept:
+            raise InputError(f"no valid records in {self.reader.n_read} JointState message(s)", path=self.path)
+
+
 def _until_footer(records, finished: list) -> Iterator:
     """The records up to the footer (then ``finished`` gets an entry: the file is complete)."""
     from mcap.exceptions import EndOfFile
@@ -262,13 +375,15 @@ class McapFollowSource:
 
 def layout_of(source) -> tuple:
     """``(channels, motion, rate_hz)`` of a joint source (after its first records for a followed file)."""
+    if getattr(source, "rate_hz", None) is not None:
+        return source.channels, source.motion, source.rate_hz
     prof = getattr(source, "profile", None)
     rate = prof.rate_hz if isinstance(prof, Profile) else float(np.round(source.trial.rate_hz(), 3)) \
         if hasattr(source, "trial") else 60.0
     return source.channels, source.motion, rate
 
 
-__all__ = ["BagReplaySource", "JointMonitor", "McapFollowSource", "Skipped", "layout_of"]
+__all__ = ["BagReplaySource", "BagStreamSource", "JointMonitor", "McapFollowSource", "Skipped", "layout_of"]
 
 
 # ---------------------------------------------------------------------------------------------- CLI glue
@@ -283,6 +398,14 @@ def joint_source(args, clock):
         profile = str(near) if near is not None else None
     topic = _defaults["topic"]
     if getattr(args, "bag", None) is not None:
+        from limbwatch.bags import is_bag
+        from limbwatch.bagcols import Fallback
+
+        if is_bag(args.bag):
+            try:
+                return BagStreamSource(args.bag, profile=profile, topic=topic)
+            except Fallback:  # a layout the columnar reader does not take: read whole through rosbags
+                pass
         return BagReplaySource(args.bag, profile=profile, topic=topic)
     return McapFollowSource(args.follow, profile=profile, topic=topic, clock=clock,
                             stop_after_idle_s=args.exit_idle)
@@ -390,7 +513,7 @@ class MonitorDiagnostics:
 
 def adapt_monitor(monitor: Monitor, source, scorer, args):
     """The monitor for ``source`` (a :class:`JointMonitor` for joint sources) and the diagnostics writer, if asked."""
-    if isinstance(source, (BagReplaySource, McapFollowSource)):
+    if isinstance(source, (BagReplaySource, BagStreamSource, McapFollowSource)):
         monitor = _Configuring(scorer, clock=monitor.clock, config=monitor.config, source=source)
     diag = None
     if getattr(args, "diagnostics_mcap", None):
@@ -398,6 +521,8 @@ def adapt_monitor(monitor: Monitor, source, scorer, args):
         names = None
         if isinstance(source, BagReplaySource):
             names = source.trial.limb_names
+        elif isinstance(source, BagStreamSource) and source.profile is not None:
+            names = {m.limb: m.name for m in source.profile.limbs}
         elif isinstance(getattr(source, "profile", None), Profile):
             names = {m.limb: m.name for m in source.profile.limbs}
         diag = MonitorDiagnostics(args.diagnostics_mcap, monitor, scorer, hardware_id=str(name), limb_names=names)
