@@ -27,19 +27,34 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="log files or dataset folders")
     p.add_argument("--json", action="store_true", help="print a JSON array, one object per trial")
-    p.add_argument("--no-cache", action="store_true", help="parse every file, do not use the Parquet cache")
+    from limbwatch.workflow.cli.diagnose import add_fleet_options
+
+    add_fleet_options(p)  # --executor, --jsonl, --ray-cpus, --no-cache, --progress
     p.set_defaults(func=_run_inspect)
 
 
 def _run_inspect(args: argparse.Namespace) -> int:
     from limbwatch.inspect import inspect_paths, render_table
 
-    rows = inspect_paths([Path(p) for p in args.paths], cache=not args.no_cache)
+    if args.executor != "local" or args.jsonl is not None:  # issue 29: a fleet's logs, one line each
+        from limbwatch.readers import _defaults
+        from limbwatch.workflow.fleet import expand_inputs, run_fleet
+
+        rows, skipped = run_fleet(expand_inputs(args.paths), None, task="inspect", executor=args.executor,
+                                  jsonl=args.jsonl, cache=not args.no_cache, num_cpus=args.ray_cpus,
+                                  progress=args.progress, profile=_defaults["profile"], topic=_defaults["topic"],
+                                  desc="inspect")
+        if skipped:
+            print(f"limbwatch inspect: {skipped} log(s) already in {args.jsonl}: skipped", file=sys.stderr)
+    else:
+        rows = inspect_paths([Path(p) for p in args.paths], cache=not args.no_cache)
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
         print(render_table(rows))
     # Nothing could be read: bad input (every error of reading a log is an InputError).
+    if args.executor != "local" or args.jsonl is not None:
+        return 2 if any("error" in r for r in rows) else 0
     return 2 if rows and all("error" in r for r in rows) else 0
 
 

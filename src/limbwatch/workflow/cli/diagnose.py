@@ -24,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "tell apart joined by |, e.g. lost|lower) and the gait to switch to (it follows the kind: a weak "
         "motor's leg is spared, spare_LF; any other kind takes the tripod without the limb).")
     p.add_argument("model", metavar="MODEL", help="model folder (bundle.json + weights.safetensors)")
-    p.add_argument("files", nargs="+", metavar="FILE", help="gait log files")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="gait log files (a bag, a joint CSV, a text log) or folders of them (a fleet's bags)")
     p.add_argument("--json", action="store_true", help="print a JSON array, one object per file")
     p.add_argument("--plot", metavar="OUT", type=Path,
                    help="draw each trial's timeline (limb signals, each limb's evidence, the alarm statistic "
@@ -37,7 +38,24 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "verdict change; opens in Foxglove)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
+    add_fleet_options(p)
     p.set_defaults(func=_run_diagnose)
+
+
+def add_fleet_options(p: argparse.ArgumentParser) -> None:
+    """``--executor``, ``--jsonl``, ``--ray-cpus``, ``--no-cache``, ``--progress`` (issue 29: a fleet of logs)."""
+    g = p.add_argument_group("fleets of logs (docs/fleet.md)")
+    g.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local: one log after the other in this process (default); ray: a Ray Data pipeline "
+                   "(read, grid, score, verdict) on the Ray cluster RAY_ADDRESS names, else on a local one")
+    g.add_argument("--jsonl", metavar="OUT", default=None,
+                   help="append one JSON object per log to OUT as it is judged; a rerun skips the logs OUT holds "
+                   "a result for (resumable; errors are retried)")
+    g.add_argument("--ray-cpus", type=int, default=None, metavar="N",
+                   help="with --executor ray and no RAY_ADDRESS: the local Ray cluster's CPUs (default: all)")
+    g.add_argument("--no-cache", action="store_true", help="read every log, do not use the Parquet cache")
+    g.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="a progress bar on stderr (default: when stderr is a terminal)")
 
 
 def _num(v: float) -> float | None:
@@ -67,7 +85,6 @@ def diagnose_file(diagnoser, path: Path, plot: Path | None = None, diagnostics=N
     """The ``--json`` object of one file; with ``plot``, its timeline is written there (PNG, atomic); with
     ``diagnostics``, its DiagnosticArray messages go there."""
     from limbwatch.detect.features import trial_features
-    from limbwatch.diagnose.diagnoser import is_calibrated
     from limbwatch.readers import read_any
 
     trial = read_any(path)
@@ -89,19 +106,26 @@ def diagnose_file(diagnoser, path: Path, plot: Path | None = None, diagnostics=N
 
         write_trial_diagnostics(diagnostics, diagnoser, features, a, hardware_id=str(path),
                                 limb_names=trial.limb_names)
+    out = assessment_row(diagnoser, str(path), a)
+    if plot is not None:
+        out["plot"] = str(plot)
+    return out
+
+
+def assessment_row(diagnoser, file: str, a) -> dict:
+    """The ``--json`` object of one file's :class:`~limbwatch.diagnose.TrialAssessment`."""
+    from limbwatch.diagnose.diagnoser import is_calibrated
+
     per_limb = {}
     for lb in DISPLAY_ORDER:
         ev = a.per_limb.get(lb)
         per_limb[lb.name] = {"score": None if ev is None else _num(ev.score),
                              "flagged_share": None if ev is None else _num(ev.flagged_share)}
-    out = {"file": str(path), "verdict": a.verdict.value, "fault": a.fault_text,
-           "confidence": round(float(a.confidence), 4),
-           "calibrated": is_calibrated(diagnoser),
-           "alarm_time_ms": _num(a.alarm_time_ms) if a.alarm_time_ms is not None else None,
-           "per_limb": per_limb, "recovery_gait": a.recovery_gait.value}
-    if plot is not None:
-        out["plot"] = str(plot)
-    return out
+    return {"file": file, "verdict": a.verdict.value, "fault": a.fault_text,
+            "confidence": round(float(a.confidence), 4),
+            "calibrated": is_calibrated(diagnoser),
+            "alarm_time_ms": _num(a.alarm_time_ms) if a.alarm_time_ms is not None else None,
+            "per_limb": per_limb, "recovery_gait": a.recovery_gait.value}
 
 
 def plot_paths(files: list[str], out: Path) -> list[Path]:
@@ -127,8 +151,38 @@ def plot_paths(files: list[str], out: Path) -> list[Path]:
     return paths
 
 
+def _run_fleet(args: argparse.Namespace) -> int:
+    """``--executor ray`` or ``--jsonl OUT``: the fleet runner (:mod:`limbwatch.workflow.fleet`)."""
+    from limbwatch.errors import InputError
+    from limbwatch.readers import _defaults
+    from limbwatch.workflow.fleet import expand_inputs, run_fleet
+
+    if args.plot is not None or getattr(args, "diagnostics_mcap", None):
+        raise InputError("--plot and --diagnostics-mcap take FILEs judged locally, not --executor ray or --jsonl")
+    if not Path(args.model).exists():
+        from limbwatch.errors import ModelError
+
+        raise ModelError(f"{args.model}: no such model folder")
+    files = expand_inputs(args.files)
+    if args.uncalibrated:
+        print(UNCALIBRATED_NOTE, file=sys.stderr, flush=True)
+    out, skipped = run_fleet(files, args.model, executor=args.executor, jsonl=args.jsonl,
+                             uncalibrated=args.uncalibrated, cache=not args.no_cache, num_cpus=args.ray_cpus,
+                             progress=args.progress, profile=_defaults["profile"], topic=_defaults["topic"])
+    if skipped:
+        print(f"limbwatch diagnose: {skipped} log(s) already judged in {args.jsonl}: skipped", file=sys.stderr)
+    print_rows(out, args)
+    return 2 if any("error" in r for r in out) else 0
+
+
 def _run_diagnose(args: argparse.Namespace) -> int:
     from limbwatch.workflow.model import Model
+
+    if args.executor != "local" or args.jsonl is not None:
+        return _run_fleet(args)
+    from limbwatch.workflow.fleet import expand_inputs
+
+    args.files = [str(f) for f in expand_inputs(args.files)]
 
     plots = plot_paths(args.files, args.plot) if args.plot is not None else [None] * len(args.files)
     diagnoser = Model.load(Path(args.model), uncalibrated=args.uncalibrated).diagnoser
@@ -158,6 +212,12 @@ def _run_diagnose(args: argparse.Namespace) -> int:
         raise
     if diag_out is not None:
         diag_out.close()
+    print_rows(out, args)
+    return 2 if failed else 0
+
+
+def print_rows(out: list[dict], args: argparse.Namespace) -> None:
+    """The results on stdout: a JSON array (``--json``) or a line per file."""
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -175,4 +235,3 @@ def _run_diagnose(args: argparse.Namespace) -> int:
                   f"gait {r['recovery_gait']})  flagged: {limbs}")
             if "plot" in r:
                 print(f"  timeline: {r['plot']}")
-    return 2 if failed else 0
