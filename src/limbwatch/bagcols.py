@@ -272,14 +272,37 @@ class McapScan:
         offs, lens, times = [], [], []
         pos, n = 0, len(raw)
         unpack = struct.unpack_from
+        arr = np.frombuffer(raw, np.uint8)
         while pos + 9 <= n:
             op, ln = unpack("<BQ", raw, pos)
-            if op == 0x05:
+            if op == 0x05 and ln >= 22:
                 cid, _, log_ns = unpack("<HIQ", raw, pos + 9)
+                # a run of message records of one size and channel (the common case): taken at once
+                stride = 9 + ln
+                m = (n - pos) // stride
+                if m > 1:
+                    starts = pos + np.arange(m, dtype=np.int64) * stride
+                    hdr = arr[starts[:, None] + np.arange(11)[None, :]]
+                    ok = (hdr[:, 0] == 0x05) & (hdr[:, 1:9].copy().view("<u8")[:, 0] == ln) & \
+                        (hdr[:, 9:11].copy().view("<u2")[:, 0] == cid)
+                    run = int(m if ok.all() else np.argmin(ok))
+                else:
+                    run = 1
+                if run > 1:
+                    if want(cid):
+                        starts = starts[:run]
+                        offs.append(starts + 9 + 22)
+                        lens.append(np.full(run, ln - 22, np.int64))
+                        times.append(arr[(starts + 9 + 6)[:, None] + np.arange(8)[None, :]].copy().view("<u8")[:, 0]
+                                     .astype(np.int64))
+                    pos += run * stride
+                    continue
                 if want(cid):
-                    offs.append(pos + 9 + 22)
-                    lens.append(ln - 22)
-                    times.append(log_ns)
+                    offs.append(np.array([pos + 9 + 22], np.int64))
+                    lens.append(np.array([ln - 22], np.int64))
+                    times.append(np.array([log_ns], np.int64))
+            elif op == 0x05:
+                raise ValueError("a message record shorter than its header")
             elif op in (0x03, 0x04):
                 self._meta(op, raw[pos + 9:pos + 9 + ln])
             pos += 9 + ln
@@ -287,9 +310,9 @@ class McapScan:
             raise ValueError("a record overruns its chunk")
         if not offs:
             return None
-        t = np.array(times, np.int64)
-        o_ = np.array(offs, np.int64)
-        ln_ = np.array(lens, np.int64)
+        t = np.concatenate(times)
+        o_ = np.concatenate(offs)
+        ln_ = np.concatenate(lens)
         if np.any(np.diff(t) < 0):  # rosbags yields a chunk's messages sorted by log time (stable)
             k = np.argsort(t, kind="stable")
             t, o_, ln_ = t[k], o_[k], ln_[k]
@@ -584,8 +607,17 @@ def _t_ms(sec: np.ndarray, nsec: np.ndarray, receive_ns: np.ndarray) -> np.ndarr
 
 
 def _gather(arr: np.ndarray, offs: np.ndarray, start: int, nbytes: int) -> np.ndarray:
+    """(n, nbytes) the bytes at ``offs + start``: a strided view copied when the offsets are evenly spaced."""
     if nbytes == 0:
         return np.zeros((len(offs), 0), np.uint8)
+    n = len(offs)
+    if n > 1:
+        d = int(offs[1] - offs[0])
+        if d > 0 and offs[-1] - offs[0] == d * (n - 1) and np.all(np.diff(offs) == d):
+            first = int(offs[0]) + start
+            if first + d * (n - 1) + nbytes <= arr.size:
+                return np.ascontiguousarray(np.lib.stride_tricks.as_strided(
+                    arr[first:], shape=(n, nbytes), strides=(d, 1), writeable=False))
     return arr[(offs + start)[:, None] + np.arange(nbytes)[None, :]]
 
 
@@ -615,7 +647,8 @@ def decode_block(blk: RawBlock, ros1: bool, deserialize) -> tuple[list[Group], n
         cand = np.flatnonzero(todo & (blk.lens == lay.length))
         tmpl = np.frombuffer(raw, np.uint8)[lay.key_idx]
         if len(lay.key_idx):
-            got = arr[blk.offs[cand][:, None] + lay.key_idx[None, :]]
+            lo, hi = int(lay.key_idx.min()), int(lay.key_idx.max()) + 1
+            got = _gather(arr, blk.offs[cand], lo, hi - lo)[:, lay.key_idx - lo]
             cand = cand[(got == tmpl[None, :]).all(axis=1)]
         todo[cand] = False
         offs = blk.offs[cand]
@@ -728,6 +761,18 @@ class ColumnMapper:
 
 
 def _deserializer(ros1: bool):
+    """rosbags' deserializer of JointState, made at its first use (a typestore takes a while to build)."""
+    made = []
+
+    def deserialize(raw):
+        if not made:
+            made.append(_make_deserializer(ros1))
+        return made[0](raw)
+
+    return deserialize
+
+
+def _make_deserializer(ros1: bool):
     from rosbags.typesys import Stores, get_typestore
 
     if ros1:
