@@ -242,13 +242,9 @@ def _read_messages(reader, conns, path: Path, profile) -> Trial:
     if mapper is None:
         raise InputError("no JointState message could be read" if n else "the JointState topic has no messages",
                          path=path)
-    missing = mapper.missing_joints()
-    if missing:
-        lname, role, j = missing[0]
-        seen = mapper.seen
-        raise InputError(f"joint {j!r} (limb {lname}, {role}) of profile {prof.name!r} is in no JointState "
-                         f"message ({len(missing)} joint(s) missing; the messages name "
-                         f"{', '.join(sorted(seen)[:8])}{' ...' if len(seen) > 8 else ''})", path=path)
+    from limbwatch.bagcols import check_joints
+
+    check_joints(mapper, prof, path)
     records = {}
     for j, m in enumerate(prof.limbs):
         if times[j]:
