@@ -35,6 +35,7 @@ memory is bounded by a block (``monitor --bag`` scores from the first block on).
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import struct
 import zlib
@@ -49,6 +50,8 @@ from limbwatch.errors import InputError
 JOINT_STATE = "sensor_msgs/msg/JointState"
 _MAGIC = b"\x89MCAP0\r\n"
 BLOCK_MESSAGES = 16384
+#: The longest run of same-layout records checked at once (a longer run is taken in several steps).
+RUN_MAX = 4096
 #: ROS 1 JointState's md5sum (its definition's).
 ROS1_MD5 = "3066dcd76a6cfaef579bd0f34173e9fd"
 _JS_FIELDS = [("header", ("std_msgs/Header", "Header", "std_msgs/msg/Header")),
@@ -273,34 +276,35 @@ class McapScan:
         pos, n = 0, len(raw)
         unpack = struct.unpack_from
         arr = np.frombuffer(raw, np.uint8)
+        so, sl, st = [], [], []  # single records (Python lists); runs go to offs, lens, times
+        prev, alike = b"", 0
         while pos + 9 <= n:
             op, ln = unpack("<BQ", raw, pos)
             if op == 0x05 and ln >= 22:
                 cid, _, log_ns = unpack("<HIQ", raw, pos + 9)
-                # a run of message records of one size and channel (the common case): taken at once
                 stride = 9 + ln
-                m = (n - pos) // stride
-                if m > 1:
+                head = raw[pos:pos + 11]
+                alike = alike + 1 if head == prev else 0
+                prev = head
+                m = min((n - pos) // stride, RUN_MAX)
+                if alike >= 16 and m > 1:  # a run of records of one size and channel: the rest taken at once
                     starts = pos + np.arange(m, dtype=np.int64) * stride
                     hdr = arr[starts[:, None] + np.arange(11)[None, :]]
-                    ok = (hdr[:, 0] == 0x05) & (hdr[:, 1:9].copy().view("<u8")[:, 0] == ln) & \
-                        (hdr[:, 9:11].copy().view("<u2")[:, 0] == cid)
+                    ok = (hdr == np.frombuffer(head, np.uint8)[None, :]).all(axis=1)
                     run = int(m if ok.all() else np.argmin(ok))
-                else:
-                    run = 1
-                if run > 1:
-                    if want(cid):
-                        starts = starts[:run]
-                        offs.append(starts + 9 + 22)
-                        lens.append(np.full(run, ln - 22, np.int64))
-                        times.append(arr[(starts + 9 + 6)[:, None] + np.arange(8)[None, :]].copy().view("<u8")[:, 0]
-                                     .astype(np.int64))
-                    pos += run * stride
-                    continue
+                    if run > 1:
+                        if want(cid):
+                            starts = starts[:run]
+                            offs.append(starts + 9 + 22)
+                            lens.append(np.full(run, ln - 22, np.int64))
+                            times.append(arr[(starts + 9 + 6)[:, None] + np.arange(8)[None, :]].copy()
+                                         .view("<u8")[:, 0].astype(np.int64))
+                        pos += run * stride
+                        continue
                 if want(cid):
-                    offs.append(np.array([pos + 9 + 22], np.int64))
-                    lens.append(np.array([ln - 22], np.int64))
-                    times.append(np.array([log_ns], np.int64))
+                    so.append(pos + 9 + 22)
+                    sl.append(ln - 22)
+                    st.append(log_ns)
             elif op == 0x05:
                 raise ValueError("a message record shorter than its header")
             elif op in (0x03, 0x04):
@@ -308,17 +312,7 @@ class McapScan:
             pos += 9 + ln
         if pos != n:
             raise ValueError("a record overruns its chunk")
-        if not offs:
-            return None
-        t = np.concatenate(times)
-        o_ = np.concatenate(offs)
-        ln_ = np.concatenate(lens)
-        if np.any(np.diff(t) < 0):  # rosbags yields a chunk's messages sorted by log time (stable)
-            k = np.argsort(t, kind="stable")
-            t, o_, ln_ = t[k], o_[k], ln_[k]
-        if np.any(ln_ < 0):
-            raise ValueError("a message record shorter than its header")
-        return RawBlock(raw, o_, ln_, t)
+        return _in_order(raw, offs, lens, times, so, sl, st)
 
 
 def _rosbag2_files(folder: Path) -> tuple[str, list[Path], list[dict]]:
@@ -421,48 +415,22 @@ class BagBlocks:
 
     # -- ROS 1
     def _open_ros1(self) -> None:
-        from rosbags.rosbag1 import Reader
-
+        """The connections of a ROS 1 bag, from the records of its index (as rosbags' reader opens it)."""
         try:
-            self._r1 = Reader(self.path)
-            self._r1.open()
+            conns = _ros1_connections(self.path)
         except FileNotFoundError:
             raise InputError("no such bag", path=self.path) from None
-        except Exception as exc:
+        except (OSError, ValueError, struct.error, KeyError) as exc:
             raise InputError(f"cannot read the bag (truncated or damaged?): {exc}", path=self.path) from None
-        self.connections = []
-        for c in self._r1.connections:
-            md5 = getattr(getattr(c, "ext", None), "md5sum", None) or getattr(c, "digest", None)
-            self.connections.append(_Conn(c.id, c.topic, c.msgtype, md5 in (None, ROS1_MD5), "ros1"))
-        self._r1conns = list(self._r1.connections)
+        def norm(t):  # ROS 1's pkg/Type is rosbags' pkg/msg/Type
+            pkg, _, name = t.partition("/")
+            return f"{pkg}/msg/{name}" if name and "/" not in name else t
+
+        self.connections = [_Conn(cid, topic, norm(mtype), md5 == ROS1_MD5 or norm(mtype) != JOINT_STATE, "ros1")
+                            for cid, (topic, mtype, md5) in sorted(conns.items())]
 
     def _ros1_blocks(self, ids: list[int]) -> Iterator[RawBlock | Truncated]:
-        conns = [c for c in self._r1conns if c.id in ids]
-        it = self._r1.messages(connections=conns)
-        datas, times = [], []
-        try:
-            while True:
-                try:
-                    _, ts, raw = next(it)
-                except StopIteration:
-                    break
-                except Exception as exc:  # the bag ends inside a chunk
-                    if datas:
-                        yield _raw_block(datas, times)
-                    yield Truncated(str(exc))
-                    return
-                datas.append(raw)
-                times.append(ts)
-                if len(datas) >= BLOCK_MESSAGES:
-                    yield _raw_block(datas, times)
-                    datas, times = [], []
-            if datas:
-                yield _raw_block(datas, times)
-        finally:
-            try:
-                self._r1.close()
-            except Exception:
-                pass
+        yield from _ros1_scan(self.path, set(ids))
 
     def blocks(self, conns: list[_Conn]) -> Iterator[RawBlock | Truncated]:
         ids = [c.id for c in conns]
@@ -489,6 +457,184 @@ class BagBlocks:
                     yield blk
                     if isinstance(blk, Truncated):
                         return
+
+
+def _in_order(raw: bytes, offs: list, lens: list, times: list, so: list, sl: list, st: list) -> RawBlock | None:
+    """A chunk's messages (runs and single records) in file order, then sorted by time (stable), as rosbags."""
+    if so:
+        offs.append(np.array(so, np.int64))
+        lens.append(np.array(sl, np.int64))
+        times.append(np.array(st, np.int64))
+    if not offs:
+        return None
+    o_, ln_, t = np.concatenate(offs), np.concatenate(lens), np.concatenate(times)
+    if len(offs) > 1:
+        k = np.argsort(o_, kind="stable")
+        o_, ln_, t = o_[k], ln_[k], t[k]
+    if np.any(np.diff(t) < 0):
+        k = np.argsort(t, kind="stable")
+        t, o_, ln_ = t[k], o_[k], ln_[k]
+    return RawBlock(raw, o_, ln_, t)
+
+
+def _ros1_fields(h: bytes) -> dict[str, bytes]:
+    out = {}
+    o, n = 0, len(h)
+    while o + 4 <= n:
+        ln = _u32(h, o)
+        k, _, v = h[o + 4:o + 4 + ln].partition(b"=")
+        out[k.decode("latin-1")] = v
+        o += 4 + ln
+    return out
+
+
+def _ros1_chunk(raw: bytes, conns: set[int]) -> RawBlock | None:
+    """The message data records of a decompressed ROS 1 chunk (runs of same-layout records taken at once)."""
+    arr = np.frombuffer(raw, np.uint8)
+    offs, lens, times = [], [], []
+    so, sl, st = [], [], []
+    pos, n = 0, len(raw)
+    prev, alike = b"", 0
+    t_at, conn = -1, -1
+    while pos + 4 <= n:
+        hlen = _u32(raw, pos)
+        dlen = _u32(raw, pos + 4 + hlen)
+        stride = 8 + hlen + dlen
+        key = raw[pos:pos + 4 + t_at] + raw[pos + 4 + t_at + 8:pos + 8 + hlen] if t_at >= 0 else b""
+        if t_at >= 0 and key[:-4] == prev[:-4]:
+            alike = alike + 1 if key == prev else 0  # the same length too: a run may follow
+            prev = key  # the previous message record's header but for its time: its conn and layout
+            is_msg = True
+        else:
+            h = raw[pos + 4:pos + 4 + hlen]
+            f = _ros1_fields(h)
+            is_msg = f.get("op") == b"\x02"
+            alike = 0
+            if is_msg:
+                conn = struct.unpack("<I", f["conn"])[0]
+                t_at = h.find(b"time=") + 5  # in the header
+                if t_at < 5 or len(f.get("time", b"")) != 8:
+                    raise ValueError("a message record without a time")
+                # all but the time (with the data length after it)
+                prev = key = raw[pos:pos + 4 + t_at] + raw[pos + 4 + t_at + 8:pos + 8 + hlen]
+            else:
+                t_at = -1
+        if is_msg:
+            m = min((n - pos) // stride, RUN_MAX)
+            if alike >= 16 and m > 1:  # a run of records of one layout: the rest taken at once
+                starts = pos + np.arange(m, dtype=np.int64) * stride
+                keep = np.r_[0:4 + t_at, 4 + t_at + 8:8 + hlen]
+                got = arr[starts[:, None] + keep[None, :]]
+                ok = (got == np.frombuffer(key, np.uint8)[None, :]).all(axis=1)
+                run = int(m if ok.all() else np.argmin(ok))
+                if run > 1:
+                    if conn in conns:
+                        starts = starts[:run]
+                        tb = arr[(starts + 4 + t_at)[:, None] + np.arange(8)[None, :]].copy().view("<u4")
+                        times.append(tb[:, 0].astype(np.int64) * 1_000_000_000 + tb[:, 1].astype(np.int64))
+                        offs.append(starts + 8 + hlen)
+                        lens.append(np.full(run, dlen, np.int64))
+                    pos += run * stride
+                    continue
+            if conn in conns:
+                sec, nsec = struct.unpack_from("<II", raw, pos + 4 + t_at)
+                so.append(pos + 8 + hlen)
+                sl.append(dlen)
+                st.append(sec * 1_000_000_000 + nsec)
+        pos += stride
+    if pos != n:
+        raise ValueError("a record overruns its chunk")
+    return _in_order(raw, offs, lens, times, so, sl, st)
+
+
+def _ros1_connections(path: Path) -> dict[int, tuple[str, str, str]]:
+    """``conn -> (topic, type, md5sum)`` of a ROS 1 bag v2.0, read from its index section."""
+    with open(path, "rb") as fh:
+        if fh.read(13) != b"#ROSBAG V2.0\n":
+            raise ValueError("not a ROS 1 bag (v2.0)")
+        size = os.fstat(fh.fileno()).st_size
+        h = fh.read(_u32(fh.read(4), 0))
+        f = _ros1_fields(h)
+        if f.get("op") != b"\x03":
+            raise ValueError("no bag header record")
+        index_pos = struct.unpack("<Q", f["index_pos"])[0]
+        if not 13 < index_pos < size:
+            raise ValueError("the bag has no index (not closed by its writer?)")
+        fh.seek(index_pos)
+        out: dict[int, tuple[str, str, str]] = {}
+        while True:
+            b = fh.read(4)
+            if not b:
+                return out
+            h = fh.read(_u32(b, 0))
+            d = fh.read(4)
+            if len(d) < 4:
+                raise ValueError("the index ends inside a record")
+            data = fh.read(_u32(d, 0))
+            f = _ros1_fields(h)
+            if f.get("op") == b"\x07":
+                cid = struct.unpack("<I", f["conn"])[0]
+                df = _ros1_fields(data)
+                out.setdefault(cid, (f["topic"].decode("utf-8", "replace"), df["type"].decode("utf-8", "replace"),
+                                     df.get("md5sum", b"").decode("latin-1")))
+
+
+def _ros1_scan(path: Path, conns: set[int]) -> Iterator[RawBlock | Truncated]:
+    """The chunks of a ROS 1 bag (v2.0) read in order, each one block; a :class:`Truncated` at a cut."""
+    with open(path, "rb") as fh:
+        if fh.read(13) != b"#ROSBAG V2.0\n":
+            raise Fallback("not a ROS 1 bag v2.0")
+        last_max = -1
+        while True:
+            b = fh.read(4)
+            if not b:
+                return
+            if len(b) < 4:
+                yield Truncated("the file ends inside a record")
+                return
+            h = fh.read(_u32(b, 0))
+            d = fh.read(4)
+            if len(d) < 4:
+                yield Truncated("the file ends inside a record")
+                return
+            dlen = _u32(d, 0)
+            f = _ros1_fields(h)
+            op = f.get("op")
+            if op != b"\x05":
+                fh.seek(dlen, 1)
+                if op == b"\x04" or op == b"\x06":  # index and chunk info records: past the last chunk
+                    continue
+                continue
+            data = fh.read(dlen)
+            if len(data) < dlen:
+                yield Truncated("the file ends inside a chunk")
+                return
+            comp = f.get("compression", b"none").decode("latin-1")
+            try:
+                if comp == "none":
+                    raw = data
+                elif comp == "lz4":
+                    import lz4.frame
+
+                    raw = lz4.frame.decompress(data)
+                elif comp == "bz2":
+                    import bz2
+
+                    raw = bz2.decompress(data)
+                else:
+                    raise Fallback(f"chunk compression {comp!r}")
+                if "size" in f and len(raw) != struct.unpack("<I", f["size"])[0]:
+                    raise ValueError("chunk size")
+                blk = _ros1_chunk(raw, conns)
+            except (ValueError, RuntimeError, OSError, struct.error, KeyError) as exc:
+                yield Truncated(f"a damaged chunk ({exc})")
+                return
+            if blk is None:
+                continue
+            if int(blk.receive_ns[0]) < last_max:
+                raise Fallback("chunks overlap in time")
+            last_max = int(blk.receive_ns[-1])
+            yield blk
 
 
 def _raw_block(datas: list[bytes], times: list[int]) -> RawBlock:
