@@ -5,7 +5,7 @@ The work of one log is four stages, :func:`read_stage` (the bag or log, through 
 :func:`verdict_stage` (the Diagnoser's verdict, as ``diagnose --json`` gives it). Two executors run them:
 
 * ``local`` (the default): one log after the other, in this process;
-* ``ray``: a Ray Data pipeline, ``from_items(paths).map(read).map(grid).map(score).map(verdict)``, on the Ray
+* ``ray``: a Ray Data pipeline, ``from_items(paths).map(read → grid → score → verdict)``, on the Ray
   cluster ``RAY_ADDRESS`` names (``ray start --head`` on the head node, see docs/fleet.md), else on a local
   Ray cluster started here (``--ray-cpus N`` CPUs). Results come back as they finish.
 
@@ -148,10 +148,7 @@ def _result(row: dict) -> dict:
 
 def run_local(files: list[str], pipeline: list[tuple[Callable, dict]]) -> Iterator[dict]:
     for f in files:
-        row = {"file": f}
-        for fn, kw in pipeline:
-            row = fn(row, **kw)
-        yield _result(row)
+        yield _result(chain({"file": f}, pipeline=pipeline))
 
 
 def init_ray(num_cpus: int | None = None) -> None:
@@ -175,17 +172,26 @@ def init_ray(num_cpus: int | None = None) -> None:
 
 def run_ray(files: list[str], pipeline: list[tuple[Callable, dict]], *, num_cpus: int | None = None
             ) -> Iterator[dict]:
-    """The pipeline as Ray Data stages, one ``map`` each; rows as they finish."""
+    """The pipeline on Ray Data: ``from_items(files).map(stages)``; rows as they finish.
+
+    The stages of a file run one after the other in one ``map`` call: a trial, its grid and its scores stay in
+    the worker's memory. (With a ``map`` per stage Ray serialised each stage's rows, trials and grids, into
+    Arrow blocks between them: on one CPU it judged 0.7 small bags/s where the local run judged 3.5.)"""
     import ray
 
     init_ray(num_cpus)
     ctx = ray.data.DataContext.get_current()
     ctx.enable_progress_bars = False  # ours is the one bar, in logs
     ds = ray.data.from_items([{"file": f} for f in files], override_num_blocks=max(1, min(len(files), 1000)))
-    for fn, kw in pipeline:
-        ds = ds.map(fn, fn_kwargs=kw) if kw else ds.map(fn)
-    for row in ds.iter_rows():
+    for row in ds.map(chain, fn_kwargs={"pipeline": pipeline}).iter_rows():
         yield _result(row)
+
+
+def chain(row: dict, *, pipeline: list[tuple[Callable, dict]]) -> dict:
+    """One file through every stage of ``pipeline``; the row Ray carries back is the result's only."""
+    for fn, kw in pipeline:
+        row = fn(row, **kw)
+    return {"file": row["file"], "error": row.get("error"), "result": row.get("result")}
 
 
 def run_fleet(files: list[Path], model: str | Path | None, *, task: str = "diagnose", executor: str = "local", jsonl: str | Path | None = None,
