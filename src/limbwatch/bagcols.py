@@ -6,9 +6,9 @@
 * **Containers.** MCAP (a rosbag2 folder's ``.mcap`` files or a lone ``.mcap``): the file is
   read record by record, each chunk decompressed (lz4, zstd or none) and checked against its
   CRC, its messages sorted by log time as rosbags sorts them; a block is one chunk. sqlite3
-  (``.db3``): the query rosbags runs, fetched 16,384 rows at a time. ROS 1 ``.bag``: rosbags'
-  own ROS 1 reader gives the raw messages (the container is not re-implemented), 16,384 to
-  a block.
+  (``.db3``): the query rosbags runs, fetched 16,384 rows at a time. ROS 1 ``.bag`` (v2.0): the connections from the index
+  section's records, then each chunk (none, lz4 or bz2) read in order as a block, runs of message
+  records of one layout located at once (a bag without its index is refused, as rosbags refuses it).
 * **Decoding.** ``sensor_msgs/msg/JointState`` has one fixed layout: the header (stamp, frame
   id), then the names and three float64 sequences. The first message of a block gives a
   template: its byte layout. Every message of the block with the same length and the same
