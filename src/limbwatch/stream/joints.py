@@ -200,11 +200,17 @@ class BagStreamSource:
             kept += sum(len(lb.time_ms) for lb in blk.limbs)
             yield from self._items(blk)
         self._pending = []
-        for blk in self._blocks:
-            if self._closed:
-                return
-            kept += sum(len(lb.time_ms) for lb in blk.limbs)
-            yield from self._items(blk)
+        from limbwatch.bagcols import Fallback
+
+        try:
+            for blk in self._blocks:
+                if self._closed:
+                    return
+                kept += sum(len(lb.time_ms) for lb in blk.limbs)
+                yield from self._items(blk)
+        except Fallback as exc:  # found past the first blocks (chunks overlapping in time): not streamable
+            raise InputError(f"cannot stream the rest of the bag ({exc}); read it with `limbwatch diagnose`",
+                             path=self.path) from None
         self._finish()
         if not kept:
             raise InputError(f"no valid records in {self.reader.n_read} JointState message(s)", path=self.path)
