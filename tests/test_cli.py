@@ -53,8 +53,11 @@ def test_inspect_json_on_folders_with_and_without_manifest_and_files(tmp_path, c
     without = _folder(tmp_path, False)
     bad = tmp_path / "bad.txt"
     bad.write_bytes(b"\x00\x01 nothing here\n")
-    assert main(["inspect", "--json", str(with_m), str(without), str(without / "RF" / "x.txt"), str(bad)]) == 0
-    rows = json.loads(capsys.readouterr().out)
+    # one input failed: exit 2 (the rule of every command over several inputs), the others still reported
+    assert main(["inspect", "--json", str(with_m), str(without), str(without / "RF" / "x.txt"), str(bad)]) == 2
+    cap = capsys.readouterr()
+    rows = json.loads(cap.out)  # --json alone: stdout is one JSON document, the table went to stderr
+    assert f"limbwatch: error: {bad}: no records" in cap.err
     assert len(rows) == 6
     keys = {"file", "condition", "duration_s", "rate_hz", "records", "gaps", "skipped", "skipped_by_reason",
             "in_motion_s"}
@@ -75,7 +78,8 @@ def test_inspect_table_and_exit_code_when_nothing_reads(tmp_path, capsys):
     bad = tmp_path / "bad.txt"
     bad.write_text("hello\n")
     assert main(["inspect", str(bad)]) == 2  # bad input
-    assert "error" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    assert f"limbwatch: error: {bad}: no records" in cap.err and "error" not in cap.out  # errors to stderr
 
 
 def test_malformed_manifest_is_reported_per_folder(tmp_path, capsys):

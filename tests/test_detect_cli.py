@@ -132,7 +132,7 @@ def test_export_onnx(trained, tmp_path, capsys):
     import onnxruntime  # noqa: F401 - a declared dependency: CI fails, never skips, without it
     out = tmp_path / "m.onnx"
     assert main(["export", str(trained), "--onnx", str(out)]) == 0
-    assert out.stat().st_size > 0 and "max |onnxruntime - numpy|" in capsys.readouterr().out
+    assert out.stat().st_size > 0 and "max |onnxruntime - limbwatch|" in capsys.readouterr().out
 
 
 # ------------------------------------------------------------------------------ report + browser

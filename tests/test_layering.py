@@ -20,7 +20,7 @@ import pytest
 SRC = Path(__file__).resolve().parent.parent / "src" / "limbwatch"
 
 CORE_MODULES = {"errors", "limbs", "trial", "logs", "readers", "cache", "dataset", "splits", "motion", "verdict",
-                "fsutil", "profiles", "bags", "jointcsv", "configio", "seeding", "inspect"}
+                "fsutil", "profiles", "bags", "jointcsv", "configio", "seeding", "inspect", "progress"}
 #: Top-level modules that belong to a package's layer (``diagnostics`` writes the Diagnoser's verdicts
 #: as DiagnosticArray messages: the diagnose layer, used by ``stream`` and the ``diagnose`` command).
 MODULE_LAYER = {"diagnostics": "diagnose"}

@@ -44,25 +44,62 @@ STORAGES = ("mcap", "sqlite3", "ros1")
 _FIELD = {"position": 0, "velocity": 1, "effort": 2}
 
 
-def is_bag(path: str | Path) -> bool:
-    """A rosbag2 folder (with ``metadata.yaml``), or an ``.mcap``, ``.db3`` or ROS 1 ``.bag`` file."""
+#: The file suffix rosbags needs for each storage (a renamed file is read through a link of that name).
+_SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3", "ros1": ".bag"}
+
+
+def bag_kind(path: str | Path) -> str | None:
+    """``rosbag2`` (a folder with ``metadata.yaml``), ``mcap``, ``sqlite3`` or ``ros1`` told by the file's magic
+    bytes, whatever its name; None for anything else."""
     p = Path(path)
     if p.is_dir():
-        return (p / "metadata.yaml").is_file()
-    return p.suffix.lower() in BAG_SUFFIXES
+        return "rosbag2" if (p / "metadata.yaml").is_file() else None
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        return None
+    if head.startswith(b"\x89MCAP"):
+        return "mcap"
+    if head.startswith(b"SQLite format 3\x00"):
+        return "sqlite3"
+    if head.startswith(b"#ROSBAG V"):
+        return "ros1"
+    return None
+
+
+def is_bag(path: str | Path) -> bool:
+    """A rosbag2 folder (with ``metadata.yaml``), or an MCAP, sqlite3 or ROS 1 bag file (by content)."""
+    return bag_kind(path) is not None
 
 
 def _open_reader(path: Path):
-    from rosbags.highlevel import AnyReader
+    from limbwatch.errors import require
 
+    AnyReader = require("rosbags.highlevel", "reading a ROS bag or MCAP file", path=path).AnyReader
+    require("mcap", "reading a ROS bag or MCAP file", path=path)
+    kind = bag_kind(path)
+    target, link_dir = path, None
+    if kind in _SUFFIX and path.suffix.lower() != _SUFFIX[kind]:  # renamed: rosbags goes by the suffix
+        link_dir = Path(tempfile.mkdtemp(prefix="limbwatch-bag-"))
+        target = link_dir / ((path.stem or "bag") + _SUFFIX[kind])
+        os.symlink(path.resolve(), target)
     try:
-        reader = AnyReader([path])
+        reader = AnyReader([target])
         reader.open()
+        reader._limbwatch_link_dir = link_dir  # removed when the reader is closed (read_bag)
     except FileNotFoundError:
+        _remove(link_dir)
         raise InputError("no such bag", path=path) from None
     except Exception as exc:  # rosbags' ReaderError, AnyReaderError, sqlite3/zstd/yaml errors of a damaged bag
+        _remove(link_dir)
         raise InputError(f"cannot read the bag (truncated or damaged?): {exc}", path=path) from None
     return reader
+
+
+def _remove(link_dir: Path | None) -> None:
+    if link_dir is not None:
+        shutil.rmtree(link_dir, ignore_errors=True)
 
 
 def _joint_state_connections(reader, path: Path, topic: str | None):
@@ -115,6 +152,7 @@ def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: s
             reader.close()
         except Exception:  # a damaged bag may fail to close too; what was read stands
             pass
+        _remove(getattr(reader, "_limbwatch_link_dir", None))
 
 
 class JointMapper:

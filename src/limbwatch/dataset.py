@@ -77,9 +77,11 @@ class Dataset:
 
         Bags and joint CSVs (:func:`limbwatch.readers.read_any`) bypass the Parquet cache: it holds text logs."""
         if info.path not in self._memo:
-            from limbwatch.readers import is_joint_log, read_any
+            from limbwatch.readers import check_options, read_any, sniff
 
-            if is_joint_log(info.path):
+            kind = sniff(info.path)
+            check_options(info.path, kind)
+            if kind != "text":
                 self._memo[info.path] = read_any(info.path)
             elif self.cache is not None:
                 self._memo[info.path] = self.cache.read(info.path)  # type: ignore[attr-defined]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 
@@ -57,6 +58,55 @@ class ModelError(LimbwatchError):
     """A model bundle that cannot be loaded: damaged, foreign, or of another format version."""
 
     exit_code = 3
+
+
+#: The module a feature imports -> the PyPI distribution that provides it (where the names differ).
+_DISTRIBUTION = {"serial": "pyserial", "PIL": "pillow", "mcap_ros2": "mcap-ros2-support", "pybullet_data": "pybullet",
+                 "sklearn": "scikit-learn", "yaml": "pyyaml"}
+#: The extra of each optional distribution, when the package's metadata cannot be read (a source checkout).
+_EXTRA = {"torch": "torch", "pybullet": "sim", "pillow": "sim", "mujoco": "sim", "ray": "ray", "pyserial": "serial",
+          "onnx": "onnx", "onnxruntime": "onnx", "skl2onnx": "onnx", "river": "bench", "rosbags": "ros",
+          "mcap": "ros", "mcap-ros2-support": "ros", "foxglove-sdk": "foxglove", "websockets": "foxglove"}
+
+
+def extra_for(module: str) -> str | None:
+    """The extra of limbwatch that installs ``module`` (a top-level import name), or None."""
+    top = module.split(".")[0]
+    dist = _DISTRIBUTION.get(top, top).lower().replace("_", "-")
+    try:
+        from importlib.metadata import requires
+
+        for req in requires("limbwatch") or ():
+            name, _, marker = req.partition(";")
+            name = re.split(r"[<>=!~\[ ]", name.strip(), maxsplit=1)[0].lower().replace("_", "-")
+            m = re.search(r"extra\s*==\s*['\"]([^'\"]+)['\"]", marker)
+            if name == dist and m:
+                return m.group(1)
+    except Exception:  # no metadata (a source checkout): the table below
+        pass
+    return _EXTRA.get(dist)
+
+
+class MissingExtraError(InputError):
+    """An optional feature whose dependency is not installed: the message names the extra (exit 2)."""
+
+    def __init__(self, what: str, module: str, *, path: str | Path | None = None):
+        self.module = module
+        self.extra = extra_for(module)
+        fix = (f"pip install 'limbwatch[{self.extra}]'" if self.extra else f"pip install {module.split('.')[0]}")
+        super().__init__(f"{what} needs {module.split('.')[0]}, which is not installed: {fix}", path=path)
+
+
+def require(module: str, what: str, *, path: str | Path | None = None):
+    """``import module``, or a :class:`MissingExtraError` naming the extra that installs it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name is None or not (module == exc.name or module.startswith(exc.name + ".")):
+            raise  # a module missing inside the dependency: not ours to explain
+        raise MissingExtraError(what, exc.name, path=path) from None
 
 
 class SimulationError(LimbwatchError):

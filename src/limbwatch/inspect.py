@@ -9,7 +9,7 @@ from limbwatch.dataset import MANIFEST, TrialInfo, condition_of_folder, load_dat
 from limbwatch.errors import LimbwatchError
 from limbwatch.logs import read_log
 from limbwatch.motion import in_motion
-from limbwatch.readers import is_joint_log, read_any
+from limbwatch.readers import check_options, is_joint_log, read_any, sniff
 from limbwatch.trial import Trial
 
 
@@ -65,7 +65,9 @@ def inspect_paths(paths: list[Path], *, cache: bool = True) -> list[dict]:
             infos = [_infos_for_file(p)]
         for info in infos:
             try:
-                if is_joint_log(info.path):  # bags and joint CSVs bypass the Parquet cache
+                kind = sniff(info.path)
+                check_options(info.path, kind)
+                if kind != "text":  # bags and joint CSVs bypass the Parquet cache
                     trial = read_any(info.path)
                 else:
                     trial = tc.read(info.path) if tc is not None else read_log(info.path)

@@ -89,7 +89,10 @@ def trial_features(trial: Trial, info: TrialInfo | None = None, *, name: str | N
 
 
 def dataset_features(dataset: Dataset, infos: Iterable[TrialInfo]) -> list[TrialFeatures]:
-    return [trial_features(dataset.load(info), info) for info in infos]
+    from limbwatch.progress import bar
+
+    infos = list(infos)
+    return [trial_features(dataset.load(info), info) for info in bar(infos, desc="reading trials", unit="trial")]
 
 
 def channel_indices(grid: Grid, names: Sequence[str], *, where: str = "") -> list[int]:

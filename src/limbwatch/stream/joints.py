@@ -291,8 +291,9 @@ def joint_source(args, clock):
 class _Configuring(JointMonitor):
     """A JointMonitor that takes its channel layout from its source at the first record."""
 
-    def __init__(self, scorer, *, clock, config, source):
+    def __init__(self, scorer, *, clock, config, source, rate_hz: float | None = None):
         self._source = source
+        self.rate_override_hz = rate_hz  # monitor --rate-hz; None: the profile's or the data's
         self._configured = False
         super().__init__(scorer, clock=clock, config=config)
         if getattr(source, "channels", None) is not None:
@@ -304,6 +305,8 @@ class _Configuring(JointMonitor):
         from limbwatch.stream.assembler import TickAssembler
 
         channels, motion, rate = layout_of(self._source)
+        if self.rate_override_hz is not None:  # monitor --rate-hz
+            rate = float(self.rate_override_hz)
         if hasattr(self.scorer, "set_stream_layout"):
             self.scorer.set_stream_layout(channels, motion, rate)  # a fresh stream: tell it the gait again
             if self.gait_ is not None:
@@ -391,7 +394,8 @@ class MonitorDiagnostics:
 def adapt_monitor(monitor: Monitor, source, scorer, args):
     """The monitor for ``source`` (a :class:`JointMonitor` for joint sources) and the diagnostics writer, if asked."""
     if isinstance(source, (BagReplaySource, McapFollowSource)):
-        monitor = _Configuring(scorer, clock=monitor.clock, config=monitor.config, source=source)
+        monitor = _Configuring(scorer, clock=monitor.clock, config=monitor.config, source=source,
+                               rate_hz=getattr(args, "rate_hz", None))
     diag = None
     if getattr(args, "diagnostics_mcap", None):
         name = getattr(args, "bag", None) or args.follow or args.port or "stdin"

@@ -681,6 +681,7 @@ def run_from_args(args) -> int:
     print(json.dumps(summary(results)))
     if args.closed_loop_json:
         atomic_write_text(args.closed_loop_json, json.dumps(results, indent=1) + "\n")
+    args._json_doc = {"summary": summary(results), "results": results}  # the CLI's --json
     return 0
 
 

@@ -204,13 +204,29 @@ class Model:
             items = [items]
         return [self.diagnoser.diagnose_trial(self.features_of(i)) for i in items]
 
-    def stream(self, source, *, clock=None, rate_hz: float = 60.0):
+    @property
+    def rate_hz(self) -> float:
+        """The nominal tick rate of the model's robot: the profile's (given, or the shipped profile whose channels
+        are the detector's), else 60 Hz, the gait log format's nominal rate."""
+        from limbwatch.profiles import Profile, load_profile, shipped_profiles
+
+        if self.profile is not None:
+            prof = self.profile if isinstance(self.profile, Profile) else load_profile(self.profile)
+            return float(prof.rate_hz)
+        want = set(getattr(self.detector, "channels_", ()) or ())
+        for name in shipped_profiles():
+            prof = load_profile(name)
+            if want and want <= {c.name for c in prof.channels}:
+                return float(prof.rate_hz)
+        return 60.0
+
+    def stream(self, source, *, clock=None, rate_hz: float | None = None):
         """The :class:`~limbwatch.stream.Monitor` judging ``source`` tick by tick with this model's Diagnoser
         (the clock passed in; a joint source, bag or MCAP, gets the monitor that reads its layout).
         ``monitor.run(source)`` yields the events."""
         return self._monitor(source, clock=clock, rate_hz=rate_hz)[0]
 
-    def _monitor(self, source, *, clock=None, rate_hz: float = 60.0, options=None):
+    def _monitor(self, source, *, clock=None, rate_hz: float | None = None, options=None):
         """(monitor, diagnostics writer or None): :meth:`stream` with the CLI's options
         (``--diagnostics-mcap``)."""
         from types import SimpleNamespace
@@ -221,6 +237,8 @@ class Model:
         from limbwatch.stream.monitor import Monitor, MonitorConfig
 
         clock = clock if clock is not None else MonotonicClock()
+        if rate_hz is None:  # the profile's or the data's (a joint source tells its own at its first record)
+            rate_hz = self.rate_hz
         monitor = Monitor(self.diagnoser, clock=clock,
                           config=MonitorConfig(assembler=AssemblerConfig(rate_hz=rate_hz)))
         options = options if options is not None else SimpleNamespace(diagnostics_mcap=None)

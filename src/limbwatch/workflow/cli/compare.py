@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 from limbwatch.errors import InputError
-from limbwatch.fsutil import atomic_write_text
+from limbwatch.workflow.cli.common import add_json, set_result
 from limbwatch.workflow.defaults import AUTO_CANDIDATES, CANDIDATES
 
 
@@ -33,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --holdout: the unlabeled alarm's false-alarm target per hour (default 1)")
     p.add_argument("--folds", type=int, default=3, metavar="K",
                    help="with --holdout: folds of trials within each other gait for the model choice (default 3)")
-    p.add_argument("--json", metavar="OUT", help="also write the full results as JSON")
+    add_json(p, "the full results")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
     p.add_argument("--quick", action="store_true", help="small, fast model configs (smoke runs)")
     p.add_argument("--save", metavar="DIR", help="also write each model's bundle (+ diagnoser.json) to DIR/NAME")
@@ -58,8 +56,7 @@ def _run(args: argparse.Namespace) -> int:
                               false_alarms_per_hour=args.false_alarms_per_hour, folds=args.folds,
                               protocols=[p.strip() for p in args.protocols.split(",") if p.strip()])
         print(format_holdout(res))
-        if args.json:
-            atomic_write_text(Path(args.json), json.dumps(res, indent=1, default=float) + "\n")
+        set_result(args, res)
         return 0
     models = [m.strip() for m in (args.models or ",".join(CANDIDATES)).split(",") if m.strip()]
     bad = [m for m in models if m not in available()]
@@ -69,6 +66,5 @@ def _run(args: argparse.Namespace) -> int:
 
     res = compare_models(args.data, models=models, seed=args.seed, quick=args.quick, save_dir=args.save)
     print(format_comparison(res))
-    if args.json:
-        atomic_write_text(Path(args.json), json.dumps(res, indent=1, default=float) + "\n")
+    set_result(args, res)
     return 0

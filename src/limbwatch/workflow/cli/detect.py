@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
 from limbwatch.errors import InputError
-from limbwatch.fsutil import atomic_write_text
+from limbwatch.workflow.cli.common import add_json, set_result
 from limbwatch.limbs import DISPLAY_ORDER
 from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL  # chosen by the comparisons (docs/)
 
@@ -43,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "to --false-alarms-per-hour (automatic when DATA's trials are all intact)")
     p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
                    help="intact-only: the alarm's false-alarm target per hour of intact motion (default 1)")
+    add_json(p, "the model written: its folder, name and each limb's threshold")
     p.set_defaults(func=_run_train)
 
     p = sub.add_parser(
@@ -56,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "comparison. Evaluating a "
         "different dataset that holds the model's training trials is refused (see docs/detector.md).")
     p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
-    p.add_argument("--json", metavar="OUT", help="also write the results as JSON (keys per_limb.LF.tnr ...)")
+    add_json(p, "the results (keys per_limb.LF.tnr ...)")
     p.add_argument("--split", choices=("test", "all"), default="test",
                    help="test: the model's held-out test trials (default); all: every labelled trial")
     p.add_argument("--uncalibrated", action="store_true",
@@ -76,17 +75,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", choices=("test", "all"), default="test", help="as for evaluate (default test)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
+    add_json(p, "the report's files")
     p.set_defaults(func=_run_report)
 
     p = sub.add_parser(
-        "export", help="export a model for the robot's computer (ONNX), checked against NumPy",
-        description="Write MODEL as one ONNX graph: input x (N, limbs, channels) raw float32 samples, outputs "
-        "score (N, limbs) and flag (N, limbs); the scaler is inside. The export is scored with onnxruntime on "
-        "random samples and compared with the NumPy scores before it is kept.")
+        "export", help="export a model's detector as ONNX (needs limbwatch[onnx]), checked against limbwatch's scores",
+        description="Write MODEL's detector as one ONNX graph: input x (N, limbs, channels) raw float32 samples, "
+        "outputs score (N, limbs) and flag (N, limbs) (score above the limb's threshold); the scaler is inside. "
+        "The export is scored with onnxruntime on samples and compared with limbwatch's own scores before it is "
+        "kept. The default model's IsolationForests are converted with skl2onnx; the Diagnoser (the verdict over "
+        "time) is not part of the export.")
     p.add_argument("model", metavar="MODEL", help="model folder")
     p.add_argument("--onnx", nargs="?", const="", default=None, metavar="OUT",
                    help="write ONNX (default MODEL/model.onnx)")
-    p.set_defaults(func=_run_export)
+    add_json(p, "the file written and the largest score difference")
+    p.set_defaults(func=_run_export, log_options=False)
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -120,6 +123,9 @@ def _run_train(args: argparse.Namespace) -> int:
         c = det.thresholds_[lb]
         ep = len(hist.get(lb, {}).get("train", [])) if hist else "-"
         print(f"{lb.name:4s}  {c.threshold:9.3g}  {c.x:5.2f}  {c.rule:24s}  {ep}")
+    set_result(args, {"model": str(bundle.path), "name": det.name, "per_limb": {
+        lb.name: {"threshold": det.thresholds_[lb].threshold, "x": det.thresholds_[lb].x,
+                  "rule": det.thresholds_[lb].rule} for lb in DISPLAY_ORDER if lb in det.thresholds_}})
     return 0
 
 
@@ -142,14 +148,10 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     if len(evals) > 1:
         print()
         print(comparison_table(evals))
-    if args.json:
-        if len(evals) == 1:
-            doc = evals[0].result
-        else:
-            doc = {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)}
-        from limbwatch.detect.bundle import _jsonable  # NaN -> null: JSON has no NaN
-
-        atomic_write_text(Path(args.json), json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
+    if len(evals) == 1:
+        set_result(args, evals[0].result)
+    else:
+        set_result(args, {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)})
     return 0
 
 
@@ -161,6 +163,7 @@ def _run_report(args: argparse.Namespace) -> int:
     evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
     html = write_report(evals, args.out)
     print(f"report: {html}")
+    set_result(args, {"report": str(html), "files": sorted(str(p) for p in Path(args.out).rglob("*") if p.is_file())})
     return 0
 
 
@@ -173,5 +176,6 @@ def _run_export(args: argparse.Namespace) -> int:
     bundle = load_bundle(args.model)
     out = Path(args.onnx) if args.onnx else Path(args.model) / "model.onnx"
     err = export_onnx(bundle.detector, out)
-    print(f"onnx: {out} (max |onnxruntime - numpy| score difference {err:.2e})", file=sys.stdout)
+    print(f"onnx: {out} (max |onnxruntime - limbwatch| score difference {err:.2e})")
+    set_result(args, {"onnx": str(out), "max_abs_score_difference": float(err)})
     return 0

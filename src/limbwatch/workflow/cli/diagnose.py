@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
 from limbwatch.errors import LimbwatchError
 from limbwatch.limbs import DISPLAY_ORDER
+from limbwatch.workflow.cli.common import add_json, exit_code, input_error, set_result
 from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
 
 
@@ -22,10 +22,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the first controller time the verdict left N, per limb the mean score and the share of samples "
         "flagged, the fault's kind when a limb is named (lost, lower, locked, weak; kinds the model cannot "
         "tell apart joined by |, e.g. lost|lower) and the gait to switch to (it follows the kind: a weak "
-        "motor's leg is spared, spare_LF; any other kind takes the tripod without the limb).")
+        "motor's leg is spared, spare_LF; any other kind takes the tripod without the limb). When the file's "
+        "label is known (its manifest.csv, or a folder named N, LF, ...), the line says whether the verdict is "
+        "right, and marks a file the model was trained or validated on. A FILE that cannot be read is reported "
+        "on standard error and gives exit code 2; the others are still judged.")
     p.add_argument("model", metavar="MODEL", help="model folder (bundle.json + weights.safetensors)")
     p.add_argument("files", nargs="+", metavar="FILE", help="gait log files")
-    p.add_argument("--json", action="store_true", help="print a JSON array, one object per file")
+    add_json(p, "one object per file (a file that cannot be read: an object with its error)")
     p.add_argument("--plot", metavar="OUT", type=Path,
                    help="draw each trial's timeline (limb signals, each limb's evidence, the alarm statistic "
                    "against its threshold, the verdict over time, the fault time when the file's manifest.csv "
@@ -145,34 +148,100 @@ def _run_diagnose(args: argparse.Namespace) -> int:
         from limbwatch.diagnostics import DiagnosticsMcap
 
         diag_out = DiagnosticsMcap(args.diagnostics_mcap)
+    from limbwatch.progress import bar
+
+    seen = _seen_in_training(Path(args.model))
     try:
-        for f, plot in zip(args.files, plots, strict=True):
+        for f, plot in bar(list(zip(args.files, plots, strict=True)), desc="diagnosing"):
             try:
-                out.append(diagnose_file(diagnoser, Path(f), plot, diag_out))
+                r = diagnose_file(diagnoser, Path(f), plot, diag_out)
             except LimbwatchError as exc:  # one bad file does not stop the others
                 failed += 1
+                input_error(f, exc)
                 out.append({"file": str(f), "error": str(exc)})
+                continue
+            _add_truth(r, Path(f), seen)
+            out.append(r)
     except BaseException:
         if diag_out is not None:
             diag_out.abort()
         raise
     if diag_out is not None:
         diag_out.close()
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
-        if args.uncalibrated:
-            print(UNCALIBRATED_NOTE)
-        for r in out:
-            if "error" in r:
-                print(f"{r['file']}: error: {r['error']}")
-                continue
-            alarm = "-" if r["alarm_time_ms"] is None else f"{r['alarm_time_ms']:.0f} ms"
-            limbs = "  ".join(f"{k} {v['flagged_share'] * 100:5.1f}%" if v["flagged_share"] is not None
-                              else f"{k}     -" for k, v in r["per_limb"].items())
-            named = r["verdict"] if r["fault"] is None else f"{r['verdict']} {r['fault']}"
-            print(f"{r['file']}: {named} (confidence {r['confidence']:.2f}; alarm {alarm}; "
-                  f"gait {r['recovery_gait']})  flagged: {limbs}")
-            if "plot" in r:
-                print(f"  timeline: {r['plot']}")
-    return 2 if failed else 0
+    set_result(args, out)
+    if args.uncalibrated:
+        print(UNCALIBRATED_NOTE)
+    good = [r for r in out if "error" not in r]
+    for r in good:
+        print(describe(r))
+        if "plot" in r:
+            print(f"  timeline: {r['plot']}")
+    if good:
+        judged = [r for r in good if r.get("right") is not None]
+        if judged:
+            wrong = [r for r in judged if not r["right"]]
+            unseen = [r for r in judged if not r.get("seen_in_training")]
+            line = f"{len(judged) - len(wrong)} of {len(judged)} labelled file(s) right"
+            if len(unseen) != len(judged):
+                uw = sum(1 for r in unseen if not r["right"])
+                line += (f"; on the {len(unseen)} the model was not trained or validated on: "
+                         f"{len(unseen) - uw} right")
+            print(line + (f"; WRONG: {', '.join(Path(r['file']).name for r in wrong)}" if wrong else ""))
+        print(LEGEND)
+    return exit_code(failed)
+
+
+#: What the numbers of a ``diagnose`` line mean (printed once under them).
+LEGEND = ("confidence: for N, 1.00 = no sign of a fault, 0.50 = the evidence at the alarm's threshold (or no "
+          "motion to judge); for a limb, the probability the Diagnoser gives that limb. flagged: each limb's share "
+          "of samples above its detector threshold (intact logs flag some; the verdict weighs them over time).")
+
+
+def gait_meaning(gait: str) -> str:
+    """What a recovery gait asks of the robot, in words."""
+    if gait.startswith("tripod_no_"):
+        return f"switch to {gait} (the tripedal gait without {gait[-2:]})"
+    if gait.startswith("spare_"):
+        return f"switch to {gait} (the gait with less load on {gait[-2:]})"
+    if gait == "stand":
+        return "stop and stand (stand): no limb stands out"
+    return f"keep the normal gait ({gait})"
+
+
+def describe(r: dict) -> str:
+    """One ``diagnose`` line: the verdict, what to do, the confidence, the alarm, the flags, right or wrong."""
+    alarm = "-" if r["alarm_time_ms"] is None else f"{r['alarm_time_ms']:.0f} ms"
+    limbs = "  ".join(f"{k} {v['flagged_share'] * 100:4.1f}%" if v["flagged_share"] is not None
+                      else f"{k}    -" for k, v in r["per_limb"].items())
+    named = r["verdict"] if r["fault"] is None else f"{r['verdict']} {r['fault']}"
+    truth = ""
+    if r.get("right") is not None:
+        truth = f"  [truth {r['expected']}: {'right' if r['right'] else 'WRONG'}" + \
+            ("; trained on" if r.get("seen_in_training") else "") + "]"
+    return (f"{r['file']}: {named} \u2014 {gait_meaning(r['recovery_gait'])}; confidence {r['confidence']:.2f}; "
+            f"alarm {alarm}; flagged {limbs}{truth}")
+
+
+def _seen_in_training(model: Path) -> set[str]:
+    """The sha256 of the files the model was trained or validated on (``bundle.json``)."""
+    try:
+        from limbwatch.detect.bundle import read_bundle_json
+
+        parts = read_bundle_json(model).get("data", {}).get("parts", {})
+    except LimbwatchError:
+        return set()
+    return {p["sha256"] for part in ("train", "val") for p in parts.get(part, []) if p.get("sha256")}
+
+
+def _add_truth(r: dict, path: Path, seen: set[str]) -> None:
+    """``expected`` (the label, when the file's manifest or folder gives one), ``right`` and
+    ``seen_in_training`` on a ``diagnose`` result."""
+    info = info_for_file(path)
+    if info.condition is None:
+        return
+    r["expected"] = info.condition.value
+    r["right"] = r["verdict"] == info.condition.value
+    if seen:
+        from limbwatch.detect.features import file_sha256
+
+        r["seen_in_training"] = file_sha256(path) in seen

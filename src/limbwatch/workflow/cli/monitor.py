@@ -17,7 +17,7 @@ from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "monitor",
-        help="watch a live 60 Hz capture: print verdict changes and stream faults",
+        help="watch a live capture (serial, a growing file, stdin, a bag): print verdict changes and stream faults",
         description="Read a live gait log (serial port, a file still being written, or stdin), score it "
         "tick by tick with MODEL and print a line whenever the verdict changes, with the recovery gait, "
         "and whenever the stream itself is in trouble (garbled lines, a silent limb, time going "
@@ -33,7 +33,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --follow: stop after S seconds without new bytes (default: never)")
     p.add_argument("--jsonl", metavar="OUT", help="append one JSON object per event to OUT (each on disk before "
                    "the next; a full disk stops the monitor with exit 1, the events before it intact)")
-    p.add_argument("--rate-hz", type=float, default=60.0, help="nominal tick rate of the capture (default 60)")
+    p.add_argument("--json", metavar="FILE", nargs="?", const="-", default=None,
+                   help="the events as JSON Lines (one object per event, as --jsonl): on standard output when no "
+                   "FILE is given (the text lines then go to standard error), else appended to FILE (ending in "
+                   ".json, or --json=FILE)")
+    p.add_argument("--rate-hz", type=float, default=None, metavar="HZ",
+                   help="nominal tick rate of the capture (default: the robot profile's, e.g. 500 for the a1, or "
+                   "for a bag the data's; 60 for a Minitaur gait log)")
     p.add_argument("--bag", metavar="FILE",
                    help="replay a recorded joint log: a rosbag2 folder, .mcap, .db3 or ROS 1 .bag (JointState), "
                    "or a joint CSV; --follow FILE.mcap follows an MCAP file still being written")
@@ -63,18 +69,37 @@ def _source(args: argparse.Namespace, clock):
     chosen = [x for x in (args.port, args.follow, args.input, getattr(args, "bag", None)) if x is not None]
     if len(chosen) != 1:
         raise InputError("give exactly one input: --port DEV, --follow FILE, --bag FILE, or - (stdin)")
-    if getattr(args, "bag", None) is not None or (args.follow is not None and args.follow.endswith(".mcap")):
-        from limbwatch.stream.joints import joint_source  # issue 12: joint logs (bags, MCAP)
+    if getattr(args, "bag", None) is not None or (args.follow is not None and _is_mcap(args.follow)):
+        from limbwatch.stream.joints import joint_source  # joint logs (bags, MCAP)
 
         return joint_source(args, clock)
     if args.input is not None:
         if args.input != "-":
             raise InputError(f"unexpected argument {args.input!r}: use --follow FILE for a file, - for stdin")
+        _text_stream_options()
         return StdinSource()
+    _text_stream_options()
     if args.port is not None:
         return SerialSource(args.port, args.baud, clock=clock)
     return FollowSource(args.follow, clock=clock, from_start=not args.from_end,
                         stop_after_idle_s=args.exit_idle)
+
+
+def _is_mcap(path: str) -> bool:
+    """An MCAP file to follow: by its magic bytes once it has them, else (not written yet) by its name."""
+    from limbwatch.bags import bag_kind
+
+    p = Path(path)
+    if p.is_file() and p.stat().st_size >= 8:
+        return bag_kind(p) == "mcap"
+    return p.suffix.lower() == ".mcap"
+
+
+def _text_stream_options() -> None:
+    """--profile / --topic do not apply to a gait log stream (serial, stdin, a followed text file)."""
+    from limbwatch.readers import check_options
+
+    check_options("the monitored stream", "text")
 
 
 def _gait(text: str):
@@ -96,19 +121,29 @@ def _run(args: argparse.Namespace) -> int:
 
     if not Path(args.model).exists():
         raise ModelError(f"{args.model}: no such model folder")
+    if args.rate_hz is not None and not args.rate_hz > 0:
+        raise InputError(f"--rate-hz must be > 0, got {args.rate_hz}")
+    if args.json is not None and args.jsonl is not None:
+        raise InputError("give --json or --jsonl, not both (they write the same events)")
+    if args.json is not None and args.json != "-":
+        args.jsonl = args.json
     clock = MonotonicClock()
     source = _source(args, clock)
     model = Model.load(Path(args.model), uncalibrated=args.uncalibrated)
     if args.uncalibrated:
         print(UNCALIBRATED_NOTE, flush=True)
         print(f"limbwatch monitor: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
-    # issue 12: a joint source's monitor reads its layout; --diagnostics-mcap
+    # a joint source's monitor reads its layout (and rate) from the source; --diagnostics-mcap
     monitor, diag = model._monitor(source, clock=clock, rate_hz=args.rate_hz, options=args)
     if args.gait is not None:
         monitor.set_gait(_gait(args.gait))
     # One whole line per event, on disk before the next; a full disk is an OutputError (exit 1)
     # that leaves the events before it intact. A path that cannot be opened is bad usage (2).
     out = LineAppender(args.jsonl, what="event") if args.jsonl else None
+    events_to_stdout = args.json == "-"  # main sent the text to standard error: stdout is the events
+    from limbwatch.workflow.cli import common
+
+    stdout = common.real_stdout()
     signal.signal(signal.SIGTERM, _sigterm)
     try:
         for ev in monitor.run(source):
@@ -116,6 +151,9 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"limbwatch monitor: {ev.status}: {ev.detail}", file=sys.stderr, flush=True)
                 continue
             print(ev.describe(), flush=True)
+            if events_to_stdout:
+                stdout.write(json.dumps(ev.to_json(), allow_nan=False) + "\n")
+                stdout.flush()
             if diag is not None:
                 diag.event(ev)
             if out is not None:

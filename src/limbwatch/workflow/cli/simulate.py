@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from limbwatch.errors import SimulationError
+from limbwatch.workflow.cli.common import add_json, set_result
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -57,10 +58,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--format", choices=("text", "rosbag2"), default="text", dest="out_format",
                    help="text: serial gait logs (default); rosbag2: one rosbag2 bag (MCAP storage) per trial "
                    "with a sensor_msgs/msg/JointState topic /joint_states holding the same records")
-    from limbwatch.workflow.closed_loop import add_arguments as _closed_loop_arguments  # issue 6
+    from limbwatch.workflow.closed_loop import add_arguments as _closed_loop_arguments
 
     _closed_loop_arguments(p)
-    p.set_defaults(func=_run)
+    add_json(p, "the dataset's validation report and timing (with --closed-loop: the per-trial results)")
+    p.set_defaults(func=_run, log_options=False)
 
 
 ROBOTS = ("minitaur", "a1")
@@ -81,6 +83,7 @@ def _run_a1(args: argparse.Namespace) -> int:
                               progress=not args.no_progress)
     report = json.loads((out / "validation.json").read_text())
     timing = json.loads((out / "timing.json").read_text())
+    set_result(args, {"out": str(out), "validation": report, "timing": timing})
     print(format_a1_validation(report))
     print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
           f"with {args.jobs} job(s)")
@@ -96,7 +99,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.preset not in PRESETS:
         raise SimulationError(f"the minitaur has the presets {', '.join(PRESETS)}, not {args.preset!r}")
 
-    if args.closed_loop is not None:  # issue 6: the monitor in the loop (limbwatch.workflow.closed_loop)
+    if args.closed_loop is not None:  # the monitor in the loop (limbwatch.workflow.closed_loop)
         from limbwatch.workflow.closed_loop import run_from_args
 
         return run_from_args(args)
@@ -115,6 +118,7 @@ def _run(args: argparse.Namespace) -> int:
         spec = specs[args.preview_trial]
         out = render_preview(spec, args.preview)
         print(f"preview of trial {spec.index} ({spec.condition.name}) written to {out}")
+        set_result(args, {"preview": str(out), "trial": spec.index, "condition": spec.condition.name})
     if args.out is None:
         return 0
     out = simulate_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
@@ -122,6 +126,7 @@ def _run(args: argparse.Namespace) -> int:
                            lost_leg=args.lost_leg, fmt=args.out_format, gaits=gaits)
     report = json.loads((out / "validation.json").read_text())
     timing = json.loads((out / "timing.json").read_text())
+    set_result(args, {"out": str(out), "validation": report, "timing": timing})
     print(format_validation(report))
     print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
           f"with {args.jobs} job(s): {timing['real_time_factor_per_worker']:.2f}x real time per worker")
