@@ -32,6 +32,33 @@ def test_readme_links_the_input_contract_and_the_docs():
     assert all(f"docs/{d.name}" in links for d in (ROOT / "docs").glob("*.md"))
 
 
+def test_readme_is_a_guide_of_at_most_200_lines():
+    """A newcomer's page: install, a walk-through, the library recipe, links; the measurements are in
+    docs/results.md."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 200
+    heads = re.findall(r"^## (.+)$", text, re.M)
+    assert heads[:4] == ["Install", "Five minutes on a bag", "Library", "How well it works"], heads
+    assert "docs/results.md" in _relative_links(ROOT / "README.md")
+    assert not re.search(r"\b20\d\d-\d\d-\d\d\b", text), "dated re-runs belong in git, not in README"
+
+
+def test_readme_names_every_extra_and_how_to_install():
+    import tomllib
+
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert "pip install ." in text and "make demo" in text and "make test" in text
+    for extra in extras:
+        assert f"`{extra}`" in text, extra
+
+
+@pytest.mark.parametrize("doc", [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))], ids=lambda d: d.name)
+def test_documents_speak_to_users_not_to_issue_numbers(doc):
+    found = re.findall(r"\bissues? \d+|\bissue-\d+|#\d{2,}\b", doc.read_text(encoding="utf-8"))
+    assert not found, f"{doc.name} cites issues a reader cannot open: {found}"
+
+
 @pytest.mark.parametrize("doc", DOCS, ids=lambda d: d.name)
 def test_no_document_names_a_path_of_one_machine(doc):
     text = doc.read_text(encoding="utf-8")

@@ -136,7 +136,7 @@ def detect_profile(joint_names: Sequence[str], *, where: str | Path | None = Non
     shown = ", ".join(sorted(names)[:8]) + (" ..." if len(names) > 8 else "")
     if not fits:
         raise InputError(f"the joints ({shown}) match no shipped profile ({', '.join(shipped_profiles())}): "
-                         "give --profile FILE.toml (README: Your robot's logs)", path=where)
+                         "give --profile FILE.toml (docs/robot-logs.md)", path=where)
     raise InputError(f"the joints fit several profiles ({', '.join(fits)}): give --profile", path=where)
 
 

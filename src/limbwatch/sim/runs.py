@@ -120,12 +120,15 @@ def run_local(one: Callable, specs: list, jobs: int, *args) -> Iterator[tuple]:
 def write_results(results: Iterable[tuple], write: Callable[..., None], *, total: int, desc: str,
                   progress: bool = False) -> tuple[dict[int, dict], float]:
     """Write each result ``(index, data, summary, *extra)`` as it comes with ``write(index, data, *extra)``;
-    ``(summaries by index, wall time s)``. ``progress``: a tqdm bar of ``total`` trials."""
+    ``(summaries by index, wall time s)``. ``progress``: a tqdm bar of ``total`` trials on standard error,
+    drawn only when it is a terminal (none in a pipe or a CI log)."""
+    import sys
+
     bar = None
-    if progress:
+    if progress and sys.stderr.isatty():
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="trial", desc=desc)
+        bar = tqdm(total=total, unit="trial", desc=desc, file=sys.stderr)
     summaries: dict[int, dict] = {}
     t0 = time.perf_counter()
     try:

@@ -615,7 +615,7 @@ def add_arguments(p) -> None:
                         f"(default: the policy's, {SwitchPolicy().hold_ms:g} ms)")
     p.add_argument("--no-gait", action="store_true",
                    help="with --closed-loop: do not tell the monitor the controller's gait (no loss signature, "
-                        "no tripod levels after a switch: the monitor before issue 14), for comparison")
+                        "no tripod levels after a switch: the earlier monitor), for comparison")
     p.add_argument("--closed-loop-json", metavar="OUT", default=None,
                    help="with --closed-loop: write every result (and its events) as JSON")
     p.add_argument("--uncalibrated", action="store_true",

@@ -80,6 +80,9 @@ def _source(args: argparse.Namespace, clock):
         return StdinSource()
     _text_stream_options()
     if args.port is not None:
+        from limbwatch.errors import require
+
+        require("serial", "reading a serial port (monitor --port)", path=args.port)  # before the model loads
         return SerialSource(args.port, args.baud, clock=clock)
     return FollowSource(args.follow, clock=clock, from_start=not args.from_end,
                         stop_after_idle_s=args.exit_idle)
