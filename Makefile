@@ -1,9 +1,11 @@
 # The two commands: `make demo` (the main job on the embedded default) and `make test`.
-# Both create or reuse .venv and install what they need from this project's own files.
+# Both create or reuse .venv and install what they need from this project's own files:
+# the demo the core and the simulator (`.[sim]`), the tests every extra.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.limbwatch-installed
+DEMO_STAMP := $(VENV)/.limbwatch-demo-installed
 DEMO_DIR ?= demo-out
 
 .PHONY: demo test fuzz soak bench bench-small install clean
@@ -18,10 +20,17 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
+$(DEMO_STAMP): pyproject.toml Makefile
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[sim]"
+	touch $(DEMO_STAMP)
+
 # The main job on the embedded default: the shipped sample log, then the quick simulated
-# dataset (seed 0), the default model trained on it, its evaluation, diagnoses and report.
-# Re-running reuses what is already in $(DEMO_DIR)/ (`make clean` removes it).
-demo: $(STAMP)
+# dataset (seed 0), the default model trained on it, its evaluation on the held-out test trials,
+# the verdict of every trial (each labelled one marked right or WRONG, and those the model was
+# trained on marked so) and the report. Re-running reuses $(DEMO_DIR)/ (`make clean` removes it).
+demo: $(DEMO_STAMP)
 	$(BIN)/limbwatch inspect src/limbwatch/data/sample_trial.txt
 	test -f $(DEMO_DIR)/quick/manifest.csv || $(BIN)/limbwatch simulate --preset quick --seed 0 --jobs 2 --out $(DEMO_DIR)/quick
 	test -f $(DEMO_DIR)/model/bundle.json || $(BIN)/limbwatch train $(DEMO_DIR)/quick --out $(DEMO_DIR)/model --seed 0

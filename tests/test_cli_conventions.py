@@ -202,3 +202,50 @@ def test_a_renamed_mcap_is_read_as_mcap(tmp_path, capsys):
     assert main(["inspect", "--json", str(bag), str(renamed)]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert rows[0]["records"] == rows[1]["records"] > 0
+
+
+# ------------------------------------------------------------------ progress: on a terminal only
+def test_progress_bars_only_on_a_terminal(monkeypatch, tmp_path, sample_log, capsys):
+    import io
+    import sys
+
+    from limbwatch import progress
+
+    files = []
+    for k in range(3):
+        files.append(tmp_path / f"t{k}.txt")
+        shutil.copy(sample_log, files[-1])
+    assert main(["inspect", "--no-cache", *map(str, files)]) == 0
+    err = capsys.readouterr().err
+    assert "%|" not in err and "\r" not in err  # not a terminal: no bar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    progress.enable(True)
+    try:
+        assert list(progress.bar(range(5), desc="reading")) == list(range(5))
+    finally:
+        progress.enable(False)
+    assert "reading:" in tty.getvalue() and "/5 [" in tty.getvalue()  # a tqdm bar of the 5 items
+    tty2 = Tty()
+    monkeypatch.setattr(sys, "stderr", tty2)
+    assert list(progress.bar(range(5), desc="reading")) == list(range(5))  # the library alone: quiet
+    assert tty2.getvalue() == ""
+
+
+def test_evaluate_several_models_one_failed_exit_2_the_other_reported(tiny_model, tmp_path, capsys):
+    bad = tmp_path / "bad-model"
+    bad.mkdir()
+    (bad / "bundle.json").write_text("{not json")
+    data = tiny_model.parent / "data"
+    assert main(["evaluate", str(tiny_model), str(bad), str(data), "--json"]) == 2
+    cap = capsys.readouterr()
+    doc = json.loads(cap.out)
+    assert list(doc["models"]) == ["model"] and "per_limb" in doc["models"]["model"]
+    assert list(doc["errors"]) == [str(bad)] and "bundle.json" in doc["errors"][str(bad)]
+    assert f"limbwatch: error: {bad}" in cap.err and "Traceback" not in cap.err
+    assert main(["evaluate", str(bad), str(data)]) == 3  # the only model failed: its own exit code (model)

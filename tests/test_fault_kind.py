@@ -149,7 +149,7 @@ def test_save_load_gives_the_same_kinds_and_diagnose_json_has_the_fault(a1_model
     text = capsys.readouterr().out
     last = out[-1]
     if last["fault"] is not None:
-        assert f": {last['verdict']} {last['fault']} (" in text
+        assert f": {last['verdict']} {last['fault']} \u2014 switch to {last['recovery_gait']} (" in text
 
 
 def test_an_old_model_folder_without_the_kind_stage_loads_and_says_lost(a1_model, judged_f, tmp_path):

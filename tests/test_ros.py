@@ -282,8 +282,11 @@ def test_bags_give_the_text_logs_verdicts_and_diagnostics_mcap(quick_pair, tmp_p
     out = tmp_path / "D.mcap"
     assert main(["diagnose", str(model), *bfiles, "--json", "--diagnostics-mcap", str(out)]) == 0
     b_out = json.loads(capsys.readouterr().out)
+    # the same verdicts; "trained on" is told by a file's bytes, and a bag's are not its text log's
+    other = ("file", "seen_in_training")
     for a, b in zip(t_out, b_out, strict=True):
-        assert {k: v for k, v in a.items() if k != "file"} == {k: v for k, v in b.items() if k != "file"}
+        assert {k: v for k, v in a.items() if k not in other} == {k: v for k, v in b.items() if k not in other}
+    assert [r["right"] for r in b_out] == [True] * len(picks)
     truth = {Path(i.path).name: i.condition.value for i in load_dataset(bags).infos}
     # every verdict right: the bar test_diagnose sets for the default model on quick's text logs
     assert all(r["verdict"] == truth[Path(r["file"]).name] for r in b_out), b_out

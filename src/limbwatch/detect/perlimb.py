@@ -150,7 +150,9 @@ class LimbDetector(Detector):
         return x
 
     def _fit_estimators(self, estimators: dict, xs: dict, xvs: dict) -> None:
-        for lb, est in estimators.items():
+        from limbwatch.progress import bar
+
+        for lb, est in bar(list(estimators.items()), desc=f"fitting {self.name}", unit="limb"):
             est.fit(xs[lb])
 
     def _fit(self, train: list[TrialFeatures], val: list[TrialFeatures]) -> None:

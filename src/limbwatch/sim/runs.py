@@ -101,6 +101,32 @@ class GaitStats:
         return np.sqrt(self.cur_sq / max(self.cur_n, 1))
 
 
+def quiet_pybullet_import() -> None:
+    """Import PyBullet with file descriptor 1 sent to /dev/null: its C library prints a build banner there,
+    into the command's output (a spawned worker's initializer; a no-op once imported or without PyBullet)."""
+    import os
+    import sys
+
+    if "pybullet" in sys.modules:
+        return
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        try:
+            import pybullet  # noqa: F401
+        except ImportError:
+            pass
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
+
+
 def run_local(one: Callable, specs: list, jobs: int, *args) -> Iterator[tuple]:
     """``one(spec, *args)`` of every spec: in this process in file order (``jobs <= 1``), else in ``jobs``
     spawned processes, longest gait first (better packing), as they finish."""
@@ -111,7 +137,8 @@ def run_local(one: Callable, specs: list, jobs: int, *args) -> Iterator[tuple]:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                             initializer=quiet_pybullet_import) as ex:
         futures = [ex.submit(one, s, *args) for s in sorted(specs, key=lambda s: -s.gait_s)]
         for f in as_completed(futures):
             yield f.result()

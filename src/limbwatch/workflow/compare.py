@@ -58,7 +58,9 @@ def compare_models(data: str | Path, *, models: Sequence[str] = CANDIDATES, seed
     log(f"compare: {len(tr)} training, {len(va)} validation, {len(te)} test trials (seed {seed}); "
         f"loaded in {time.perf_counter() - t0:.1f} s")
     rows = []
-    for name in models:
+    from limbwatch.progress import bar
+
+    for name in bar(list(models), desc="comparing", unit="model"):
         m = Model.fit_features(tr, va, model=name, seed=seed, quick=quick, where=data)
         det, diag, fit_s = m.detector, m.diagnoser, m.timing["fit_s"]
         log(f"compare: {name}: fitted in {fit_s:.1f} s; diagnoser h {diag.h_:.1f}, isolation {diag.isolation_}")

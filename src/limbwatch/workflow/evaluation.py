@@ -32,7 +32,7 @@ from limbwatch.detect.bundle import Bundle, load_bundle
 from limbwatch.detect.evaluate import evaluate_detector
 from limbwatch.detect.features import TrialFeatures, data_fingerprint, dataset_features
 from limbwatch.diagnose.evaluate import diagnosis_report, format_diagnosis
-from limbwatch.errors import InputError
+from limbwatch.errors import LimbwatchError, InputError
 from limbwatch.splits import split_trials
 from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
 from limbwatch.workflow.model import read_diagnoser
@@ -135,8 +135,12 @@ def model_label(path: Path, taken: set[str]) -> str:
 
 
 def evaluate_models(model_paths: Sequence[str | Path], data: str | Path, *, split: str = "test",
-                    log: Callable[[str], None] = _log, uncalibrated: bool = False) -> list[Evaluation]:
-    """Evaluate each bundle on its selection of DATA; with the diagnosis section when available."""
+                    log: Callable[[str], None] = _log, uncalibrated: bool = False,
+                    on_error: Callable[[Path, Exception], None] | None = None) -> list[Evaluation]:
+    """Evaluate each bundle on its selection of DATA; with the diagnosis section when available.
+
+    ``on_error``: a model that cannot be loaded or evaluated is passed to it and skipped (the others are
+    still evaluated); without it, the error is raised."""
     data = Path(data)
     ds = load_dataset(data)
     labeled = _labeled(ds, data)
@@ -145,8 +149,14 @@ def evaluate_models(model_paths: Sequence[str | Path], data: str | Path, *, spli
     out: list[Evaluation] = []
     taken: set[str] = set()
     for mp in model_paths:
-        bundle = load_bundle(mp)
-        sel = select_trials(bundle, ds, split, hashes)
+        try:
+            bundle = load_bundle(mp)
+            sel = select_trials(bundle, ds, split, hashes)
+        except LimbwatchError as exc:
+            if on_error is None:
+                raise
+            on_error(Path(mp), exc)
+            continue
         for w in sel.warnings:
             log(f"evaluate: warning: {w}")
         missing = [i for i in sel.infos if i not in memo]

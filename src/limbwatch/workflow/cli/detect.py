@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from limbwatch.errors import InputError
-from limbwatch.workflow.cli.common import add_json, set_result
+from limbwatch.workflow.cli.common import add_json, exit_code, set_result
 from limbwatch.limbs import DISPLAY_ORDER
 from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL  # chosen by the comparisons (docs/)
 
@@ -15,6 +15,27 @@ def _models_and_data(paths: list[str], parser_name: str) -> tuple[list[str], str
     if len(paths) < 2:
         raise InputError(f"{parser_name}: give at least one MODEL folder and then DATA")
     return paths[:-1], paths[-1]
+
+
+def _evaluate(args: argparse.Namespace, parser_name: str) -> tuple[list, list]:
+    """(evaluations, failed models): every MODEL is tried; one that fails is reported on standard error and
+    skipped; when every one fails, the first error is raised (its own exit code)."""
+    from limbwatch.workflow.cli.common import input_error
+    from limbwatch.workflow.evaluation import evaluate_models
+
+    models, data = _models_and_data(args.paths, parser_name)
+    failed: list = []
+
+    def on_error(path, exc):
+        failed.append((path, exc))
+        if len(models) > 1:
+            input_error(path, exc)
+
+    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated,
+                            on_error=on_error)
+    if not evals and failed:
+        raise failed[0][1]
+    return evals, failed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "x condition in effect), and the diagnosis (trial verdicts, false alarms per hour, delays; when DATA's "
         "manifest has a fault column, the limb x kind confusion, per kind the flagged and named-right shares and "
         "mid-run delays, and the kind stage told the true limb). Several MODELs: each table, then a side-by-side "
-        "comparison. Evaluating a "
+        "comparison (a MODEL that cannot be loaded is reported on standard error and gives exit code 2; the "
+        "others are still evaluated). Evaluating a "
         "different dataset that holds the model's training trials is refused (see docs/detector.md).")
     p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
     add_json(p, "the results (keys per_limb.LF.tnr ...)")
@@ -131,10 +153,9 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _run_evaluate(args: argparse.Namespace) -> int:
     from limbwatch.detect.evaluate import render_table
-    from limbwatch.workflow.evaluation import comparison_json, comparison_table, evaluate_models
+    from limbwatch.workflow.evaluation import comparison_json, comparison_table
 
-    models, data = _models_and_data(args.paths, "evaluate")
-    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
+    evals, failed = _evaluate(args, "evaluate")
     for k, e in enumerate(evals):
         if len(evals) > 1:
             print(f"== {e.label} ({e.result['model_path']})")
@@ -148,23 +169,25 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     if len(evals) > 1:
         print()
         print(comparison_table(evals))
-    if len(evals) == 1:
+    if len(evals) == 1 and not failed:
         set_result(args, evals[0].result)
     else:
-        set_result(args, {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)})
-    return 0
+        doc = {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)}
+        if failed:
+            doc["errors"] = {str(p): str(e) for p, e in failed}
+        set_result(args, doc)
+    return exit_code(len(failed))
 
 
 def _run_report(args: argparse.Namespace) -> int:
-    from limbwatch.workflow.evaluation import evaluate_models
     from limbwatch.workflow.report import write_report
 
-    models, data = _models_and_data(args.paths, "report")
-    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
+    evals, failed = _evaluate(args, "report")
     html = write_report(evals, args.out)
     print(f"report: {html}")
-    set_result(args, {"report": str(html), "files": sorted(str(p) for p in Path(args.out).rglob("*") if p.is_file())})
-    return 0
+    set_result(args, {"report": str(html), "files": sorted(str(p) for p in Path(args.out).rglob("*") if p.is_file()),
+                      "errors": {str(p): str(e) for p, e in failed}})
+    return exit_code(len(failed))
 
 
 def _run_export(args: argparse.Namespace) -> int:

@@ -91,40 +91,15 @@ def _run_a1(args: argparse.Namespace) -> int:
     return 0 if report["ok"] else 4
 
 
-class _quiet_stdout:
-    """File descriptor 1 sent to /dev/null for a block (what a C library prints there included)."""
-
-    def __enter__(self):
-        import os
-        import sys
-
-        sys.stdout.flush()
-        try:
-            self._saved = os.dup(1)
-        except OSError:  # no real descriptor 1
-            self._saved = None
-            return self
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, 1)
-        os.close(null)
-        return self
-
-    def __exit__(self, *exc):
-        import os
-
-        if self._saved is not None:
-            os.dup2(self._saved, 1)
-            os.close(self._saved)
-        return False
-
-
 def _extras(args: argparse.Namespace) -> None:
     """The simulator's optional dependencies, named before any work starts (exit 2 with the extra to install)."""
     from limbwatch.errors import require
 
     if getattr(args, "robot", "minitaur") in ROBOTS:  # the PyBullet robots
-        with _quiet_stdout():  # PyBullet's C library prints its build banner on import, into our output
-            require("pybullet", f"limbwatch simulate --robot {getattr(args, 'robot', 'minitaur')} (PyBullet)")
+        from limbwatch.sim.runs import quiet_pybullet_import
+
+        quiet_pybullet_import()  # PyBullet's C library prints its build banner on import, into our output
+        require("pybullet", f"limbwatch simulate --robot {getattr(args, 'robot', 'minitaur')} (PyBullet)")
     if args.executor == "ray":
         require("ray", "simulate --executor ray")
     if args.preview is not None:
