@@ -151,6 +151,7 @@ def test_several_inputs_one_failed_exit_2_the_others_reported(name, inputs, requ
     if _one_good_one_bad(name, inputs, Path("m")) is None:
         pytest.skip(f"{name} takes no list of logs")
     argv = _one_good_one_bad(name, inputs, request.getfixturevalue("tiny_model"))
+    capsys.readouterr()  # what building the fixture printed
     assert main([*argv, "--json"]) == 2
     cap = capsys.readouterr()
     doc = json.loads(cap.out)
@@ -179,10 +180,12 @@ def test_a_log_is_told_by_its_content_not_its_name(tmp_path, sample_log, capsys)
     pj.write_text("__time,/joint_states/position.0,/joint_states/position.1\n0.0,0.1,0.2\n")
     zipped = tmp_path / "logs.txt"
     zipped.write_bytes(b"PK\x03\x04" + b"\x00" * 40)
-    assert main(["inspect", "--json", str(renamed), str(as_csv), str(meta), str(pj), str(zipped)]) == 2
+    banner = tmp_path / "banner.txt"  # a boot banner with commas before the records: still a gait log
+    banner.write_bytes(b"Minitaur SDK, build 2.1, serial 115200\n" + sample_log.read_bytes())
+    assert main(["inspect", "--json", str(renamed), str(as_csv), str(meta), str(pj), str(zipped), str(banner)]) == 2
     cap = capsys.readouterr()
     rows = json.loads(cap.out)
-    assert rows[0]["records"] == rows[1]["records"] > 0  # read as the gait logs they are
+    assert rows[0]["records"] == rows[1]["records"] == rows[5]["records"] > 0  # read as the gait logs they are
     assert "metadata.yaml of a rosbag2 bag: give the bag's folder" in rows[2]["error"]
     assert "neither a gait log's" in rows[3]["error"] and "PlotJuggler" in rows[3]["error"]
     assert "a ZIP archive, not a log" in rows[4]["error"]

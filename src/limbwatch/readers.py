@@ -18,6 +18,7 @@ its parent folder (a dataset's), else the shipped profile the log's joint names 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from limbwatch.bags import is_bag, read_bag
@@ -62,12 +63,9 @@ def _first_line(head: bytes) -> str | None:
     return None
 
 
-def _numeric(field: str) -> bool:
-    try:
-        float(field)
-    except ValueError:
-        return False
-    return True
+#: A column name of a CSV header (``__time``, ``/joint_states/position.0``): no spaces, not a number. A boot
+#: banner before a gait log's records ("Minitaur SDK, build 2.1, ...") has spaces, so it stays a skipped line.
+_HEADER_FIELD = re.compile(r"^[A-Za-z_/.][\w./\[\]:()-]*$")
 
 
 def sniff(path: str | Path) -> str:
@@ -105,7 +103,7 @@ def sniff(path: str | Path) -> str:
     fields = [f.strip().strip('"') for f in line.split(",")]
     if fields[0].lower() in TIME_COLUMNS:
         return "joint-csv"
-    if len(fields) >= 3 and fields[0].lower() != "limb" and not any(_numeric(f) for f in fields if f):
+    if len(fields) >= 3 and fields[0].lower() != "limb" and all(_HEADER_FIELD.match(f) for f in fields):
         shown = ",".join(fields[:3]) + (",..." if len(fields) > 3 else "")
         hint = " (a PlotJuggler export? save it with the time column named time_s)" \
             if fields[0] in ("__time", "time") else ""
