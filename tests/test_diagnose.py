@@ -221,7 +221,10 @@ def test_default_model_names_the_held_out_quick_trials(default_model, quick_data
     right = 0
     for r in out:
         assert set(r) == {"file", "verdict", "fault", "confidence", "calibrated", "alarm_time_ms", "per_limb",
-                          "recovery_gait"}
+                          "recovery_gait", "expected", "right", "seen_in_training"}
+        # the label from the file's manifest, and none of these trials was trained or validated on
+        assert r["expected"] == truth[r["file"]] and r["right"] == (r["verdict"] == r["expected"])
+        assert r["seen_in_training"] is False
         # the Minitaur's `quick` manifest has no fault column: every fault there is lost (issue 13)
         assert r["fault"] == (None if r["verdict"] in ("N", "unknown") else "lost")
         assert r["calibrated"] is True

@@ -87,9 +87,11 @@ def test_readme_walkthrough_runs_on_bags(tmp_path, monkeypatch, capsys):
     assert "keep the normal gait" in text or "switch to" in text
     assert "confidence: for N, 1.00 = no sign of a fault" in text
     assert re.search(r"\d+ of 17 labelled file\(s\) right", text)
-    lost = [r for r in results if r["expected"] != "N"]
-    flagged = [r for r in lost if r["verdict"] != "N"]
-    assert len(flagged) >= 9, [(r["file"], r["verdict"]) for r in lost]  # trained on intact logs alone
+    # trained on intact logs alone, it names every lost limb of these synthetic bags (none of them seen), and the
+    # intact bag it was not trained or validated on stays N; 4 intact bags were its training and validation
+    assert [r["file"] for r in results if not r["right"]] == []
+    assert sum(bool(r["seen_in_training"]) for r in results) == 4
+    assert "17 of 17 labelled file(s) right; on the 13 the model was not trained or validated on: 13 right" in text
 
     (one,), text = seen["plot"]
     png = Path(one["plot"])
