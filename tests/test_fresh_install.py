@@ -11,6 +11,7 @@ checks that ``rosbags``, ``pybullet``, ``torch``, ``onnx`` and ``serial`` do not
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -111,20 +112,19 @@ def test_the_wheel_installs_with_core_dependencies_only(fresh):
 
 def test_inspect_reads_a_gait_log_and_each_extra_is_named(fresh, tmp_path, tiny_model):
     sample = next((fresh / "lib").glob("python3*/site-packages/limbwatch/data/sample_trial.txt"))
-    r = _run(fresh, "limbwatch", "inspect", "--json", str(sample))
-    assert r.returncode == 0, r.stderr
-    assert '"records": 6021' in r.stdout
-
-    # a bag (an MCAP file, told by its magic bytes) and a rosbag2 folder: the [ros] hint, exit 2, no traceback
+    # the gait log the wheel ships is read; a bag (an MCAP file, told by its magic bytes) and a rosbag2 folder
+    # give the [ros] hint: exit 2, one line each, no traceback, the gait log still summarised
     mcap = tmp_path / "trial.log"
     mcap.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
     bag = tmp_path / "bag"
     bag.mkdir()
     (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 5\n")
-    r = _run(fresh, "limbwatch", "inspect", str(sample), str(mcap), str(bag))
+    r = _run(fresh, "limbwatch", "inspect", str(sample), str(mcap), str(bag), "--json")
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    rows = json.loads(r.stdout)
+    assert rows[0]["file"] == str(sample) and rows[0]["records"] == 6021 and "error" not in rows[0]
+    assert [("error" in row) for row in rows] == [False, True, True]
     assert r.stderr.count("pip install 'limbwatch[ros]'") == 2, r.stderr
-    assert "sample_trial.txt" in r.stdout  # the gait log still summarised
 
     checks = [
         (["simulate", "--preset", "tiny", "--out", str(tmp_path / "sim")], "sim"),
