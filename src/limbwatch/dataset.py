@@ -77,9 +77,11 @@ class Dataset:
 
         Bags go through the Parquet cache too (issue 29); joint CSVs are read (:func:`limbwatch.readers.read_any`)."""
         if info.path not in self._memo:
-            from limbwatch.readers import is_joint_log, read_any
+            from limbwatch.readers import check_options, read_any, sniff
 
-            if is_joint_log(info.path):
+            kind = sniff(info.path)
+            check_options(info.path, kind)
+            if kind != "text":
                 self._memo[info.path] = read_any(info.path, cache=self.cache)
             elif self.cache is not None:
                 self._memo[info.path] = self.cache.read(info.path)  # type: ignore[attr-defined]

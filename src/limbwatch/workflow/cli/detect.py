@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
 from limbwatch.errors import InputError
-from limbwatch.fsutil import atomic_write_text
+from limbwatch.workflow.cli.common import add_json, exit_code, set_result
 from limbwatch.limbs import DISPLAY_ORDER
 from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL  # chosen by the comparisons (docs/)
 
@@ -17,6 +15,27 @@ def _models_and_data(paths: list[str], parser_name: str) -> tuple[list[str], str
     if len(paths) < 2:
         raise InputError(f"{parser_name}: give at least one MODEL folder and then DATA")
     return paths[:-1], paths[-1]
+
+
+def _evaluate(args: argparse.Namespace, parser_name: str) -> tuple[list, list]:
+    """(evaluations, failed models): every MODEL is tried; one that fails is reported on standard error and
+    skipped; when every one fails, the first error is raised (its own exit code)."""
+    from limbwatch.workflow.cli.common import input_error
+    from limbwatch.workflow.evaluation import evaluate_models
+
+    models, data = _models_and_data(args.paths, parser_name)
+    failed: list = []
+
+    def on_error(path, exc):
+        failed.append((path, exc))
+        if len(models) > 1:
+            input_error(path, exc)
+
+    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated,
+                            on_error=on_error)
+    if not evals and failed:
+        raise failed[0][1]
+    return evals, failed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "to --false-alarms-per-hour (automatic when DATA's trials are all intact)")
     p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
                    help="intact-only: the alarm's false-alarm target per hour of intact motion (default 1)")
+    add_json(p, "the model written: its folder, name and each limb's threshold")
     p.set_defaults(func=_run_train)
 
     p = sub.add_parser(
@@ -53,10 +73,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "x condition in effect), and the diagnosis (trial verdicts, false alarms per hour, delays; when DATA's "
         "manifest has a fault column, the limb x kind confusion, per kind the flagged and named-right shares and "
         "mid-run delays, and the kind stage told the true limb). Several MODELs: each table, then a side-by-side "
-        "comparison. Evaluating a "
+        "comparison (a MODEL that cannot be loaded is reported on standard error and gives exit code 2; the "
+        "others are still evaluated). Evaluating a "
         "different dataset that holds the model's training trials is refused (see docs/detector.md).")
     p.add_argument("paths", nargs="+", metavar="MODEL [MODEL ...] DATA", help="model folders, then the dataset")
-    p.add_argument("--json", metavar="OUT", help="also write the results as JSON (keys per_limb.LF.tnr ...)")
+    add_json(p, "the results (keys per_limb.LF.tnr ...)")
     p.add_argument("--split", choices=("test", "all"), default="test",
                    help="test: the model's held-out test trials (default); all: every labelled trial")
     p.add_argument("--uncalibrated", action="store_true",
@@ -76,17 +97,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", choices=("test", "all"), default="test", help="as for evaluate (default test)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="judge with the uncalibrated default Diagnoser instead of the model's diagnoser.json (for a bundle without one; said in the output)")
+    add_json(p, "the report's files")
     p.set_defaults(func=_run_report)
 
     p = sub.add_parser(
-        "export", help="export a model for the robot's computer (ONNX), checked against NumPy",
-        description="Write MODEL as one ONNX graph: input x (N, limbs, channels) raw float32 samples, outputs "
-        "score (N, limbs) and flag (N, limbs); the scaler is inside. The export is scored with onnxruntime on "
-        "random samples and compared with the NumPy scores before it is kept.")
+        "export", help="export a model's detector as ONNX (needs limbwatch[onnx]), checked against limbwatch's scores",
+        description="Write MODEL's detector as one ONNX graph: input x (N, limbs, channels) raw float32 samples, "
+        "outputs score (N, limbs) and flag (N, limbs) (score above the limb's threshold); the scaler is inside. "
+        "The export is scored with onnxruntime on samples and compared with limbwatch's own scores before it is "
+        "kept. The default model's IsolationForests are converted with skl2onnx; the Diagnoser (the verdict over "
+        "time) is not part of the export.")
     p.add_argument("model", metavar="MODEL", help="model folder")
     p.add_argument("--onnx", nargs="?", const="", default=None, metavar="OUT",
                    help="write ONNX (default MODEL/model.onnx)")
-    p.set_defaults(func=_run_export)
+    add_json(p, "the file written and the largest score difference")
+    p.set_defaults(func=_run_export, log_options=False)
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -120,15 +145,17 @@ def _run_train(args: argparse.Namespace) -> int:
         c = det.thresholds_[lb]
         ep = len(hist.get(lb, {}).get("train", [])) if hist else "-"
         print(f"{lb.name:4s}  {c.threshold:9.3g}  {c.x:5.2f}  {c.rule:24s}  {ep}")
+    set_result(args, {"model": str(bundle.path), "name": det.name, "per_limb": {
+        lb.name: {"threshold": det.thresholds_[lb].threshold, "x": det.thresholds_[lb].x,
+                  "rule": det.thresholds_[lb].rule} for lb in DISPLAY_ORDER if lb in det.thresholds_}})
     return 0
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
     from limbwatch.detect.evaluate import render_table
-    from limbwatch.workflow.evaluation import comparison_json, comparison_table, evaluate_models
+    from limbwatch.workflow.evaluation import comparison_json, comparison_table
 
-    models, data = _models_and_data(args.paths, "evaluate")
-    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
+    evals, failed = _evaluate(args, "evaluate")
     for k, e in enumerate(evals):
         if len(evals) > 1:
             print(f"== {e.label} ({e.result['model_path']})")
@@ -142,26 +169,25 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     if len(evals) > 1:
         print()
         print(comparison_table(evals))
-    if args.json:
-        if len(evals) == 1:
-            doc = evals[0].result
-        else:
-            doc = {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)}
-        from limbwatch.detect.bundle import _jsonable  # NaN -> null: JSON has no NaN
-
-        atomic_write_text(Path(args.json), json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
-    return 0
+    if len(evals) == 1 and not failed:
+        set_result(args, evals[0].result)
+    else:
+        doc = {"models": {e.label: e.result for e in evals}, "comparison": comparison_json(evals)}
+        if failed:
+            doc["errors"] = {str(p): str(e) for p, e in failed}
+        set_result(args, doc)
+    return exit_code(len(failed))
 
 
 def _run_report(args: argparse.Namespace) -> int:
-    from limbwatch.workflow.evaluation import evaluate_models
     from limbwatch.workflow.report import write_report
 
-    models, data = _models_and_data(args.paths, "report")
-    evals = evaluate_models(models, data, split=args.split, uncalibrated=args.uncalibrated)
+    evals, failed = _evaluate(args, "report")
     html = write_report(evals, args.out)
     print(f"report: {html}")
-    return 0
+    set_result(args, {"report": str(html), "files": sorted(str(p) for p in Path(args.out).rglob("*") if p.is_file()),
+                      "errors": {str(p): str(e) for p, e in failed}})
+    return exit_code(len(failed))
 
 
 def _run_export(args: argparse.Namespace) -> int:
@@ -173,5 +199,6 @@ def _run_export(args: argparse.Namespace) -> int:
     bundle = load_bundle(args.model)
     out = Path(args.onnx) if args.onnx else Path(args.model) / "model.onnx"
     err = export_onnx(bundle.detector, out)
-    print(f"onnx: {out} (max |onnxruntime - numpy| score difference {err:.2e})", file=sys.stdout)
+    print(f"onnx: {out} (max |onnxruntime - limbwatch| score difference {err:.2e})")
+    set_result(args, {"onnx": str(out), "max_abs_score_difference": float(err)})
     return 0

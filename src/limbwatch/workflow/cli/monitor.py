@@ -18,7 +18,7 @@ from limbwatch.workflow.defaults import UNCALIBRATED_NOTE
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "monitor",
-        help="watch a live 60 Hz capture: print verdict changes and stream faults",
+        help="watch a live capture (serial, a growing file, stdin, a bag): print verdict changes and stream faults",
         description="Read a live gait log (serial port, a file still being written, or stdin), score it "
         "tick by tick with MODEL and print a line whenever the verdict changes, with the recovery gait, "
         "and whenever the stream itself is in trouble (garbled lines, a silent limb, time going "
@@ -34,7 +34,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --follow: stop after S seconds without new bytes (default: never)")
     p.add_argument("--jsonl", metavar="OUT", help="append one JSON object per event to OUT (each on disk before "
                    "the next; a full disk stops the monitor with exit 1, the events before it intact)")
-    p.add_argument("--rate-hz", type=float, default=60.0, help="nominal tick rate of the capture (default 60)")
+    p.add_argument("--json", metavar="FILE", nargs="?", const="-", default=None,
+                   help="the events as JSON Lines (one object per event, as --jsonl): on standard output when no "
+                   "FILE is given (the text lines then go to standard error), else appended to FILE (ending in "
+                   ".json, or --json=FILE)")
+    p.add_argument("--rate-hz", type=float, default=None, metavar="HZ",
+                   help="nominal tick rate of the capture (default: the robot profile's, e.g. 500 for the a1, or "
+                   "for a bag the data's; 60 for a Minitaur gait log)")
     p.add_argument("--bag", metavar="FILE",
                    help="replay a recorded joint log: a rosbag2 folder, .mcap, .db3 or ROS 1 .bag (JointState), "
                    "or a joint CSV; --follow FILE.mcap follows an MCAP file still being written")
@@ -105,18 +111,40 @@ def _source(args: argparse.Namespace, clock):
     chosen = [x for x in (args.port, args.follow, args.input, getattr(args, "bag", None)) if x is not None]
     if len(chosen) != 1:
         raise InputError("give exactly one input: --port DEV, --follow FILE, --bag FILE, or - (stdin)")
-    if getattr(args, "bag", None) is not None or (args.follow is not None and args.follow.endswith(".mcap")):
-        from limbwatch.stream.joints import joint_source  # issue 12: joint logs (bags, MCAP)
+    if getattr(args, "bag", None) is not None or (args.follow is not None and _is_mcap(args.follow)):
+        from limbwatch.stream.joints import joint_source  # joint logs (bags, MCAP)
 
         return joint_source(args, clock)
     if args.input is not None:
         if args.input != "-":
             raise InputError(f"unexpected argument {args.input!r}: use --follow FILE for a file, - for stdin")
+        _text_stream_options()
         return StdinSource()
+    _text_stream_options()
     if args.port is not None:
+        from limbwatch.errors import require
+
+        require("serial", "reading a serial port (monitor --port)", path=args.port)  # before the model loads
         return SerialSource(args.port, args.baud, clock=clock)
     return FollowSource(args.follow, clock=clock, from_start=not args.from_end,
                         stop_after_idle_s=args.exit_idle)
+
+
+def _is_mcap(path: str) -> bool:
+    """An MCAP file to follow: by its magic bytes once it has them, else (not written yet) by its name."""
+    from limbwatch.bags import bag_kind
+
+    p = Path(path)
+    if p.is_file() and p.stat().st_size >= 8:
+        return bag_kind(p) == "mcap"
+    return p.suffix.lower() == ".mcap"
+
+
+def _text_stream_options() -> None:
+    """--profile / --topic do not apply to a gait log stream (serial, stdin, a followed text file)."""
+    from limbwatch.readers import check_options
+
+    check_options("the monitored stream", "text")
 
 
 def _gait(text: str):
@@ -146,13 +174,19 @@ def _run(args: argparse.Namespace) -> int:
         parse_address(args.foxglove)
     if not Path(args.model).exists():
         raise ModelError(f"{args.model}: no such model folder")
+    if args.rate_hz is not None and not args.rate_hz > 0:
+        raise InputError(f"--rate-hz must be > 0, got {args.rate_hz}")
+    if args.json is not None and args.jsonl is not None:
+        raise InputError("give --json or --jsonl, not both (they write the same events)")
+    if args.json is not None and args.json != "-":
+        args.jsonl = args.json
     clock = MonotonicClock()
     source = _source(args, clock)
     model = Model.load(Path(args.model), uncalibrated=args.uncalibrated)
     if args.uncalibrated:
         print(UNCALIBRATED_NOTE, flush=True)
         print(f"limbwatch monitor: {UNCALIBRATED_NOTE}", file=sys.stderr, flush=True)
-    # issue 12: a joint source's monitor reads its layout; --diagnostics-mcap
+    # a joint source's monitor reads its layout (and rate) from the source; --diagnostics-mcap
     monitor, diag = model._monitor(source, clock=clock, rate_hz=args.rate_hz, options=args)
     if args.gait is not None:
         monitor.set_gait(_gait(args.gait))
@@ -169,6 +203,10 @@ def _run(args: argparse.Namespace) -> int:
         if live is not None:
             live.close()
         raise
+    events_to_stdout = args.json == "-"  # main sent the text to standard error: stdout is the events
+    from limbwatch.workflow.cli import common
+
+    stdout = common.real_stdout() if events_to_stdout else None
     signal.signal(signal.SIGTERM, _sigterm)
     try:
         if live is not None and args.wait_clients > 0:
@@ -178,11 +216,11 @@ def _run(args: argparse.Namespace) -> int:
                 clock.sleep(0.02)
         for item in source:
             for ev in monitor.feed(item):
-                _emit(ev, diag, live, out)
+                _emit(ev, diag, live, out, stdout)
             if live is not None:
                 live.after()
         for ev in monitor.finish():
-            _emit(ev, diag, live, out)
+            _emit(ev, diag, live, out, stdout)
     finally:
         if diag is not None:  # what was seen until the end (or Ctrl-C) is a valid file
             diag.close()
@@ -197,11 +235,14 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _emit(ev, diag, live, out) -> None:
+def _emit(ev, diag, live, out, stdout=None) -> None:
     if ev.status is not None:
         print(f"limbwatch monitor: {ev.status}: {ev.detail}", file=sys.stderr, flush=True)
         return
     print(ev.describe(), flush=True)
+    if stdout is not None:  # --json with no FILE: the events on standard output
+        stdout.write(json.dumps(ev.to_json(), allow_nan=False) + "\n")
+        stdout.flush()
     if diag is not None:
         diag.event(ev)
     if out is not None:
