@@ -117,4 +117,66 @@ class DiagnoserConfig:
         return config_from_dict(cls, d, where=DIAGNOSER_JSON)
 
 
-__all__ = ["DIAGNOSER_JSON", "DiagnoserConfig"]
+def _parse_value(text: str, hint, key: str):
+    """One ``KEY=VALUE``'s value as the type ``hint`` of its field (``none`` for an optional one)."""
+    import types
+    import typing
+
+    t = text.strip()
+    args = typing.get_args(hint)
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        if type(None) in args and t.lower() in ("none", "null", ""):
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _parse_value(t, inner[0], key)
+    if origin is tuple:
+        item = args[0] if args else str
+        return tuple(_parse_value(p, item, key) for p in t.split(",") if p.strip())
+    if hint is bool:
+        if t.lower() in ("true", "1", "yes", "on"):
+            return True
+        if t.lower() in ("false", "0", "no", "off"):
+            return False
+        raise ValueError(f"{key}: expected true or false, got {text!r}")
+    if hint is int:
+        return int(t)
+    if hint is float:
+        return float(t)
+    return t
+
+
+def diagnoser_config_with(options, base: DiagnoserConfig | None = None) -> DiagnoserConfig:
+    """``base`` (the defaults when None) with the fields named by ``options`` set: ``KEY=VALUE`` strings (the CLI's
+    ``--diagnoser-option``) or a mapping of name to text. Values are read as the field's type (``none`` for an
+    optional field, comma-separated for a tuple). An unknown key or a bad value is an :class:`InputError`."""
+    import dataclasses
+    import typing
+
+    from limbwatch.errors import InputError
+
+    base = base if base is not None else DiagnoserConfig()
+    pairs = list(options.items()) if isinstance(options, Mapping) else []
+    if not isinstance(options, Mapping):
+        for o in options:
+            key, sep, value = str(o).partition("=")
+            if not sep or not key.strip():
+                raise InputError(f"--diagnoser-option {o!r}: expected KEY=VALUE")
+            pairs.append((key.strip(), value))
+    hints = typing.get_type_hints(DiagnoserConfig)
+    names = [f.name for f in dataclasses.fields(DiagnoserConfig)]
+    changes = {}
+    for key, value in pairs:
+        if key not in names:
+            raise InputError(f"--diagnoser-option: DiagnoserConfig has no setting {key!r} (it has {', '.join(names)})")
+        try:
+            changes[key] = _parse_value(str(value), hints[key], key)
+        except ValueError as exc:
+            raise InputError(f"--diagnoser-option {key}={value}: {exc}") from None
+    try:
+        return dataclasses.replace(base, **changes)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"--diagnoser-option: {exc}") from None
+
+
+__all__ = ["DIAGNOSER_JSON", "DiagnoserConfig", "diagnoser_config_with"]

@@ -39,6 +39,7 @@ Deterministic for a seed.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import sys
 import time
 import zlib
@@ -67,12 +68,22 @@ def _log(msg: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------ splits
+def kind_stratum(info: TrialInfo) -> str:
+    """The stratum of a split that keeps fault kinds in proportion: condition, mid-run or not, and the fault kind
+    (the manifest's ``fault`` column) of a fault trial; data without that column keeps :attr:`TrialInfo.stratum`."""
+    kind = (info.meta.get("fault") or "").strip()
+    if not kind or info.condition is None or info.condition.is_intact:
+        return info.stratum
+    return f"{info.stratum}/{kind}"
+
+
 def stratified_halves(infos: Sequence[TrialInfo], frac: float, seed: int) -> tuple[list[TrialInfo], list[TrialInfo]]:
-    """Per stratum (condition, mid-run or not): ``round(frac * n)`` trials to the first part (at least one
-    when the stratum has two or more, at most n - 1), the rest to the second. Seeded, order-independent."""
+    """Per stratum (condition, mid-run or not, fault kind: :func:`kind_stratum`): ``round(frac * n)`` trials to
+    the first part (at least one when the stratum has two or more, at most n - 1), the rest to the second.
+    Seeded, order-independent."""
     groups: dict[str, list[TrialInfo]] = defaultdict(list)
     for i in infos:
-        groups[i.stratum].append(i)
+        groups[kind_stratum(i)].append(i)
     a, b = [], []
     for key in sorted(groups):
         members = sorted(groups[key], key=lambda i: str(i.path))
@@ -100,14 +111,15 @@ def fit_labelled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFea
 
 
 def fit_unlabeled(name: str, fit: Sequence[TrialFeatures], cal: Sequence[TrialFeatures], *, seed: int = 0,
-                  quick: bool = False, false_alarms_per_hour: float = 1.0):
-    """(detector, Diagnoser) from intact trials only: the detector on ``fit``, the alarm on ``cal``."""
+                  quick: bool = False, false_alarms_per_hour: float = 1.0, diagnoser=None):
+    """(detector, Diagnoser) from intact trials only: the detector on ``fit``, the alarm on ``cal``
+    (``diagnoser``: the :class:`DiagnoserConfig` the intact calibration starts from; defaults when None)."""
     fit = [f for f in fit if f.condition is not None and f.condition.is_intact]
     cal = [f for f in cal if f.condition is not None and f.condition.is_intact]
     if not fit or not cal:
         raise ValueError("the unlabeled protocol needs intact trials to fit and others to calibrate on")
     m = Model.fit_features(fit, cal, model=name, seed=seed, quick=quick, intact_only=True,
-                           false_alarms_per_hour=false_alarms_per_hour)
+                           false_alarms_per_hour=false_alarms_per_hour, diagnoser=diagnoser)
     return m.detector, m.diagnoser
 
 
@@ -143,10 +155,27 @@ def summarise(det, diag, test: Sequence[TrialFeatures]) -> dict:
     mid["median_delay_s"] = float(np.median(d)) if d.size else None
     mid["max_delay_s"] = float(d.max()) if d.size else None
     fa = r["false_alarms"]
+    records = [trial_record(by_name[t["name"]], t) for t in r["trials"]]
     return {"n_trials": r["trial"]["n"], "trial_right": r["trial"]["correct"], "lost": lost, "midrun": mid,
             "intact": intact, "false_alarms": fa["count"], "intact_motion_hours": fa["intact_motion_hours"],
             "false_alarms_per_hour": fa["per_hour"], "h": diag.h_, "detection": diag.detection_,
-            "wrong_trials": [(w["name"], w["truth"], w["verdict"]) for w in r["trial"]["wrong"]]}
+            "wrong_trials": [(w["name"], w["truth"], w["verdict"]) for w in r["trial"]["wrong"]],
+            "trials": records}
+
+
+def trial_record(f: TrialFeatures, verdict: dict) -> dict:
+    """What the pool table needs of one judged trial: its truth (limb, kind, mid-run onset, the weak motor's
+    clipped seconds) and the verdict (``verdict``: limb, confidence, alarm time, false alarms)."""
+    from limbwatch.diagnose.kind_report import true_label
+
+    info = f.info
+    truth = "N" if f.condition is None or f.condition.is_intact else f.condition.value
+    limited = (info.meta.get("weak_limited_s") or "").strip() if info is not None else ""
+    return {"name": f.name, "truth": truth, "kind": true_label(f)[1] if f.condition is not None else None,
+            "fault_time_ms": info.fault_time_ms if info is not None else None,
+            "weak_limited_s": float(limited) if limited else None,
+            "verdict": verdict["verdict"], "confidence": verdict.get("confidence"),
+            "alarm_time_ms": verdict.get("alarm_time_ms"), "false_alarms": int(verdict.get("false_alarms") or 0)}
 
 
 def add(a: dict | None, b: dict) -> dict:
@@ -166,6 +195,7 @@ def add(a: dict | None, b: dict) -> dict:
     out["midrun"] = m
     out["false_alarms_per_hour"] = out["false_alarms"] / out["intact_motion_hours"] if out["intact_motion_hours"] else None
     out["wrong_trials"] = a["wrong_trials"] + b["wrong_trials"]
+    out["trials"] = a.get("trials", []) + b.get("trials", [])
     return out
 
 
@@ -226,11 +256,14 @@ def fold_plan(infos: Sequence[TrialInfo], *, scheme: str = "auto", by: str | Non
 def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str] = AUTO_CANDIDATES, *,
                  mode: str = "labelled", seed: int = 0, quick: bool = False, by: str | None = "policy",
                  scheme: str = "auto", folds: int = 3, false_alarms_per_hour: float = 1.0,
-                 cache: dict | None = None, log: Callable[[str], None] = _log) -> dict:
+                 cache: dict | None = None, diagnoser: DiagnoserConfig | None = None,
+                 log: Callable[[str], None] = _log) -> dict:
     """Fit and test every candidate out of fold on ``feats`` (:func:`fold_plan`); the best and why.
 
-    Candidates are fitted with the Diagnoser's linear classifier (``classifier="linear"``): the choice
-    runs many fits; the model chosen is then fitted with the default Diagnoser."""
+    Candidates are fitted with ``diagnoser``'s settings (the defaults when None) but the Diagnoser's linear
+    classifier (``classifier="linear"``): the choice runs many fits; the model chosen is then fitted with
+    the settings given."""
+    selection = SELECTION_DIAGNOSER if diagnoser is None else dataclasses.replace(diagnoser, classifier="linear")
     desc, plan = fold_plan(list(feats), scheme=scheme, by=by, folds=folds, seed=seed)
     table = []
     for name in candidates:
@@ -240,7 +273,7 @@ def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str
             if not test or not train:
                 continue
             # the fold's own seed and memo key: the same fold gives the same result in every call
-            key = (name, mode, quick, seed, false_alarms_per_hour, tuple(sorted(i.name for i in train)),
+            key = (name, mode, quick, seed, false_alarms_per_hour, repr(diagnoser), tuple(sorted(i.name for i in train)),
                    tuple(sorted(i.name for i in test)))
             q = zlib.crc32("\n".join(key[-1]).encode()) % 1000
             if cache is not None and key in cache:
@@ -253,12 +286,13 @@ def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str
                 if mode == "labelled":
                     fit, cal = stratified_halves(train, 0.7, seed + q)
                     det, diag = fit_labelled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                             quick=quick, diagnoser=SELECTION_DIAGNOSER)
+                                             quick=quick, diagnoser=selection)
                 else:
                     intact = [i for i in train if i.condition.is_intact]
                     fit, cal = stratified_halves(intact, 0.5, seed + q)
                     det, diag = fit_unlabeled(name, [feats[i] for i in fit], [feats[i] for i in cal], seed=seed,
-                                              quick=quick, false_alarms_per_hour=false_alarms_per_hour)
+                                              quick=quick, false_alarms_per_hour=false_alarms_per_hour,
+                                              diagnoser=diagnoser)
             except ValueError as exc:  # this fold's training part cannot fit the candidate
                 err = str(exc)
                 if cache is not None:
@@ -304,8 +338,18 @@ def describe(s: dict, mode: str) -> str:
 # ------------------------------------------------------------------------------------------ holdout
 def _load_groups(data: Path, by: str, protocols: Sequence[str]) -> tuple[list[TrialInfo], list[str], Callable]:
     """(labelled trials sorted by path, the groups of ``by``, a loader of the features); the checks of the
-    holdout's input."""
-    ds = load_dataset(data)
+    holdout's input. ``data``: one dataset, or a robot pool (:mod:`limbwatch.workflow.pool`)."""
+    labeled, gaits, load, _ = _load_units(data, by, protocols)
+    return labeled, gaits, load
+
+
+def _load_units(data: Path, by: str, protocols: Sequence[str], robots: Sequence[str] | None = None):
+    """As :func:`_load_groups`, and the column the model choice's folds run within (``by`` itself for one
+    dataset; in a pool the robot, or robot/controller when ``by`` is not the robot)."""
+    from limbwatch.workflow.pool import CELL, is_pool, load_pool
+
+    pool = is_pool(data)
+    ds = load_pool(data, robots=list(robots) if robots else None) if pool else load_dataset(data)
     labeled = sorted(ds.labeled(), key=lambda i: str(i.path))
     if not labeled:
         raise InputError("no labelled trial: the holdout protocol needs conditions (manifest.csv)", path=data)
@@ -316,7 +360,12 @@ def _load_groups(data: Path, by: str, protocols: Sequence[str]) -> tuple[list[Tr
     bad = [p for p in protocols if p not in PROTOCOLS]
     if bad:
         raise InputError(f"unknown protocol(s) {bad}; choose from {', '.join(PROTOCOLS)}")
-    return labeled, gaits, lambda: dict(zip(labeled, dataset_features(ds, labeled), strict=True))
+    cell = by
+    if pool:
+        cell = CELL
+        for i in labeled:  # the pool made these dicts; the choice's folds stay inside one robot (one layout)
+            i.meta[CELL] = i.meta["robot"] if by == "robot" else f"{i.meta['robot']}/{group_of(i, by)}"
+    return labeled, gaits, lambda: dict(zip(labeled, dataset_features(ds, labeled), strict=True)), cell
 
 
 def _holdout_parts(proto: str, own: list[TrialInfo], others: list[TrialInfo], seed: int) -> tuple[list, list, list]:
@@ -336,19 +385,24 @@ def _holdout_parts(proto: str, own: list[TrialInfo], others: list[TrialInfo], se
 
 
 def _holdout_row(g: str, proto: str, choice: dict, feats: dict, own: list, others: list, *, by: str, seed: int,
-                 quick: bool, false_alarms_per_hour: float, diagnoser, log: Callable[[str], None]) -> dict:
-    """One (held-out group, protocol) row: the chosen model fitted without the test trials, then measured."""
+                 quick: bool, false_alarms_per_hour: float, diagnoser, log: Callable[[str], None],
+                 fitted: dict | None = None) -> dict:
+    """One (held-out group, protocol) row: the chosen model fitted without the test trials, then measured.
+    ``fitted``: when given, gets the fitted (detector, Diagnoser) under ``"model"``."""
     name = choice["best"]
     fit, cal, test = _holdout_parts(proto, own, others, seed)
     ff, fc = [feats[i] for i in fit], [feats[i] for i in cal]
     try:
         if proto == "unlabeled":
-            det, diag = fit_unlabeled(name, ff, fc, seed=seed, quick=quick, false_alarms_per_hour=false_alarms_per_hour)
+            det, diag = fit_unlabeled(name, ff, fc, seed=seed, quick=quick, false_alarms_per_hour=false_alarms_per_hour,
+                                      diagnoser=diagnoser)
         else:
             det, diag = fit_labelled(name, ff, fc, seed=seed, quick=quick, diagnoser=diagnoser)
     except ValueError as exc:
         log(f"holdout: {g} / {proto}: cannot fit {name}: {exc}")
         return {"holdout": g, "protocol": proto, "model": name, "error": str(exc)}
+    if fitted is not None:
+        fitted["model"] = (det, diag)
     s = summarise(det, diag, [feats[i] for i in test])
     log(f"holdout: {g} / {proto} ({name}): {describe(s, 'unlabeled' if proto == 'unlabeled' else 'labelled')}")
     return {"holdout": g, "protocol": proto, "model": name,
@@ -358,18 +412,122 @@ def _holdout_row(g: str, proto: str, choice: dict, feats: dict, own: list, other
             "tested_on": sorted(feats[i].name for i in test), **s}
 
 
+def _reference_row(proto: str, feats: dict, own: list, others: list, seed: int, log: Callable[[str], None],
+                   fitted: dict | None = None) -> dict:
+    """The reference row (:mod:`limbwatch.workflow.reference`) on the same (fit, calibration, test) trials:
+    the Ledoit-Wolf distance for ``unlabeled``, the forest (on fit + calibration) otherwise."""
+    from limbwatch.workflow.reference import ForestReference, MahalanobisReference, ReferenceConfig
+
+    fit, cal, test = _holdout_parts(proto, own, others, seed)
+    cfg = ReferenceConfig(seed=seed)
+    try:
+        if proto == "unlabeled":
+            ref = MahalanobisReference(cfg).fit([feats[i] for i in fit], [feats[i] for i in cal])
+        else:
+            ref = ForestReference(cfg).fit([feats[i] for i in fit] + [feats[i] for i in cal])
+    except ValueError as exc:
+        return {"model": "reference", "error": str(exc)}
+    if fitted is not None:
+        fitted["reference"] = ref
+    records, ticks, fa, rate = [], 0, 0, 60.0
+    for i in test:
+        f = feats[i]
+        v = ref.judge(f)
+        records.append(trial_record(f, v))
+        ticks += v["intact_motion_ticks"]
+        fa += v["false_alarms"]
+        rate = v["rate_hz"]
+    hours = ticks / rate / 3600.0
+    log(f"holdout: reference / {proto}: {sum(r['verdict'] == r['truth'] for r in records)}/{len(records)} verdicts right")
+    return {"model": "window-ledoit-wolf" if proto == "unlabeled" else "window-forest",
+            "fitted_on": sorted(feats[i].name for i in fit) + sorted(feats[i].name for i in cal),
+            "tested_on": sorted(feats[i].name for i in test), "trials": records, "false_alarms": fa,
+            "intact_motion_hours": hours, "false_alarms_per_hour": fa / hours if hours else None,
+            "rule": ("alarm: 2 consecutive 1 s windows (hop 0.25 s) whose Ledoit-Wolf squared Mahalanobis distance "
+                     "exceeds the largest one over the intact calibration trials' windows; limb: the largest "
+                     "per-limb distance over its own level" if proto == "unlabeled" else
+                     "alarm: 2 consecutive 1 s windows (hop 0.25 s) whose most probable forest class is the same "
+                     "limb; confidence: the forest's mean probability of it")}
+
+
+def _hour_false_alarms(det, diag, f: TrialFeatures) -> tuple[int, int]:
+    """(false alarms, intact motion ticks) of limbwatch's model on one intact trial (CUSUM re-armed)."""
+    from limbwatch.detect.features import STATE_INDEX
+    from limbwatch.limbs import Condition
+
+    n_idx = STATE_INDEX[Condition.N]
+    scores, gate = diag.trial_scores(f)
+    alarms = diag.alarm_ticks(f, scores, gate)
+    st = f.state
+    intact = f.motion & (st == n_idx)
+    return sum(1 for k in alarms if st[k] == n_idx), int(intact.sum())
+
+
+def judge_hours(hours, units: dict, log: Callable[[str], None] = _log) -> dict:
+    """False alarms per hour of every fitted model on the intact hours (never seen by any choice or fit).
+
+    ``hours``: a robot pool of intact trials (one subfolder per robot, as the pool's); ``units``: per robot,
+    a list of (row, fitted) with ``fitted`` {"model": (detector, Diagnoser), "reference": ...}. Each hour trial
+    is loaded once and judged by every model of its robot. Adds ``hour`` to each row (and its reference)."""
+    from limbwatch.detect.features import trial_features
+    from limbwatch.workflow.pool import load_pool
+
+    ds = load_pool(hours, robots=sorted(r for r in units if (Path(hours) / r).is_dir()))
+    acc: dict[int, list] = {}
+    for info in sorted(ds.infos, key=lambda i: i.name):
+        if info.condition is None or not info.condition.is_intact:
+            continue
+        robot = info.meta["robot"]
+        f = trial_features(ds.load(info), info)
+        ds._memo.clear()
+        for row, fitted in units.get(robot, []):
+            for key, target in (("model", row), ("reference", row.get("reference"))):
+                if key not in fitted or target is None:
+                    continue
+                if key == "model":
+                    fa, ticks = _hour_false_alarms(*fitted["model"], f)
+                else:
+                    v = fitted["reference"].judge(f)
+                    fa, ticks = v["false_alarms"], v["intact_motion_ticks"]
+                a = acc.setdefault(id(target), [target, 0, 0, 0, f.grid.rate_hz or 60.0, []])
+                a[1] += fa
+                a[2] += ticks
+                a[3] += 1
+                if fa:
+                    a[5].append(f.name)
+    for target, fa, ticks, n, rate, names in acc.values():
+        h = ticks / rate / 3600.0
+        target["hour"] = {"trials": n, "intact_motion_hours": h, "false_alarms": fa,
+                          "false_alarms_per_hour": fa / h if h else None, "alarmed_trials": names}
+    log(f"holdout: intact hours judged ({len(acc)} models)")
+    return units
+
+
 def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
                     quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
-                    diagnoser=None, chooser: Callable = None, folds: int = 3,
+                    diagnoser=None, chooser: Callable = None, folds: int = 3, reference: bool = False,
+                    intact_hours=None, robots: Sequence[str] | None = None,
                     log: Callable[[str], None] = _log) -> dict:
-    """Leave one gait out (see the module doc). JSON-able; deterministic for a seed.
+    """Leave one group out (see the module doc). JSON-able; deterministic for a seed.
 
-    ``diagnoser``: the :class:`DiagnoserConfig` of the labelled fits on the held-out gait (default
-    settings when None); ``chooser``: the model choice (default :func:`choose_model`)."""
+    ``data``: one dataset (``by`` a manifest column, e.g. ``policy``) or a robot pool
+    (:mod:`limbwatch.workflow.pool`; ``by`` ``robot`` or ``controller``). In a pool a held-out group is judged
+    per robot (a unit: the group's trials of one robot); the choice's folds stay inside one robot (and
+    controller); zero-shot fits on the other groups' trials *of the same layout* (limbs and channel names,
+    :func:`~limbwatch.workflow.pool.layout`) and is ``n/a`` (a row with ``error``) when there are none.
+
+    ``diagnoser``: the :class:`DiagnoserConfig` of every fit (the choice's with the linear classifier;
+    default settings when None); ``chooser``: the model choice (default :func:`choose_model`);
+    ``reference``: add the reference row (:mod:`limbwatch.workflow.reference`) on the same splits;
+    ``intact_hours``: a pool of intact trials per robot (same subfolder names), judged by every fitted model
+    for false alarms per hour (:func:`judge_hours`); ``robots``: only these robots of a pool."""
+    from limbwatch.workflow.pool import layout
+
     chooser = chooser or choose_model
     cache: dict = {}  # a gait's within-gait folds are the same whichever other gait is held out
     data = Path(data)
-    labeled, gaits, load = _load_groups(data, by, protocols)
+    labeled, gaits, load, cell = _load_units(data, by, protocols, robots)
+    pooled = cell != by
     t0 = time.perf_counter()
     feats = load()
     log(f"holdout: {len(labeled)} trials, {by}s {', '.join(gaits)}; loaded in {time.perf_counter() - t0:.1f} s")
@@ -377,21 +535,52 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
              if (m == "labelled" and {"labelled", "zero-shot"} & set(protocols))
              or (m == "unlabeled" and "unlabeled" in protocols)]
     rows = []
+    hour_units: dict[str, list] = defaultdict(list)
+    choices = {}
     for g in gaits:
-        own = [i for i in labeled if group_of(i, by) == g]
+        members = [i for i in labeled if group_of(i, by) == g]
         others = [i for i in labeled if group_of(i, by) != g]
         of = {i: feats[i] for i in others}
         log(f"holdout: {by} {g}: choosing the models on the other {len(others)} trials")
-        choice = {mode: chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=by, scheme="within",
-                                folds=folds, false_alarms_per_hour=false_alarms_per_hour, cache=cache, log=log)
+        choice = {mode: chooser(of, candidates, mode=mode, seed=seed, quick=quick, by=cell, scheme="within",
+                                folds=folds, false_alarms_per_hour=false_alarms_per_hour, cache=cache,
+                                diagnoser=diagnoser, log=log)
                   for mode in modes}
-        for proto in protocols:
-            rows.append(_holdout_row(g, proto, choice["unlabeled" if proto == "unlabeled" else "labelled"], feats,
-                                     own, others, by=by, seed=seed, quick=quick,
-                                     false_alarms_per_hour=false_alarms_per_hour, diagnoser=diagnoser, log=log))
+        choices[g] = {mode: {"best": c["best"], "scheme": c["scheme"], "rank_rule": c["rank_rule"],
+                             "table": [{k: r.get(k) for k in ("model", "key", "error")} for r in c["table"]],
+                             "chosen_on": sorted({group_of(i, cell) for i in of})} for mode, c in choice.items()}
+        units = sorted({i.meta["robot"] for i in members}) if pooled else [None]
+        for robot in units:
+            own = [i for i in members if robot is None or i.meta["robot"] == robot]
+            lay = layout(feats[own[0]])
+            same = [i for i in others if layout(feats[i]) == lay]
+            for proto in protocols:
+                if proto == "zero-shot" and not same:
+                    rows.append({"holdout": g, "robot": robot, "protocol": proto, "model": choice["labelled"]["best"],
+                                 "error": "n/a: no other " + by + " has this layout " + f"({len(lay[1])} channels: "
+                                          f"{', '.join(lay[1])})"})
+                    continue
+                fitted: dict = {}
+                row = _holdout_row(g, proto, choice["unlabeled" if proto == "unlabeled" else "labelled"], feats,
+                                   own, same, by=by, seed=seed, quick=quick,
+                                   false_alarms_per_hour=false_alarms_per_hour, diagnoser=diagnoser, log=log,
+                                   fitted=fitted)
+                if robot is not None:
+                    row["robot"] = robot
+                if reference and "error" not in row:
+                    row["reference"] = _reference_row(proto, feats, own, same, seed, log, fitted)
+                rows.append(row)
+                if "error" not in row:
+                    hour_units[robot or ""].append((row, fitted))
+    if intact_hours is not None:
+        if not pooled:
+            raise InputError("--intact-hours needs a robot pool as DATA", path=data)
+        judge_hours(intact_hours, hour_units, log=log)
     return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick, "folds": folds,
             "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
-            "rows": rows}
+            "pool": pooled, "diagnoser": None if diagnoser is None else diagnoser.to_dict(),
+            "intact_hours": None if intact_hours is None else str(intact_hours),
+            "choices": choices, "rows": rows}
 
 
 _LEGEND = ("verdicts: trial verdicts right (N, the lost limb); lost flagged: whole-trial losses with a verdict "
@@ -445,6 +634,96 @@ def markdown_holdout(res: dict) -> str:
     return holdout_table(res, markdown=True)
 
 
+LIMB_VERDICTS = ("LF", "RF", "LB", "RB")
+CONFIDENT = 0.9
+
+
+def kind_band(r: dict) -> str:
+    """The table row of a judged trial: ``intact``, its kind, a weak motor by ``weak_limited_s``."""
+    if r["truth"] == "N":
+        return "intact"
+    k = r["kind"] or "lost"
+    if k != "weak":
+        return k
+    s = r.get("weak_limited_s")
+    if s is None:
+        return "weak (clipping not recorded)"
+    return "weak, never clipped" if s <= 0 else ("weak, clipped < 1 s" if s < 1.0 else "weak, clipped >= 1 s")
+
+
+BAND_ORDER = ("intact", "lost", "lower", "locked", "weak, never clipped", "weak, clipped < 1 s",
+              "weak, clipped >= 1 s", "weak (clipping not recorded)")
+
+
+def band_measures(records: Sequence[dict]) -> dict[str, dict]:
+    """Per band (:func:`kind_band`): trials; alarmed (intact: any alarm; a fault: a verdict other than N whose
+    alarm is at or after a mid-run fault's onset); limb named (alarmed and the right limb); confident wrong
+    (a wrong limb at confidence >= 0.9); mid-run delays (fault onset to the alarm, s): median and p95."""
+    out: dict[str, dict] = {}
+    for r in records:
+        b = out.setdefault(kind_band(r), {"n": 0, "alarmed": 0, "named": 0, "confident_wrong": 0, "delays_s": []})
+        b["n"] += 1
+        v, at, ft = r["verdict"], r["alarm_time_ms"], r["fault_time_ms"]
+        if r["truth"] == "N":
+            b["alarmed"] += int(v != "N" or r["false_alarms"] > 0)
+        else:
+            ok = v != "N" and (ft is None or (at is not None and at >= ft))
+            b["alarmed"] += int(ok)
+            b["named"] += int(ok and v == r["truth"])
+            if ok and ft is not None:
+                b["delays_s"].append((at - ft) / 1000.0)
+        conf = r["confidence"]
+        b["confident_wrong"] += int(v in LIMB_VERDICTS and v != r["truth"] and conf is not None and conf >= CONFIDENT)
+    for b in out.values():
+        d = np.asarray(b["delays_s"], float)
+        b["delay_median_s"] = float(np.median(d)) if d.size else None
+        b["delay_p95_s"] = float(np.quantile(d, 0.95)) if d.size else None
+    return dict(sorted(out.items(), key=lambda kv: BAND_ORDER.index(kv[0]) if kv[0] in BAND_ORDER else 99))
+
+
+def _fah(x: dict | None) -> str:
+    if not x or x.get("false_alarms_per_hour") is None:
+        return "–"
+    return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h)"
+
+
+def pool_table(res: dict) -> str:
+    """The pool protocol's table (Markdown): per held-out unit x mode x model x kind band, and the choices."""
+    by = res["by"]
+    L = [f"| held out ({by}) | robot | mode | model | kind | trials | alarmed | limb named | confident wrong "
+         "| FA/h: test trials | FA/h: intact hour | delay median / p95 s |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        robot = r.get("robot") or "–"
+        if "error" in r:
+            L.append(f"| {r['holdout']} | {robot} | {r['protocol']} | `{r['model']}` | {r['error']} "
+                     "| | | | | | | |")
+            continue
+        models = [(f"`{r['model']}` (limbwatch)", r)]
+        if "reference" in r:
+            models.append((f"`{r['reference']['model']}` (reference)", r["reference"]))
+        for label, x in models:
+            if "error" in x:
+                L.append(f"| {r['holdout']} | {robot} | {r['protocol']} | {label} | error: {x['error']} | | | | | | | |")
+                continue
+            for band, b in band_measures(x["trials"]).items():
+                intact = band == "intact"
+                dl = "–" if b["delay_median_s"] is None else f"{b['delay_median_s']:.2f} / {b['delay_p95_s']:.2f}"
+                L.append(f"| {r['holdout']} | {robot} | {r['protocol']} | {label} | {band} | {b['n']} "
+                         f"| {b['alarmed']} | {'–' if intact else b['named']} | {b['confident_wrong']} "
+                         f"| {_fah(x) if intact else ''} | {_fah(x.get('hour')) if intact else ''} | {dl} |")
+    L += ["", f"Choices, made without the held-out {by} (out of fold within each other robot):", "",
+          f"| held out ({by}) | chosen on | labelled + zero-shot detector | unlabeled detector | rank rules |",
+          "|---|---|---|---|---|"]
+    for g, c in res.get("choices", {}).items():
+        lab, un = c.get("labelled"), c.get("unlabeled")
+        on = ", ".join((lab or un)["chosen_on"])
+        L.append(f"| {g} | {on} | {'–' if lab is None else '`' + lab['best'] + '`'} "
+                 f"| {'–' if un is None else '`' + un['best'] + '`'} | labelled: {RANK_RULES['labelled']}; "
+                 f"unlabeled: {RANK_RULES['unlabeled']} |")
+    return "\n".join(L)
+
+
 def format_choice(res: dict) -> str:
     L = [f"--model auto: {res['mode']} candidates {', '.join(res['candidates'])}, out of fold "
          f"({res['scheme']}); rank: {res['rank_rule']}"]
@@ -485,6 +764,7 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
     return res["best"], bool(intact_only)
 
 
-__all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "auto_model", "choose_model", "fit_labelled", "fit_unlabeled",
+__all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "auto_model", "band_measures", "choose_model", "fit_labelled", "fit_unlabeled",
+           "judge_hours", "kind_band", "pool_table", "trial_record",
            "format_choice", "format_holdout", "holdout_compare", "holdout_table", "markdown_holdout",
            "stratified_halves", "summarise"]

@@ -33,6 +33,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --holdout: the unlabeled alarm's false-alarm target per hour (default 1)")
     p.add_argument("--folds", type=int, default=3, metavar="K",
                    help="with --holdout: folds of trials within each other gait for the model choice (default 3)")
+    p.add_argument("--diagnoser-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --holdout: set a DiagnoserConfig field by name for every fit (repeatable; e.g. "
+                        "ceiling=false, spans_ticks=5,30, llr_k=none); an unknown key is an error")
+    p.add_argument("--reference", action="store_true",
+                   help="with --holdout: add the reference row on the same splits (1 s window mean and std of "
+                        "every channel: a Ledoit-Wolf Mahalanobis distance unlabeled, a random forest labelled)")
+    p.add_argument("--intact-hours", metavar="HOURS", default=None,
+                   help="with --holdout on a robot pool: a pool of intact trials per robot (same folder names), "
+                        "never used by any choice or fit, judged by every fitted model for false alarms per hour")
+    p.add_argument("--robots", default=None, metavar="R1,R2",
+                   help="with --holdout on a robot pool: only these robots' folders")
+    p.add_argument("--markdown", metavar="OUT", default=None,
+                   help="with --holdout: also write the table by kind (and the choices) as Markdown")
     p.add_argument("--json", metavar="OUT", help="also write the full results as JSON")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
     p.add_argument("--quick", action="store_true", help="small, fast model configs (smoke runs)")
@@ -54,10 +67,22 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("--false-alarms-per-hour must be > 0")
         if args.folds < 2:
             raise InputError("--folds must be >= 2")
+        from limbwatch.diagnose.config import diagnoser_config_with
+        from limbwatch.workflow.protocol import pool_table
+
+        diag = diagnoser_config_with(args.diagnoser_option) if args.diagnoser_option else None
+        robots = [r.strip() for r in args.robots.split(",") if r.strip()] if args.robots else None
         res = holdout_compare(args.data, by=args.holdout, candidates=models, seed=args.seed, quick=args.quick,
                               false_alarms_per_hour=args.false_alarms_per_hour, folds=args.folds,
-                              protocols=[p.strip() for p in args.protocols.split(",") if p.strip()])
+                              protocols=[p.strip() for p in args.protocols.split(",") if p.strip()],
+                              diagnoser=diag, reference=args.reference, intact_hours=args.intact_hours,
+                              robots=robots)
         print(format_holdout(res))
+        if res["pool"] or args.reference:
+            print()
+            print(pool_table(res))
+        if args.markdown:
+            atomic_write_text(Path(args.markdown), pool_table(res) + "\n")
         if args.json:
             atomic_write_text(Path(args.json), json.dumps(res, indent=1, default=float) + "\n")
         return 0
