@@ -1,12 +1,16 @@
 """The robot pool, leave one robot out (issue 28): today's defaults and the reference row on the same splits.
 
-``limbwatch compare POOL --holdout robot --reference --intact-hours HOURS`` in-process, with the
-candidates of ``train --model auto`` and the default Diagnoser (the "before" of issue 27). The pool is
+``limbwatch compare POOL --holdout robot --choice defaults --reference --intact-hours HOURS`` in-process:
+today's defaults (``iforest`` labelled and zero-shot, ``winstats`` unlabeled) and the default Diagnoser (the
+"before" of issue 27), judged per held-out robot, and the reference row on the same splits. The pool is
 ``$LIMBWATCH_BENCH_POOL`` (and its intact hours ``$LIMBWATCH_BENCH_POOL_HOURS``) or
 ``bench-data/pool`` (+ ``bench-data/pool-hours``), built once by :func:`build_pool`: for every robot the
 simulator knows, two seeds of its small preset merged into ``POOL/<robot>/`` (so that every limb x kind has
 two trials and the labelled half has one of each) and its ``intact-hour`` preset (seed 7) into
 ``HOURS/<robot>/``. ``--small``: the table only when the pool is already there.
+``$LIMBWATCH_BENCH_POOL_JSON`` (comma-separated): the results of the same protocol run by the CLI in parts
+(``compare POOL --holdout robot --choice defaults --robots R1,R2 --reference --intact-hours HOURS --json
+PART.json``: with no choice run, a part needs only its robots and those of their layout), merged.
 
     python benchmarks/bench_pool.py --build POOL HOURS [ROBOT ...]   # simulate (once), e.g. minitaur a1
 """
@@ -14,6 +18,7 @@ two trials and the labelled half has one of each) and its ``intact-hour`` preset
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -32,6 +37,9 @@ SEED = 0
 PRESET = {"minitaur": "faults-quick", "a1": "quick", "aliengo": "quick", "b2": "quick"}
 SEEDS = (0, 1)
 HOUR_SEED = 7
+#: Today's defaults, labelled (``train``) and unlabeled (``train --intact-only``): the bench judges them as they
+#: are (``compare --choice defaults``: no choice run, which would cost the shared machine ~10x more).
+CANDIDATES = ("iforest", "winstats")
 
 
 def _simulate(robot: str, preset: str, seed: int, out: Path) -> None:
@@ -93,12 +101,6 @@ def _paths() -> tuple[Path, Path]:
     return pool, hours
 
 
-def _cells(x: dict | None) -> str:
-    if not x or x.get("false_alarms_per_hour") is None:
-        return "–"
-    return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h)"
-
-
 def run(small: bool = False) -> list[Section]:
     from limbwatch.workflow.pool import robots_of
 
@@ -111,15 +113,21 @@ def run(small: bool = False) -> list[Section]:
             return [sec]
         build_pool(pool, hours, list(PRESET))
     from limbwatch.dataset import load_dataset
-    from limbwatch.workflow.defaults import AUTO_CANDIDATES
-    from limbwatch.workflow.protocol import band_measures, holdout_compare
+    from limbwatch.workflow.protocol import (CHOICE_HEADER, POOL_HEADER, choice_rows, defaults_chooser,
+                                             holdout_compare, merge_results, pool_rows)
 
     robots = [p.name for p in robots_of(pool)]
     t0 = time.perf_counter()
-    res = holdout_compare(pool, by="robot", candidates=AUTO_CANDIDATES, seed=SEED, reference=True,
-                          intact_hours=hours if hours.is_dir() else None,
-                          log=lambda m: print("  " + m, file=sys.stderr, flush=True))
-    wall = time.perf_counter() - t0
+    done = [Path(p) for p in (os.environ.get("LIMBWATCH_BENCH_POOL_JSON") or "").split(",") if p]
+    if done:  # the same protocol run by the CLI in parts (--held-out), e.g. two processes on a shared machine
+        res = merge_results([json.loads(p.read_text()) for p in done])
+        walls = [json.loads(p.read_text()).get("wall_s") for p in done]
+        wall = None if None in walls else max(walls)  # the parts ran side by side
+    else:
+        res = holdout_compare(pool, by="robot", candidates=CANDIDATES, seed=SEED, reference=True,
+                              chooser=defaults_chooser, intact_hours=hours if hours.is_dir() else None,
+                              log=lambda m: print("  " + m, file=sys.stderr, flush=True))
+        wall = time.perf_counter() - t0
     n_trials = {r: len(load_dataset(pool / r).labeled()) for r in robots}
     hour_h = {}
     for r in res["rows"]:
@@ -129,8 +137,11 @@ def run(small: bool = False) -> list[Section]:
     sec.notes.append(
         f"Pool: {', '.join(f'{r} ({n_trials[r]} trials)' for r in robots)}; intact hours: "
         + (", ".join(f"{r} {hour_h[r]:.2f} h of intact motion" for r in robots if r in hour_h) or "none")
-        + f". Seed {SEED}; candidates {', '.join(AUTO_CANDIDATES)}; default Diagnoser; one protocol run "
-        f"{wall / 60:.1f} min wall (niced, on a shared machine).")
+        + f". Seed {res['seed']}; models: " + ", ".join(sorted({f"{m} {c[m]['best']} ({c[m]['scheme']})"
+                                                 for c in res["choices"].values() for m in c}))
+        + "; default Diagnoser; the protocol's wall time "
+        + ("not in its JSON (see the run's log)" if wall is None else f"{wall / 60:.1f} min")
+        + " (niced, on a shared machine).")
     sec.notes.append(
         "Per held-out robot R every choice (the detector per mode, ranked out of fold within each other robot; "
         "the Diagnoser's settings are its defaults, its h and the unlabeled alarm level are calibrated by their "
@@ -148,40 +159,14 @@ def run(small: bool = False) -> list[Section]:
         "per hour, on the row's intact test trials and on the robot's intact hour (never used by any choice or fit). "
         "delay: mid-run faults, onset to alarm. Weak motors in bands of the simulator's weak_limited_s (the Minitaur "
         "does not record it).")
-    head = ["held out", "mode", "model", "kind", "trials", "alarmed", "limb named", "confident wrong",
-            "FA/h test trials", "FA/h intact hour", "delay median / p95 s"]
-    body = []
-    for r in res["rows"]:
-        if "error" in r:
-            body.append([r["holdout"], r["protocol"], r["model"], r["error"], "", "", "", "", "", "", ""])
-            continue
-        models = [(f"{r['model']} (limbwatch)", r)]
-        if "reference" in r:
-            models.append((f"{r['reference'].get('model', 'reference')} (reference)", r["reference"]))
-        for label, x in models:
-            if "error" in x:
-                body.append([r["holdout"], r["protocol"], label, "error: " + x["error"], "", "", "", "", "", "", ""])
-                continue
-            for band, b in band_measures(x["trials"]).items():
-                intact = band == "intact"
-                dl = "–" if b["delay_median_s"] is None else f"{b['delay_median_s']:.2f} / {b['delay_p95_s']:.2f}"
-                body.append([r["holdout"], r["protocol"], label, band, str(b["n"]), str(b["alarmed"]),
-                             "–" if intact else str(b["named"]), str(b["confident_wrong"]),
-                             _cells(x) if intact else "", _cells(x.get("hour")) if intact else "", dl])
-    sec.table("Per held-out robot x mode x fault kind (limbwatch's defaults, then the reference row)", head, body)
-    ch = []
-    for g, c in res["choices"].items():
-        lab, un = c.get("labelled"), c.get("unlabeled")
-        ch.append([g, ", ".join((lab or un)["chosen_on"]), lab["best"] if lab else "–", un["best"] if un else "–",
-                   "; ".join(f"{t['model']} {t.get('key') or t.get('error')}" for t in (lab or {}).get("table", [])),
-                   "; ".join(f"{t['model']} {t.get('key') or t.get('error')}" for t in (un or {}).get("table", []))])
+    sec.table("Per held-out robot x mode x fault kind (limbwatch's defaults, then the reference row)", POOL_HEADER,
+              pool_rows(res))
     sec.table("The choices the other robots made (out of fold within each; rank keys: labelled (-verdicts right, "
               "false alarms, missed mid-run, median delay s), unlabeled (-intact/lost right, false alarms, -limbs "
-              "named, median delay s))",
-              ["held out", "chosen on", "labelled + zero-shot detector", "unlabeled detector",
-               "labelled keys", "unlabeled keys"], ch)
-    sec.add("one protocol run (leave one robot out, reference row, intact hours)", round(wall, 1), "s",
-            note=f"{len(robots)} robots")
+              "named, median delay s))", CHOICE_HEADER, choice_rows(res))
+    if wall is not None:
+        sec.add("one protocol run (leave one robot out, reference row, intact hours)", round(wall, 1), "s",
+                note=f"{len(robots)} robots")
     return [sec]
 
 

@@ -176,3 +176,39 @@ def test_diagnoser_options_set_fields_by_name():
 def test_cli_refuses_an_unknown_diagnoser_option(pools, capsys):
     assert main(["compare", str(pools[0]), "--holdout", "robot", "--diagnoser-option", "nope=1"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_a_run_split_by_held_out_gives_the_whole_runs_rows(pools, results):
+    part = _run(pools[0], held_out=["beta"])
+    whole, _ = results
+    assert [r["holdout"] for r in part["rows"]] == ["beta"] * 3
+    assert part["rows"] == [r for r in whole["rows"] if r["holdout"] == "beta"]
+    assert part["choices"]["beta"] == whole["choices"]["beta"]
+    alpha = {**whole, "rows": [r for r in whole["rows"] if r["holdout"] == "alpha"],
+             "choices": {"alpha": whole["choices"]["alpha"]}, "held_out": ["alpha"]}
+    merged = protocol.merge_results([alpha, part])
+    assert merged["rows"] == whole["rows"] and merged["choices"] == whole["choices"]
+    with pytest.raises(InputError, match="gamma"):
+        _run(pools[0], held_out=["gamma"])
+
+
+def test_holdout_controller_judges_each_robot_with_the_controller(pools, tmp_path):
+    pool = tmp_path / "pool"
+    shutil.copytree(pools[0], pool)
+    man = pool / "beta" / "manifest.csv"
+    with open(man, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["controller"] = "cpg"
+    with open(man, "w", newline="") as f:
+        w = csv.DictWriter(f, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    res = protocol.holdout_compare(pool, by="controller", candidates=CANDIDATES, quick=True, diagnoser=FAST,
+                                   folds=2, protocols=("unlabeled", "zero-shot"), log=lambda m: None)
+    assert [(r["holdout"], r["robot"], r["protocol"]) for r in res["rows"]] == [
+        ("closed", "alpha", "unlabeled"), ("closed", "alpha", "zero-shot"),
+        ("cpg", "beta", "unlabeled"), ("cpg", "beta", "zero-shot")]
+    assert res["choices"]["cpg"]["unlabeled"]["chosen_on"] == ["alpha/closed"]
+    zs = res["rows"][3]
+    assert {n.split("/")[0] for n in zs["fitted_on"]} == {"alpha"}  # another controller, the same layout

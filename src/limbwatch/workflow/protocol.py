@@ -317,6 +317,15 @@ def choose_model(feats: dict[TrialInfo, TrialFeatures], candidates: Sequence[str
             "rank_rule": RANK_RULES[mode], "table": table}
 
 
+def defaults_chooser(feats: dict, candidates: Sequence[str] = (), *, mode: str = "labelled", **_kw) -> dict:
+    """No choice: today's default of each mode (``train``: :data:`DEFAULT_MODEL`; ``train --intact-only``:
+    :data:`DEFAULT_INTACT_ONLY_MODEL`), as :func:`choose_model` reports a choice (``compare --choice defaults``:
+    the defaults judged by the protocol without the cost of choosing; they were chosen long ago, on the Minitaur)."""
+    best = DEFAULT_MODEL if mode == "labelled" else DEFAULT_INTACT_ONLY_MODEL
+    return {"best": best, "mode": mode, "scheme": "no choice (today's default)", "candidates": [best],
+            "rank_rule": "none: today's default", "table": [{"model": best}]}
+
+
 RANK_RULES = {
     "labelled": "most trial verdicts right, fewest false alarms, fewest missed mid-run losses, smallest median delay",
     "unlabeled": "most intact/lost decisions right, fewest false alarms, most limbs named right, smallest median delay",
@@ -463,16 +472,17 @@ def _hour_false_alarms(det, diag, f: TrialFeatures) -> tuple[int, int]:
     return sum(1 for k in alarms if st[k] == n_idx), int(intact.sum())
 
 
-def judge_hours(hours, units: dict, log: Callable[[str], None] = _log) -> dict:
+def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None] = _log) -> dict:
     """False alarms per hour of every fitted model on the intact hours (never seen by any choice or fit).
 
     ``hours``: a robot pool of intact trials (one subfolder per robot, as the pool's); ``units``: per robot,
     a list of (row, fitted) with ``fitted`` {"model": (detector, Diagnoser), "reference": ...}. Each hour trial
-    is loaded once and judged by every model of its robot. Adds ``hour`` to each row (and its reference)."""
+    is loaded once and judged by every model of its robot whose row holds out the trial's ``by`` group (its
+    robot; with ``by="controller"``, its controller). Adds ``hour`` to each row (and its reference)."""
     from limbwatch.detect.features import trial_features
     from limbwatch.workflow.pool import load_pool
 
-    ds = load_pool(hours, robots=sorted(r for r in units if (Path(hours) / r).is_dir()))
+    ds = load_pool(hours, robots=sorted(r for r in units if (Path(hours) / r / "manifest.csv").is_file()))
     acc: dict[int, list] = {}
     for info in sorted(ds.infos, key=lambda i: i.name):
         if info.condition is None or not info.condition.is_intact:
@@ -481,6 +491,8 @@ def judge_hours(hours, units: dict, log: Callable[[str], None] = _log) -> dict:
         f = trial_features(ds.load(info), info)
         ds._memo.clear()
         for row, fitted in units.get(robot, []):
+            if group_of(info, by) != row["holdout"]:
+                continue
             for key, target in (("model", row), ("reference", row.get("reference"))):
                 if key not in fitted or target is None:
                     continue
@@ -506,7 +518,7 @@ def judge_hours(hours, units: dict, log: Callable[[str], None] = _log) -> dict:
 def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUTO_CANDIDATES, seed: int = 0,
                     quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
                     diagnoser=None, chooser: Callable = None, folds: int = 3, reference: bool = False,
-                    intact_hours=None, robots: Sequence[str] | None = None,
+                    intact_hours=None, robots: Sequence[str] | None = None, held_out: Sequence[str] | None = None,
                     log: Callable[[str], None] = _log) -> dict:
     """Leave one group out (see the module doc). JSON-able; deterministic for a seed.
 
@@ -520,7 +532,9 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
     default settings when None); ``chooser``: the model choice (default :func:`choose_model`);
     ``reference``: add the reference row (:mod:`limbwatch.workflow.reference`) on the same splits;
     ``intact_hours``: a pool of intact trials per robot (same subfolder names), judged by every fitted model
-    for false alarms per hour (:func:`judge_hours`); ``robots``: only these robots of a pool."""
+    for false alarms per hour (:func:`judge_hours`); ``robots``: only these robots of a pool; ``held_out``:
+    hold out only these groups (the others still serve the choices and zero-shot fits: a run split in parts
+    gives the rows of one whole run)."""
     from limbwatch.workflow.pool import layout
 
     chooser = chooser or choose_model
@@ -537,7 +551,13 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
     rows = []
     hour_units: dict[str, list] = defaultdict(list)
     choices = {}
+    if held_out:
+        unknown = sorted(set(held_out) - set(gaits))
+        if unknown:
+            raise InputError(f"--held-out {unknown}: not a {by} of the data (it has {', '.join(gaits)})", path=data)
     for g in gaits:
+        if held_out and g not in held_out:
+            continue
         members = [i for i in labeled if group_of(i, by) == g]
         others = [i for i in labeled if group_of(i, by) != g]
         of = {i: feats[i] for i in others}
@@ -575,10 +595,10 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
     if intact_hours is not None:
         if not pooled:
             raise InputError("--intact-hours needs a robot pool as DATA", path=data)
-        judge_hours(intact_hours, hour_units, log=log)
+        judge_hours(intact_hours, hour_units, by=by, log=log)
     return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick, "folds": folds,
             "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
-            "pool": pooled, "diagnoser": None if diagnoser is None else diagnoser.to_dict(),
+            "wall_s": time.perf_counter() - t0, "held_out": list(held_out) if held_out else list(gaits), "pool": pooled, "diagnoser": None if diagnoser is None else diagnoser.to_dict(),
             "intact_hours": None if intact_hours is None else str(intact_hours),
             "choices": choices, "rows": rows}
 
@@ -687,41 +707,78 @@ def _fah(x: dict | None) -> str:
     return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h)"
 
 
-def pool_table(res: dict) -> str:
-    """The pool protocol's table (Markdown): per held-out unit x mode x model x kind band, and the choices."""
-    by = res["by"]
-    L = [f"| held out ({by}) | robot | mode | model | kind | trials | alarmed | limb named | confident wrong "
-         "| FA/h: test trials | FA/h: intact hour | delay median / p95 s |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+POOL_HEADER = ["held out", "robot", "mode", "model", "kind", "trials", "alarmed", "limb named", "confident wrong",
+               "FA/h: test trials", "FA/h: intact hour", "delay median / p95 s"]
+
+
+def pool_rows(res: dict) -> list[list[str]]:
+    """The cells of the pool protocol's table (:data:`POOL_HEADER`): per held-out unit x mode x model
+    (limbwatch, then the reference) x kind band (:func:`band_measures`)."""
+    out = []
     for r in res["rows"]:
-        robot = r.get("robot") or "–"
+        head = [r["holdout"], r.get("robot") or r["holdout"], r["protocol"]]
         if "error" in r:
-            L.append(f"| {r['holdout']} | {robot} | {r['protocol']} | `{r['model']}` | {r['error']} "
-                     "| | | | | | | |")
+            out.append(head + [r["model"], r["error"]] + [""] * 7)
             continue
-        models = [(f"`{r['model']}` (limbwatch)", r)]
+        models = [(f"{r['model']} (limbwatch)", r)]
         if "reference" in r:
-            models.append((f"`{r['reference']['model']}` (reference)", r["reference"]))
+            models.append((f"{r['reference'].get('model', 'reference')} (reference)", r["reference"]))
         for label, x in models:
             if "error" in x:
-                L.append(f"| {r['holdout']} | {robot} | {r['protocol']} | {label} | error: {x['error']} | | | | | | | |")
+                out.append(head + [label, "error: " + x["error"]] + [""] * 7)
                 continue
             for band, b in band_measures(x["trials"]).items():
                 intact = band == "intact"
                 dl = "–" if b["delay_median_s"] is None else f"{b['delay_median_s']:.2f} / {b['delay_p95_s']:.2f}"
-                L.append(f"| {r['holdout']} | {robot} | {r['protocol']} | {label} | {band} | {b['n']} "
-                         f"| {b['alarmed']} | {'–' if intact else b['named']} | {b['confident_wrong']} "
-                         f"| {_fah(x) if intact else ''} | {_fah(x.get('hour')) if intact else ''} | {dl} |")
-    L += ["", f"Choices, made without the held-out {by} (out of fold within each other robot):", "",
-          f"| held out ({by}) | chosen on | labelled + zero-shot detector | unlabeled detector | rank rules |",
-          "|---|---|---|---|---|"]
+                out.append(head + [label, band, str(b["n"]), str(b["alarmed"]), "–" if intact else str(b["named"]),
+                                   str(b["confident_wrong"]), _fah(x) if intact else "",
+                                   _fah(x.get("hour")) if intact else "", dl])
+    return out
+
+
+CHOICE_HEADER = ["held out", "chosen on", "labelled + zero-shot detector", "unlabeled detector",
+                 "labelled rank keys", "unlabeled rank keys"]
+
+
+def choice_rows(res: dict) -> list[list[str]]:
+    """Per held-out group, the choices the others made: where, which detector per mode, every candidate's key."""
+    def keys(c):
+        return "; ".join(f"{t['model']} {t.get('key') or t.get('error')}" for t in (c or {}).get("table", []))
+
+    out = []
     for g, c in res.get("choices", {}).items():
         lab, un = c.get("labelled"), c.get("unlabeled")
-        on = ", ".join((lab or un)["chosen_on"])
-        L.append(f"| {g} | {on} | {'–' if lab is None else '`' + lab['best'] + '`'} "
-                 f"| {'–' if un is None else '`' + un['best'] + '`'} | labelled: {RANK_RULES['labelled']}; "
-                 f"unlabeled: {RANK_RULES['unlabeled']} |")
-    return "\n".join(L)
+        out.append([g, ", ".join((lab or un)["chosen_on"]), lab["best"] if lab else "–", un["best"] if un else "–",
+                    keys(lab), keys(un)])
+    return out
+
+
+def pool_table(res: dict) -> str:
+    """The pool protocol's table and the choices, as Markdown."""
+    def md(header, rows):
+        return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + [
+            "| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
+
+    return "\n".join(md(POOL_HEADER, pool_rows(res)) + [
+        "", f"Choices, made without the held-out {res['by']} (out of fold within each other robot; rank keys: "
+            f"labelled ({RANK_RULES['labelled']}), unlabeled ({RANK_RULES['unlabeled']})):", ""]
+        + md(CHOICE_HEADER, choice_rows(res)))
+
+
+def merge_results(parts: Sequence[dict]) -> dict:
+    """Runs of one protocol split by ``held_out`` (same data, seed and settings) as one result."""
+    if not parts:
+        raise ValueError("no result to merge")
+    first = parts[0]
+    for p in parts[1:]:
+        for k in ("data", "by", "seed", "quick", "folds", "candidates", "diagnoser", "intact_hours"):
+            if p.get(k) != first.get(k):
+                raise ValueError(f"the parts differ in {k!r}: {first.get(k)!r} and {p.get(k)!r}")
+    out = dict(first)
+    out["rows"] = [r for p in parts for r in p["rows"]]
+    out["choices"] = {g: c for p in parts for g, c in p.get("choices", {}).items()}
+    out["held_out"] = [g for p in parts for g in p.get("held_out", [])]
+    return out
 
 
 def format_choice(res: dict) -> str:
@@ -765,6 +822,6 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
 
 
 __all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "auto_model", "band_measures", "choose_model", "fit_labelled", "fit_unlabeled",
-           "judge_hours", "kind_band", "pool_table", "trial_record",
+           "choice_rows", "defaults_chooser", "judge_hours", "kind_band", "merge_results", "pool_rows", "pool_table", "trial_record",
            "format_choice", "format_holdout", "holdout_compare", "holdout_table", "markdown_holdout",
            "stratified_halves", "summarise"]

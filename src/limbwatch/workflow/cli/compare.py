@@ -44,6 +44,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "never used by any choice or fit, judged by every fitted model for false alarms per hour")
     p.add_argument("--robots", default=None, metavar="R1,R2",
                    help="with --holdout on a robot pool: only these robots' folders")
+    p.add_argument("--choice", choices=("auto", "defaults"), default="auto",
+                   help="with --holdout: auto (the model of each mode chosen out of fold among --models without the "
+                        "held-out group; default) or defaults (no choice: today's defaults, iforest labelled and "
+                        "winstats unlabeled, judged by the same protocol)")
+    p.add_argument("--held-out", default=None, metavar="G1,G2",
+                   help="with --holdout: hold out only these groups (the others still serve the choices; a run "
+                        "split in parts, e.g. on two machines, gives the rows of the whole run)")
     p.add_argument("--markdown", metavar="OUT", default=None,
                    help="with --holdout: also write the table by kind (and the choices) as Markdown")
     p.add_argument("--json", metavar="OUT", help="also write the full results as JSON")
@@ -68,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.folds < 2:
             raise InputError("--folds must be >= 2")
         from limbwatch.diagnose.config import diagnoser_config_with
-        from limbwatch.workflow.protocol import pool_table
+        from limbwatch.workflow.protocol import defaults_chooser, pool_table
 
         diag = diagnoser_config_with(args.diagnoser_option) if args.diagnoser_option else None
         robots = [r.strip() for r in args.robots.split(",") if r.strip()] if args.robots else None
@@ -76,7 +83,9 @@ def _run(args: argparse.Namespace) -> int:
                               false_alarms_per_hour=args.false_alarms_per_hour, folds=args.folds,
                               protocols=[p.strip() for p in args.protocols.split(",") if p.strip()],
                               diagnoser=diag, reference=args.reference, intact_hours=args.intact_hours,
-                              robots=robots)
+                              robots=robots, chooser=defaults_chooser if args.choice == "defaults" else None,
+                              held_out=[g.strip() for g in args.held_out.split(",") if g.strip()] if args.held_out
+                              else None)
         print(format_holdout(res))
         if res["pool"] or args.reference:
             print()
