@@ -113,16 +113,16 @@ def run(small: bool = False) -> list[Section]:
             return [sec]
         build_pool(pool, hours, list(PRESET))
     from limbwatch.dataset import load_dataset
-    from limbwatch.workflow.protocol import (CHOICE_HEADER, POOL_HEADER, choice_rows, defaults_chooser,
-                                             holdout_compare, merge_results, pool_rows)
+    from limbwatch.workflow.protocol import (CHOICE_HEADER, POOL_HEADER, SHORTFALL_HEADER, choice_rows,
+                                             defaults_chooser, holdout_compare, merge_results, pool_rows,
+                                             shortfalls)
 
     robots = [p.name for p in robots_of(pool)]
     t0 = time.perf_counter()
     done = [Path(p) for p in (os.environ.get("LIMBWATCH_BENCH_POOL_JSON") or "").split(",") if p]
     if done:  # the same protocol run by the CLI in parts (--held-out), e.g. two processes on a shared machine
         res = merge_results([json.loads(p.read_text()) for p in done])
-        walls = [json.loads(p.read_text()).get("wall_s") for p in done]
-        wall = None if None in walls else max(walls)  # the parts ran side by side
+        wall = None  # timed by the CLI's runs, not in their (deterministic) JSON
     else:
         res = holdout_compare(pool, by="robot", candidates=CANDIDATES, seed=SEED, reference=True,
                               chooser=defaults_chooser, intact_hours=hours if hours.is_dir() else None,
@@ -140,12 +140,13 @@ def run(small: bool = False) -> list[Section]:
         + f". Seed {res['seed']}; models: " + ", ".join(sorted({f"{m} {c[m]['best']} ({c[m]['scheme']})"
                                                  for c in res["choices"].values() for m in c}))
         + "; default Diagnoser; the protocol's wall time "
-        + ("not in its JSON (see the run's log)" if wall is None else f"{wall / 60:.1f} min")
+        + ((os.environ.get("LIMBWATCH_BENCH_POOL_WALL") or "not recorded") if wall is None else f"{wall / 60:.1f} min")
         + " (niced, on a shared machine).")
     sec.notes.append(
-        "Per held-out robot R every choice (the detector per mode, ranked out of fold within each other robot; "
-        "the Diagnoser's settings are its defaults, its h and the unlabeled alarm level are calibrated by their "
-        "rules on the fitting trials) is made without R. Modes on R: labelled (fitted on half of each condition "
+        "No setting reads the held-out robot R: here the detectors are today's defaults (fixed before this pool "
+        "existed, on the Minitaur; `--choice defaults`: no choice is run, which would rank candidates out of fold "
+        "within each other robot), the Diagnoser's settings its defaults, and its h and the unlabeled alarm "
+        "level are calibrated by their rules on the fitting trials of each mode. Modes on R: labelled (fitted on half of each condition "
         "x kind of R, tested on the rest), unlabeled (half of R's intact trials), zero-shot (the other robots of "
         "R's channel layout only; n/a when none has it). Reference row on the same splits: 1 s windows (hop "
         "0.25 s) of every channel's mean and std; unlabeled a Ledoit-Wolf Mahalanobis distance fitted on intact "
@@ -161,6 +162,9 @@ def run(small: bool = False) -> list[Section]:
         "does not record it).")
     sec.table("Per held-out robot x mode x fault kind (limbwatch's defaults, then the reference row)", POOL_HEADER,
               pool_rows(res))
+    sec.table("Where limbwatch's defaults are below the reference row (same robot, mode, kind; intact: more "
+              "trials alarmed; a fault: fewer alarmed or named, or more confident wrong)", SHORTFALL_HEADER,
+              shortfalls(res))
     sec.table("The choices the other robots made (out of fold within each; rank keys: labelled (-verdicts right, "
               "false alarms, missed mid-run, median delay s), unlabeled (-intact/lost right, false alarms, -limbs "
               "named, median delay s))", CHOICE_HEADER, choice_rows(res))

@@ -39,6 +39,8 @@ def pools(tmp_path_factory):
     clean = base / "clean"
     _robot(clean / "alpha", 40)
     _robot(clean / "beta", 41)
+    write_synthetic_dataset(base / "hours" / "alpha", seed=50, trials_per_condition={Condition.N: 2},
+                            duration_s=6.0)  # an "intact hour" of alpha only (none of beta)
     bad = base / "poisoned"
     shutil.copytree(clean, bad)
     man = bad / "beta" / "manifest.csv"
@@ -59,7 +61,7 @@ def pools(tmp_path_factory):
 def _run(pool, **kw):
     return protocol.holdout_compare(pool, by="robot", candidates=CANDIDATES, quick=True, diagnoser=FAST, folds=2,
                                     protocols=("labelled", "unlabeled", "zero-shot"), reference=True,
-                                    log=lambda m: None, **kw)
+                                    intact_hours=pool.parent / "hours", log=lambda m: None, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +77,16 @@ def test_a_pool_is_folders_of_robot_datasets(pools):
     assert {i.meta["controller"] for i in ds.infos} == {"closed"}
     assert all(i.name.startswith(i.meta["robot"] + "/") for i in ds.infos)
     assert len({i.name for i in ds.infos}) == len(ds.infos)
+
+
+def test_intact_hours_are_judged_by_every_model_of_their_robot(results):
+    res, _ = results
+    for r in res["rows"]:
+        if r["holdout"] == "alpha":  # judged: the hour's 2 intact trials, by limbwatch's model and the reference
+            assert r["hour"]["trials"] == 2 and r["reference"]["hour"]["trials"] == 2
+            assert r["hour"]["intact_motion_hours"] > 0
+        else:  # beta has no intact hour: said, not invented
+            assert "hour" not in r and "hour" not in r["reference"]
 
 
 def test_modes_fit_on_the_trials_they_claim(results):

@@ -482,7 +482,11 @@ def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None
     from limbwatch.detect.features import trial_features
     from limbwatch.workflow.pool import load_pool
 
-    ds = load_pool(hours, robots=sorted(r for r in units if (Path(hours) / r / "manifest.csv").is_file()))
+    have = sorted(r for r in units if (Path(hours) / r / "manifest.csv").is_file())
+    if not have:  # no intact hour for these robots: their rows say so ("–"), the run is not lost
+        log(f"holdout: no intact hours in {hours} for {', '.join(sorted(units))}")
+        return units
+    ds = load_pool(hours, robots=have)
     acc: dict[int, list] = {}
     for info in sorted(ds.infos, key=lambda i: i.name):
         if info.condition is None or not info.condition.is_intact:
@@ -598,7 +602,7 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
         judge_hours(intact_hours, hour_units, by=by, log=log)
     return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick, "folds": folds,
             "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
-            "wall_s": time.perf_counter() - t0, "held_out": list(held_out) if held_out else list(gaits), "pool": pooled, "diagnoser": None if diagnoser is None else diagnoser.to_dict(),
+            "held_out": list(held_out) if held_out else list(gaits), "pool": pooled, "diagnoser": None if diagnoser is None else diagnoser.to_dict(),
             "intact_hours": None if intact_hours is None else str(intact_hours),
             "choices": choices, "rows": rows}
 
@@ -743,13 +747,40 @@ CHOICE_HEADER = ["held out", "chosen on", "labelled + zero-shot detector", "unla
 def choice_rows(res: dict) -> list[list[str]]:
     """Per held-out group, the choices the others made: where, which detector per mode, every candidate's key."""
     def keys(c):
-        return "; ".join(f"{t['model']} {t.get('key') or t.get('error')}" for t in (c or {}).get("table", []))
+        return "; ".join(f"{t['model']} {t.get('key') or t.get('error') or '–'}" for t in (c or {}).get("table", []))
 
     out = []
     for g, c in res.get("choices", {}).items():
         lab, un = c.get("labelled"), c.get("unlabeled")
-        out.append([g, ", ".join((lab or un)["chosen_on"]), lab["best"] if lab else "–", un["best"] if un else "–",
-                    keys(lab), keys(un)])
+        any_ = lab or un
+        on = any_["scheme"] if any_["scheme"].startswith("no choice") else ", ".join(any_["chosen_on"])
+        out.append([g, on, lab["best"] if lab else "–", un["best"] if un else "–", keys(lab), keys(un)])
+    return out
+
+
+SHORTFALL_HEADER = ["held out", "robot", "mode", "kind", "trials", "alarmed: limbwatch / reference",
+                    "limb named: limbwatch / reference", "confident wrong: limbwatch / reference"]
+
+
+def shortfalls(res: dict) -> list[list[str]]:
+    """Where limbwatch is below its reference row (same robot, mode and kind band): fewer alarmed, fewer limbs
+    named or more confident wrong on a fault band; more intact trials alarmed on the intact band."""
+    out = []
+    for r in res["rows"]:
+        ref = r.get("reference")
+        if "error" in r or not ref or "error" in ref:
+            continue
+        a, b = band_measures(r["trials"]), band_measures(ref["trials"])
+        for band in a:
+            x, y = a[band], b.get(band)
+            if y is None:
+                continue
+            worse = (x["alarmed"] > y["alarmed"] if band == "intact" else
+                     x["alarmed"] < y["alarmed"] or x["named"] < y["named"]) or x["confident_wrong"] > y["confident_wrong"]
+            if worse:
+                out.append([r["holdout"], r.get("robot") or r["holdout"], r["protocol"], band, str(x["n"]),
+                            f"{x['alarmed']} / {y['alarmed']}", "–" if band == "intact" else f"{x['named']} / {y['named']}",
+                            f"{x['confident_wrong']} / {y['confident_wrong']}"])
     return out
 
 
@@ -760,6 +791,7 @@ def pool_table(res: dict) -> str:
             "| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
 
     return "\n".join(md(POOL_HEADER, pool_rows(res)) + [
+        "", "Where limbwatch is below the reference row:", ""] + md(SHORTFALL_HEADER, shortfalls(res)) + [
         "", f"Choices, made without the held-out {res['by']} (out of fold within each other robot; rank keys: "
             f"labelled ({RANK_RULES['labelled']}), unlabeled ({RANK_RULES['unlabeled']})):", ""]
         + md(CHOICE_HEADER, choice_rows(res)))
@@ -822,6 +854,6 @@ def auto_model(data, *, seed: int = 0, intact_only: bool | None = None, false_al
 
 
 __all__ = ["AUTO_CANDIDATES", "PROTOCOLS", "auto_model", "band_measures", "choose_model", "fit_labelled", "fit_unlabeled",
-           "choice_rows", "defaults_chooser", "judge_hours", "kind_band", "merge_results", "pool_rows", "pool_table", "trial_record",
+           "SHORTFALL_HEADER", "choice_rows", "defaults_chooser", "shortfalls", "judge_hours", "kind_band", "merge_results", "pool_rows", "pool_table", "trial_record",
            "format_choice", "format_holdout", "holdout_compare", "holdout_table", "markdown_holdout",
            "stratified_halves", "summarise"]
