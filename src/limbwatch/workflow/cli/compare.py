@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from limbwatch.errors import InputError
+from limbwatch.fsutil import atomic_write_text
 from limbwatch.workflow.cli.common import add_json, set_result
 from limbwatch.workflow.defaults import AUTO_CANDIDATES, CANDIDATES
 
@@ -31,6 +33,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --holdout: the unlabeled alarm's false-alarm target per hour (default 1)")
     p.add_argument("--folds", type=int, default=3, metavar="K",
                    help="with --holdout: folds of trials within each other gait for the model choice (default 3)")
+    p.add_argument("--diagnoser-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --holdout: set a DiagnoserConfig field by name for every fit (repeatable; e.g. "
+                        "ceiling=false, spans_ticks=5,30, llr_k=none); an unknown key is an error")
+    p.add_argument("--reference", action="store_true",
+                   help="with --holdout: add the reference row on the same splits (1 s window mean and std of "
+                        "every channel: a Ledoit-Wolf Mahalanobis distance unlabeled, a random forest labelled)")
+    p.add_argument("--intact-hours", metavar="HOURS", default=None,
+                   help="with --holdout on a robot pool: a pool of intact trials per robot (same folder names), "
+                        "never used by any choice or fit, judged by every fitted model for false alarms per hour")
+    p.add_argument("--robots", default=None, metavar="R1,R2",
+                   help="with --holdout on a robot pool: only these robots' folders")
+    p.add_argument("--choice", choices=("auto", "defaults"), default="auto",
+                   help="with --holdout: auto (the model of each mode chosen out of fold among --models without the "
+                        "held-out group; default) or defaults (no choice: today's defaults, iforest labelled and "
+                        "winstats unlabeled, judged by the same protocol)")
+    p.add_argument("--held-out", default=None, metavar="G1,G2",
+                   help="with --holdout: hold out only these groups (the others still serve the choices; a run "
+                        "split in parts, e.g. on two machines, gives the rows of the whole run)")
+    p.add_argument("--markdown", metavar="OUT", default=None,
+                   help="with --holdout: also write the table by kind (and the choices) as Markdown")
     add_json(p, "the full results")
     p.add_argument("--seed", type=int, default=0, help="seed of the split and of training (default 0)")
     p.add_argument("--quick", action="store_true", help="small, fast model configs (smoke runs)")
@@ -52,10 +74,24 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("--false-alarms-per-hour must be > 0")
         if args.folds < 2:
             raise InputError("--folds must be >= 2")
+        from limbwatch.diagnose.config import diagnoser_config_with
+        from limbwatch.workflow.protocol import defaults_chooser, pool_table
+
+        diag = diagnoser_config_with(args.diagnoser_option) if args.diagnoser_option else None
+        robots = [r.strip() for r in args.robots.split(",") if r.strip()] if args.robots else None
         res = holdout_compare(args.data, by=args.holdout, candidates=models, seed=args.seed, quick=args.quick,
                               false_alarms_per_hour=args.false_alarms_per_hour, folds=args.folds,
-                              protocols=[p.strip() for p in args.protocols.split(",") if p.strip()])
+                              protocols=[p.strip() for p in args.protocols.split(",") if p.strip()],
+                              diagnoser=diag, reference=args.reference, intact_hours=args.intact_hours,
+                              robots=robots, chooser=defaults_chooser if args.choice == "defaults" else None,
+                              held_out=[g.strip() for g in args.held_out.split(",") if g.strip()] if args.held_out
+                              else None)
         print(format_holdout(res))
+        if res["pool"] or args.reference:
+            print()
+            print(pool_table(res))
+        if args.markdown:
+            atomic_write_text(Path(args.markdown), pool_table(res) + "\n")
         set_result(args, res)
         return 0
     models = [m.strip() for m in (args.models or ",".join(CANDIDATES)).split(",") if m.strip()]
