@@ -80,8 +80,12 @@ def test_json_takes_an_optional_file(name, tmp_path):
 
 @pytest.mark.parametrize("name", SUBCOMMANDS)
 def test_missing_inputs_are_an_error_on_stderr_without_traceback(name, tmp_path, capsys):
-    code = main(_missing_args(name, tmp_path))
+    argv = _missing_args(name, tmp_path)
+    code = main(argv)
     cap = capsys.readouterr()
+    if code == 0 and not any(str(tmp_path) in a for a in argv):  # a command that needs no input (layout)
+        assert cap.out and "error" not in cap.err and not any(tmp_path.iterdir()), (name, cap.err)
+        return
     assert code in (1, 2, 3, 4), (name, code)
     assert "limbwatch: error: " in cap.err, (name, cap.err)
     assert "Traceback" not in cap.err + cap.out and "error" not in cap.out, (name, cap.out)

@@ -85,7 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "browser (open it as FILE.html?ws=ws://127.0.0.1:8765).",
     )
     lay.add_argument("--viewer", action="store_true", help="print the HTML viewer page instead of the layout")
-    lay.set_defaults(func=_run_layout)
+    lay.set_defaults(func=_run_layout, log_options=False)  # it reads no log
 
 
 def _run_layout(args: argparse.Namespace) -> int:
