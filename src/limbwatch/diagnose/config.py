@@ -87,6 +87,18 @@ class DiagnoserConfig:
     # the limb the ceiling names replaces one locked in by the learned isolation (the per-sample detectors, which on
     # the A1 name the weak leg's diagonal partner), never one named by rules 8-9 or told by the controller
     ceiling_over_learned: bool = True
+    # The arbiter (issue 27, docs/diagnosis.md "The evidence arbiter"): "rules" (the rules 1-10 above, their call
+    # order the precedence) or "evidence" (every source gives per-limb evidence, :mod:`.arbiter` weighs them out of
+    # fold into one calibrated posterior; without fault labels it falls back to "rules")
+    arbiter: str = "rules"
+    evidence_sources: tuple[str, ...] = ("learned", "window", "loss_signature", "joint_signature", "ceiling")
+    arbiter_l2: float = 1.0
+    arbiter_folds: int = 4
+    arbiter_name_above: float = 0.5
+    arbiter_confirm_s: float = 0.25
+    arbiter_release_s: float = 1.0
+    arbiter_h_margin: float = 1.5
+    arbiter_h_min_nat_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):
@@ -97,6 +109,11 @@ class DiagnoserConfig:
             raise ValueError("spans, presence_window_ticks and confirm_ticks must be >= 1")
         if not 0 <= self.min_present_share <= 1 or not 0 <= self.unknown_below <= 1:
             raise ValueError("min_present_share and unknown_below must be in [0, 1]")
+        if self.arbiter not in ("rules", "evidence"):
+            raise ValueError("arbiter must be 'rules' or 'evidence'")
+        bad = set(self.evidence_sources) - {"learned", "window", "loss_signature", "joint_signature", "ceiling"}
+        if bad:
+            raise ValueError(f"unknown evidence source(s) {sorted(bad)}")
         if self.use_limbs is not None:
             for n in self.use_limbs:
                 Limb.parse(n)

@@ -126,6 +126,14 @@ class Diagnoser:
     #: The motion gate of a stream (the NumPy reference swaps in its own).
     gate_class: type[MotionGate] = MotionGate
 
+    def __new__(cls, detector: Detector = None, config: DiagnoserConfig | None = None):
+        # ``arbiter="evidence"`` selects the evidence arbiter wherever a Diagnoser is made (train, compare, load)
+        if cls is Diagnoser and config is not None and config.arbiter == "evidence":
+            from limbwatch.diagnose.evidence_diagnoser import EvidenceDiagnoser
+
+            return super().__new__(EvidenceDiagnoser)
+        return super().__new__(cls)
+
     def __init__(self, detector: Detector, config: DiagnoserConfig | None = None):
         self.detector = detector
         self.config = config if config is not None else DiagnoserConfig()
@@ -263,7 +271,13 @@ class Diagnoser:
         report["joint_signature"] = jsig.report() if jsig is not None else None
         ceil = self._fit_ceiling(runs, norm.active_) if cfg.ceiling else None
         report["ceiling"] = ceil.report() if ceil is not None else None
-        return self._fitted(norm, clf, test, report, kind, sig, jsig, ceil)
+        self._fitted(norm, clf, test, report, kind, sig, jsig, ceil)
+        self._after_fit(runs)
+        return self
+
+    def _after_fit(self, runs) -> None:
+        """A subclass's own calibration on the scored calibration runs ``(features, scores, gate)`` (the evidence
+        arbiter's); nothing here."""
 
     def _fit_signature(self, runs) -> SignatureTest | None:
         """The loss signature's levels per gait from the calibration trials (None: a trial lacks its channels)."""
@@ -812,8 +826,12 @@ class Diagnoser:
             ceil = CeilingTest.from_state(st["ceiling"]) if st.get("ceiling") is not None else None
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the current ceiling's state is malformed ({exc!r})") from None
-        return cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report,
-                                             kind, sig, jsig, ceil)
+        out = cls(detector, config)._fitted(norm, clf, SequentialTest.from_config(config, detection, k, h), report,
+                                            kind, sig, jsig, ceil)
+        load_extra = getattr(out, "_load_extra", None)
+        if load_extra is not None:
+            load_extra(st, where)
+        return out
 
 
 def _parts_of(st: Mapping, config: DiagnoserConfig):

@@ -1,0 +1,270 @@
+"""The arbiter: the evidence sources' levels into one posterior over {N, LF, LB, RF, RB} (issue 27).
+
+Per tick, source ``s`` gives a level ``e[s, j]`` per limb (nats, :mod:`.sources`). The posterior is a stacked
+multinomial logistic regression, limb-symmetric: the logit of "limb j is the faulty one" against N is
+
+    logit_j = b + sum_s ( a_s e[s, j] + d_s e[s, j^3] + m_s e[s, j^2] + l_s e[s, j^1] ) / scale_s
+
+(``j^3`` the diagonal partner, ``j^2`` the left-right mirror, ``j^1`` the same side's other leg, in array
+order LF LB RF RB), ``logit_N = 0``, and ``P = softmax(logit / T)``. The weights are fitted on the sources'
+**out-of-fold** levels of the calibration trials (every source refitted without the fold that it then scores),
+with an L2 penalty: a source whose levels do not help there gets ~0 weight. The temperature ``T`` is fitted on
+the out-of-fold posteriors of arbiters refitted without each fold (nested), so the reported confidence is
+calibrated on trials neither the sources nor the weights saw. The same out-of-fold posteriors set the sequential
+test's level ``h`` (:meth:`StackedArbiter.alarm_step`). Everything here is pure arithmetic on arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+#: the neighbour of limb code j a weight is shared over: itself, the diagonal partner, the mirror, the same side
+NEIGHBOURS = (0, 3, 2, 1)
+ROLE_NAMES = ("own", "diagonal", "mirror", "side")
+
+
+@dataclass(frozen=True)
+class ArbiterConfig:
+    l2: float = 1.0  # the penalty on each weight (the levels standardised), per 1000 weighted ticks
+    folds: int = 4  # folds of calibration trials (by trial) for the out-of-fold levels and the temperature
+    name_above: float = 0.5  # a limb is named when its posterior is at least this; below, ``unknown``
+    confirm_s: float = 0.25  # a limb named over this many gated seconds in a row is locked in
+    release_s: float = 1.0  # a lock is released when another class outweighs it over this many gated seconds
+    llr_clip_nats: float = 10.0  # the sequential test's per-tick evidence, clipped
+    llr_k_nats: float = 0.0  # the sequential test's reference
+    h_margin: float = 1.5  # h = margin x the largest out-of-fold intact statistic ...
+    h_min_nat_s: float = 0.5  # ... and at least this (nat-seconds: the statistic integrates over time)
+    max_ticks: int = 30_000  # the weights' training ticks at most (a deterministic stride)
+    temperature_bounds: tuple[float, float] = (0.05, 20.0)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["temperature_bounds"] = list(self.temperature_bounds)
+        return d
+
+
+def design(levels: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(n, 4, 4S + 1): per tick and limb class the standardised levels of each source in the four roles and 1."""
+    e = levels / scale[None, :, None]  # (n, S, 4)
+    n, S, _ = e.shape
+    X = np.empty((n, 4, 4 * S + 1))
+    for j in range(4):
+        for r, nb in enumerate(NEIGHBOURS):
+            X[:, j, r:4 * S:4] = e[:, :, j ^ nb]
+    X[:, :, -1] = 1.0
+    return X
+
+
+def _logits(X: np.ndarray, theta: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """(n, 5) [N, limb 0..3] logits (N = 0; an inactive limb -inf)."""
+    lg = X @ theta
+    lg = np.where(active[None, :], lg, -np.inf)
+    return np.concatenate([np.zeros((len(lg), 1)), lg], axis=1)
+
+
+def softmax(lg: np.ndarray) -> np.ndarray:
+    m = lg.max(axis=-1, keepdims=True)
+    p = np.exp(lg - m)
+    return p / p.sum(axis=-1, keepdims=True)
+
+
+def fit_weights(X: np.ndarray, y: np.ndarray, w: np.ndarray, active: np.ndarray, l2: float) -> np.ndarray:
+    """The weights minimising the weighted multinomial log loss + ``l2/2 |theta|^2`` (the bias unpenalised)."""
+    from scipy.optimize import minimize
+
+    P = X.shape[2]
+    Y = np.zeros((len(y), 5))
+    Y[np.arange(len(y)), y] = 1.0
+    wn = w / max(w.sum(), 1e-12) * 1000.0
+    pen = np.full(P, l2)
+    pen[-1] = 0.0
+
+    def f(theta):
+        lg = _logits(X, theta, active)
+        m = lg.max(axis=1, keepdims=True)
+        lse = (m + np.log(np.exp(lg - m).sum(axis=1, keepdims=True)))[:, 0]
+        ll = np.where(Y > 0, lg, 0.0).sum(axis=1) - lse
+        p = np.exp(lg - lse[:, None])
+        loss = -(wn * ll).sum() + 0.5 * (pen * theta * theta).sum()
+        g = np.einsum("n,nj,njp->p", wn, (p - Y)[:, 1:], X) + pen * theta
+        return loss, g
+
+    res = minimize(f, np.zeros(P), jac=True, method="L-BFGS-B")
+    return np.asarray(res.x, float)
+
+
+def fit_temperature(lg: np.ndarray, y: np.ndarray, w: np.ndarray, bounds: tuple[float, float]) -> float:
+    """The temperature minimising the weighted log loss of held-out logits (n, 5)."""
+    from scipy.optimize import minimize_scalar
+
+    wn = w / max(w.sum(), 1e-12)
+
+    def nll(logt):
+        z = lg / np.exp(logt)
+        m = z.max(axis=1, keepdims=True)
+        lse = (m + np.log(np.exp(z - m).sum(axis=1, keepdims=True)))[:, 0]
+        return -(wn * (z[np.arange(len(y)), y] - lse)).sum()
+
+    lo, hi = np.log(bounds[0]), np.log(bounds[1])
+    r = minimize_scalar(nll, bounds=(lo, hi), method="bounded")
+    return float(np.exp(r.x))
+
+
+def balanced_weights(y: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """Every class the same total weight, and within a class every trial the same."""
+    w = np.zeros(len(y))
+    classes = np.unique(y)
+    for c in classes:
+        m = y == c
+        trials = np.unique(owner[m])
+        for t in trials:
+            mt = m & (owner == t)
+            w[mt] = 1.0 / (len(classes) * len(trials) * mt.sum())
+    return w * len(y)
+
+
+class StackedArbiter:
+    """The fitted arbiter (see the module doc): ``names_`` the weighed sources, ``scale_`` (S,), ``theta_``
+    (4S + 1,), ``temperature_``, ``active_`` (4,) the limbs it can name, ``h_`` the alarm level (nat-seconds)."""
+
+    def __init__(self, config: ArbiterConfig | None = None):
+        self.config = config if config is not None else ArbiterConfig()
+
+    def fit(self, levels: Sequence[np.ndarray], labels: Sequence[np.ndarray], names: Sequence[str],
+            active: np.ndarray, folds: np.ndarray | None = None, dt_s: Sequence[float] | None = None,
+            intact: Sequence[np.ndarray] | None = None) -> StackedArbiter:
+        """``levels``: per trial (T, S, 4) out-of-fold source levels; ``labels``: per trial (T,) 0 N, 1 + code the
+        faulty limb, -1 not an example. ``folds`` (trials,): the fold of each trial (None: no temperature, T = 1,
+        no calibrated h). ``dt_s``/``intact``: per trial the tick period and the intact ticks (for ``h``)."""
+        self.names_ = tuple(names)
+        self.active_ = np.asarray(active, bool)
+        L = np.concatenate([lv[lb >= 0] for lv, lb in zip(levels, labels, strict=True)])
+        y = np.concatenate([lb[lb >= 0] for lb in labels])
+        owner = np.concatenate([np.full(int((lb >= 0).sum()), i) for i, lb in enumerate(labels)])
+        sd = L.std(axis=(0, 2)) if len(L) else np.ones(len(names))
+        self.scale_ = np.where(sd > 1e-9, sd, 1.0)
+        stride = max(1, len(y) // self.config.max_ticks)
+        L, y, owner = L[::stride], y[::stride], owner[::stride]
+        w = balanced_weights(y, owner)
+        X = design(L, self.scale_)
+        self.theta_ = fit_weights(X, y, w, self.active_, self.config.l2)
+        self.temperature_ = 1.0
+        self.h_ = self.config.h_min_nat_s
+        self.oof_ = None
+        if folds is not None and len(set(np.asarray(folds).tolist())) > 1:
+            lg = np.zeros((len(y), 5))
+            fo = np.asarray(folds)[owner]
+            fold_theta = {}
+            for q in np.unique(fo):
+                tr, te = fo != q, fo == q
+                if len(np.unique(y[tr])) < 2:
+                    th = self.theta_
+                else:
+                    th = fit_weights(X[tr], y[tr], w[tr], self.active_, self.config.l2)
+                fold_theta[q] = th
+                lg[te] = _logits(X[te], th, self.active_)
+            self.temperature_ = fit_temperature(lg, y, w, self.config.temperature_bounds)
+            self.oof_ = {"y": y, "p": softmax(lg / self.temperature_), "owner": owner}
+            if dt_s is not None and intact is not None:
+                peak = 0.0
+                for i, (lv, it) in enumerate(zip(levels, intact, strict=True)):
+                    q = folds[i]
+                    th = fold_theta.get(q, self.theta_)
+                    sel = np.flatnonzero(it)
+                    if sel.size == 0:
+                        continue
+                    p = self.posterior_rows(lv[sel], th)
+                    peak = max(peak, cusum_peak(self.llr(p), dt_s[i], self.config.llr_k_nats))
+                self.intact_peak_ = peak
+                self.h_ = max(self.config.h_min_nat_s, self.config.h_margin * peak)
+        return self
+
+    # ---------------------------------------------------------------- use
+    def _matrix(self, theta: np.ndarray) -> np.ndarray:
+        """(4, 4S) the map from one tick's levels (S, 4) raveled to the limb logits (the bias aside): the same
+        numbers as :func:`design` @ theta."""
+        S = len(self.names_)
+        M = np.zeros((4, S * 4))
+        for j in range(4):
+            for s in range(S):
+                for r, nb in enumerate(NEIGHBOURS):
+                    M[j, s * 4 + (j ^ nb)] += theta[4 * s + r] / self.scale_[s]
+        return M
+
+    def posterior_fast(self, levels: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """One tick's posterior (5,) into ``out``: :meth:`posterior` without the design rows (the tick loop's)."""
+        M = getattr(self, "_M", None)
+        if M is None:
+            self._M = M = self._matrix(self.theta_)
+            self._lg = np.zeros(5)
+        lg = self._lg
+        lg[1:] = M @ levels.ravel() + self.theta_[-1]
+        lg[1:][~self.active_] = -np.inf
+        lg[0] = 0.0
+        lg /= self.temperature_
+        m = lg.max()
+        np.exp(lg - m, out=out)
+        out /= out.sum()
+        return out
+
+    def posterior_rows(self, levels: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
+        """(n, 5) the posterior [N, LF, LB, RF, RB] of levels (n, S, 4)."""
+        th = self.theta_ if theta is None else theta
+        return softmax(_logits(design(levels, self.scale_), th, self.active_) / self.temperature_)
+
+    def posterior(self, levels: np.ndarray) -> np.ndarray:
+        """(5,) the posterior of one tick's levels (S, 4)."""
+        return self.posterior_rows(levels[None])[0]
+
+    def llr(self, p: np.ndarray) -> np.ndarray:
+        """log P(some limb) - log P(N), clipped."""
+        c = self.config.llr_clip_nats
+        with np.errstate(divide="ignore"):
+            v = np.log(np.maximum(1.0 - p[..., 0], 1e-300)) - np.log(np.maximum(p[..., 0], 1e-300))
+        return np.clip(v, -c, c)
+
+    def weights(self) -> dict[str, dict[str, float]]:
+        """Per weighed source its weight in each role (nats per standard deviation of its level) and ``norm``."""
+        out = {}
+        for s, n in enumerate(self.names_):
+            w = {r: float(self.theta_[4 * s + i]) for i, r in enumerate(ROLE_NAMES)}
+            w["norm"] = float(np.sqrt(sum(v * v for v in w.values())))
+            out[n] = w
+        return out
+
+    # ---------------------------------------------------------------- JSON
+    def to_json(self) -> dict:
+        return {"config": self.config.to_dict(), "names": list(self.names_), "scale": self.scale_.tolist(),
+                "theta": self.theta_.tolist(), "temperature": self.temperature_, "active": self.active_.tolist(),
+                "h": self.h_}
+
+    @classmethod
+    def from_json(cls, d: Mapping) -> StackedArbiter:
+        cfg = dict(d["config"])
+        cfg["temperature_bounds"] = tuple(cfg["temperature_bounds"])
+        a = cls(ArbiterConfig(**cfg))
+        a.names_ = tuple(d["names"])
+        a.scale_ = np.asarray(d["scale"], float).reshape(len(a.names_))
+        a.theta_ = np.asarray(d["theta"], float).reshape(4 * len(a.names_) + 1)
+        a.temperature_ = float(d["temperature"])
+        a.active_ = np.asarray(d["active"], bool).reshape(4)
+        a.h_ = float(d["h"])
+        if not (np.isfinite(a.theta_).all() and a.temperature_ > 0 and a.h_ > 0):
+            raise ValueError("bad arbiter state")
+        return a
+
+
+def cusum_peak(llr: np.ndarray, dt_s: float, k: float) -> float:
+    """The largest ``L = max(0, L + (llr - k) dt)`` over a sequence (nat-seconds)."""
+    L = peak = 0.0
+    for v in llr:
+        L = max(0.0, L + (float(v) - k) * dt_s)
+        peak = max(peak, L)
+    return peak
+
+
+__all__ = ["ArbiterConfig", "NEIGHBOURS", "StackedArbiter", "balanced_weights", "cusum_peak", "design",
+           "fit_temperature", "fit_weights", "softmax"]
