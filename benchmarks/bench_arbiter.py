@@ -156,10 +156,15 @@ def _run(small: bool) -> list[Section]:
         jp = root / judged_name if judged_name else None
         if jp is not None and not (jp / "manifest.csv").exists():
             jp = None
-        judged = _features(jp, None) if jp is not None else _features(tp, "test")
-        where = f"{judged_name} (all {len(judged)} trials)" if jp is not None else f"{train_name} test split"
-        t0 = time.perf_counter()
-        det, diags = _fit(tp)
+        try:
+            judged = _features(jp, None) if jp is not None else _features(tp, "test")
+            where = f"{judged_name} (all {len(judged)} trials)" if jp is not None else f"{train_name} test split"
+            t0 = time.perf_counter()
+            det, diags = _fit(tp)
+        except Exception as exc:  # noqa: BLE001 - a robot whose data this limbwatch cannot read is reported, not fatal
+            sec.notes.append(f"{label}: not measured: {str(exc)[:240]}")
+            print(f"  {label}: not measured: {str(exc)[:240]}", flush=True)
+            continue
         fitted[label] = (det, diags, judged)
         sec.notes.append(f"{label}: trained on {train_name} (train + val split), judged on {where}; detector and "
                          f"both Diagnosers fitted in {time.perf_counter() - t0:.0f} s (the evidence arbiter's "
@@ -179,6 +184,9 @@ def _run(small: bool) -> list[Section]:
             if hour and (root / hour / "manifest.csv").exists() and not small:
                 al, hr = _intact_hour(diags[arb], root / hour)
                 ih = f"{al} in {hr:.2f} h"
+            print(f"  {label} {arb}: {r['right']}/{r['n']} right, {r['confident_wrong']} confident wrong, "
+                  f"{r['hi_right']}/{r['hi']} right at >= 0.9, mid-run {r['mid_named']}/{r['mid_n']}, "
+                  f"{r['alarms']} alarms in {r['hours']:.3f} h; {r['per_trial']}", flush=True)
             rows.append([label, arb, f"{r['right']}/{r['n']}", str(r["unknown"]), str(r["confident_wrong"]),
                          _pc(r["hi_right"], r["hi"]), _pc(r["mid_named"], r["mid_n"]),
                          "–" if r["delay_median_s"] is None else f"{r['delay_median_s']:.2f}",

@@ -129,14 +129,15 @@ class Model:
     def train(cls, data: str | Path | Dataset, *, model: str | None = None, seed: int = 0,
               intact_only: bool | None = None, epochs: int | None = None, config_overrides: dict | None = None,
               threshold_rule: ThresholdRule | None = None, false_alarms_per_hour: float = 1.0, quick: bool = False,
-              profile=None, log: Callable[[str], None] = _log) -> Model:
+              profile=None, log: Callable[[str], None] = _log, diagnoser: DiagnoserConfig | None = None) -> Model:
         """Split DATA by trial (``seed``), fit the detector on the training part, its thresholds on validation,
         and the Diagnoser as :meth:`fit_features` does; ``data`` records the split for ``evaluate``.
 
         ``intact_only`` (None: when DATA's labelled trials are all intact): no fault label is used; the
         alarm is calibrated on the intact validation trials to ``false_alarms_per_hour``
         (:mod:`limbwatch.diagnose.unlabeled`). ``model`` None: :data:`DEFAULT_MODEL`, or
-        :data:`DEFAULT_INTACT_ONLY_MODEL` when intact-only."""
+        :data:`DEFAULT_INTACT_ONLY_MODEL` when intact-only. ``diagnoser``: the Diagnoser's settings (None: the
+        defaults), saved in ``diagnoser.json``."""
         ds = data if isinstance(data, Dataset) else load_dataset(data)
         where = ds.root if isinstance(data, Dataset) else Path(data)
         labeled, split, intact_only = training.split_for_training(ds, where, seed=seed, intact_only=intact_only)
@@ -151,7 +152,7 @@ class Model:
         log(f"train: {len(split.train)} training, {len(split.val)} validation, {len(split.test)} test trials "
             f"(seed {seed}); loaded in {time.perf_counter() - t0:.1f} s")
         pair = training.fit_pair(det, train_f, val_f, intact_only=intact_only,
-                                 false_alarms_per_hour=false_alarms_per_hour, where=where)
+                                 false_alarms_per_hour=false_alarms_per_hour, where=where, diagnoser=diagnoser)
         log(f"train: fitted {model!r} in {pair.fit_s:.1f} s")
         training.log_calibration(pair, false_alarms_per_hour, log)
         record = training.training_record(ds, where, labeled, split, seed=seed, fit_s=pair.fit_s,
@@ -230,11 +231,12 @@ class Model:
 def train_model(data: str | Path, out: str | Path, *, model: str = "paper", seed: int = 0,
                 epochs: int | None = None, config_overrides: dict | None = None,
                 threshold_rule: ThresholdRule | None = None, log: Callable[[str], None] = _log,
-                intact_only: bool | None = None, false_alarms_per_hour: float = 1.0) -> Bundle:
+                intact_only: bool | None = None, false_alarms_per_hour: float = 1.0,
+                diagnoser: DiagnoserConfig | None = None) -> Bundle:
     """``Model.train(...).save(out)``, returning the saved folder's :class:`~limbwatch.detect.bundle.Bundle`."""
     m = Model.train(data, model=model, seed=seed, intact_only=intact_only, epochs=epochs,
                     config_overrides=config_overrides, threshold_rule=threshold_rule,
-                    false_alarms_per_hour=false_alarms_per_hour, log=log)
+                    false_alarms_per_hour=false_alarms_per_hour, log=log, diagnoser=diagnoser)
     m.save(out)
     log(f"train: model written to {out}")
     return load_bundle(out)

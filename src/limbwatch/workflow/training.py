@@ -188,6 +188,16 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
             f"calibrated in {pair.calibrate_s:.1f} s")
     else:
         log(f"train: calibrated the Diagnoser in {pair.calibrate_s:.1f} s")
+    arb = r.get("arbiter")
+    if arb is not None and arb.get("kind") == "evidence":
+        ws = sorted(arb["weights"].items(), key=lambda kv: -kv[1]["norm"])
+        carry = [f"{n} {w['norm']:.2f}" for n, w in ws if w["norm"] >= 0.05]
+        none = [n for n, w in ws if w["norm"] < 0.05]
+        log(f"train: evidence arbiter: sources carrying weight (nats per std of their evidence): "
+            f"{', '.join(carry) or 'none'}; ~0 weight: {', '.join(none) or 'none'}; confidence temperature "
+            f"{arb['temperature']:.2f} (out of fold)")
+    elif arb is not None:
+        log(f"train: evidence arbiter off: {arb.get('why')} (the rules' arbiter runs)")
 
 
 __all__ = ["FittedPair", "check_readable", "detector_for", "file_hashes", "fit_pair", "labeled_trials",

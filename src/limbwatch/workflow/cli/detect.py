@@ -43,6 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "to --false-alarms-per-hour (automatic when DATA's trials are all intact)")
     p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
                    help="intact-only: the alarm's false-alarm target per hour of intact motion (default 1)")
+    p.add_argument("--arbiter", choices=("rules", "evidence"), default=None,
+                   help="the Diagnoser's arbiter (default: DiagnoserConfig's): rules (the rules in order) or "
+                        "evidence (every source weighed out of fold into one calibrated posterior; "
+                        "docs/diagnosis.md)")
     p.set_defaults(func=_run_train)
 
     p = sub.add_parser(
@@ -110,8 +114,14 @@ def _run_train(args: argparse.Namespace) -> int:
 
         model, intact_only = auto_model(args.data, seed=args.seed, intact_only=intact_only,
                                         false_alarms_per_hour=args.false_alarms_per_hour)
+    diagnoser = None
+    if getattr(args, "arbiter", None) is not None:
+        from limbwatch.diagnose.config import DiagnoserConfig
+
+        diagnoser = DiagnoserConfig(arbiter=args.arbiter)
     bundle = train_model(args.data, args.out, model=model, seed=args.seed, epochs=args.epochs,
-                         intact_only=intact_only, false_alarms_per_hour=args.false_alarms_per_hour)
+                         intact_only=intact_only, false_alarms_per_hour=args.false_alarms_per_hour,
+                         diagnoser=diagnoser)
     det = bundle.detector
     hist = det.training_history()
     print(f"model {det.name!r} written to {bundle.path}")
