@@ -114,15 +114,21 @@ def fit_temperature(lg: np.ndarray, y: np.ndarray, w: np.ndarray, bounds: tuple[
 
 
 def balanced_weights(y: np.ndarray, owner: np.ndarray) -> np.ndarray:
-    """Every class the same total weight, and within a class every trial the same."""
+    """N the same total weight as all the faulty-limb classes together (a tick that tells nothing gives
+    ``llr = 0``, even odds of "intact" and "some limb", not the 4 : 1 of five equal classes), the faulty limbs
+    alike among themselves, and within a class every trial the same."""
     w = np.zeros(len(y))
     classes = np.unique(y)
+    faults = [c for c in classes if c != 0]
     for c in classes:
+        share = 0.5 if c == 0 else 0.5 / len(faults)
+        if 0 not in classes or not faults:
+            share = 1.0 / len(classes)
         m = y == c
         trials = np.unique(owner[m])
         for t in trials:
             mt = m & (owner == t)
-            w[mt] = 1.0 / (len(classes) * len(trials) * mt.sum())
+            w[mt] = share / (len(trials) * mt.sum())
     return w * len(y)
 
 

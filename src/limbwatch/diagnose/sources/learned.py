@@ -85,14 +85,15 @@ class LearnedSource(EvidenceSource):
         if not gate:
             return state.level
         clf = self.clf_
-        upd, _ = learned_step(state.E, state.alpha, z, np.where(np.isfinite(z), 0.0, np.nan), state.thr,
-                              state.n_upd, state.sum_score, state.n_scored, state.n_flagged, *clf.kernel_args,
-                              state.post, 0.0, 0.0, 1.0, 1.0, clf.work)
+        # z stands in for the scores: the step's score sums are not read here
+        upd, _ = learned_step(state.E, state.alpha, z, z, state.thr, state.n_upd, state.sum_score, state.n_scored,
+                              state.n_flagged, *clf.kernel_args, state.post, 0.0, 0.0, 1.0, 1.0, clf.work)
         if not upd:
             return state.level
-        nf, H = len(clf.feat_mean_), clf.kernel_args[2].shape[0]
-        lg = clf.work[nf + H:nf + H + len(clf.classes_)]
-        state.level = self._levels_of(lg[None, :])[0]
+        lo = len(clf.feat_mean_) + clf.kernel_args[2].shape[0]
+        lg = clf.work[lo:lo + len(clf.classes_)]
+        c = self.config.llr_clip_nats
+        state.level[clf.fault_codes] = np.clip(lg[clf.fault_rows] - lg[clf.n_row], -c, c)
         return state.level
 
     def _levels_of(self, lg: np.ndarray) -> np.ndarray:
