@@ -229,6 +229,7 @@ def test_a_lock_is_released_when_later_evidence_contradicts_it(fitted):
     released = _scripted(diag, script, release_s=1.0).diagnose_trial(f)
     held = _scripted(diag, script, release_s=1e6).diagnose_trial(f)
     assert held.verdict is Verdict.LF  # locked in at the start and never contradicted long enough
+    assert held.alarm_time_ms is not None and held.alarm_time_ms <= f.grid.t0_ms + 1000.0 * f.grid.time_s[-1]
     assert released.verdict is Verdict.RF
     assert released.confidence > 0.9
 

@@ -161,6 +161,15 @@ class EvidenceDiagnoser(Diagnoser):
     def _advance(self, scores, z, gate, present_share_ok, time_ms):
         if self.arbiter_ is None:
             return super()._advance(scores, z, gate, present_share_ok, time_ms)
+        v, conf = self._evidence_tick(scores, z, gate, present_share_ok)
+        st = self._state
+        if v is not Verdict.N and st.alarm_time_ms is None:
+            st.alarm_time_ms = time_ms
+        st.verdict = v
+        return v, conf
+
+    def _evidence_tick(self, scores, z, gate, present_share_ok):
+        """One tick of the sources, the arbiter, the sequential test and the lock: (verdict, confidence)."""
         st = self._state
         a = st.arb
         b = getattr(self, "_batch", None)
