@@ -324,11 +324,16 @@ def _rosbag2_files(folder: Path) -> tuple[str, list[Path], list[dict]]:
             "rosbag2_bagfile_information"]
     except Exception:
         raise Fallback("metadata.yaml not read here") from None
+    if not isinstance(meta, dict):  # a malformed metadata.yaml: rosbags' reader says what is wrong with it
+        raise Fallback("metadata.yaml not a mapping")
     if meta.get("compression_mode") or meta.get("compression_format"):
         raise Fallback("a compressed rosbag2 bag")
     storage = meta.get("storage_identifier", "")
-    files = [folder / f for f in meta.get("relative_file_paths", [])]
-    topics = [t["topic_metadata"] for t in meta.get("topics_with_message_count", [])]
+    try:
+        files = [folder / f for f in meta.get("relative_file_paths", [])]
+        topics = [t["topic_metadata"] for t in meta.get("topics_with_message_count", [])]
+    except (TypeError, KeyError, AttributeError):
+        raise Fallback("metadata.yaml of an unexpected shape") from None
     if storage not in ("mcap", "sqlite3") or not files:
         raise Fallback(f"storage {storage!r}")
     return storage, files, topics
@@ -939,7 +944,8 @@ class ColumnReader:
 
         self.path = Path(path)
         self.topic = topic
-        self.profile = None if profile is None else load_profile(profile)
+        # the channels a JointState message carries (a profile's `none` channels are in no bag)
+        self.profile = None if profile is None else load_profile(profile).bag_view()
         if not self.path.exists():
             raise InputError("no such bag", path=self.path)
         self.bag = BagBlocks(self.path)
@@ -980,7 +986,8 @@ class ColumnReader:
             limbs: list[LimbBlock] = []
             if groups and self.mapper is None:
                 first = min(groups, key=lambda g: int(g.idx.min()))
-                prof = self.profile if self.profile is not None else detect_profile(first.names, where=self.path)
+                prof = self.profile if self.profile is not None else \
+                    detect_profile(first.names, where=self.path).bag_view()
                 self.profile = prof
                 self.mapper = ColumnMapper(prof)
             if groups:

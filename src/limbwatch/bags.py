@@ -151,6 +151,12 @@ def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: s
     if engine not in ("auto", "columns", "rosbags"):
         raise ValueError(f"engine must be auto, columns or rosbags, got {engine!r}")
     if engine != "rosbags":
+        from limbwatch.errors import require
+
+        # the columnar reader decodes itself but reads rosbag2 metadata and chunks with the [ros] extra's
+        # packages (PyYAML, lz4, zstandard come with rosbags and mcap): without it, the extra's hint
+        require("rosbags.highlevel", "reading a ROS bag or MCAP file", path=path)
+        require("mcap", "reading a ROS bag or MCAP file", path=path)
         from limbwatch.bagcols import Fallback, read_bag_columns
 
         try:

@@ -39,6 +39,8 @@ class Verdict(enum.Enum):
 
     @classmethod
     def parse(cls, text: str) -> Verdict:
+        if not isinstance(text, str):  # a malformed file's value: a ValueError the reader turns into its error
+            raise ValueError(f"not a verdict: {text!r}")
         t = text.strip()
         return cls.UNKNOWN if t.lower() == "unknown" else cls[Condition.parse(t).name]
 
