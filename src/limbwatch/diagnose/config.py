@@ -6,13 +6,17 @@ Saved in ``diagnoser.json`` through :mod:`limbwatch.configio` (tuples as lists).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from limbwatch.configio import config_from_dict, config_to_dict
 from limbwatch.errors import ModelError
 from limbwatch.limbs import Limb
 
 DIAGNOSER_JSON = "diagnoser.json"
+
+
+#: The longest window or span a diagnoser.json may set (s): past it a window is no setting but a broken file.
+MAX_WINDOW_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -131,7 +135,14 @@ class DiagnoserConfig:
         """The settings of a ``diagnoser.json``; unknown or bad ones are a :class:`ModelError`."""
         if not isinstance(d, Mapping):
             raise ModelError(f"{DIAGNOSER_JSON}: expected an object, got {type(d).__name__}")
-        return config_from_dict(cls, d, where=DIAGNOSER_JSON)
+        config = config_from_dict(cls, d, where=DIAGNOSER_JSON)
+        for f in fields(config):  # a window or span in seconds: finite, >= 0, at most an hour
+            v = getattr(config, f.name)
+            if f.name.endswith("_s") and isinstance(v, (int, float)) and not isinstance(v, bool) \
+                    and not 0.0 <= float(v) <= MAX_WINDOW_S:
+                raise ModelError(f"{DIAGNOSER_JSON}: {f.name} = {v!r}: a time in seconds must be in "
+                                 f"[0, {MAX_WINDOW_S:.0f}]")
+        return config
 
 
 def _parse_value(text: str, hint, key: str):

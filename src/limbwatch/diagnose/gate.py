@@ -76,10 +76,9 @@ class MotionGate:
 
         def window_sums(w):
             acc, cnt = np.zeros((T, 4)), np.zeros((T, 4))
-            for k in range(w - 1, -1, -1):  # oldest first, as the ring is summed
-                if k < T:
-                    acc[k:] += v2[:T - k]
-                    cnt[k:] += n[:T - k]
+            for k in range(min(w, T) - 1, -1, -1):  # oldest first, as the ring is summed (k >= T adds nothing)
+                acc[k:] += v2[:T - k]
+                cnt[k:] += n[:T - k]
             return acc, cnt
 
         short = _windowed_rms(*window_sums(self.ws))
