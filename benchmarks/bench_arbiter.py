@@ -12,18 +12,19 @@ seed's dataset of the same preset (every trial unseen), or, for a robot with one
 * false alarms per hour of intact motion (every alarm, the test re-armed after each) on the judged intact
   trials, and on an intact hour where one exists.
 
-No setting of either Diagnoser is chosen on any of these data (both run their defaults; the evidence arbiter's
-settings were fixed before any was simulated), so holding a robot out changes nothing: the settings are the same
-for every robot. The datasets (``LIMBWATCH_BENCH_ARBITER_DATA``, default ``bench-data/arbiter``) are:
+The rules' settings were chosen on other data (``docs/diagnosis.md``); the evidence arbiter's few settings
+(leave-one-trial-out calibration up to 30 trials, a limb named at half of the fault posterior) were chosen on the
+Minitaur and A1 rows here and the Aliengo pool (development data, never the robot pool), which is said beside each. The datasets (``LIMBWATCH_BENCH_ARBITER_DATA``, default ``bench-data/arbiter``) are:
 
 * ``minitaur-fq-s0``, ``minitaur-fq-s1``: ``limbwatch simulate --preset faults-quick --seed 0|1``;
 * ``a1-quick-s0``, ``a1-quick-s1``: ``limbwatch simulate --robot a1 --preset quick --seed 0|1``;
-* ``aliengo-quick-s0``: helper 28a's MuJoCo Aliengo (``PYTHONPATH=/work/wt/28a/src limbwatch simulate --robot
-  aliengo --preset quick --seed 0``), when present;
+* ``aliengo-pool``: the MuJoCo Aliengo, 88 trials of both controller families (the closed-loop trot and the CPG),
+  judged on its test split (``limbwatch simulate --robot aliengo``; a development pool, not the robot pool the
+  leave-one-robot-out table reports);
 * ``minitaur-intact-hour-s7``: ``limbwatch simulate --preset intact-hour --seed 7``, when present.
 
 It also times ``update_one`` (p50/p99 wall and CPU, ``bench_stream``'s method) for both Diagnosers on a
-Minitaur (60 Hz) and an A1 (12 joints, 500 Hz) stream.
+Minitaur (60 Hz), an A1 and an Aliengo (12 joints, 500 Hz) stream.
 """
 
 from __future__ import annotations
@@ -42,9 +43,11 @@ except ImportError:  # run as a script
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = (  # (label, train dataset, judged dataset or None: its test split)
     ("Minitaur (faults-quick)", "minitaur-fq-s0", "minitaur-fq-s1"),
+    ("Minitaur (faults-quick, seeds swapped)", "minitaur-fq-s1", "minitaur-fq-s0"),
     ("A1 (quick)", "a1-quick-s0", "a1-quick-s1"),
-    ("Aliengo, MuJoCo (helper 28a, quick)", "aliengo-quick-s0", None),
+    ("Aliengo, MuJoCo (pool: both controllers)", "aliengo-pool", None),
 )
+LATENCY = ("Minitaur (faults-quick)", "A1 (quick)", "Aliengo, MuJoCo (pool: both controllers)")
 INTACT_HOURS = {"Minitaur (faults-quick)": "minitaur-intact-hour-s7"}
 ARBITERS = ("rules", "evidence")
 
@@ -208,7 +211,7 @@ def _latency_rows(fitted, small: bool) -> Section:
     from limbwatch.stream import ManualClock, Monitor
 
     sec = Section("latency")
-    for label in ("Minitaur (faults-quick)", "A1 (quick)"):
+    for label in LATENCY:
         if label not in fitted:
             continue
         det, diags, judged = fitted[label]

@@ -22,6 +22,10 @@ from limbwatch.sim.dataset import FaultPreset, simulate_dataset
 #: evaluation, then 10 s of confirmation).
 WEAK = FaultPreset("weak-test", intact=8, per_limb_kind=1, midrun_per_kind=0, gait_s=(24.0, 24.0),
                    stand_s=(0.8, 0.8), kinds=(FaultKind.WEAK,))
+#: The levels' seed needs only its intact trials: the same first eight trials of the plan (a fault preset lists
+#: its intact trials first), without the four weak ones nothing read.
+WEAK_LEVELS = FaultPreset("weak-test", intact=8, per_limb_kind=0, midrun_per_kind=0, gait_s=(24.0, 24.0),
+                          stand_s=(0.8, 0.8), kinds=(FaultKind.WEAK,))
 
 
 def _sine(T: int, amp: float, rate: float = 60.0) -> np.ndarray:
@@ -104,7 +108,7 @@ def _inputs(folder):
 @pytest.fixture(scope="module")
 def weak_sets(tmp_path_factory):
     base = tmp_path_factory.mktemp("weak")
-    return (_inputs(simulate_dataset(base / "s0", preset=WEAK, seed=0, jobs=2)),
+    return (_inputs(simulate_dataset(base / "s0", preset=WEAK_LEVELS, seed=0, jobs=2)),
             _inputs(simulate_dataset(base / "s1", preset=WEAK, seed=1, jobs=2)))
 
 
@@ -155,7 +159,7 @@ def test_the_diagnoser_saves_and_loads_it(a1_model):
 
 
 def test_it_fires_after_confirm_evaluations_in_a_row_and_the_kind_then_holds_weak():
-    from limbwatch.diagnose.diagnoser import _with_ceiling
+    from limbwatch.diagnose.rules.ceiling import with_ceiling as _with_ceiling
     from limbwatch.diagnose.stream_state import StreamState
 
     T = 1200
@@ -197,7 +201,7 @@ def test_it_fires_after_confirm_evaluations_in_a_row_and_the_kind_then_holds_wea
 def test_batch_and_stream_agree_with_the_ceiling_on(a1_model, train_f, judged_f):
     """The A1 test trials are too short for the default 10 s: the ceiling is fitted here with 1 s on the training
     seed's intact trials, then a judged weak trial runs through the Diagnoser in batch and tick by tick."""
-    from limbwatch.diagnose.diagnoser import _before_fault
+    from limbwatch.diagnose.rules._runs import before_fault as _before_fault
     from limbwatch.diagnose.kind import trial_kind
     from limbwatch.diagnose.trace import VERDICT_CODE
     from limbwatch.workflow.model import Model
@@ -300,7 +304,7 @@ def test_the_ceiling_replaces_only_a_limb_the_learned_isolation_locked(a1_model,
         d._state = StreamState(d.config, MotionGate(d.config, 60.0, MINITAUR_MOTION))
         post = np.zeros(4)
         post[limb.code] = 1.0
-        for _ in range(d.config.confirm_ticks):
+        for _ in range(d.config.ticks(60.0).confirm):
             d._state.lock.step(post, True, True, True)
         assert d._state.lock.locked is Verdict.of(limb) and not d._state.lock.by_rule
         return d._state.lock

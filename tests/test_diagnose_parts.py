@@ -57,9 +57,9 @@ def test_gate_on_a_hand_made_velocity_signal():
 
 
 def test_gate_warm_up_starts_only_after_a_rest():
-    # warm-up 5 ticks: the bout at 100 is gated from 105; a 10-tick pause (< rest_ticks 30) does not
+    # warm-up 5 ticks: the bout at 100 is gated from 105; a 10-tick pause (< rest_s 0.5 s: 30 ticks) does not
     # restart the warm-up, a 40-tick one does. No steady-ratio rule, so the gate follows the threshold.
-    cfg = DiagnoserConfig(warmup_ticks=5, steady_ratio=0.0, gate_window_s=1 / 60)  # short window: 1 tick
+    cfg = DiagnoserConfig(warmup_s=5 / 60, steady_ratio=0.0, gate_window_s=1 / 60)  # short window: 1 tick
     x = np.zeros(300)
     x[100:150] = 0.5
     x[160:200] = 0.5  # after a 10-tick pause
@@ -73,10 +73,10 @@ def test_gate_warm_up_starts_only_after_a_rest():
     np.testing.assert_array_equal(got, want)
 
 
-def test_gate_a_rest_of_exactly_rest_ticks_restarts_the_warm_up():
+def test_gate_a_rest_of_exactly_rest_s_restarts_the_warm_up():
     """The boundary (a mutant ``>`` for ``>=`` survived the suite, issue 32): 29 ticks without motion keep the
-    bout, exactly ``rest_ticks`` (30) start a new one, whose first ``warmup_ticks`` are not evidence."""
-    cfg = DiagnoserConfig(warmup_ticks=5, steady_ratio=0.0, gate_window_s=1 / 60, rest_ticks=30)
+    bout, exactly ``rest_s`` (30 ticks) start a new one, whose first ``warmup_s`` are not evidence."""
+    cfg = DiagnoserConfig(warmup_s=5 / 60, steady_ratio=0.0, gate_window_s=1 / 60, rest_s=0.5)
     x = np.zeros(300)
     x[100:150] = 0.5
     x[179:200] = 0.5  # after a 29-tick pause: the same bout
@@ -340,3 +340,25 @@ def test_calibrated_h_is_the_margin_over_the_peak_never_below_h_min():
     assert calibrated_h(cfg, 10.0) == 15.0
     assert calibrated_h(cfg, 2.0) == 8.0  # quiet intact trials: the floor, not 3.0
     assert calibrated_h(DiagnoserConfig(cusum_h=4.0), 100.0) == 4.0
+
+
+def test_each_rule_reads_its_settings_as_its_own_frozen_dataclass_saved_with_the_config():
+    import dataclasses
+    import json
+
+    from limbwatch.diagnose.ceiling import CeilingTest
+    from limbwatch.diagnose.rules.ceiling import CeilingConfig
+    from limbwatch.diagnose.rules.joint_signature import JointSignatureConfig
+    from limbwatch.diagnose.rules.lock import LockConfig
+
+    c = DiagnoserConfig(ceiling_bin_a=0.2, ceiling=False, rule_confidence=0.9, joint_signature_clip=2.0)
+    part = c.part(CeilingConfig, "ceiling_")
+    assert (part.on, part.bin_a, part.every_s) == (False, 0.2, c.ceiling_every_s)
+    assert CeilingTest(**c.settings(part)).bin_a == 0.2
+    assert c.part(JointSignatureConfig, "joint_signature_").clip == 2.0
+    assert c.part(LockConfig, "").rule_confidence == 0.9
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        part.bin_a = 1.0
+    assert DiagnoserConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    with pytest.raises(ValueError, match="rule_confidence"):
+        DiagnoserConfig(rule_confidence=1.5)

@@ -307,3 +307,167 @@ def test_the_window_source_and_the_alarm_follow_seconds_not_ticks(rate_hz):
 
     assert cusum_peak(np.full(int(2 * rate_hz), 1.0), 1 / rate_hz, 0.0) == pytest.approx(
         cusum_peak(np.full(120, 1.0), 1 / 60, 0.0), rel=1e-9)
+
+
+# ------------------------------------------------------------------- folds, naming and the compiled decision
+def test_small_calibration_sets_leave_one_trial_out_and_large_ones_fold_stratified():
+    from limbwatch.diagnose.evidence_diagnoser import calibration_folds
+
+    classes = [0] * 4 + [1, 1, 1, 2, 2, 3, 3, 3, 4, 4]
+    np.testing.assert_array_equal(calibration_folds(classes, 4, 30), np.arange(14))  # one trial per fold
+    big = [0] * 16 + [1] * 18 + [2] * 18 + [3] * 18 + [4] * 18
+    f = calibration_folds(big, 4, 30, seed=5)
+    assert sorted(set(f.tolist())) == [0, 1, 2, 3]
+    for c in range(5):  # every fold holds a class's trials in equal shares (at most one apart)
+        counts = np.bincount(f[np.asarray(big) == c], minlength=4)
+        assert counts.max() - counts.min() <= 1, (c, counts)
+    assert np.bincount(f).max() - np.bincount(f).min() <= 1
+    np.testing.assert_array_equal(f, calibration_folds(big, 4, 30, seed=5))  # seeded
+
+
+def test_a_limb_is_named_by_its_share_of_the_fault_posterior():
+    from limbwatch.diagnose.arbiter import named_limb
+
+    # an alarm with N still at 0.5: LF holds 0.3 of the 0.5 fault mass (60 %) -> named
+    assert named_limb(np.array([0.5, 0.3, 0.1, 0.05, 0.05]), 0.5) == 0
+    # LF and LB share the fault mass: neither is named
+    assert named_limb(np.array([0.2, 0.35, 0.35, 0.05, 0.05]), 0.5) == -1
+    # RB holds 0.45 of 0.9 (exactly a half) -> named; spread over four limbs -> not
+    assert named_limb(np.array([0.1, 0.15, 0.15, 0.15, 0.45]), 0.5) == 3
+    assert named_limb(np.array([0.1, 0.25, 0.2, 0.2, 0.25]), 0.5) == -1
+
+
+def test_the_compiled_decision_confirms_locks_and_releases_by_gated_seconds():
+    """A posterior scripted through the arbiter's weights: LF for 0.5 s, then RF; hand-counted ticks."""
+    from limbwatch.diagnose.arbiter import ST_ALARMED, ST_L, ST_LOCKED, arbiter_tick, decision_state
+
+    theta = np.zeros(5)
+    theta[0] = 1.0  # logit_j = level_j
+    arb = _arbiter(theta, names=("a",), confirm_s=0.2, release_s=0.3)
+    M, bias, active, temp = arb.compiled()
+    st, p, dt = decision_state(), np.zeros(5), 0.1
+    c = arb.config
+    h = 0.5
+
+    def tick(level, gate=True):
+        arbiter_tick(np.asarray([level], float), M, bias, active, temp, p, st, gate, dt, c.llr_k_nats,
+                     c.llr_clip_nats, h, c.name_above, c.confirm_s, c.release_s)
+
+    lf = [8.0, 0.0, 0.0, 0.0]
+    tick(lf)  # llr = log(e^8 + 3) - 0 ~ 8.0: L = 0.8 > h -> alarmed, LF named for 0.1 s
+    assert st[ST_L] == pytest.approx(0.1 * np.log(np.exp(8.0) + 3.0), rel=1e-12)
+    assert st[ST_ALARMED] == 1.0 and st[ST_LOCKED] == -1.0
+    tick(lf, gate=False)  # off the gate nothing moves
+    assert st[ST_LOCKED] == -1.0
+    tick(lf)  # 0.2 s named: locked
+    assert st[ST_LOCKED] == 0.0
+    rf = [0.0, 0.0, 8.0, 0.0]
+    tick(rf)
+    tick(rf)
+    assert st[ST_LOCKED] == 0.0  # 0.2 s of contrary evidence: held
+    tick(lf)  # the lock's own limb again: the contrary count starts over
+    tick(rf)
+    tick(rf)
+    assert st[ST_LOCKED] == 0.0
+    tick(rf)  # 0.3 s in a row: released
+    assert st[ST_LOCKED] == -1.0
+    tick(rf)
+    tick(rf)  # RF named for 0.2 s: locked
+    assert st[ST_LOCKED] == 2.0
+    np.testing.assert_allclose(p, arb.posterior(np.asarray([rf], float)), rtol=1e-12)
+
+
+def test_a_source_without_weight_is_not_run_and_changes_nothing(fitted):
+    det, diag, (tr, va, te) = fitted
+    names = list(diag.arbiter_.names_)
+    zero = [i for i in range(len(names)) if not np.any(diag.arbiter_.theta_[4 * i:4 * i + 4])]
+    assert zero  # the loss signature is never told a gait on logs: no weight
+    calls = []
+    src = diag.sources_[zero[0]]
+    orig = type(src).step
+
+    def spy(self, *a, **k):
+        calls.append(1)
+        return orig(self, *a, **k)
+
+    f = next(x for x in te if not x.condition.is_intact)
+    before = diag.diagnose_trial(f)
+    type(src).step = spy
+    try:
+        after = diag.diagnose_trial(f)
+    finally:
+        type(src).step = orig
+    assert not calls
+    assert after.verdict is before.verdict and after.confidence == before.confidence
+
+
+def test_the_diagnosers_confidence_is_calibrated_on_held_out_trials(fitted):
+    """Over the held-out trials' gated ticks: of the verdicts naming a limb (or N) at confidence >= 0.9, at least
+    90 % are right, and the named limbs are right at least as often as their mean confidence says, less 10 %."""
+    det, diag, (tr, va, te) = fitted
+    conf, right = [], []
+    for f in te:
+        a = diag.diagnose_trial(f)
+        t = a.trace
+        limb = 0 if f.condition.is_intact else 1 + f.condition.limb.code
+        truth = np.where(f.damaged, limb, 0)
+        codes = np.asarray([_trace_class(int(v)) for v in t.verdict])
+        sel = t.gate & (codes >= 0)
+        conf.append(t.confidence[sel])
+        right.append(codes[sel] == truth[sel])
+    conf, right = np.concatenate(conf), np.concatenate(right)
+    hi = conf >= 0.9
+    assert hi.sum() > 50
+    assert right[hi].mean() >= 0.9
+    assert right.mean() >= conf.mean() - 0.1
+
+
+def _trace_class(code: int) -> int:
+    """A trace's verdict code as a class (0 N, 1 + limb code), -1 for ``unknown``."""
+    from limbwatch.diagnose.trace import TRACE_VERDICTS
+
+    v = TRACE_VERDICTS[code]
+    if v is Verdict.N:
+        return 0
+    return -1 if v.limb is None else 1 + v.limb.code
+
+
+def test_the_alarm_level_is_read_from_the_levels_it_is_given():
+    """``h`` = margin x the largest intact statistic of ``h_levels`` when given (the coarser folds' levels after
+    leave-one-trial-out), of the out-of-fold ``levels`` otherwise."""
+    rng = np.random.default_rng(2)
+    lv, lb = _synthetic_levels(rng, 20, sep=2.0)
+    intact = [lab == 0 for lab in lb]
+    dts = [0.01] * 20
+    base = StackedArbiter().fit(lv, lb, ("signal", "noise"), np.ones(4, bool), np.arange(20), dts, intact)
+    louder = [x.copy() for x in lv]
+    for x, it in zip(louder, intact):
+        x[it, 0, 0] += 3.0  # the intact trials look like LF under the coarser folds
+    h = StackedArbiter().fit(lv, lb, ("signal", "noise"), np.ones(4, bool), np.arange(20), dts, intact,
+                             h_levels=louder)
+    np.testing.assert_allclose(h.theta_, base.theta_)  # the weights do not read h_levels
+    assert h.h_ > 2.0 * base.h_
+    from limbwatch.diagnose.arbiter import cusum_peak
+
+    peak = max(cusum_peak(h.llr(h.posterior_rows(x[it])), 0.01, 0.0) for x, it in zip(louder, intact) if it.any())
+    assert h.h_ == pytest.approx(max(h.config.h_min_nat_s, h.config.h_margin * peak), rel=1e-9)
+
+
+def test_a_rearmed_alarm_restarts_the_arbiters_test(fitted):
+    """False alarms per hour re-arm the test after each alarm (``alarm_ticks``): the arbiter's statistic must start
+    again from 0, else every tick after the first alarm counts as another one."""
+    det, diag, (tr, va, te) = fitted
+    assert diag.arbiter_ is not None
+    for f in [x for x in te + va if not x.condition.is_intact]:
+        s, g = diag.trial_scores(f)
+        alarms = diag.alarm_ticks(f, s, g)
+        if not alarms:
+            continue
+        a, again = diag._run(f, s, g, rearm=True)
+        assert again == alarms
+        assert all(a.trace.statistic[k] == 0.0 for k in alarms)  # restarted at each alarm
+        gated_after = int(g[alarms[0]:].sum())
+        assert len(alarms) <= gated_after // 2  # not one alarm per gated tick once the first is raised
+        break
+    else:
+        pytest.fail("no fault trial alarmed")

@@ -320,7 +320,7 @@ def test_monitor_common_tick_shortcut_changes_no_event():
 def test_the_one_call_tick_equals_the_separate_calls_exactly(fitted, kind, monkeypatch):
     """The default configuration's tick in one compiled call (``fused_forest_tick``) gives, tick by tick, the
     state and assessment of the separate calls (the same functions in the same order): equal, not close."""
-    import limbwatch.diagnose.diagnoser as dmod
+    import limbwatch.diagnose.rules.stream as dmod
     from limbwatch.diagnose import DiagnoserConfig
 
     det, tr, va, te = fitted

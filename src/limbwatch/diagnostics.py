@@ -195,7 +195,7 @@ def trial_snapshots(diagnoser, features, assessment, *, every_ms: float = 1000.0
 
     Per limb the mean score over the evidence so far (the Diagnoser's per-limb score at that tick),
     and a limb is stale where it had records at fewer than ``min_present_share`` of the last
-    ``presence_window_ticks`` ticks (the Diagnoser's own rule for data too poor to judge).
+    ``presence_window_s`` (the Diagnoser's own rule for data too poor to judge).
     """
     from limbwatch.diagnose.diagnoser import TRACE_VERDICTS
 
@@ -213,7 +213,7 @@ def trial_snapshots(diagnoser, features, assessment, *, every_ms: float = 1000.0
     pres = np.zeros((T, 4), dtype=bool)
     for j, lb in enumerate(g.limbs):
         pres[:, lb.code] = g.present[:, j]
-    W = diagnoser.config.presence_window_ticks
+    W = diagnoser.config.ticks(g.rate_hz).presence_window
     c = np.concatenate([np.zeros((1, 4)), np.cumsum(pres, axis=0)])
     t = np.arange(T)
     lo = np.maximum(t + 1 - W, 0)

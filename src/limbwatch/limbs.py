@@ -42,6 +42,8 @@ class Limb(enum.Enum):
     @classmethod
     def parse(cls, text: str) -> Limb:
         """A limb from its label (``LF``) or its log code (``0``)."""
+        if not isinstance(text, str):  # a malformed file's value: a ValueError the reader turns into its error
+            raise ValueError(f"not a limb: {text!r}")
         t = text.strip().upper()
         if t in cls.__members__:
             return cls[t]
@@ -83,6 +85,8 @@ class Condition(enum.Enum):
 
     @classmethod
     def parse(cls, text: str) -> Condition:
+        if not isinstance(text, str):  # a malformed file's value: a ValueError the reader turns into its error
+            raise ValueError(f"not a condition: {text!r}")
         t = text.strip().upper()
         if t in ("N", "NONE", "INTACT"):
             return cls.N
@@ -112,6 +116,8 @@ class FaultKind(enum.Enum):
 
     @classmethod
     def parse(cls, text: str) -> FaultKind:
+        if not isinstance(text, str):  # a malformed file's value: a ValueError the reader turns into its error
+            raise ValueError(f"not a fault kind: {text!r}")
         t = text.strip().lower()
         try:
             return cls(t)

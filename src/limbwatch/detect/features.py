@@ -88,6 +88,17 @@ def trial_features(trial: Trial, info: TrialInfo | None = None, *, name: str | N
         condition=condition, info=info)
 
 
+def features_of(item: str | Path | Trial | TrialFeatures, profile=None) -> TrialFeatures:
+    """The features of a log file (any format :func:`limbwatch.readers.read_any` reads, joint logs with
+    ``profile``), a :class:`Trial`, or ``item`` itself when it is already features."""
+    if isinstance(item, TrialFeatures):
+        return item
+    if isinstance(item, Trial):
+        return trial_features(item, None, name=item.source)
+    from limbwatch.readers import read_any
+
+    return trial_features(read_any(item, profile=profile), None, name=str(item))
+
 def dataset_features(dataset: Dataset, infos: Iterable[TrialInfo]) -> list[TrialFeatures]:
     from limbwatch.progress import bar
 

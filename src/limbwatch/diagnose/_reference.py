@@ -43,7 +43,7 @@ class NumpyReferenceDiagnoser(Diagnoser):
 
     def reset(self) -> None:
         super().reset()
-        W = self.config.presence_window_ticks
+        W = self._ticks.presence_window
         self._state.pres_ring = np.zeros((W, 4), dtype=bool)
 
     def z_of(self, scores: np.ndarray) -> np.ndarray:
@@ -105,7 +105,7 @@ class NumpyReferenceDiagnoser(Diagnoser):
                     lock.run_n += 1
                 else:
                     lock.run_v, lock.run_n = v, 1
-                if v is not Verdict.UNKNOWN and lock.run_n >= cfg.confirm_ticks:
+                if v is not Verdict.UNKNOWN and lock.run_n >= self._ticks.confirm:
                     lock.locked, lock.locked_conf, lock.by_rule = v, conf, False
         elif not ev.n_upd[self.active_].any():
             v, conf = Verdict.N, 0.5
@@ -145,8 +145,8 @@ class NumpyReferenceDiagnoser(Diagnoser):
         gate = st.gate.step(vel, pres)
         # presence
         st.pres_ring[st.pres_pos] = pres
-        st.pres_pos = (st.pres_pos + 1) % self.config.presence_window_ticks
-        st.pres_n = min(st.pres_n + 1, self.config.presence_window_ticks)
+        st.pres_pos = (st.pres_pos + 1) % self._ticks.presence_window
+        st.pres_n = min(st.pres_n + 1, self._ticks.presence_window)
         share = st.pres_ring.sum(axis=0) / st.pres_n
         ok_share = bool((share[self.active_] >= self.config.min_present_share).all()) if self.active_.any() \
             else False

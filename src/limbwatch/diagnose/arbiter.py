@@ -19,7 +19,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
+import math
+
 import numpy as np
+from numba import njit
 
 #: the neighbour of limb code j a weight is shared over: itself, the diagonal partner, the mirror, the same side
 NEIGHBOURS = (0, 3, 2, 1)
@@ -141,10 +144,13 @@ class StackedArbiter:
 
     def fit(self, levels: Sequence[np.ndarray], labels: Sequence[np.ndarray], names: Sequence[str],
             active: np.ndarray, folds: np.ndarray | None = None, dt_s: Sequence[float] | None = None,
-            intact: Sequence[np.ndarray] | None = None) -> StackedArbiter:
+            intact: Sequence[np.ndarray] | None = None,
+            h_levels: Sequence[np.ndarray] | None = None) -> StackedArbiter:
         """``levels``: per trial (T, S, 4) out-of-fold source levels; ``labels``: per trial (T,) 0 N, 1 + code the
         faulty limb, -1 not an example. ``folds`` (trials,): the fold of each trial (None: no temperature, T = 1,
-        no calibrated h). ``dt_s``/``intact``: per trial the tick period and the intact ticks (for ``h``)."""
+        no calibrated h). ``dt_s``/``intact``: per trial the tick period and the intact ticks (for ``h``);
+        ``h_levels``: per trial other out-of-fold levels to read the intact statistic from (with the fitted
+        weights; None: ``levels``, with the weights fitted without each trial's fold)."""
         self.names_ = tuple(names)
         self.active_ = np.asarray(active, bool)
         L = np.concatenate([lv[lb >= 0] for lv, lb in zip(levels, labels, strict=True)])
@@ -176,9 +182,8 @@ class StackedArbiter:
             self.oof_ = {"y": y, "p": softmax(lg / self.temperature_), "owner": owner}
             if dt_s is not None and intact is not None:
                 peak = 0.0
-                for i, (lv, it) in enumerate(zip(levels, intact, strict=True)):
-                    q = folds[i]
-                    th = fold_theta.get(q, self.theta_)
+                for i, (lv, it) in enumerate(zip(levels if h_levels is None else h_levels, intact, strict=True)):
+                    th = fold_theta.get(folds[i], self.theta_) if h_levels is None else self.theta_
                     sel = np.flatnonzero(it)
                     if sel.size == 0:
                         continue
@@ -199,6 +204,14 @@ class StackedArbiter:
                 for r, nb in enumerate(NEIGHBOURS):
                     M[j, s * 4 + (j ^ nb)] += theta[4 * s + r] / self.scale_[s]
         return M
+
+    def compiled(self) -> tuple:
+        """The arguments :func:`arbiter_tick` takes from the fitted arbiter (M, bias, active, temperature)."""
+        c = getattr(self, "_compiled", None)
+        if c is None:
+            self._compiled = c = (np.ascontiguousarray(self._matrix(self.theta_)), float(self.theta_[-1]),
+                                  np.ascontiguousarray(self.active_, dtype=np.bool_), float(self.temperature_))
+        return c
 
     def posterior_fast(self, levels: np.ndarray, out: np.ndarray) -> np.ndarray:
         """One tick's posterior (5,) into ``out``: :meth:`posterior` without the design rows (the tick loop's)."""
@@ -263,6 +276,93 @@ class StackedArbiter:
         return a
 
 
+# the decision state of one stream, a float64 array (one compiled call per tick reads and writes it)
+ST_L, ST_ALARMED, ST_LOCKED, ST_RUN_J, ST_RUN_S, ST_CONTRA_S, ST_SIZE = 0, 1, 2, 3, 4, 5, 6
+
+
+def decision_state() -> np.ndarray:
+    """A fresh decision state: statistic 0, no alarm, no lock (-1), no limb being confirmed."""
+    s = np.zeros(ST_SIZE)
+    s[ST_LOCKED] = s[ST_RUN_J] = -1.0
+    return s
+
+
+@njit(cache=True, nogil=True)
+def named_limb(p, name_above):  # pragma: no cover - compiled
+    """The limb code the posterior ``p`` [N, LF, LB, RF, RB] names, or -1: the top limb when it holds at least
+    ``name_above`` of the posterior given that some limb is faulty, ``p_j >= name_above (1 - p_N)`` (the alarm
+    says one is). Two limbs the evidence cannot tell apart share that mass and neither reaches a half."""
+    j = 0
+    for i in range(1, 4):
+        if p[1 + i] > p[1 + j]:
+            j = i
+    if p[1 + j] >= name_above * (1.0 - p[0]):
+        return j
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def arbiter_tick(levels, M, bias, active, temperature, p, st, gate, dt, k, clip, h, name_above, confirm_s,
+                 release_s):  # pragma: no cover - compiled
+    """One tick of the arbiter and its decision (:meth:`StackedArbiter.posterior_fast`, :meth:`~.llr`, the
+    sequential test and the lock, in that order): the posterior into ``p`` (5,), the state ``st`` updated.
+
+    * ``L = min(max(0, L + (llr - k) dt), 10 h)`` on a gated tick; the alarm up when ``L > h``, down when ``L``
+      is back at 0 with no limb locked in;
+    * lock: a limb named (:func:`named_limb`, while alarmed) over ``confirm_s`` gated seconds in a row is locked
+      in; a locked limb is released when another class (a limb or N) has the larger posterior over
+      ``release_s`` gated seconds in a row."""
+    S4 = levels.shape[0] * 4
+    for j in range(4):
+        acc = bias
+        for c in range(S4):
+            acc += M[j, c] * levels[c // 4, c % 4]
+        p[1 + j] = acc / temperature if active[j] else -np.inf
+    p[0] = 0.0
+    m = p[0]
+    for j in range(1, 5):
+        if p[j] > m:
+            m = p[j]
+    tot = 0.0
+    for j in range(5):
+        p[j] = math.exp(p[j] - m)
+        tot += p[j]
+    for j in range(5):
+        p[j] /= tot
+    if not gate:
+        return
+    a = max(1.0 - p[0], 1e-300)
+    b = max(p[0], 1e-300)
+    v = min(max(math.log(a) - math.log(b), -clip), clip)
+    L = min(max(0.0, st[0] + (v - k) * dt), 10.0 * h)
+    st[0] = L
+    locked = int(st[2])
+    if L > h:
+        st[1] = 1.0
+    elif L == 0.0 and locked < 0:
+        st[1] = 0.0
+    if locked >= 0:
+        top = 0
+        for j in range(1, 5):
+            if p[j] > p[top]:
+                top = j
+        if top != 1 + locked:
+            st[5] += dt
+            if st[5] >= release_s - 1e-9:
+                st[2], st[5], st[3], st[4] = -1.0, 0.0, -1.0, 0.0
+        else:
+            st[5] = 0.0
+        return
+    j = named_limb(p, name_above) if st[1] > 0.0 else -1
+    if j < 0:
+        st[3], st[4] = -1.0, 0.0
+        return
+    st[4] = st[4] + dt if j == int(st[3]) else dt
+    st[3] = float(j)
+    if st[4] >= confirm_s - 1e-9:
+        st[2], st[5] = float(j), 0.0
+
+
 def cusum_peak(llr: np.ndarray, dt_s: float, k: float) -> float:
     """The largest ``L = max(0, L + (llr - k) dt)`` over a sequence (nat-seconds)."""
     L = peak = 0.0
@@ -272,5 +372,6 @@ def cusum_peak(llr: np.ndarray, dt_s: float, k: float) -> float:
     return peak
 
 
-__all__ = ["ArbiterConfig", "NEIGHBOURS", "StackedArbiter", "balanced_weights", "cusum_peak", "design",
+__all__ = ["ArbiterConfig", "NEIGHBOURS", "StackedArbiter", "arbiter_tick", "balanced_weights", "cusum_peak",
+           "decision_state", "design", "named_limb",
            "fit_temperature", "fit_weights", "softmax"]

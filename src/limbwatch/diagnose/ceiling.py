@@ -36,6 +36,7 @@ from numba import njit
 
 # a tick's rows and a trial's, the same way as the joint signature's (signed and held: the step takes |current|
 # and counts only the ticks with a record)
+from limbwatch.diagnose.config import same_rate
 from limbwatch.diagnose.joint_signature import joint_inputs as ceiling_inputs
 from limbwatch.diagnose.joint_signature import limb_inputs as ceiling_trial_inputs
 from limbwatch.limbs import ARRAY_ORDER, Limb
@@ -180,9 +181,11 @@ def ceiling_run(cur, pres, use, judged, bin_a, plateau_bins, min_bin, min_n, eve
 class CeilingState:
     """One stream's current ceiling: the histograms, the counts, the last statistics."""
 
-    __slots__ = ("hist", "top", "n", "m", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked")
+    __slots__ = ("hist", "top", "n", "m", "P", "R", "E", "cur", "pres", "fired", "run_limb", "run_n", "locked",
+                 "rate_hz")
 
-    def __init__(self, n_motors: int, n_bins: int):
+    def __init__(self, n_motors: int, n_bins: int, rate_hz: float | None = None):
+        self.rate_hz = rate_hz  # the data's rate, when not the fit's (its seconds in ticks of it)
         self.hist = np.zeros((4, n_motors, n_bins))
         self.top = np.zeros((4, n_motors), dtype=np.int64)
         self.n = np.zeros(4)  # the histograms' weights (the gated ticks, forgotten at the half-life)
@@ -253,12 +256,15 @@ class CeilingTest:
         self._argv = (rate_hz, args)
         return args
 
-    def state(self) -> CeilingState:
-        return CeilingState(len(self.levels_.channels), self.n_bins)
+    def state(self, rate_hz: float | None = None) -> CeilingState:
+        """A fresh stream state; ``rate_hz`` the data's rate (None, or the fit's but for a log's jitter: the fit's)."""
+        other = not same_rate(rate_hz, self.levels_.rate_hz)
+        return CeilingState(len(self.levels_.channels), self.n_bins, float(rate_hz) if other else None)
 
     def step(self, st: CeilingState, judged: np.ndarray, gate: bool) -> Limb | None:
+        rate = self.levels_.rate_hz if st.rate_hz is None else st.rate_hz
         arg = ceiling_step(st.cur, st.pres, st.hist, st.top, st.n, st.m, gate, judged,
-                           *self._args(self.levels_.rate_hz), self._cap, self._lvP, self._lvR, st.P, st.R, st.E)
+                           *self._args(rate), self._cap, self._lvP, self._lvR, st.P, st.R, st.E)
         if arg == -2:
             return None
         over = ARRAY_ORDER[arg] if arg >= 0 else None

@@ -1,6 +1,6 @@
 """Per-limb evidence: EWMAs of ``z`` over the gated samples and the features the classifier reads.
 
-Per limb, one EWMA of ``z`` per span in ``spans_ticks`` (fast to slow; the slowest is the
+Per limb, one EWMA of ``z`` per span (``spans_s`` in ticks at the data's rate) (fast to slow; the slowest is the
 isolation fallback's), updated only on gated ticks where the limb was scored, held between
 them. The feature vector is ``phi(E) = sign(E) log(1 + |E|)`` of the ``spans x 4`` EWMAs
 (row-major: span, then limb). Batch: :func:`evidence_features` over a trial; streaming:

@@ -24,8 +24,10 @@ rules' arbiter (its parent class), and says so in ``fit_report_["arbiter"]``.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from limbwatch.diagnose.arbiter import ArbiterConfig, StackedArbiter
+from limbwatch.diagnose.arbiter import ST_ALARMED, ST_L, ST_LOCKED, ArbiterConfig, StackedArbiter, arbiter_tick, \
+    decision_state, named_limb
 from limbwatch.diagnose.diagnoser import Diagnoser
 from limbwatch.diagnose.sources import SOURCES, Run
 from limbwatch.diagnose.sources.gait import GaitSource
@@ -34,29 +36,102 @@ from limbwatch.limbs import ARRAY_ORDER
 from limbwatch.verdict import Verdict
 
 _LIMB_VERDICT = tuple(Verdict.of(lb) for lb in ARRAY_ORDER)
+_TOLD_CONFIDENCE = GaitSource().config.told_confidence
 
 
 class _ArbiterState:
     """One stream's state of the evidence arbiter (sources' states, levels, statistic, alarm, lock)."""
 
-    __slots__ = ("states", "levels", "L", "alarmed", "locked", "run_j", "run_s", "contra_s", "k", "dt", "gait",
-                 "stump", "p", "seen")
+    __slots__ = ("states", "levels", "dec", "k", "dt", "gait", "stump", "p", "seen", "alpha")
 
-    def __init__(self, sources, channels, rate_hz):
-        self.states = [s.start(channels, rate_hz) for s in sources]
+    def __init__(self, sources, channels, rate_hz, weighed=None):
+        # a source the arbiter gives no weight at all (every role 0) cannot move the posterior: it is not run
+        self.states = [s.start(channels, rate_hz) if weighed is None or weighed[i] else None
+                       for i, s in enumerate(sources)]
         self.levels = np.zeros((len(sources), 4))
-        self.L = 0.0
-        self.alarmed = False
-        self.locked: int | None = None  # the limb code locked in
-        self.run_j = -1
-        self.run_s = 0.0
-        self.contra_s = 0.0
+        self.dec = decision_state()  # the statistic, the alarm, the lock (:func:`~.arbiter.arbiter_tick`)
         self.k = 0  # batch: the tick index
         self.dt = 1.0 / rate_hz
         self.gait = GaitSource().fit([]).start(channels, rate_hz)
         self.stump = None
         self.p = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
         self.seen = False
+
+    def rearm(self) -> None:
+        """After an alarm in batch with re-arming: the sequential test, the alarm and the lock start again (the
+        sources' states and the posterior go on, as the rules keep their windows)."""
+        self.dec[:] = decision_state()
+
+
+@njit(cache=True, nogil=True)
+def _evidence_sums(E, alpha, z, scores, thr, n_upd, sum_score, n_scored, n_flagged):  # pragma: no cover
+    """:meth:`EvidenceState.update` compiled (the per-limb summary the assessment carries): True when a limb
+    was scored."""
+    any_ok = False
+    for j in range(E.shape[1]):
+        if np.isfinite(z[j]):
+            any_ok = True
+            for s in range(E.shape[0]):
+                E[s, j] = E[s, j] + alpha[s] * (z[j] - E[s, j])
+            n_upd[j] += 1
+            sum_score[j] += scores[j]
+            n_scored[j] += 1
+            if scores[j] > thr[j]:
+                n_flagged[j] += 1
+    return any_ok
+
+
+def _oof_levels(rs, fold: np.ndarray, names, only=None) -> list[np.ndarray]:
+    """Per run (T, S, 4) the sources' levels from sources refitted without the run's fold (zeros for a run not in
+    ``only``, when given).
+
+    Leaving one trial out gives the weights and the temperature levels as strong as the final sources' (fitted on
+    every calibration trial), but an intact trial held out alone still has its near twins (the same speed, the
+    same controller) in the fit, so its statistic is lower than on motion the calibration never saw, and the alarm
+    level ``h``, 1.5 x the largest intact statistic, came out at its floor (measured on the A1: thousands of
+    false alarms on another seed's intact trials). So ``h`` is read from ``arbiter_folds`` stratified folds, which
+    leave a quarter of the trials out at once (the intact runs alone are scored)."""
+    out = [np.zeros((r.features.grid.n_ticks, len(names), 4)) for r in rs]
+    for q in np.unique(fold):
+        held = [i for i in np.flatnonzero(fold == q) if only is None or only[i]]
+        if not held:
+            continue
+        tr = [r for r, f_ in zip(rs, fold, strict=True) if f_ != q]
+        fitted = [SOURCES[n]().fit(tr) for n in names]
+        for i in held:
+            for s, src in enumerate(fitted):
+                out[i][:, s] = src.levels(rs[i]) if src.fitted else 0.0
+    return out
+
+
+def _class_of(f) -> int:
+    """0 an intact trial, 1 + code the faulty limb."""
+    c = f.condition
+    return 0 if c is None or c.is_intact else 1 + c.limb.code
+
+
+def calibration_folds(classes, folds: int, loto_max_trials: int, seed: int = 0) -> np.ndarray:
+    """(trials,) the fold of each calibration trial for the out-of-fold levels and the temperature.
+
+    Up to ``loto_max_trials`` trials, one fold per trial (leave one trial out): with a few trials per limb, a
+    source refitted without a quarter of them is much weaker than the one fitted on all, its out-of-fold levels
+    say too little, the weights come out too small and the posterior too flat. Above it, ``folds`` folds,
+    stratified by class (every fold holds at most ``ceil(n_c / folds)`` of a class's ``n_c`` trials, so no fold
+    is left without a limb's trials while the others have several), the order within a class seeded."""
+    classes = np.asarray(classes, dtype=np.int64)
+    n = len(classes)
+    if n <= max(2, loto_max_trials):
+        return np.arange(n)
+    nf = max(2, min(folds, n))
+    rng = np.random.default_rng(seed)
+    out = np.empty(n, dtype=np.int64)
+    start = 0
+    for c in np.unique(classes):
+        idx = np.flatnonzero(classes == c)
+        idx = idx[rng.permutation(len(idx))]
+        out[idx] = (start + np.arange(len(idx))) % nf
+        start += len(idx)  # the next class starts where this one stopped: the folds stay balanced in size
+    return out
 
 
 class EvidenceDiagnoser(Diagnoser):
@@ -82,16 +157,10 @@ class EvidenceDiagnoser(Diagnoser):
             return
         active = self.normaliser_.active_
         rs = [Run(f, s, gate, self.normaliser_.transform(s)) for f, s, gate in runs]
-        nf = max(2, min(cfg.arbiter_folds, len(rs)))
-        fold = np.random.default_rng(cfg.seed).permutation(len(rs)) % nf
+        classes = [_class_of(r.features) for r in rs]
+        fold = calibration_folds(classes, cfg.arbiter_folds, cfg.arbiter_loto_max_trials, cfg.seed)
         names = list(cfg.evidence_sources)
-        oof = [np.zeros((r.features.grid.n_ticks, len(names), 4)) for r in rs]
-        for q in range(nf):
-            tr = [r for r, f_ in zip(rs, fold, strict=True) if f_ != q]
-            fitted = [SOURCES[n]().fit(tr) for n in names]
-            for i in np.flatnonzero(fold == q):
-                for s, src in enumerate(fitted):
-                    oof[i][:, s] = src.levels(rs[i]) if src.fitted else 0.0
+        oof = _oof_levels(rs, fold, names)
         labels, intact, dts = [], [], []
         for r in rs:
             f = r.features
@@ -110,7 +179,13 @@ class EvidenceDiagnoser(Diagnoser):
                 it[d[0]:] = False
             intact.append(it)
             dts.append(1.0 / r.rate_hz)
-        arb = StackedArbiter(self._arbiter_config()).fit(oof, labels, names, active, fold, dts, intact)
+        h_levels = None
+        if len(rs) > cfg.arbiter_folds and int(fold.max()) + 1 == len(rs):
+            # left one trial out: the alarm level comes from coarser folds (see :func:`_oof_levels`)
+            hf = calibration_folds(classes, cfg.arbiter_folds, 0, cfg.seed)
+            h_levels = _oof_levels(rs, hf, names, only=[bool(it.any()) for it in intact])
+        arb = StackedArbiter(self._arbiter_config()).fit(oof, labels, names, active, fold, dts, intact,
+                                                         h_levels=h_levels)
         self.sources_ = [SOURCES[n]().fit(rs) for n in names]
         self.arbiter_ = arb
         # the rules' own tests are sources now: their states are not kept beside the arbiter's
@@ -133,7 +208,11 @@ class EvidenceDiagnoser(Diagnoser):
             return
         b = getattr(self, "_batch", None)
         channels, rate = (b[3], b[4]) if b is not None else (self._layout[0], self._layout[2])
-        self._state.arb = _ArbiterState(self.sources_, channels, rate)
+        th = self.arbiter_.theta_
+        weighed = [bool(np.any(th[4 * i:4 * i + 4] != 0.0)) if 4 * i + 4 < len(th) else True
+                   for i in range(len(self.sources_))]
+        self._state.arb = _ArbiterState(self.sources_, channels, rate, weighed)
+        self._state.arb.alpha = np.ascontiguousarray(np.asarray(self._alpha, dtype=np.float64).reshape(-1))
 
     def _stream_scorer(self):
         sc = super()._stream_scorer()
@@ -141,8 +220,11 @@ class EvidenceDiagnoser(Diagnoser):
             self._fused = None  # the one-call path is the rules' arbiter's; the evidence runs the tick loop
         return sc
 
+    _batch = None
+
     def update_one(self, tick):
-        self._tick = tick
+        self._tick_values = np.asarray(tick.values, dtype=np.float64)
+        self._tick_present = np.asarray(tick.present, dtype=np.bool_)
         return super().update_one(tick)
 
     def _run(self, features, scores, gate, *, rearm=False, gait=None):
@@ -172,74 +254,52 @@ class EvidenceDiagnoser(Diagnoser):
         """One tick of the sources, the arbiter, the sequential test and the lock: (verdict, confidence)."""
         st = self._state
         a = st.arb
-        b = getattr(self, "_batch", None)
+        b = self._batch
         if b is not None:
             k = a.k
             a.k += 1
             values, present, codes = b[0][k], b[1][k], b[2]
         else:
-            t = self._tick
-            values, present, codes = np.asarray(t.values, dtype=np.float64), np.asarray(t.present, bool), st.codes
+            values, present, codes = self._tick_values, self._tick_present, st.codes
         g = gate and a.stump is None  # a told tripod: the weighted sources stand still
+        levels, states = a.levels, a.states
         for i, src in enumerate(self.sources_):
-            if a.states[i] is not None:
-                a.levels[i] = src.step(a.states[i], values, present, codes, g, z)
+            s = states[i]
+            if s is not None:
+                levels[i] = src.step(s, values, present, codes, g, z)
         if g:
-            upd = st.evidence.update(z, scores, self._alpha, self._thr)
-            if upd is not None:
+            ev = st.evidence
+            if _evidence_sums(ev.E, a.alpha, z, scores, self._thr, ev.n_upd, ev.sum_score, ev.n_scored,
+                              ev.n_flagged):
                 a.seen = True
         arb = self.arbiter_
-        p = arb.posterior_fast(a.levels, a.p)
+        c, dec, p = arb.config, a.dec, a.p
+        M, bias, active, temp = arb.compiled()
+        arbiter_tick(levels, M, bias, active, temp, p, dec, g, a.dt, c.llr_k_nats, c.llr_clip_nats, arb.h_,
+                     c.name_above, c.confirm_s, c.release_s)
         st.post = p[1:]
         if a.stump is not None:  # hard evidence first
             st.alarmed = True
-            return Verdict.of(a.stump), GaitSource().config.told_confidence
-        if g:
-            a.L = min(max(0.0, a.L + (float(arb.llr(p)) - arb.config.llr_k_nats) * a.dt), 10.0 * arb.h_)
-            if a.L > arb.h_:
-                a.alarmed = True
-            elif a.L == 0.0 and a.locked is None:
-                a.alarmed = False
-            self._track_lock(p, a)
-        st.alarmed = a.alarmed
-        if not present_share_ok and a.locked is None:
+            return Verdict.of(a.stump), _TOLD_CONFIDENCE
+        st.alarmed = alarmed = dec[ST_ALARMED] > 0.0
+        locked = int(dec[ST_LOCKED])
+        if locked >= 0:
+            return _LIMB_VERDICT[locked], float(p[1 + locked])
+        if not present_share_ok:
             return Verdict.UNKNOWN, 0.0
-        if a.locked is not None:
-            return _LIMB_VERDICT[a.locked], float(p[1 + a.locked])
-        if a.alarmed:
-            j = int(np.argmax(p[1:]))
-            if p[1 + j] >= arb.config.name_above:
+        if alarmed:
+            j = named_limb(p, c.name_above)
+            if j >= 0:
                 return _LIMB_VERDICT[j], float(p[1 + j])
             return Verdict.UNKNOWN, float(1.0 - p[0])
         if not a.seen:
             return Verdict.N, 0.5
         return Verdict.N, float(p[0])
 
-    def _track_lock(self, p: np.ndarray, a: _ArbiterState) -> None:
-        """One gated tick of the lock: confirm a named limb, or release a contradicted one."""
-        cfg = self.arbiter_.config
-        if a.locked is not None:
-            if int(np.argmax(p)) != 1 + a.locked:
-                a.contra_s += a.dt
-                if a.contra_s >= cfg.release_s - 1e-9:
-                    a.locked, a.contra_s, a.run_j, a.run_s = None, 0.0, -1, 0.0
-            else:
-                a.contra_s = 0.0
-            return
-        j = int(np.argmax(p[1:]))
-        named = a.alarmed and p[1 + j] >= cfg.name_above
-        if not named:
-            a.run_j, a.run_s = -1, 0.0
-            return
-        a.run_s = a.run_s + a.dt if j == a.run_j else a.dt
-        a.run_j = j
-        if a.run_s >= cfg.confirm_s - 1e-9:
-            a.locked, a.contra_s = j, 0.0
-
     def statistic(self) -> float:
         if self.arbiter_ is None:
             return super().statistic()
-        return float(self.stream_state.arb.L / self.arbiter_.h_)
+        return float(self.stream_state.arb.dec[ST_L] / self.arbiter_.h_)
 
     def set_gait(self, gait) -> None:
         if self.arbiter_ is None:

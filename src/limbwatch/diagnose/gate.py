@@ -12,7 +12,7 @@ import numpy as np
 
 from limbwatch.detect.features import TrialFeatures
 from limbwatch.diagnose._kernels import gate_raw
-from limbwatch.diagnose.config import DiagnoserConfig
+from limbwatch.diagnose.config import DiagnoserConfig, rate_or_default
 from limbwatch.trial import MINITAUR_MOTION, MotionSpec
 
 
@@ -24,7 +24,7 @@ class MotionGate:
     motion: ``short > gate_velocity_rms_mps`` and ``short >= steady_ratio * long`` (the
     second drops within a few ticks when the robot lands for good, while a trailing window
     alone would still count the settling as motion). A *bout* starts when raw motion
-    follows at least ``rest_ticks`` ticks without; its first ``warmup_ticks`` ticks are
+    follows at least ``rest_s`` without; its first ``warmup_s`` are
     not evidence (the first hops after standing). The gate is raw motion past the warm-up.
     """
 
@@ -34,8 +34,9 @@ class MotionGate:
         self.thr = float(config.gate_velocity_rms_mps if config.gate_velocity_rms_mps is not None
                          else motion.rms_threshold)
         self.ratio = float(config.steady_ratio)
-        self.rest = config.rest_ticks
-        self.warm = config.warmup_ticks
+        ticks = config.ticks(rate_hz)
+        self.rest = ticks.rest
+        self.warm = ticks.warmup
         self.reset()
 
     def reset(self) -> None:
@@ -124,8 +125,7 @@ def trial_gate(features: TrialFeatures, config: DiagnoserConfig) -> np.ndarray:
     for j, lb in enumerate(g.limbs):
         vel[:, lb.code] = g.values[:, j, ci]
         pres[:, lb.code] = g.present[:, j]
-    rate = g.rate_hz if np.isfinite(g.rate_hz) and g.rate_hz > 0 else 60.0
-    return MotionGate(config, rate, g.motion).run(vel, pres)
+    return MotionGate(config, rate_or_default(g.rate_hz), g.motion).run(vel, pres)
 
 
 __all__ = ["MotionGate", "motion_gate", "trial_gate", "trial_presence"]

@@ -58,7 +58,14 @@ class LogScoreNormaliser:
     @classmethod
     def from_state(cls, mu: np.ndarray, sd: np.ndarray, eps: np.ndarray, active: np.ndarray,
                    evidence_clip: float) -> LogScoreNormaliser:
-        """A fitted normaliser from saved arrays (each (4,), array order)."""
+        """A fitted normaliser from saved arrays (each (4,), array order); a scale ``sd`` or floor ``eps`` that
+        is not a positive finite number (a fit never gives one) is a :class:`ModelError`."""
+        from limbwatch.errors import ModelError
+
+        for name, v in (("sd", sd), ("eps", eps)):
+            a = np.asarray(v, dtype=np.float64)
+            if not (np.isfinite(a).all() and (a > 0).all()):
+                raise ModelError(f"{name} = {a.tolist()!r}: the intact score scale must be positive and finite")
         n = cls(evidence_clip)
         n.mu_, n.sd_, n.eps_ = mu, sd, eps
         n.active_ = np.asarray(active, dtype=bool).reshape(4)

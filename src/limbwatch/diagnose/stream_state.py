@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from limbwatch.diagnose.config import DiagnoserConfig
+from limbwatch.diagnose.config import DEFAULT_RATE_HZ, DiagnoserConfig, DiagnoserTicks
 from limbwatch.diagnose.evidence import EvidenceState
 from limbwatch.diagnose.gate import MotionGate
 from limbwatch.diagnose.isolation import IsolationLock
@@ -20,21 +20,22 @@ from limbwatch.verdict import Verdict
 class StreamState:
     """The per-stream state of a :class:`~limbwatch.diagnose.diagnoser.Diagnoser` (see the module doc)."""
 
-    def __init__(self, config: DiagnoserConfig, gate: MotionGate, signature=None):
-        self.evidence = EvidenceState(len(config.spans_ticks))
+    def __init__(self, config: DiagnoserConfig, gate: MotionGate, signature=None, ticks: DiagnoserTicks | None = None):
+        ticks = ticks if ticks is not None else config.ticks(DEFAULT_RATE_HZ)  # the stream's windows in ticks
+        self.evidence = EvidenceState(len(config.spans_s))
         self.S = np.zeros(4)  # cusum_z: per-limb statistic
         self.L = 0.0  # learned: the CUSUM of the llr
         self.post = np.zeros(4)  # the isolation posterior after the last gated tick
         self.alarmed = False
         self.seen = False  # an active limb's evidence has been updated (the quiet rule's confidence 0.5 before)
         self.alarm_time_ms: float | None = None
-        W = config.presence_window_ticks
+        W = ticks.presence_window
         self.pres_ring = np.zeros((W, 4), dtype=np.int64)  # 1 where the limb had a record, last W ticks
         self.pres_count = np.zeros(4, dtype=np.int64)  # the ring's column sums
         self.pres_pos = 0
         self.pres_n = 0
         self.gate = gate
-        self.lock = IsolationLock(config.confirm_ticks, config.unknown_below)
+        self.lock = IsolationLock(ticks.confirm, config.unknown_below)
         self.verdict = Verdict.N
         self.alarms: list[int] = []  # batch with re-arming: the ticks of the alarms
         # the per-tick input buffers, sized on the first tick: values (4, C), presence, velocity
@@ -69,6 +70,9 @@ class StreamState:
             self.jsig.rearm()
         if self.ceil is not None:
             self.ceil.rearm()
+        arb = getattr(self, "arb", None)
+        if arb is not None:  # the evidence arbiter's sequential test and lock (evidence_diagnoser)
+            arb.rearm()
 
 
 __all__ = ["StreamState"]

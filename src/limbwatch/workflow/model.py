@@ -35,7 +35,7 @@ from limbwatch.dataset import Dataset, load_dataset
 from limbwatch.detect.base import Detector
 from limbwatch.detect.bundle import BUNDLE_JSON, Bundle, attach_file, load_bundle, read_bundle_json, \
     read_listed_file, save_bundle
-from limbwatch.detect.features import TrialFeatures, dataset_features, trial_features
+from limbwatch.detect.features import TrialFeatures, dataset_features, features_of
 from limbwatch.detect.threshold import ThresholdRule
 from limbwatch.diagnose.diagnoser import DIAGNOSER_JSON, Diagnoser, DiagnoserConfig, TrialAssessment, \
     is_calibrated
@@ -76,7 +76,11 @@ def read_diagnoser(folder: str | Path, detector: Detector | None = None, *, unca
         d = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{path}: not valid JSON ({exc})") from None
-    return Diagnoser.from_dict(det, d, where=str(path))
+    try:
+        return Diagnoser.from_dict(det, d, where=str(path))
+    except (AttributeError, IndexError, KeyError, OverflowError, TypeError, ValueError) as exc:
+        # a part's state of the wrong shape that its own reader did not name (a null where a mapping is kept)
+        raise ModelError(f"{path}: the diagnoser state is incomplete or malformed ({exc!r})") from None
 
 
 class Model:
@@ -190,13 +194,7 @@ class Model:
     # ------------------------------------------------------------------ judging
     def features_of(self, item: str | Path | Trial | TrialFeatures) -> TrialFeatures:
         """The features of a log file (any format :func:`limbwatch.readers.read_any` reads), a Trial, or as given."""
-        if isinstance(item, TrialFeatures):
-            return item
-        if isinstance(item, Trial):
-            return trial_features(item, None, name=item.source)
-        from limbwatch.readers import read_any
-
-        return trial_features(read_any(item, profile=self.profile), None, name=str(item))
+        return features_of(item, self.profile)
 
     def diagnose(self, items: Iterable[str | Path | Trial | TrialFeatures] | str | Path | Trial) -> list[TrialAssessment]:
         """The Diagnoser's assessment of each whole trial (log paths, Trials or features): the verdict at its

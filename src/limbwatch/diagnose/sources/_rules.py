@@ -3,7 +3,10 @@ fault, and their level from a per-limb statistic over the rule's own firing leve
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from limbwatch.detect.features import TrialFeatures
 
@@ -22,3 +25,12 @@ def ratio_level(stat: np.ndarray, h: float, clip_nats: float) -> np.ndarray:
     log 2 at the rule's own firing level."""
     r = np.where(np.isfinite(stat), np.maximum(stat, 0.0), 0.0) / h
     return np.minimum(np.log1p(r), clip_nats)
+
+
+@njit(cache=True, nogil=True)
+def ratio_level_into(stat, h, clip_nats, out):  # pragma: no cover - compiled
+    """:func:`ratio_level` of one tick into ``out`` (4,), compiled (the tick loop's)."""
+    for j in range(4):
+        v = stat[j]
+        r = v / h if np.isfinite(v) and v > 0.0 else 0.0
+        out[j] = min(math.log1p(r), clip_nats)

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from limbwatch.diagnose.joint_signature import JointSignatureTest, joint_inputs, joint_signature_index, \
-    joint_trial_inputs
-from limbwatch.diagnose.sources._rules import before_fault, ratio_level
+    joint_step, joint_trial_inputs
+from limbwatch.diagnose.sources._rules import before_fault, ratio_level_into
 from limbwatch.diagnose.sources.base import EvidenceSource
 
 
@@ -55,9 +55,12 @@ class JointSignatureSource(EvidenceSource):
 
     def step(self, state, values, present, codes, gate, z):
         st, idx, level = state
-        joint_inputs(np.asarray(values, float), np.asarray(present, bool), codes, idx, st.vals, st.pres)
-        self.test_.step(st, self.judged_, gate)
-        level[:] = ratio_level(st.S, self.test_.levels_.h, self.config.clip_nats)
+        joint_inputs(values, present, codes, idx, st.vals, st.pres)
+        t = self.test_
+        # the test's compiled step (JointSignatureTest.step without its verdict, which the arbiter does not read)
+        st.rpos, st.count, _ = joint_step(st.vals, st.ring, st.rpos, st.count, self.judged_, gate, t._log_level,
+                                          t.clip, st.S, st.E)
+        ratio_level_into(st.S, t.levels_.h, float(self.config.clip_nats), level)
         return level
 
     def _state_json(self) -> dict:

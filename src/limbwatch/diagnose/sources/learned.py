@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from limbwatch.diagnose._kernels import learned_step
 from limbwatch.diagnose.calibration import label_traces, tick_weights
@@ -48,6 +49,14 @@ class _State:
         self.alpha = alpha
         self.thr = np.full(4, np.inf)
         self.seen = False
+
+
+@njit(cache=True, nogil=True)
+def _levels_from_logits(work, lo, fault_rows, n_row, fault_codes, clip, level):  # pragma: no cover - compiled
+    """``level[code] = clip(logit(limb) - logit(N))`` from the compiled step's logits at ``work[lo:]``."""
+    for i in range(fault_rows.shape[0]):
+        v = work[lo + fault_rows[i]] - work[lo + n_row]
+        level[fault_codes[i]] = min(max(v, -clip), clip)
 
 
 class LearnedSource(EvidenceSource):
@@ -90,10 +99,9 @@ class LearnedSource(EvidenceSource):
                               state.n_flagged, *clf.kernel_args, state.post, 0.0, 0.0, 1.0, 1.0, clf.work)
         if not upd:
             return state.level
-        lo = len(clf.feat_mean_) + clf.kernel_args[2].shape[0]
-        lg = clf.work[lo:lo + len(clf.classes_)]
-        c = self.config.llr_clip_nats
-        state.level[clf.fault_codes] = np.clip(lg[clf.fault_rows] - lg[clf.n_row], -c, c)
+        ka = clf.kernel_args
+        _levels_from_logits(clf.work, len(clf.feat_mean_) + ka[2].shape[0], ka[6], int(ka[7]), ka[8],
+                            float(self.config.llr_clip_nats), state.level)
         return state.level
 
     def _levels_of(self, lg: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 from limbwatch.diagnose.kind import trial_kind
 from limbwatch.diagnose.signature import SignatureTest, gait_key, signature_index, signature_inputs, \
     trial_inputs, tripod_condition
-from limbwatch.diagnose.sources._rules import before_fault, ratio_level
+from limbwatch.diagnose.sources._rules import before_fault, ratio_level_into
 from limbwatch.diagnose.sources.base import EvidenceSource
 
 
@@ -77,7 +77,10 @@ class LossSignatureSource(EvidenceSource):
                          st.pres)
         self.test_.step(st, st.x, st.cur2, st.pres, judged, gate)
         lv = self.test_.levels_.get(st.gait) if st.gait is not None else None
-        level[:] = 0.0 if lv is None else ratio_level(st.S, lv.h, self.config.clip_nats)
+        if lv is None:
+            level[:] = 0.0
+        else:
+            ratio_level_into(st.S, lv.h, float(self.config.clip_nats), level)
         return level
 
     def _state_json(self) -> dict:

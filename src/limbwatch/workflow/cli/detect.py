@@ -105,16 +105,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_report)
 
     p = sub.add_parser(
-        "export", help="export a model's detector as ONNX (needs limbwatch[onnx]), checked against limbwatch's scores",
-        description="Write MODEL's detector as one ONNX graph: input x (N, limbs, channels) raw float32 samples, "
-        "outputs score (N, limbs) and flag (N, limbs) (score above the limb's threshold); the scaler is inside. "
-        "The export is scored with onnxruntime on samples and compared with limbwatch's own scores before it is "
-        "kept. The default model's IsolationForests are converted with skl2onnx; the Diagnoser (the verdict over "
-        "time) is not part of the export.")
+        "export", help="export a model for the robot's computer (needs limbwatch[onnx]): its detector as ONNX, "
+        "or the detector and its Diagnoser as one folder a robot runs without the training stack",
+        description="--onnx: write MODEL's detector as one ONNX graph: input x (N, limbs, channels) raw float32 "
+        "samples, outputs score (N, limbs) and flag (N, limbs) (score above the limb's threshold), and for the "
+        "default model score64 (limbwatch's float64 score); the scaler is inside. --robot: write the folder a "
+        "robot runs (detector.onnx, the Diagnoser's diagnoser.json, robot.json listing both with their sha256): "
+        "limbwatch.diagnose.onboard.load_export(OUT) gives the verdicts of `limbwatch diagnose`, tick by tick or "
+        "over a log, with NumPy, Numba and onnxruntime only (no scikit-learn, PyOD, SciPy or torch; "
+        "docs/robot-export.md). Every export is scored with onnxruntime on samples and compared with "
+        "limbwatch's own scores before it is kept.")
     p.add_argument("model", metavar="MODEL", help="model folder")
     p.add_argument("--onnx", nargs="?", const="", default=None, metavar="OUT",
                    help="write ONNX (default MODEL/model.onnx)")
-    add_json(p, "the file written and the largest score difference")
+    p.add_argument("--robot", nargs="?", const="", default=None, metavar="OUT",
+                   help="write the robot's folder: the detector's graph and the calibrated Diagnoser "
+                   "(default MODEL/robot; the default model iforest only)")
+    add_json(p, "the files written and the largest score difference")
     p.set_defaults(func=_run_export, log_options=False)
 
 
@@ -204,11 +211,30 @@ def _run_export(args: argparse.Namespace) -> int:
     from limbwatch.detect.bundle import load_bundle
     from limbwatch.detect.export import export_onnx
 
-    if args.onnx is None:
-        raise InputError("export: choose a format (--onnx)")
-    bundle = load_bundle(args.model)
-    out = Path(args.onnx) if args.onnx else Path(args.model) / "model.onnx"
-    err = export_onnx(bundle.detector, out)
-    print(f"onnx: {out} (max |onnxruntime - limbwatch| score difference {err:.2e})")
-    set_result(args, {"onnx": str(out), "max_abs_score_difference": float(err)})
+    if args.onnx is None and args.robot is None:
+        raise InputError("export: choose a format (--onnx, --robot)")
+    result: dict = {}
+    if args.robot is not None:
+        from limbwatch.diagnose.onboard import MANIFEST, write_export
+        from limbwatch.workflow.model import Model
+
+        model = Model.load(Path(args.model))
+        out = Path(args.robot) if args.robot else Path(args.model) / "robot"
+        if out.resolve() == Path(args.model).resolve():
+            raise InputError(f"--robot {out}: is the model folder itself; give another folder")
+        man = write_export(model.detector, model.diagnoser, out)
+        err = man["max_abs_score_difference"]
+        print(f"robot: {out} ({', '.join(man['files'])}, {MANIFEST}; max |onnxruntime - limbwatch| score "
+              f"difference {err:.2e})")
+        result.update({"robot": str(out), "robot_files": sorted([*man["files"], MANIFEST]),
+                       "max_abs_score_difference": float(err)})
+        detector = model.detector
+    if args.onnx is not None:
+        detector = load_bundle(args.model).detector if args.robot is None else detector
+        out = Path(args.onnx) if args.onnx else Path(args.model) / "model.onnx"
+        err = export_onnx(detector, out)
+        print(f"onnx: {out} (max |onnxruntime - limbwatch| score difference {err:.2e})")
+        result.update({"onnx": str(out), "max_abs_score_difference": max(float(err), result.get(
+            "max_abs_score_difference", 0.0))})
+    set_result(args, result)
     return 0
