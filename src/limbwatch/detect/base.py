@@ -20,10 +20,16 @@ from __future__ import annotations
 import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from sklearn.base import BaseEstimator
+
+try:
+    from sklearn.base import BaseEstimator
+except ImportError:  # the on-robot runtime (limbwatch.diagnose.onboard): NumPy + onnxruntime, no training stack
+    class BaseEstimator:  # type: ignore[no-redef]
+        """Stands in for scikit-learn's where it is not installed: a detector loads and scores, nothing
+        of scikit-learn's (``get_params``, ``clone``) is there; fitting needs scikit-learn."""
 
 from limbwatch.configio import config_from_dict, config_to_dict  # noqa: F401  (re-exported: the one serialiser)
 
@@ -34,9 +40,11 @@ from limbwatch.detect.features import (
     limbs_with_samples,
 )
 from limbwatch.detect.threshold import ThresholdChoice, ThresholdRule, choose_threshold
-from limbwatch.detect.estimator import StreamScorer
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER, Condition, Limb
+
+if TYPE_CHECKING:  # the protocol's module is scikit-learn's side: not imported at run time
+    from limbwatch.detect.estimator import StreamScorer
 
 
 class Detector(BaseEstimator, ABC):

@@ -10,12 +10,17 @@ and ``flag`` ``(N, L)`` bool (score > the limb's threshold). Two kinds of model 
 * the per-limb isolation forests (``iforest``, the default model): each limb's trees as one
   ``ai.onnx.ml`` ``TreeEnsembleRegressor`` (the operator skl2onnx converts scikit-learn's
   IsolationForest to), built from the trees limbwatch stores (the fitted scikit-learn object is
-  not kept: no pickle), whose leaves hold the path length ``depth + c(samples at the leaf)``; the
-  score is ``2 ** (-mean path length / c(max_samples))``. Thresholds are stored as the largest
-  float32 at or below scikit-learn's float64 split, so a float32 sample takes the same branch.
+  not kept: no pickle), one target per tree whose value is the leaf a sample reaches; each leaf's
+  path length ``depth + c(samples at the leaf)`` (float64) is gathered and summed tree after tree
+  (``CumSum``), and the score is ``2 ** (-(sum / n_trees) / c(max_samples))``: limbwatch's own
+  operations in its order, so the extra output ``score64`` (N, L) float64 is limbwatch's score
+  (``Pow`` against the compiled walk's ``exp2``: at most the last bit). Thresholds are stored as
+  the largest float32 at or below scikit-learn's float64 split, so a float32 sample takes the
+  same branch.
 
 Every export is checked against limbwatch's own scores with onnxruntime before it is written.
-The Diagnoser (the verdict over time) is not part of the graph.
+The Diagnoser (the verdict over time) is not part of the graph: ``limbwatch export --robot``
+writes it beside the graph, for :mod:`limbwatch.diagnose.onboard`.
 """
 
 from __future__ import annotations
@@ -45,23 +50,25 @@ def _is_forest(detector: Detector) -> bool:
     return bool(ests) and all(hasattr(e, "forest_") for e in ests.values())
 
 
-def _tree_ensemble(forest, prefix: str, x_name: str, helper) -> tuple[list, str]:
-    """(nodes, output name): the mean path length (N, 1) of the samples ``x_name`` (N, C) over ``forest``."""
+def _tree_ensemble(forest, prefix: str, x_name: str, helper) -> tuple[list, str, np.ndarray]:
+    """(nodes, output name, leaf values): the leaf each sample of ``x_name`` (N, C) reaches in each tree of
+    ``forest``, as one multi-target ``TreeEnsembleRegressor`` (N, n_trees) whose target ``t`` is tree ``t``'s
+    leaf's node number (exact in a float32), and the table (n_trees * n_nodes,) float64 of each node's path
+    length ``depth + c(samples at the leaf)`` (limbwatch's own arithmetic: depth as a float64 plus the leaf's
+    ``c``)."""
     feature, threshold, left, right, leaf_adj = (forest.feature, forest.threshold, forest.left, forest.right,
                                                  forest.leaf_adj)
     nt, nn = feature.shape
     a = {k: [] for k in ("treeids", "nodeids", "featureids", "values", "modes", "true", "false")}
-    t_tree, t_node, t_w = [], [], []
+    t_tree, t_node, t_id, t_w = [], [], [], []
+    path = np.zeros((nt, nn), dtype=np.float64)
     for t in range(nt):
         depth = np.zeros(nn)
-        reach = np.zeros(nn, bool)
-        reach[0] = True
         order = [0]
         for node in order:  # breadth first from the root: each node's depth
             if feature[t, node] >= 0:
                 for child in (left[t, node], right[t, node]):
                     depth[child] = depth[node] + 1
-                    reach[child] = True
                     order.append(int(child))
         for node in sorted(order):
             a["treeids"].append(t)
@@ -84,62 +91,102 @@ def _tree_ensemble(forest, prefix: str, x_name: str, helper) -> tuple[list, str]
                 a["false"].append(0)
                 t_tree.append(t)
                 t_node.append(node)
-                t_w.append(float(depth[node] + leaf_adj[t, node]))
-    out = f"{prefix}_pathsum"
+                t_id.append(t)
+                t_w.append(float(node))
+                path[t, node] = depth[node] + leaf_adj[t, node]
+    if nn >= 1 << 24:
+        raise ModelError(f"iforest: trees of {nn} nodes: more than a float32 leaf number holds")
+    out = f"{prefix}_leaf"
     node = helper.make_node(
-        "TreeEnsembleRegressor", [x_name], [out], domain="ai.onnx.ml", n_targets=1, aggregate_function="SUM",
+        "TreeEnsembleRegressor", [x_name], [out], domain="ai.onnx.ml", n_targets=nt, aggregate_function="SUM",
         post_transform="NONE", nodes_treeids=a["treeids"], nodes_nodeids=a["nodeids"],
         nodes_featureids=a["featureids"], nodes_values=a["values"], nodes_modes=a["modes"],
         nodes_truenodeids=a["true"], nodes_falsenodeids=a["false"],
         nodes_hitrates=[1.0] * len(a["nodeids"]), nodes_missing_value_tracks_true=[0] * len(a["nodeids"]),
-        target_treeids=t_tree, target_nodeids=t_node, target_ids=[0] * len(t_tree), target_weights=t_w)
-    return [node], out
+        target_treeids=t_tree, target_nodeids=t_node, target_ids=t_id, target_weights=t_w)
+    return [node], out, path.ravel()
 
 
-def build_onnx_forest(detector: Detector):
-    """The ONNX ``ModelProto`` of a fitted per-limb isolation-forest detector (``iforest``)."""
-    _onnx()
+def _graph_tail(detector: Detector, nodes: list, inits: list, scores: list[str], *, ml: bool,
+                double: bool = False):
+    """The graph's tail, the same for every model: the limbs' ``scores`` (N, 1) each concatenated into ``score``,
+    ``flag`` = score > the limb's threshold, the inputs and outputs, the checked ``ModelProto`` (``ml``: the
+    ``ai.onnx.ml`` opset, and the model's name in the properties, for the forests; ``double``: the scores are
+    float64, given as output ``score64`` too and compared with the threshold in float64, ``score`` their float32)."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     limbs = list(detector.limbs_)
-    C = len(detector.channels_)
+    L = len(limbs)
+    thr = np.array([detector.thresholds_[lb].threshold for lb in limbs], dtype=np.float64 if double else np.float32)
+    inits.append(numpy_helper.from_array(np.array(thr[None, :], order="C"), "threshold"))
+    outputs = [helper.make_tensor_value_info("score", TensorProto.FLOAT, ["N", L]),
+               helper.make_tensor_value_info("flag", TensorProto.BOOL, ["N", L])]
+    if double:
+        nodes.append(helper.make_node("Concat", scores, ["score64"], axis=1))
+        nodes.append(helper.make_node("Cast", ["score64"], ["score"], to=TensorProto.FLOAT))
+        nodes.append(helper.make_node("Greater", ["score64", "threshold"], ["flag"]))
+        outputs.append(helper.make_tensor_value_info("score64", TensorProto.DOUBLE, ["N", L]))
+    else:
+        nodes.append(helper.make_node("Concat", scores, ["score"], axis=1))
+        nodes.append(helper.make_node("Greater", ["score", "threshold"], ["flag"]))
+    graph = helper.make_graph(
+        nodes, f"limbwatch_{detector.name}",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", L, len(detector.channels_)])],
+        outputs, inits)
+    opsets = [helper.make_opsetid("", OPSET)] + ([helper.make_opsetid("ai.onnx.ml", 3)] if ml else [])
+    model = helper.make_model(graph, opset_imports=opsets, producer_name="limbwatch")
+    model.ir_version = min(model.ir_version, 9)
+    props = {"limbs": ",".join(lb.name for lb in limbs), "channels": ",".join(detector.channels_)}
+    if ml:
+        props["model"] = detector.name
+    helper.set_model_props(model, props)
+    onnx.checker.check_model(model)
+    return model
+
+
+def build_onnx_forest(detector: Detector):
+    """The ONNX ``ModelProto`` of a fitted per-limb isolation-forest detector (``iforest``).
+
+    Each limb's score is computed in float64 exactly as limbwatch computes it (the leaf of each tree, its path
+    length from a float64 table, summed tree after tree by ``CumSum``, then ``2 ** (-(sum / n_trees) / c)``), so
+    ``score64`` is limbwatch's score bit for bit; ``score`` is it as float32."""
+    _onnx()
+    from onnx import TensorProto, helper, numpy_helper
+
+    limbs = list(detector.limbs_)
     nodes, inits = [], []
 
     def const(name: str, arr) -> str:
         inits.append(numpy_helper.from_array(np.array(arr, order="C"), name))
         return name
 
+    const("two", np.array(2.0))
+    const("axis1", np.array(1, dtype=np.int64))
     scores = []
     for j, lb in enumerate(limbs):
         fo = detector.estimators_[lb].forest_
         p = lb.name
+        nt, nn = fo.feature.shape
         nodes.append(helper.make_node("Gather", ["x", const(f"{p}_idx", np.array(j, dtype=np.int64))],
                                       [f"{p}_x"], axis=1))
-        tree_nodes, pathsum = _tree_ensemble(fo, p, f"{p}_x", helper)
+        tree_nodes, leaf, path = _tree_ensemble(fo, p, f"{p}_x", helper)
         nodes.extend(tree_nodes)
-        # score = 2 ** (-(sum / n_trees) / c) = exp(sum * (-ln 2 / (n_trees * c)))
-        k = np.array(-np.log(2.0) / (fo.feature.shape[0] * fo.denom), dtype=np.float32)
-        nodes.append(helper.make_node("Mul", [pathsum, const(f"{p}_k", k)], [f"{p}_e"]))
-        nodes.append(helper.make_node("Exp", [f"{p}_e"], [f"{p}_s"]))
+        nodes.append(helper.make_node("Cast", [leaf], [f"{p}_leafi"], to=TensorProto.INT64))
+        nodes.append(helper.make_node("Add", [f"{p}_leafi", const(f"{p}_row", np.arange(nt, dtype=np.int64) * nn)],
+                                      [f"{p}_flat"]))
+        nodes.append(helper.make_node("Gather", [const(f"{p}_path", path), f"{p}_flat"], [f"{p}_h"], axis=0))
+        nodes.append(helper.make_node("CumSum", [f"{p}_h", "axis1"], [f"{p}_cum"]))  # tree after tree
+        nodes.append(helper.make_node("Slice", [f"{p}_cum", const(f"{p}_last", np.array([nt - 1])),
+                                                const(f"{p}_end", np.array([nt])), const(f"{p}_ax", np.array([1]))],
+                                      [f"{p}_sum"]))
+        # 2 ** (-(sum / n_trees) / c), the operations of limbwatch's walk
+        nodes.append(helper.make_node("Div", [f"{p}_sum", const(f"{p}_nt", np.array(float(nt)))], [f"{p}_mean"]))
+        nodes.append(helper.make_node("Neg", [f"{p}_mean"], [f"{p}_neg"]))
+        nodes.append(helper.make_node("Div", [f"{p}_neg", const(f"{p}_c", np.array(float(fo.denom)))], [f"{p}_e"]))
+        nodes.append(helper.make_node("Pow", ["two", f"{p}_e"], [f"{p}_s"]))
         scores.append(f"{p}_s")
-    nodes.append(helper.make_node("Concat", scores, ["score"], axis=1))
-    thr = np.array([detector.thresholds_[lb].threshold for lb in limbs], dtype=np.float32)
-    nodes.append(helper.make_node("Greater", ["score", const("threshold", thr[None, :])], ["flag"]))
-    graph = helper.make_graph(
-        nodes, f"limbwatch_{detector.name}",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", len(limbs), C])],
-        [helper.make_tensor_value_info("score", TensorProto.FLOAT, ["N", len(limbs)]),
-         helper.make_tensor_value_info("flag", TensorProto.BOOL, ["N", len(limbs)])],
-        inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET),
-                                                    helper.make_opsetid("ai.onnx.ml", 3)],
-                              producer_name="limbwatch")
-    model.ir_version = min(model.ir_version, 9)
-    helper.set_model_props(model, {"limbs": ",".join(lb.name for lb in limbs),
-                                   "channels": ",".join(detector.channels_), "model": detector.name})
-    onnx.checker.check_model(model)
-    return model
+    return _graph_tail(detector, nodes, inits, scores, ml=True, double=True)
 
 
 def build_onnx(detector: Detector):
@@ -147,15 +194,13 @@ def build_onnx(detector: Detector):
     if _is_forest(detector):
         return build_onnx_forest(detector)
     _onnx()
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
+    from onnx import helper, numpy_helper
 
     models = getattr(detector, "models_", None)
     if not models or not all(hasattr(m, "weights_") for m in models.values()):
         raise ModelError(f"model {detector.name!r}: ONNX export is for the per-limb autoencoders (paper) and "
                          f"isolation forests (iforest, the default), not this model")
     limbs = list(detector.limbs_)
-    C = len(detector.channels_)
     final_relu = detector.config.final_activation == "relu"
     nodes, inits = [], []
 
@@ -187,22 +232,7 @@ def build_onnx(detector: Detector):
         nodes.append(helper.make_node("ReduceMean", [f"{p}_d2", const(f"{p}_axes", np.array([1], dtype=np.int64))],
                                       [f"{p}_s"], keepdims=1))
         scores.append(f"{p}_s")
-    nodes.append(helper.make_node("Concat", scores, ["score"], axis=1))
-    thr = np.array([detector.thresholds_[lb].threshold for lb in limbs], dtype=np.float32)
-    nodes.append(helper.make_node("Greater", ["score", const("threshold", thr[None, :])], ["flag"]))
-    graph = helper.make_graph(
-        nodes, f"limbwatch_{detector.name}",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", len(limbs), C])],
-        [helper.make_tensor_value_info("score", TensorProto.FLOAT, ["N", len(limbs)]),
-         helper.make_tensor_value_info("flag", TensorProto.BOOL, ["N", len(limbs)])],
-        inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
-                              producer_name="limbwatch")
-    model.ir_version = min(model.ir_version, 9)
-    helper.set_model_props(model, {"limbs": ",".join(lb.name for lb in limbs),
-                                   "channels": ",".join(detector.channels_)})
-    onnx.checker.check_model(model)
-    return model
+    return _graph_tail(detector, nodes, inits, scores, ml=False)
 
 
 def onnx_scores(model_bytes: bytes, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
