@@ -363,6 +363,60 @@ def _client(port: int):
                             preexec_fn=other_core)
 
 
+def _EagerPublisher(**kw):
+    """The live view as it was before its hook left the scorer's evidence to ``after()``: read in ``on_tick``."""
+    from limbwatch.stream.live import LivePublisher
+
+    class Eager(LivePublisher):
+        def on_tick(self, tick, a, events) -> None:
+            super().on_tick(tick, a, events)
+            self._take_due()
+
+    return Eager(**kw)
+
+
+def _place_sdk_threads(off: bool) -> None:
+    """foxglove-sdk's threads off the loop's core (``keep_sdk_threads_off_my_cores``), or back on every core."""
+    from limbwatch.stream.live import keep_sdk_threads_off_my_cores
+
+    if off:
+        keep_sdk_threads_off_my_cores()
+        return
+    every = set(range(os.cpu_count() or 1))
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                if f.read().startswith("tokio-rt-worker"):
+                    os.sched_setaffinity(int(tid), every)
+        except OSError:
+            pass
+
+
+def _hook_cost(scorer, ticks, pub) -> np.ndarray:
+    """The live view's hook alone (``on_tick``, inside ``update_one``) on the publishing ticks of one monitor pass,
+    its wall time per call in us (the loop calls the events and ``after()`` as the monitor does)."""
+    from limbwatch.stream import ManualClock, Monitor, MonitorConfig
+    from limbwatch.stream.assembler import AssemblerConfig
+
+    m = Monitor(scorer, clock=ManualClock(), config=MonitorConfig(assembler=AssemblerConfig(rate_hz=60.0)))
+    pub.attach(m)
+    hook, pc, out = m.on_tick, time.perf_counter_ns, []
+
+    def timed(tick, a, events):
+        t0 = pc()
+        hook(tick, a, events)
+        t1 = pc()
+        if pub._n % pub._stride == 0:
+            out.append(t1 - t0)
+    m.on_tick = timed
+    for tk in ticks:
+        m.update_one(tk)
+        for e in m.last_events:
+            pub.event(e)
+        pub.after()
+    return np.asarray(out) / 1000.0
+
+
 def _live_pass(scorer, ticks, pub=None, rate_hz: float = 60.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass of the monitor over ``ticks``, per tick in ms: update_one's wall time, the deferred work's
     (events and ``after``), and update_one's CPU time (this thread's)."""
@@ -416,24 +470,40 @@ def _live_section(small: bool) -> Section:
     except (AttributeError, OSError):
         pinned = None
     try:
+        eager = _EagerPublisher(clock=clock, address=("127.0.0.1", 0))
         server = LivePublisher(clock=clock, address=("127.0.0.1", 0))
         recording = LivePublisher(clock=clock, address=("127.0.0.1", 0), record_mcap=tmp / "live.mcap")
     finally:
         if pinned is not None:
             os.sched_setaffinity(0, pinned)
-    clients = [_client(server.port), _client(recording.port)]
+    clients = [_client(server.port), _client(recording.port), _client(eager.port)]
     deadline = time.monotonic() + 120
-    for pub in (server, recording):
+    for pub in (server, recording, eager):
         _live_pass(d, ticks[:60], pub)  # the channels advertised (and the kernels compiled)
-    while (server.clients < 1 or recording.clients < 1) and time.monotonic() < deadline:
+    while (server.clients < 1 or recording.clients < 1 or eager.clients < 1) and time.monotonic() < deadline:
         time.sleep(0.05)
-    variants = {"without the server": None, "with the server (a client subscribed to every channel)": server,
-                "with the server and the live MCAP recording": recording}
+    # (label, publisher, the SDK's threads kept off the loop's core)
+    variants = {"without the server": (None, False),
+                "with the server, the tick's numbers read in on_tick (before)": (eager, False),
+                "with the server (a client subscribed to every channel)": (server, False),
+                "with the server, its threads off the loop's core": (server, True),
+                "with the server and the live MCAP recording": (recording, False),
+                "with the server and the recording, their threads off the loop's core": (recording, True)}
     timed: dict = {k: ([], [], []) for k in variants}
     for _ in range(repeats):  # the variants take turns, one pass each per round
-        for label, pub in variants.items():
+        for label, (pub, off) in variants.items():
+            _place_sdk_threads(off)
             for x, y in zip(timed[label], _live_pass(d, ticks, pub)):
                 x.append(y)
+    _place_sdk_threads(False)
+    hook = {"before": [], "now": []}
+    for _ in range(repeats):
+        hook["before"].append(_hook_cost(d, ticks, eager))
+        hook["now"].append(_hook_cost(d, ticks, server))
+    hb, hn = (np.concatenate(hook[k]) for k in ("before", "now"))
+    sec.add("the live view's hook on a publishing tick (inside update_one), now", np.median(hn), "us",
+            note=f"median of {len(hn)} calls (p99 {np.percentile(hn, 99):.1f}); before (the evidence read in the "
+            f"hook): median {np.median(hb):.1f}, p99 {np.percentile(hb, 99):.1f} us, in the same run")
     rows = []
     base = None
     for label in variants:
@@ -444,10 +514,11 @@ def _live_section(small: bool) -> Section:
         tot = u + r
         rows.append([label, p50, p99, p99 - base[1], c99, c99 - base[2], np.percentile(r, 99) * 1000,
                      np.percentile(tot, 99) * 1000, r.mean() * 1000])
-        if variants[label] is not None:
+        if variants[label][0] is not None:
             sec.add(f"update_one p99 added by the live view, {label}", p99 - base[1], "us",
                     note=f"wall p99 {p99:.1f} against {base[1]:.1f} us without (p50 {p50:.1f} against "
-                    f"{base[0]:.1f}); CPU p99 {c99:.1f} against {base[2]:.1f}; goal (issue 31): <= 20 us at 60 Hz")
+                    f"{base[0]:.1f}); CPU p99 {c99:.1f} against {base[2]:.1f} (added {c99 - base[2]:.1f}); "
+                    "goal (issue 31): <= 20 us at 60 Hz")
     sec.table(f"Per tick, the default model + Diagnoser, {len(ticks)} ticks at 60 Hz x {repeats}, the variants "
               "taking turns; the per-tick channels at 30 Hz (every 2nd tick), /diagnostics every second of log "
               "time; deferred: the events and `after()` (the /diagnostics snapshot, the MCAP flush), off the "
@@ -482,7 +553,7 @@ def _live_section(small: bool) -> Section:
     span = time.perf_counter() - start
     cpu_s = time.thread_time() - cpu0
     sent = {k: pub.published[k] - before[k] for k in before}
-    for p in (server, recording):
+    for p in (server, recording, eager):
         p.close()
     got = [json.loads(c.communicate(timeout=120)[0] or "{}") for c in clients]
     lag = np.asarray(late) * 1000
@@ -505,10 +576,14 @@ def _live_section(small: bool) -> Section:
     sec.notes.append("The server is foxglove-sdk's (Rust, its own threads, started with both cores allowed: the "
                      "monitor's loop alone is pinned to its core); each "
                      "client is a `websockets` client in its own process, off that core where there is another. "
-                     "On a publishing tick `update_one` (the monitor's hook) only copies the tick's numbers; "
-                     "formatting the messages from fixed templates, handing them to the sinks, the /diagnostics "
-                     "snapshot (a DiagnosticArray in CDR) and the recording's chunk flush (once a second) run in "
-                     "`after()`, once the tick's events are out.")
+                     "On a publishing tick `update_one` (the monitor's hook) only notes the tick; reading the "
+                     "scorer's evidence and the tick's values, formatting the messages from fixed templates, "
+                     "handing them to the sinks, the /diagnostics snapshot (a DiagnosticArray in CDR) and the "
+                     "recording's chunk flush (once a second) run in `after()`, once the tick's events are out. "
+                     "'before' reads the evidence in the hook, as the live view did until this change. 'Threads "
+                     "off the loop's core': the SDK's threads (tokio-rt-worker) moved to the other core "
+                     "(`limbwatch.stream.live.keep_sdk_threads_off_my_cores`, which LivePublisher calls when the "
+                     "thread that makes it is pinned); the variants set the placement before each pass.")
     try:
         sec.notes.append(f"Load average while measuring (2 cores): {', '.join(f'{x:.1f}' for x in os.getloadavg())}.")
     except OSError:

@@ -521,3 +521,48 @@ def test_realtime_replay_holds_each_record_until_its_time_on_the_clock_passed_in
     assert seen == [0.0, 0.0, 0.1, 0.2, 0.3, 0.4, 0.4, 0.5]  # the reset re-anchors: no wait for the jump
     clock2 = ManualClock()
     assert [round(clock2.now(), 6) for _ in RealtimeSource(recs, clock2, speed=2.0)][-1] == 0.2
+
+
+def test_the_evidence_read_after_the_tick_is_the_ticks_own_whether_or_not_after_is_called(tiny_model):
+    """``on_tick`` leaves the scorer's evidence to be read later: by ``after()`` in the monitor's loop, else just
+    before the scorer's next change (the monitor's ``before_scorer`` hook). Either way each message holds its own
+    tick's numbers: the same bytes as a publisher that reads everything at the tick (no sink: no server)."""
+    from limbwatch.detect._synthetic import synthetic_trial
+    from limbwatch.limbs import Condition
+    from limbwatch.stream import ManualClock, Monitor, MonitorConfig
+    from limbwatch.stream.assembler import AssemblerConfig
+    from limbwatch.stream.live import LivePublisher
+    from limbwatch.workflow.model import Model
+
+    ticks = list(synthetic_trial(Condition.RF, seed=77, duration_s=6.0, fault_time_s=3.0).grid().ticks())
+    d = Model.load(tiny_model).diagnoser
+
+    def run(mode: str) -> list:
+        pub = LivePublisher(clock=ManualClock(), publish_hz=30.0)
+        m = Monitor(d, clock=ManualClock(), config=MonitorConfig(assembler=AssemblerConfig(rate_hz=60.0)))
+        pub.attach(m)
+        got = []
+        pub._ev_log = lambda data, ns: got.append(("ev", ns, data))
+        pub._jt_log = lambda data, ns: got.append(("jt", ns, data))
+        if mode == "at the tick":  # the reference: read inside on_tick, before anything else can change
+            hook = pub.on_tick
+
+            def eager(tick, a, events):
+                hook(tick, a, events)
+                pub._take_due()
+            m.on_tick = eager
+        for k, tk in enumerate(ticks):
+            if mode == "reset midway" and k == len(ticks) // 2:
+                m.reset()  # a reset changes the scorer: the tick before it is read first
+            m.update_one(tk)
+            if mode == "after each tick":
+                pub.after()
+        pub.close()
+        return got
+
+    want = run("at the tick")
+    assert len(want) == 2 * len(ticks) // 2 and len({m[2] for m in want}) > len(ticks) // 4
+    assert run("after each tick") == want
+    assert run("never after") == want
+    got = run("reset midway")
+    assert got[:len(ticks) // 2] == want[:len(ticks) // 2]

@@ -28,13 +28,14 @@ Channels (JSON with a JSON schema unless said):
                           ``--diagnostics-mcap`` writes: at every event and every second of log time
 ========================  ===================================================================
 
-Cost on the tick: on a publishing tick ``on_tick`` only copies the tick's numbers (a few microseconds);
-formatting them (one %-format per message from a fixed template: no dict, no ``json.dumps``), logging
-them to the sinks, the ``/diagnostics`` snapshot (a DiagnosticArray in CDR, ~100 us) and the MCAP chunk
+Cost on the tick: on a publishing tick ``on_tick`` only notes the tick and the monitor's verdict (no copy,
+about a microsecond); reading the scorer's evidence and the tick's values, formatting them (one %-format
+per message from a fixed template: no dict, no ``json.dumps``), logging them to the sinks, the ``/diagnostics`` snapshot (a DiagnosticArray in CDR, ~100 us) and the MCAP chunk
 flush are deferred to :meth:`after`, which the monitor's loop calls once the item's events are out: the
 verdict is never late for them (``benchmarks/bench_stream.py`` measures ``update_one`` and the deferred
-work apart, and the whole tick). A caller of ``update_one`` alone that never calls :meth:`after` gets its
-messages published from ``on_tick`` every ``max_pending`` (64) ticks. The server queues each client's
+work apart, and the whole tick). A caller of ``update_one`` alone that never calls :meth:`after` gets the
+evidence read just before the scorer's next change (the monitor's ``before_scorer`` hook) and the messages
+published every ``max_pending`` (64) ticks. The server queues each client's
 messages in its own thread and drops the oldest data messages of a client that does not read: a slow,
 stalled or hostile client never blocks the monitor.
 """
@@ -177,6 +178,39 @@ def check_ros2() -> None:
                              "`source /opt/ros/humble/setup.bash`) in this shell first, or leave out --ros2")
 
 
+def keep_sdk_threads_off_my_cores() -> int:
+    """When the calling thread (the monitor's loop) is pinned to fewer cores than the process's threads may use,
+    move foxglove-sdk's runtime threads (``tokio-rt-worker``: they send to the clients and write the recording)
+    to the others, so that they neither take the loop's core nor cool its caches between ticks. A process pinned
+    as a whole (``taskset``) is left as it is. Returns the number of threads moved (0: nothing to do, or not
+    Linux)."""
+    import os
+
+    try:
+        mine = os.sched_getaffinity(0)
+        sdk, allowed = [], set()
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                allowed |= os.sched_getaffinity(int(tid))
+                with open(f"/proc/self/task/{tid}/comm", encoding="ascii", errors="replace") as f:
+                    if f.read().startswith("tokio-rt-worker"):
+                        sdk.append(int(tid))
+            except (OSError, ValueError):
+                continue
+        others = allowed - mine
+        moved = 0
+        if others:
+            for tid in sdk:
+                try:
+                    os.sched_setaffinity(tid, others)
+                    moved += 1
+                except OSError:
+                    continue
+        return moved
+    except (AttributeError, OSError):
+        return 0
+
+
 class LivePublisher:
     """Publishes a monitor's ticks and events to Foxglove sinks (a WebSocket server, a live MCAP file) and ROS 2.
 
@@ -188,7 +222,7 @@ class LivePublisher:
     def __init__(self, *, clock, address: tuple[str, int] | None = None, record_mcap: str | Path | None = None,
                  ros2: bool = False, publish_hz: float = 50.0, diagnostics_every_ms: float = 1000.0,
                  flush_every_s: float = 1.0, hardware_id: str = "", limb_names: Mapping[Limb, str] | None = None,
-                 name: str = "limbwatch", drain_s: float = 0.5):
+                 name: str = "limbwatch", drain_s: float = 0.5, keep_off_my_cores: bool = True):
         try:
             import foxglove
             import mcap_ros2  # noqa: F401
@@ -204,6 +238,7 @@ class LivePublisher:
         self.drain_s = float(drain_s)
         self.max_pending = 64
         self._pending: list = []
+        self._due = None  # (tick, assessment, epoch, verdict, fault) of a publishing tick whose state is read later
         self.hardware_id = hardware_id
         self.limb_names = dict(limb_names or {})
         self.ctx = foxglove.Context()
@@ -241,6 +276,8 @@ class LivePublisher:
             except Exception as exc:
                 self.close()
                 raise InputError(f"--foxglove {host}:{port}: cannot start the WebSocket server: {exc}") from None
+        #: the SDK's threads moved off the cores this thread is pinned to (:func:`keep_sdk_threads_off_my_cores`)
+        self.moved_threads = keep_sdk_threads_off_my_cores() if keep_off_my_cores else 0
         self.ros2 = None
         if ros2:
             try:
@@ -270,6 +307,8 @@ class LivePublisher:
         return len(self.listener.subscribed)
 
     def attach(self, monitor) -> LivePublisher:
+        if self._due is not None:  # the last monitor's tick, read while its scorer is still that tick's
+            self._take_due()
         self.monitor = monitor
         self.scorer = monitor.scorer
         monitor.on_tick = self.on_tick
@@ -320,8 +359,10 @@ class LivePublisher:
 
     # ------------------------------------------------------------------------------------------ tick
     def on_tick(self, tick, a, events) -> None:
-        """The monitor's hook: captures the tick's evidence and joint values (every ``stride``-th tick); they are
-        formatted and published by :meth:`after` (or here once ``max_pending`` ticks wait)."""
+        """The monitor's hook: notes the tick (every ``stride``-th) and the monitor's verdict; the scorer's evidence
+        and the tick's values are read by :meth:`after` (or by the monitor's ``before_scorer`` hook, set here,
+        when the scorer would change first: a caller that never calls :meth:`after`), formatted and published
+        there (or every ``max_pending`` ticks)."""
         self._last_a = a
         t = tick.time_ms
         if t - self._last_diag_ms >= self.diagnostics_every_ms:
@@ -334,16 +375,27 @@ class LivePublisher:
             self._stride = max(1, math.ceil(cfg.assembler.rate_hz / self.publish_hz - 1e-9))
         if self._n % self._stride:
             return
+        m = self.monitor
+        if self._due is not None:  # (a monitor without the before_scorer hook: read the last one now)
+            self._take_due()
+        # the scorer's state is read later (after(), or the monitor's before_scorer hook if the scorer would
+        # change first): the monitor's own numbers now
+        self._due = (tick, a, m.assembler.epoch_, m.verdict_, m.fault_)
+        m.before_scorer = self._take_due
+
+    def _capture(self, tick, a, epoch, v, fault) -> None:
+        """Copy the tick's numbers into ``_pending``: the scorer's state, still this tick's (the tick's arrays are
+        never changed after it is scored: every source makes fresh ones)."""
+        t = tick.time_ms
         lay = self._layout
         if lay is None or lay[0] != tick.limbs or lay[1] != tick.values.shape[1]:
             self._make_layout(tuple(tick.limbs), int(np.shape(tick.values)[1]))
         ns = int(t * 1e6) if t > 0 else 0
-        m = self.monitor
         sc = self.scorer
         st = getattr(sc, "_state", None)
         pres = tick.present
         pres = pres.tolist() if isinstance(pres, np.ndarray) else list(pres)
-        args = [t, m.assembler.epoch_, 0.0]
+        args = [t, epoch, 0.0]
         if st is not None and st.post is not None:
             ev = st.evidence
             post, ssum, n, thr = st.post.tolist(), ev.sum_score.tolist(), ev.n_scored.tolist(), sc._thr.tolist()
@@ -363,20 +415,27 @@ class LivePublisher:
                 limb_args += (math.nan, e.score if e is not None else math.nan, math.nan, math.nan,
                               "true" if pres[j] else "false")
             args[2] = sc.statistic() if hasattr(sc, "statistic") else math.nan
-        v = m.verdict_
-        key = (v, m.fault_)
+        key = (v, fault)
         strs = self._strings.get(key)
         if strs is None:
             from limbwatch.verdict import fault_label, recovery_gait
 
-            strs = (json.dumps(None if v is None else str(v)), json.dumps(fault_label(v, m.fault_) if v else None),
-                    json.dumps(None if v is None else str(recovery_gait(v, m.fault_))))
+            strs = (json.dumps(None if v is None else str(v)), json.dumps(fault_label(v, fault) if v else None),
+                    json.dumps(None if v is None else str(recovery_gait(v, fault))))
             self._strings[key] = strs
         vals = tick.values
         vals = vals.ravel().tolist() if isinstance(vals, np.ndarray) else np.ravel(vals).tolist()
         self._pending.append((ns, args, strs, a.confidence, limb_args, vals))
-        if len(self._pending) >= self.max_pending:  # a caller that never calls after(): publish here
-            self._publish_pending()
+
+    def _take_due(self) -> None:
+        """Capture the tick :meth:`on_tick` left (before the scorer changes: the monitor's ``before_scorer``)."""
+        due = self._due
+        if due is not None:
+            self._due = None
+            self.monitor.before_scorer = None
+            self._capture(*due)
+            if len(self._pending) >= self.max_pending:  # a caller that never calls after(): publish here
+                self._publish_pending()
 
     def _publish_pending(self) -> None:
         """Format and log the ticks captured since the last call (in their order, each with its own log time)."""
@@ -403,6 +462,7 @@ class LivePublisher:
         """One event of the monitor (the ``--jsonl`` object on ``/limbwatch/events``) and its diagnostics."""
         if ev.status is not None:
             return
+        self._take_due()
         if self._pending:  # the ticks before it first
             self._publish_pending()
         d = ev.to_json()
@@ -415,6 +475,7 @@ class LivePublisher:
     def after(self) -> None:
         """Deferred work, off the tick's path: the captured ticks' messages, the ``/diagnostics`` snapshot due,
         and the MCAP flush once a second."""
+        self._take_due()
         if self._pending:
             self._publish_pending()
         if self._diag_due is not None:
@@ -443,6 +504,8 @@ class LivePublisher:
 
     def close(self) -> None:
         """Finish the MCAP file (summary, footer), stop the server, leave the bus."""
+        if getattr(self, "_due", None) is not None and self.monitor is not None:
+            self._take_due()
         if getattr(self, "_pending", None) and self.evidence is not None:
             self._publish_pending()
         if self.mcap is not None:

@@ -161,6 +161,10 @@ class Monitor:
         #: assessment, the tick's events; ``verdict_`` is already this tick's): the live publisher's hook
         #: (:mod:`limbwatch.stream.live`). None: nothing is called.
         self.on_tick = None
+        #: Called with no argument just before the scorer's state changes (its ``update_one``, ``reset``,
+        #: ``set_gait``): the live publisher reads a tick's evidence late, off the tick's path, and sets this
+        #: only while it has one to read. None: nothing is called.
+        self.before_scorer = None
         self.reset()
 
     def set_gait(self, gait: Gait | None) -> None:
@@ -168,12 +172,16 @@ class Monitor:
         scorer that judges by gait (:meth:`limbwatch.diagnose.Diagnoser.set_gait`: the loss signature, and
         a tripod's own levels after a switch) is told. Kept across :meth:`reset`."""
         self.gait_ = gait
+        if self.before_scorer is not None:
+            self.before_scorer()
         set_gait = getattr(self.scorer, "set_gait", None)
         if callable(set_gait):
             set_gait(gait)
 
     def reset(self) -> None:
         """Forget the stream and the diagnosis (the scorer is reset too; the gait it was told stays)."""
+        if getattr(self, "before_scorer", None) is not None:
+            self.before_scorer()
         self.scorer.reset()
         if self.gait_ is not None:
             self.set_gait(self.gait_)
@@ -265,6 +273,8 @@ class Monitor:
             for j, p in enumerate(present):
                 psum[j] += p
 
+        if self.before_scorer is not None:
+            self.before_scorer()
         a = self.scorer.update_one(tick)
         verdict, detail = a.verdict, ""
         if verdict is not self.verdict_:
