@@ -1,4 +1,5 @@
-"""The robot pool, leave one robot out (issue 28): today's defaults and the reference row on the same splits.
+"""The robot pool, leave one robot out (issue 28): today's defaults, the auto choice and the evidence arbiter,
+and the reference row on the same splits.
 
 ``limbwatch compare POOL --holdout robot --choice defaults --reference --intact-hours HOURS`` in-process:
 today's defaults (``iforest`` labelled and zero-shot, ``winstats`` unlabeled) and the default Diagnoser (the
@@ -6,21 +7,24 @@ today's defaults (``iforest`` labelled and zero-shot, ``winstats`` unlabeled) an
 ``$LIMBWATCH_BENCH_POOL`` (and its intact hours ``$LIMBWATCH_BENCH_POOL_HOURS``) or
 ``bench-data/pool`` (+ ``bench-data/pool-hours``), built once by :func:`build_pool`: for every robot the
 simulator knows, two seeds of its small preset merged into ``POOL/<robot>/`` (so that every limb x kind has
-two trials and the labelled half has one of each) and its ``intact-hour`` preset (seed 7) into
+two trials and the labelled half has one of each) and its ``intact-hour`` preset (:data:`HOUR_SEEDS`) into
 ``HOURS/<robot>/``. ``--small``: the table only when the pool is already there.
 ``$LIMBWATCH_BENCH_POOL_JSON`` (comma-separated): the results of the same protocol run by the CLI in parts
 (``compare POOL --holdout robot --choice defaults --robots R1,R2 --reference --intact-hours HOURS --json
 PART.json``: with no choice run, a part needs only its robots and those of their layout), merged.
+``$LIMBWATCH_BENCH_POOL_RUNS``: a JSON file naming several such runs, each a *variant* of the protocol on the same
+splits (:func:`load_runs`): ``rules`` (``--choice defaults``: the before of the evidence arbiter), ``auto``
+(``--choice auto``) and ``evidence`` (``--diagnoser-option arbiter=evidence``), with their command lines, wall and
+CPU times, the commit, and the intact hours' simulations: the section then gives every variant's rows side by side
+with the reference row, the goals each misses, the auto choice's choices (and ``--holdout controller`` runs).
 
     python benchmarks/bench_pool.py --build POOL HOURS [ROBOT ...]   # simulate (once), e.g. minitaur a1
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -28,15 +32,19 @@ from pathlib import Path
 
 try:
     from benchmarks.common import Section
+    from benchmarks.merge_datasets import merge
 except ImportError:  # run as a script
     from common import Section
+    from merge_datasets import merge
 
 ROOT = Path(__file__).resolve().parent.parent
 SEED = 0
 #: The small preset of each robot (two seeds merged) and the seeds.
 PRESET = {"minitaur": "faults-quick", "a1": "quick", "aliengo": "quick", "b2": "quick"}
 SEEDS = (0, 1)
-HOUR_SEED = 7
+#: The seed of each robot's ``intact-hour``: one that no choice or setting was made on (the Minitaur's seeds 5-7 and
+#: the A1's 7-8 were; the Aliengo's hour is its seed 0, no other robot's share of the pool uses ``intact-hour``).
+HOUR_SEEDS = {"minitaur": 13, "a1": 13, "aliengo": 0, "b2": 13}
 #: Today's defaults, labelled (``train``) and unlabeled (``train --intact-only``): the bench judges them as they
 #: are (``compare --choice defaults``: no choice run, which would cost the shared machine ~10x more).
 CANDIDATES = ("iforest", "winstats")
@@ -49,34 +57,6 @@ def _simulate(robot: str, preset: str, seed: int, out: Path) -> None:
         args[4:4] = ["--robot", robot]
     subprocess.run(["nice", "-n", "10", *args], check=True, env={**os.environ, "PYTHONPATH": os.environ.get(
         "PYTHONPATH", str(ROOT / "src"))})
-
-
-def merge(out: Path, sources: list[Path]) -> Path:
-    """Dataset folders into one: trial files or bag folders copied under ``<source>_<name>``, the manifests
-    joined (columns united), a ``profile.toml`` of the first source copied."""
-    out.mkdir(parents=True, exist_ok=True)
-    rows, header = [], []
-    for src in sources:
-        with open(src / "manifest.csv", newline="") as f:
-            reader = csv.DictReader(f)
-            header += [c for c in reader.fieldnames or () if c not in header]
-            for row in reader:
-                rel = Path(row["file"])
-                dst = rel.parent / f"{src.name}_{rel.name}"
-                (out / dst.parent).mkdir(parents=True, exist_ok=True)
-                if (src / rel).is_dir():
-                    shutil.copytree(src / rel, out / dst, dirs_exist_ok=True)
-                else:
-                    shutil.copyfile(src / rel, out / dst)
-                rows.append({**row, "file": dst.as_posix(), "trial": str(len(rows))})
-        for extra in ("profile.toml",):
-            if (src / extra).is_file() and not (out / extra).exists():
-                shutil.copyfile(src / extra, out / extra)
-    with open(out / "manifest.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, header, restval="")
-        w.writeheader()
-        w.writerows(rows)
-    return out
 
 
 def build_pool(pool: Path, hours: Path, robots: list[str], parts: Path | None = None) -> None:
@@ -92,7 +72,7 @@ def build_pool(pool: Path, hours: Path, robots: list[str], parts: Path | None = 
                 srcs.append(d)
             merge(pool / robot, srcs)
         if not (hours / robot / "manifest.csv").is_file():
-            _simulate(robot, "intact-hour", HOUR_SEED, hours / robot)
+            _simulate(robot, "intact-hour", HOUR_SEEDS.get(robot, 13), hours / robot)
 
 
 def _paths() -> tuple[Path, Path]:
@@ -101,23 +81,251 @@ def _paths() -> tuple[Path, Path]:
     return pool, hours
 
 
+#: The variants of the protocol the section reports, in their table order: (key, label, what it is).
+VARIANTS = {
+    "rules": ("rules, defaults", "today's Diagnoser (the rules arbiter) with today's default detectors "
+                                 "(`--choice defaults`): the before of the redesign"),
+    "auto": ("rules, auto", "today's Diagnoser, the detector of each mode chosen out of fold on the other robots "
+                            "(`--choice auto`)"),
+    "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`) with today's "
+                                       "default detectors (`--choice defaults`)"),
+}
+#: The table's fault-kind columns: each band of :func:`protocol.kind_band`, the weak ones by clipping.
+KIND_COLUMNS = ("lost", "lower", "locked", "weak, clipped >= 1 s", "weak, clipped < 1 s", "weak, never clipped",
+                "weak (clipping not recorded)")
+
+
+def load_runs(path: Path) -> dict:
+    """The CLI runs a section is made of (``$LIMBWATCH_BENCH_POOL_RUNS``): JSON ``{"commit", "runs": [{"variant",
+    "by", "parts": [{"json", "command", "wall_s", "cpu_s"}]}], "sims": [{"robot", "command", "wall_s", "cpu_s"}]}``;
+    each run's parts (``--held-out``/``--robots``) merged into one result (``res``)."""
+    from limbwatch.workflow.protocol import merge_results
+
+    spec = json.loads(Path(path).read_text())
+    for run in spec.get("runs", []):
+        parts = [json.loads(Path(p["json"]).read_text()) for p in run["parts"]]
+        hours = {x.get("intact_hours") for x in parts} - {None}
+        for x in parts:  # a part run without the intact hours: its rows say "–" there, the rest merges
+            x["intact_hours"] = next(iter(hours)) if len(hours) == 1 else x.get("intact_hours")
+        run["res"] = merge_results(parts)
+    return spec
+
+
+def _cell(b: dict | None, intact: bool = False) -> str:
+    if b is None:
+        return ""
+    if intact:
+        return f"{b['alarmed']} of {b['n']}"
+    return f"{b['alarmed']} / {b['named']} of {b['n']}"
+
+
+def _delays(trials: list[dict]) -> str:
+    import numpy as np
+
+    from limbwatch.workflow.protocol import band_measures
+
+    d = np.asarray([x for b in band_measures(trials).values() for x in b["delays_s"]], float)
+    return "–" if not d.size else f"{np.median(d):.2f} / {np.quantile(d, 0.95):.2f}"
+
+
+def _fah(x: dict | None) -> str:
+    if not x or x.get("false_alarms_per_hour") is None:
+        return "–"
+    return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h)"
+
+
+def _not_run(variant: str, mode: str) -> str:
+    if variant == "evidence" and mode == "unlabeled":  # no fault labels: the evidence arbiter runs the rules'
+        return "not run: the rules' rows (no fault labels to weigh sources on: the rules' arbiter runs)"
+    return "not run"
+
+
+def compact_rows(runs: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """One row per held-out unit x mode x variant (then the reference row of the first run, whose splits every
+    variant shares): per kind band alarmed / limb named of trials, confident wrong, false alarms per hour."""
+    from limbwatch.workflow.protocol import band_measures
+
+    present = [k for k in KIND_COLUMNS if any(k in band_measures(r["trials"]) for run in runs
+                                               for r in run["res"]["rows"] if "error" not in r)]
+    header = (["held out", "robot", "mode", "variant", "model", "intact: alarmed"]
+              + [f"{k}: alarmed / named" for k in present]
+              + ["confident wrong", "FA/h: test trials", "FA/h: intact hour", "mid-run delay median / p95 s"])
+    index = {}
+    for run in runs:
+        for r in run["res"]["rows"]:
+            index[(run["variant"], r["holdout"], r.get("robot") or r["holdout"], r["protocol"])] = r
+    keys = []
+    for r in runs[0]["res"]["rows"]:
+        k = (r["holdout"], r.get("robot") or r["holdout"], r["protocol"])
+        if k not in keys:
+            keys.append(k)
+    out = []
+    for g, robot, mode in keys:
+        first = index.get((runs[0]["variant"], g, robot, mode))
+        for j, run in enumerate([*runs, None]):
+            if run is None:  # the reference row, last: the first run's (every variant has the same splits)
+                if first is None or "reference" not in first:
+                    continue
+                r, lab = first, "reference"
+                targets = [(lab, first["reference"].get("model", "reference"), first["reference"])]
+            else:
+                r = index.get((run["variant"], g, robot, mode))
+                lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
+                targets = [] if r is None else [(lab, r["model"], r)]
+            if r is None:
+                out.append([g, robot, mode, lab, _not_run(run["variant"], mode)] + [""] * (len(header) - 5))
+                continue
+            for label, model, x in targets:
+                if "error" in x or "error" in r:
+                    out.append([g, robot, mode, label, model, (x.get("error") or r.get("error"))[:60]]
+                               + [""] * (len(header) - 6))
+                    continue
+                b = band_measures(x["trials"])
+                cw = sum(v["confident_wrong"] for v in b.values())
+                out.append([g, robot, mode, label, model, _cell(b.get("intact"), True)]
+                           + [_cell(b.get(k)) for k in present]
+                           + [str(cw), _fah(x), _fah(x.get("hour")), _delays(x["trials"])])
+    return header, out
+
+
+GOAL_HEADER = ["variant", "held out", "robot", "mode", "kind", "trials", "alarmed: it / reference",
+               "limb named: it / reference", "confident wrong: it / reference"]
+
+
+def goal_rows(runs: list[dict]) -> list[list[str]]:
+    """Where a variant misses a goal: below the reference row (same robot, mode, kind band; intact: more trials
+    alarmed; a fault: fewer alarmed or named) or any confident wrong limb (the goal is 0)."""
+    from limbwatch.workflow.protocol import band_measures
+
+    ref = {}
+    for r in runs[0]["res"]["rows"]:
+        if "error" not in r and "error" not in r.get("reference", {"error": 1}):
+            ref[(r["holdout"], r.get("robot"), r["protocol"])] = band_measures(r["reference"]["trials"])
+    out = []
+    for run in runs:
+        lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
+        for r in run["res"]["rows"]:
+            if "error" in r:
+                continue
+            a = band_measures(r["trials"])
+            rb = ref.get((r["holdout"], r.get("robot"), r["protocol"]), {})
+            for band, x in a.items():
+                y = rb.get(band)
+                below = y is not None and (x["alarmed"] > y["alarmed"] if band == "intact" else
+                                           x["alarmed"] < y["alarmed"] or x["named"] < y["named"])
+                if below or x["confident_wrong"] > 0:
+                    out.append([lab, r["holdout"], r.get("robot") or r["holdout"], r["protocol"], band, str(x["n"]),
+                                f"{x['alarmed']} / {'–' if y is None else y['alarmed']}",
+                                "–" if band == "intact" else f"{x['named']} / {'–' if y is None else y['named']}",
+                                f"{x['confident_wrong']} / {'–' if y is None else y['confident_wrong']}"])
+            h = r.get("hour") or {}
+            if h.get("false_alarms_per_hour") is not None and h["false_alarms_per_hour"] > 1.0:  # the goal: <= 1/h
+                rh = (r.get("reference") or {}).get("hour") or {}
+                rf = rh.get("false_alarms_per_hour")
+                out.append([lab, r["holdout"], r.get("robot") or r["holdout"], r["protocol"],
+                            "intact hour: false alarms per hour (goal <= 1)", str(h["trials"]),
+                            f"{h['false_alarms_per_hour']:.1f} / {'–' if rf is None else f'{rf:.1f}'} per h", "–",
+                            "–"])
+    return out
+
+
+SUMMARY_HEADER = ["held out", "mode", "variant", "model", "trial verdicts right", "intact/lost right",
+                  "confident wrong", "FA/h: intact hour"]
+
+
+def summary_rows(runs: list[dict]) -> list[list[str]]:
+    """Per held-out unit x mode, each variant's headline: verdicts right, detection right, confident wrong and
+    false alarms per hour on the intact hour (the auto choice against the defaults, the evidence arbiter against
+    the rules)."""
+    from limbwatch.workflow.protocol import band_measures, detection_right
+
+    out = []
+    keys = []
+    for r in runs[0]["res"]["rows"]:
+        if (r["holdout"], r["protocol"]) not in keys and "error" not in r:
+            keys.append((r["holdout"], r["protocol"]))
+    for g, mode in keys:
+        for run in runs:
+            lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
+            rows = [r for r in run["res"]["rows"] if r["holdout"] == g and r["protocol"] == mode and "error" not in r]
+            if not rows:
+                out.append([g, mode, lab, _not_run(run["variant"], mode), "", "", "", ""])
+                continue
+            n = sum(r["n_trials"] for r in rows)
+            cw = sum(b["confident_wrong"] for r in rows for b in band_measures(r["trials"]).values())
+            out.append([g, mode, lab, ", ".join(sorted({r["model"] for r in rows})),
+                        f"{sum(r['trial_right'] for r in rows)}/{n}", f"{sum(detection_right(r) for r in rows)}/{n}",
+                        str(cw), "; ".join(_fah(r.get("hour")) for r in rows)])
+    return out
+
+
+def _runs_section(sec: Section, spec: dict) -> None:
+    from limbwatch.workflow.protocol import CHOICE_HEADER, choice_rows
+
+    runs = [r for r in spec["runs"] if r.get("by", "robot") == "robot"]
+    runs.sort(key=lambda r: list(VARIANTS).index(r["variant"]) if r["variant"] in VARIANTS else 99)
+    by_c = [r for r in spec["runs"] if r.get("by") == "controller"]
+    if runs:
+        hdr, rows = compact_rows(runs)
+        sec.table("Per held-out robot x mode: each variant, then the reference row (same splits). A fault kind's "
+                  "cell: trials alarmed / limb named of its trials; intact: trials with any alarm", hdr, rows)
+        sec.table("Headline per held-out robot x mode: the auto choice beside the defaults, the evidence arbiter "
+                  "beside the rules", SUMMARY_HEADER, summary_rows(runs))
+        sec.table("Goals missed: below the reference row (intact: more trials alarmed; a fault: fewer alarmed or "
+                  "named), a confident wrong limb (the goal is 0), or more than 1 false alarm per hour on the "
+                  "intact hour", GOAL_HEADER, goal_rows(runs))
+        for run in runs:
+            if run["variant"] == "auto":
+                sec.table("The choices of `--choice auto`, made on the other robots only (out of fold within each; "
+                          "rank keys: labelled (-verdicts right, false alarms, missed mid-run, median delay s), "
+                          "unlabeled (-intact/lost right, false alarms, -limbs named, median delay s))",
+                          CHOICE_HEADER, choice_rows(run["res"]))
+    for run in by_c:
+        hdr, rows = compact_rows([run])
+        sec.table(f"Leave one controller out ({VARIANTS.get(run['variant'], (run['variant'],))[0]}), judged per "
+                  "robot that has the controller", hdr, rows)
+    cmds = []
+    for run in spec["runs"]:
+        for p in run["parts"]:
+            t = ("" if p.get("wall_s") is None else f" ({p['wall_s'] / 60:.1f} min wall, {p['cpu_s'] / 60:.1f} min "
+                 "CPU)")
+            cmds.append(f"`{p['command']}`{t}")
+    commit = spec.get("commit", "?")
+    commit = commit[:9] if len(commit) == 40 and all(c in "0123456789abcdef" for c in commit) else commit
+    sec.notes.append(f"Measured on commit {commit}, niced on the shared 2-core machine; the runs "
+                     "(one process each, at most two at a time): " + "; ".join(cmds) + ".")
+    sec.notes += list(spec.get("notes", []))  # e.g. what a run stopped before its end had measured (its log)
+    sims = spec.get("sims", [])
+    if sims:
+        sec.table("The intact hours: simulated with seeds no choice used, one process each (niced; wall on the "
+                  "shared machine, CPU user + system)", ["robot", "command", "trials", "wall min", "CPU min"],
+                  [[s["robot"], f"`{s['command']}`", str(s.get("trials", "")),
+                    "–" if s.get("wall_s") is None else f"{s['wall_s'] / 60:.1f}",
+                    "–" if s.get("cpu_s") is None else f"{s['cpu_s'] / 60:.1f}"] for s in sims])
+
+
 def run(small: bool = False) -> list[Section]:
     from limbwatch.workflow.pool import robots_of
 
-    sec = Section("Robot pool: leave one robot out (issue 28), today's Diagnoser and the reference row")
+    sec = Section(TITLE)
     pool, hours = _paths()
+    runs_json = os.environ.get("LIMBWATCH_BENCH_POOL_RUNS")
+    if runs_json:  # the protocol's variants run by the CLI (module doc): every table from their results
+        spec = load_runs(Path(runs_json))
+        _runs_section(sec, spec)
+        base = [r for r in spec["runs"] if r["variant"] == "rules" and r.get("by", "robot") == "robot"]
+        _notes(sec, (base or spec["runs"])[0]["res"], pool)
+        return [sec]
     if not pool.is_dir() or not robots_of(pool):
         if small:
             sec.notes.append(f"Skipped in the small run: no pool at {pool} (`python benchmarks/bench_pool.py "
                              "--build POOL HOURS minitaur a1 ...` makes it).")
             return [sec]
         build_pool(pool, hours, list(PRESET))
-    from limbwatch.dataset import load_dataset
     from limbwatch.workflow.protocol import (CHOICE_HEADER, POOL_HEADER, SHORTFALL_HEADER, choice_rows,
                                              defaults_chooser, holdout_compare, merge_results, pool_rows,
                                              shortfalls)
 
-    robots = [p.name for p in robots_of(pool)]
     t0 = time.perf_counter()
     done = [Path(p) for p in (os.environ.get("LIMBWATCH_BENCH_POOL_JSON") or "").split(",") if p]
     if done:  # the same protocol run by the CLI in parts (--held-out), e.g. two processes on a shared machine
@@ -128,38 +336,7 @@ def run(small: bool = False) -> list[Section]:
                               chooser=defaults_chooser, intact_hours=hours if hours.is_dir() else None,
                               log=lambda m: print("  " + m, file=sys.stderr, flush=True))
         wall = time.perf_counter() - t0
-    n_trials = {r: len(load_dataset(pool / r).labeled()) for r in robots}
-    hour_h = {}
-    for r in res["rows"]:
-        h = r.get("hour")
-        if h:
-            hour_h[r["holdout"]] = h["intact_motion_hours"]
-    sec.notes.append(
-        f"Pool: {', '.join(f'{r} ({n_trials[r]} trials)' for r in robots)}; intact hours: "
-        + (", ".join(f"{r} {hour_h[r]:.2f} h of intact motion" for r in robots if r in hour_h) or "none")
-        + f". Seed {res['seed']}; models: " + ", ".join(sorted({f"{m} {c[m]['best']} ({c[m]['scheme']})"
-                                                 for c in res["choices"].values() for m in c}))
-        + "; default Diagnoser; the protocol's wall time "
-        + ((os.environ.get("LIMBWATCH_BENCH_POOL_WALL") or "not recorded") if wall is None else f"{wall / 60:.1f} min")
-        + " (niced, on a shared machine).")
-    sec.notes.append(
-        "No setting reads the held-out robot R: here the detectors are today's defaults (fixed before this pool "
-        "existed, on the Minitaur; `--choice defaults`: no choice is run, which would rank candidates out of fold "
-        "within each other robot), the Diagnoser's settings its defaults, and its h and the unlabeled alarm "
-        "level are calibrated by their rules on the fitting trials of each mode. Modes on R: labelled (fitted on half of each condition "
-        "x kind of R, tested on the rest), unlabeled (half of R's intact trials), zero-shot (the other robots of "
-        "R's channel layout only; n/a when none has it). Reference row on the same splits: 1 s windows (hop "
-        "0.25 s) of every channel's mean and std; unlabeled a Ledoit-Wolf Mahalanobis distance fitted on intact "
-        "windows, alarm at 2 consecutive windows over the largest distance of the intact calibration trials; "
-        "labelled and zero-shot a random forest (classes N + each limb), alarm at 2 consecutive windows naming "
-        "the same limb, confidence its probability.")
-    sec.notes.append(
-        "alarmed: intact trials with any alarm; a fault trial with a verdict other than N (a mid-run one: alarm at "
-        "or after the onset). limb named: alarmed and the right limb. confident wrong: a wrong limb at confidence "
-        ">= 0.9 (the reference's unlabeled distance reports no confidence). FA/h: alarms on intact motion (re-armed) "
-        "per hour, on the row's intact test trials and on the robot's intact hour (never used by any choice or fit). "
-        "delay: mid-run faults, onset to alarm. Weak motors in bands of the simulator's weak_limited_s (the Minitaur "
-        "does not record it).")
+    _notes(sec, res, pool, wall)
     sec.table("Per held-out robot x mode x fault kind (limbwatch's defaults, then the reference row)", POOL_HEADER,
               pool_rows(res))
     sec.table("Where limbwatch's defaults are below the reference row (same robot, mode, kind; intact: more "
@@ -170,8 +347,49 @@ def run(small: bool = False) -> list[Section]:
               "named, median delay s))", CHOICE_HEADER, choice_rows(res))
     if wall is not None:
         sec.add("one protocol run (leave one robot out, reference row, intact hours)", round(wall, 1), "s",
-                note=f"{len(robots)} robots")
+                note=f"{len(robots_of(pool))} robots")
     return [sec]
+
+
+TITLE = "Robot pool: leave one robot out (issue 28), today's Diagnoser and the reference row"
+
+
+def _notes(sec: Section, res: dict, pool: Path, wall: float | None = None) -> None:
+    from limbwatch.dataset import load_dataset
+    from limbwatch.workflow.pool import robots_of
+
+    robots = [p.name for p in robots_of(pool)] if pool.is_dir() else []
+    n_trials = {r: len(load_dataset(pool / r).labeled()) for r in robots}
+    hour_h = {}
+    for r in res["rows"]:
+        h = r.get("hour")
+        if h:
+            hour_h[r.get("robot") or r["holdout"]] = (h["intact_motion_hours"], h["trials"])
+    sec.notes.append(
+        f"Pool: {', '.join(f'{r} ({n_trials[r]} trials)' for r in robots)}; intact hours: "
+        + (", ".join(f"{r} {hour_h[r][0]:.2f} h of intact motion ({hour_h[r][1]} trials)" for r in sorted(hour_h))
+           or "none")
+        + f". Seed {res['seed']}; the Diagnoser's settings its defaults (the evidence variant: its arbiter key only)"
+        + ("" if wall is None else f"; the protocol's wall time {wall / 60:.1f} min (niced, on a shared machine)")
+        + ".")
+    sec.notes.append(
+        "No setting reads the held-out robot R: `--choice defaults` runs no choice (today's defaults, iforest "
+        "labelled and zero-shot, winstats unlabeled, fixed before this pool existed, on the Minitaur); `--choice "
+        "auto` ranks the candidates out of fold within each other robot; the Diagnoser's h and the unlabeled alarm "
+        "level are calibrated by their rules on the fitting trials of each mode. Modes on R: labelled (fitted on "
+        "half of each condition x kind of R, tested on the rest), unlabeled (half of R's intact trials), zero-shot "
+        "(the other robots of R's channel layout only; n/a when none has it). Reference row on the same splits: "
+        "1 s windows (hop 0.25 s) of every channel's mean and std; unlabeled a Ledoit-Wolf Mahalanobis distance "
+        "fitted on intact windows, alarm at 2 consecutive windows over the largest distance of the intact "
+        "calibration trials; labelled and zero-shot a random forest (classes N + each limb), alarm at 2 "
+        "consecutive windows naming the same limb, confidence its probability.")
+    sec.notes.append(
+        "alarmed: intact trials with any alarm; a fault trial with a verdict other than N (a mid-run one: alarm at "
+        "or after the onset). limb named: alarmed and the right limb. confident wrong: a wrong limb at confidence "
+        ">= 0.9 (the reference's unlabeled distance reports no confidence). FA/h: alarms on intact motion (re-armed) "
+        "per hour, on the row's intact test trials and on the robot's intact hour (never used by any choice or fit). "
+        "delay: mid-run faults, onset to alarm. Weak motors in bands of the simulator's weak_limited_s (the Minitaur "
+        "does not record it).")
 
 
 if __name__ == "__main__":

@@ -174,9 +174,9 @@ def test_reference_row_on_a_hand_made_case():
 
 
 def test_diagnoser_options_set_fields_by_name():
-    c = diagnoser_config_with(["ceiling=false", "spans_ticks=5,30,60", "llr_k=none", "h_min=4", "classifier=linear"])
-    assert (c.ceiling, c.spans_ticks, c.llr_k, c.h_min, c.classifier) == (False, (5, 30, 60), None, 4.0, "linear")
-    assert c.confirm_ticks == DiagnoserConfig().confirm_ticks
+    c = diagnoser_config_with(["ceiling=false", "spans_s=0.1,0.5,1", "llr_k=none", "h_min=4", "classifier=linear"])
+    assert (c.ceiling, c.spans_s, c.llr_k, c.h_min, c.classifier) == (False, (0.1, 0.5, 1.0), None, 4.0, "linear")
+    assert c.confirm_s == DiagnoserConfig().confirm_s
     with pytest.raises(InputError, match="no setting 'no_such'"):
         diagnoser_config_with(["no_such=1"])
     with pytest.raises(InputError, match="h_min"):

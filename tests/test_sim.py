@@ -176,14 +176,29 @@ def _manifest(root: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+def test_quick_preset_plan_has_every_kind_of_trial():
+    """The preset's plan (its specs; the physics is not needed to read it): at least five intact trials and three
+    whole-trial losses per limb, one mid-run loss of each limb, both stepping policies."""
+    from limbwatch.sim.dataset import preset_specs
+
+    specs = preset_specs("quick", seed=0, clean=True)
+    counts = {c: sum(1 for s in specs if s.condition is c and s.fault_time_ms is None) for c in Condition}
+    assert counts[Condition.N] >= 5 and all(counts[c] >= 3 for c in Condition if c is not Condition.N)
+    assert sorted(s.condition.name for s in specs if s.fault_time_ms is not None) == sorted(["LF", "RF", "LB", "RB"])
+    assert {s.policy_label for s in specs} == {"fixed", "raibert"}
+
+
 def test_quick_preset_clean_loads_with_zero_skipped_lines(quick_dataset_clean):
+    """The clean trials of every kind (conftest: intact under both policies, each limb's whole-trial loss, two
+    mid-run losses) read with no line skipped, at 60 Hz, with no tick missing."""
+    from limbwatch.sim.dataset import preset_specs
+
     ds = load_dataset(quick_dataset_clean, cache=False)
     rows = _manifest(quick_dataset_clean)
-    counts = {c: sum(1 for r in rows if r["condition"] == c.name and not r["fault_time_ms"]) for c in Condition}
-    assert counts[Condition.N] >= 5 and all(counts[c] >= 3 for c in Condition if c is not Condition.N)
-    midrun = [r for r in rows if r["fault_time_ms"]]
-    assert sorted(r["condition"] for r in midrun) == sorted(["LF", "RF", "LB", "RB"])
-    assert {r["policy"] for r in rows} == {"fixed", "raibert"}
+    plan = {s.index: s for s in preset_specs("quick", seed=0, clean=True)}
+    written = [plan[int(r["trial"])] for r in rows]
+    assert {s.condition for s in written} == set(Condition) and {s.policy_label for s in written} == {"fixed", "raibert"}
+    assert sum(s.fault_time_ms is not None for s in written) >= 2
     for info in ds:
         trial = ds.load(info)
         assert trial.report.skipped == 0, (info.path, trial.report.skipped_by_reason)

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from limbwatch.dataset import MANIFEST_COLUMNS
 from limbwatch.errors import SimulationError
 from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import DISPLAY_ORDER, Limb
@@ -28,14 +27,15 @@ from limbwatch.sim.a1.engine import A1TrialSpec, run_a1_trial
 from limbwatch.sim.a1.gait import Gait
 from limbwatch.limbs import FaultKind
 from limbwatch.sim.a1.robot import JOINTS
-from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
+from limbwatch.sim.runs import (JOINT_MANIFEST_COLUMNS, finish_joint_dataset, format_joint_validation,
+                                joint_manifest_row, joint_validation, run_local, timed_summary, write_csv,
+                                write_results)
 
 #: ``weak_limited_s``: a weak motor's seconds of gait with its driver clipping at the weak limit (the simulator's
 #: ground truth: 0 means the logs are an intact motor's); empty for the other kinds.
 #: ``controller`` (``closed``, ``cpg``) and ``engine`` (``pybullet``): the columns every simulated 12-joint robot has
 #: (issue 28; the MuJoCo robots' manifests too).
-A1_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot", "weak_limited_s", "controller",
-                       "engine")
+A1_MANIFEST_COLUMNS = JOINT_MANIFEST_COLUMNS
 FAULT_KINDS = (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED, FaultKind.WEAK)
 
 
@@ -131,20 +131,16 @@ def simulate_a1_one(spec: A1TrialSpec) -> tuple[int, bytes, dict]:
     """Run one trial: ``(index, CSV bytes, summary)``; what the workers run."""
     t0 = time.perf_counter()
     run = run_a1_trial(spec)
-    s = run.summary()
-    s["wall_s"] = round(time.perf_counter() - t0, 3)
-    s["sim_s"] = round(run.steps * spec.physics.dt_s, 3)
-    return spec.index, run.csv, s
+    return spec.index, run.csv, timed_summary(run, t0, spec.physics.dt_s)
 
 
 def write_a1_manifest(path: Path, specs: list[A1TrialSpec], summaries: dict[int, dict]) -> None:
-    write_csv(path, [A1_MANIFEST_COLUMNS, *(
-        [trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_cmd_mps:.2f}",
-         f"{summaries[s.index]['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
-         "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait_name, "a1",
-         "" if summaries[s.index].get("weak_limited_s") is None else f"{summaries[s.index]['weak_limited_s']:.3f}",
-         s.controller, "pybullet"]
-        for s in specs)])
+    write_csv(path, _manifest(specs, summaries))
+
+
+def _manifest(specs: list[A1TrialSpec], summaries: dict[int, dict]) -> list[list]:
+    return [A1_MANIFEST_COLUMNS, *(joint_manifest_row(trial_relpath(s), s, summaries[s.index], robot="a1",
+                                                      controller=s.controller, engine="pybullet") for s in specs)]
 
 
 def simulate_a1_dataset(out_dir, *, preset: str | A1Preset = "quick", seed: int = 0, jobs: int = 1, clean: bool = False,
@@ -158,59 +154,21 @@ def simulate_a1_dataset(out_dir, *, preset: str | A1Preset = "quick", seed: int 
         run_local(simulate_a1_one, specs, jobs),
         lambda index, data: atomic_write_bytes(out / trial_relpath(by_index[index]), data),
         total=len(specs), desc="simulate a1", progress=progress)
-    write_a1_manifest(out / "manifest.csv", specs, summaries)
-    report = a1_validation([summaries[s.index] for s in specs])
-    report.update({"robot": "a1", "preset": preset if isinstance(preset, str) else preset.name, "seed": seed,
-                   "clean": clean})
-    write_json(out / "validation.json", report, sort_keys=True)
-    write_json(out / "timing.json", timing_report(summaries, wall_s=wall, jobs=jobs))
-    return out
+    return finish_joint_dataset(out, specs, summaries, wall, jobs=jobs, manifest=_manifest(specs, summaries),
+                                validation=a1_validation,
+                                meta={"robot": "a1", "preset": preset if isinstance(preset, str) else preset.name,
+                                      "seed": seed, "clean": clean})
 
 
-#: Checks: intact trials upright and at the commanded speed (as for the Minitaur).
-A1_THRESHOLDS = {"intact_upright_share": 0.95, "intact_speed_tolerance": 0.20}
-
-
-def _group(items: list[dict]) -> dict:
-    up = [s for s in items if s["upright"]]
-    ratios = [s["speed_mps"] / s["speed_cmd_mps"] for s in up if s["speed_cmd_mps"] > 0]
-    return {"trials": len(items), "upright_share": round(len(up) / len(items), 4),
-            "speed_ratio_mean": round(float(np.mean(ratios)), 4) if ratios else None,
-            "speed_ratio_min": round(float(np.min(ratios)), 4) if ratios else None,
-            "gait_frequency_hz_mean": round(float(np.mean([s["gait_frequency_hz"] for s in up])), 3) if up else None}
+#: Checks: intact trials upright and at the commanded speed (as for the Minitaur); the open-loop CPG (no speed loop)
+#: upright and forward at a third of its nominal speed or more.
+A1_THRESHOLDS = {"intact_upright_share": 0.95, "intact_speed_tolerance": 0.20, "cpg_min_speed_ratio": 0.33}
 
 
 def a1_validation(summaries: list[dict]) -> dict:
-    """Per group (intact by gait; faults by kind, whole-trial or mid-run): upright share, speed ratio, gait Hz."""
-    groups: dict[str, list[dict]] = {}
-    for s in summaries:
-        key = f"N/{s['gait']}" if not s["fault"] else s["fault"] + ("@midrun" if s["midrun"] else "")
-        if s.get("controller") == "cpg" and s["fault"]:
-            key += "/cpg"
-        groups.setdefault(key, []).append(s)
-    per = {k: _group(v) for k, v in sorted(groups.items())}
-    intact = [s for s in summaries if not s["fault"] and s.get("controller", "closed") == "closed"]
-    cpg = [s for s in summaries if not s["fault"] and s.get("controller") == "cpg"]
-    checks = {}
-    if intact:
-        checks.update(intact_checks(_group(intact), upright_min=A1_THRESHOLDS["intact_upright_share"],
-                                    speed_tolerance=A1_THRESHOLDS["intact_speed_tolerance"]))
-    if cpg:  # the open-loop CPG has no speed loop: upright, and forward at a third of its nominal speed or more
-        g = _group(cpg)
-        checks["cpg_upright"] = {"value": g["upright_share"], "min": A1_THRESHOLDS["intact_upright_share"],
-                                 "ok": g["upright_share"] >= A1_THRESHOLDS["intact_upright_share"]}
-        checks["cpg_forward"] = {"value": g["speed_ratio_min"], "min": 0.33,
-                                 "ok": g["speed_ratio_min"] is not None and g["speed_ratio_min"] >= 0.33}
-    return {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
-            "trials": [{k: v for k, v in s.items() if k != "wall_s"} for s in summaries]}
+    """Per group (intact by gait; faults by kind, whole-trial or mid-run, the CPG's apart): upright share, speed
+    ratio, gait Hz; the checks (:func:`limbwatch.sim.runs.joint_validation`)."""
+    return joint_validation(summaries, A1_THRESHOLDS, cpg_faults_apart=True)
 
 
-def format_a1_validation(report: dict) -> str:
-    lines = [f"{'group':<16} {'n':>3} {'upright':>8} {'v/v_cmd':>8} {'gait Hz':>8}"]
-    for name, g in report["groups"].items():
-        r = "-" if g["speed_ratio_mean"] is None else f"{g['speed_ratio_mean']:.2f}"
-        f = "-" if g["gait_frequency_hz_mean"] is None else f"{g['gait_frequency_hz_mean']:.2f}"
-        lines.append(f"{name:<16} {g['trials']:>3} {g['upright_share']:>8.2f} {r:>8} {f:>8}")
-    for name, c in report["checks"].items():
-        lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
-    return "\n".join(lines)
+format_a1_validation = format_joint_validation

@@ -31,7 +31,8 @@ from limbwatch.sim.a1 import gait as gt
 from limbwatch.sim.a1 import motor as mot
 from limbwatch.sim.a1.robot import JOINTS, LEG_LIMB, LEGS, LIMB_LEG, A1Physics, A1Robot
 from limbwatch.sim.legs import CpgGait, CpgParams, LegGeometry
-from limbwatch.sim.runs import GaitStats, TrialTimeline
+from limbwatch.sim.runs import (GaitStats, JointRun, Plant, TrialPlan, TrialTimeline, WeakTruth, joint_sensors,
+                                run_steps, topic_artefacts)
 from limbwatch.trial import Trial
 
 CONTROL_RATE_HZ = 1000.0
@@ -136,22 +137,11 @@ class A1TrialSpec(TrialTimeline):
         return "cpg-trot" if self.controller == "cpg" else self.gait.value
 
 
-@dataclass
-class A1Run:
+@dataclass(kw_only=True)
+class A1Run(JointRun):
     spec: A1TrialSpec
     csv: bytes
-    upright: bool
-    forward_speed_mps: float
-    gait_frequency_hz: float
-    distance_m: float
-    steps: int
-    fell_at_s: float | None = None
     rms_current_a: dict = field(default_factory=dict)
-    #: A weak motor's ground truth: the gait time (s) with the fault on, and the part of it its driver clipped the
-    #: commanded current at the weak limit (a limit that never clips leaves the logs as an intact motor's); None
-    #: for the other kinds.
-    weak_fault_s: float | None = None
-    weak_limited_s: float | None = None
 
     @property
     def trial(self) -> Trial:
@@ -182,27 +172,21 @@ def run_a1_trial(spec: A1TrialSpec) -> A1Run:
         p.disconnect(cid)
 
 
-def _dominant_frequency(x: np.ndarray, rate_hz: float) -> float:
-    x = x - x.mean()
-    if x.size < 16 or not np.any(x):
-        return 0.0
-    spec = np.abs(np.fft.rfft(x * np.hanning(x.size)))
-    f = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
-    spec[f < 0.5] = 0.0
-    return float(f[int(np.argmax(spec))])
-
-
 def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
-    plan = _A1Plan.of(spec)
+    dt = spec.physics.dt_s
+    plan = TrialPlan.of(spec, dt_s=dt, log_every=int(round(CONTROL_RATE_HZ / LOG_RATE_HZ)), settle_s=SETTLE_S)
     stand_q = gt.stand_pose(spec.params)
     robot = A1Robot(p, cid, friction=spec.friction, stand_q=stand_q, payload_kg=spec.payload_kg,
                     start_yaw_rad=spec.start_yaw_rad, physics=spec.physics)
     if spec.fault is not None and not spec.is_midrun and spec.fault is not FaultKind.LOCKED:
         robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
     ctl = _A1Controller(spec)
-    true, thigh_log, stats, weak = _integrate(spec, plan, robot, ctl, stand_q)
-    freq = _gait_frequency(thigh_log, ctl.lost_leg)
-    t_ms, values = _sensors(spec, true)
+    stats = GaitStats(plan.gait_start, plan.gait_stop, ctl.ramp_steps, dt, FALLEN_UP_Z)
+    weak = WeakTruth(3 * ctl.lost_leg + JOINTS.index(spec.fault_joint) if spec.fault is FaultKind.WEAK else None, dt)
+    log = run_steps(plan, _A1Plant(spec, robot, ctl), ctl.targets, ramp_from=stand_q, stand_ramp=ctl.stand_ramp,
+                    stats=stats, weak=weak, fault_before_state=False)
+    freq = log.gait_frequency(ctl.lost_leg, LOG_RATE_HZ)
+    t_ms, values = _sensors(spec, log.true)
     comments = [f"limbwatch simulated Unitree A1 (pybullet_data/a1/a1.urdf), log {LOG_RATE_HZ:.0f} Hz, "
                 f"seed {spec.seed}, trial {spec.index}"]
     csv = format_joint_csv(t_ms, values, JOINTS, comments=comments)
@@ -212,33 +196,6 @@ def _run(p, cid: int, spec: A1TrialSpec) -> A1Run:
                  fell_at_s=stats.fell_at_s,
                  rms_current_a={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(LEGS, rms, strict=True)},
                  **weak.fields())
-
-
-@dataclass(frozen=True)
-class _A1Plan:
-    """The trial's physics steps: ``settle`` before step 0 (not logged), ``n_steps`` from it; every
-    ``log_every``-th a logged row (``n_log`` rows)."""
-
-    settle: int
-    n_steps: int
-    gait_start: int
-    gait_stop: int
-    fault_step: int | None  # 0: a fault of the whole trial
-    log_every: int
-    n_log: int
-
-    @classmethod
-    def of(cls, spec: A1TrialSpec) -> _A1Plan:
-        dt = spec.physics.dt_s
-        n_steps = int(round(spec.duration_s / dt))
-        gait_start = int(round(spec.stand_before_s / dt))
-        fault_step = None
-        if spec.fault is not None:
-            fault_step = gait_start + int(round(float(spec.fault_time_s) / dt)) if spec.is_midrun else 0
-        log_every = int(round(CONTROL_RATE_HZ / LOG_RATE_HZ))
-        return cls(settle=int(round(SETTLE_S / dt)), n_steps=n_steps, gait_start=gait_start,
-                   gait_stop=gait_start + int(round(spec.gait_s / dt)), fault_step=fault_step, log_every=log_every,
-                   n_log=n_steps // log_every)
 
 
 class _A1Controller:
@@ -288,103 +245,45 @@ class _A1Controller:
         return qd
 
 
-def _start_fault(spec: A1TrialSpec, robot: A1Robot, lost_leg: int | None, limit_scale: np.ndarray) -> None:
-    """The fault's step: a weak motor's current limit drops; a locked joint locks, a mid-run loss happens."""
-    if spec.fault is FaultKind.WEAK:
-        limit_scale[3 * lost_leg + JOINTS.index(spec.fault_joint)] = spec.weak_scale
-    elif spec.fault is FaultKind.LOCKED or spec.is_midrun:
-        robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
+class _A1Plant(Plant):
+    """The A1 as the trial's loop drives it: the PD servo, the motor model (current limit, back-EMF, battery), the
+    fault's step (a weak motor's current limit drops; a locked joint locks, a mid-run loss happens)."""
 
+    def __init__(self, spec: A1TrialSpec, robot: A1Robot, ctl: _A1Controller):
+        self.spec, self.robot, self.ctl = spec, robot, ctl
+        self.limit_scale = np.ones(12)
+        self.strength = np.asarray(spec.motor_strength, dtype=float)
 
-def _integrate(spec: A1TrialSpec, plan: _A1Plan, robot: A1Robot, ctl: _A1Controller, stand_q: np.ndarray):
-    """Settle, then run the trial: ``(true, thigh_log, stats, weak)``, the true (q, dq, current) of every logged
-    row (n_log, 4 legs, 3 joints, 3), the thigh angles (4,) of the gait's logged rows, the :class:`GaitStats`,
-    the :class:`_WeakTruth`."""
-    dt = spec.physics.dt_s
-    limit_scale = np.ones(12)
-    strength = np.asarray(spec.motor_strength, dtype=float)
-    true = np.zeros((plan.n_log, 4, 3, 3))
-    thigh_log = []
-    stats = GaitStats(plan.gait_start, plan.gait_stop, ctl.ramp_steps, dt, FALLEN_UP_Z)
-    weak = _WeakTruth(spec, ctl.lost_leg, dt)
-    for k in range(-plan.settle, plan.n_steps):
-        q, dq = robot.joint_state()
-        b = robot.body_state()
-        if k == plan.fault_step:
-            _start_fault(spec, robot, ctl.lost_leg, limit_scale)
-        in_gait = plan.gait_start <= k < plan.gait_stop
-        qd = ctl.targets(k - plan.gait_start if in_gait else None, b)
-        if k < 0:  # settling: ease into the stance from the initial pose
-            qd = stand_q + (qd - stand_q) * min(1.0, (k + plan.settle) / max(ctl.stand_ramp, 1))
-        tau_cmd = gt.servo(qd, q, dq, ctl.gp)
-        current, torque = mot.motor_step(tau_cmd, dq, battery_v=spec.battery_v, current_limit_scale=limit_scale,
-                                         strength=strength)
-        robot.apply_torques(torque)
-        robot.step()
-        if k < 0:
-            continue
-        if in_gait:
-            weak.observe(tau_cmd, limit_scale)
-        stats.observe(k, b, lambda: (current.reshape(4, 3) ** 2).sum(axis=1), 3)
-        if k % plan.log_every == 0 and k // plan.log_every < plan.n_log:
-            true[k // plan.log_every] = np.stack([q.reshape(4, 3), dq.reshape(4, 3), current.reshape(4, 3)], axis=-1)
-            if in_gait:
-                thigh_log.append(q.reshape(4, 3)[:, 1])
-    stats.finish(robot.body_state())
-    return true, thigh_log, stats, weak
+    def start_fault(self) -> None:
+        spec = self.spec
+        if spec.fault is FaultKind.WEAK:
+            self.limit_scale[3 * self.ctl.lost_leg + JOINTS.index(spec.fault_joint)] = spec.weak_scale
+        elif spec.fault is FaultKind.LOCKED or spec.is_midrun:
+            self.robot.apply_fault(spec.limb, spec.fault, spec.fault_joint)
 
+    def actuate(self, qd, q, dq):
+        tau_cmd = gt.servo(qd, q, dq, self.ctl.gp)
+        current, torque = mot.motor_step(tau_cmd, dq, battery_v=self.spec.battery_v,
+                                         current_limit_scale=self.limit_scale, strength=self.strength)
+        self.robot.apply_torques(torque)
+        self.robot.step()
+        return tau_cmd, current
 
-class _WeakTruth:
-    """Counts, over the gait, the physics steps with a weak motor's fault on and those at which its driver
-    clipped the commanded current at the weak limit (the only steps at which the motor acts unlike an intact one)."""
-
-    def __init__(self, spec: A1TrialSpec, leg: int | None, dt_s: float):
-        self.joint = 3 * leg + JOINTS.index(spec.fault_joint) if spec.fault is FaultKind.WEAK else None
-        self.dt_s = dt_s
-        self.on = self.limited = 0
-
-    def observe(self, tau_cmd: np.ndarray, limit_scale: np.ndarray) -> None:
-        j = self.joint
-        if j is None or limit_scale[j] >= 1.0:
-            return
-        self.on += 1
-        self.limited += int(mot.driver_clips(tau_cmd[j], limit_scale[j]))
-
-    def fields(self) -> dict:
-        if self.joint is None:
-            return {"weak_fault_s": None, "weak_limited_s": None}
-        return {"weak_fault_s": round(self.on * self.dt_s, 3), "weak_limited_s": round(self.limited * self.dt_s, 3)}
-
-
-def _gait_frequency(thigh_log: list, lost_leg: int | None) -> float:
-    """The gait frequency from the signals: the dominant frequency of a healthy leg's thigh angle (median)."""
-    healthy = [k for k in range(4) if k != lost_leg]
-    th = np.asarray(thigh_log)
-    return float(np.median([_dominant_frequency(th[:, k], LOG_RATE_HZ) for k in healthy])) if th.size else 0.0
+    def clips(self, j: int, tau_cmd) -> bool:
+        return bool(mot.driver_clips(tau_cmd[j], self.limit_scale[j]))
 
 
 def _sensors(spec: A1TrialSpec, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The logged rows: ``(time_ms (T,), values (T, 4 legs, 3 joints x 4 signals))`` after noise and artefacts."""
     n = spec.noise
-    rng = spec.rng(1)
-    T = true.shape[0]
-    q = true[..., 0] + rng.normal(0.0, n.encoder_rad, (T, 4, 3))
-    q = np.round(q / n.encoder_lsb_rad) * n.encoder_lsb_rad
-    dq = true[..., 1] + rng.normal(0.0, n.velocity_rad_s, (T, 4, 3))
-    offset = rng.normal(0.0, n.current_offset_a, (4, 3))
-    cur = true[..., 2] + offset + rng.normal(0.0, n.current_a, (T, 4, 3))
-    cur = np.round(cur / n.current_lsb_a) * n.current_lsb_a
+    q, dq, cur = joint_sensors(true, spec.rng(1), encoder_rad=n.encoder_rad, encoder_lsb_rad=n.encoder_lsb_rad,
+                               velocity_rad_s=n.velocity_rad_s, x_offset=n.current_offset_a, x_noise=n.current_a,
+                               x_lsb=n.current_lsb_a)
     tau = mot.A1_MOTOR.joint_torque_per_amp * cur  # the driver's estimate, nominal constants
-    values = np.stack([q, dq, tau, cur], axis=-1).reshape(T, 4, 12)
-    t_ms = spec.boot_ms + np.arange(T) * (1000.0 / LOG_RATE_HZ)
-    if not spec.clean:
-        a = spec.artefacts
-        art = spec.rng(3)
-        t_ms = np.maximum.accumulate(t_ms + np.clip(art.normal(0.0, a.jitter_ms, T), -1.0, 1.0))
-        keep = art.random(T) >= a.drop_row_prob
-        keep[0] = keep[-1] = True
-        t_ms, values = t_ms[keep], values[keep]
-    return t_ms, values
+    values = np.stack([q, dq, tau, cur], axis=-1).reshape(true.shape[0], 4, 12)
+    a = spec.artefacts
+    return topic_artefacts(spec, values, rate_hz=LOG_RATE_HZ, jitter_ms=a.jitter_ms, jitter_clip_ms=1.0,
+                           drop_prob=a.drop_row_prob)
 
 
 if tuple(LEG_ORDER) != LEGS:  # the CSV's leg order is the simulator's

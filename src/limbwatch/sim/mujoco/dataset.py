@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from limbwatch.dataset import MANIFEST_COLUMNS
 from limbwatch.errors import SimulationError
 from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import DISPLAY_ORDER, FaultKind, Limb
@@ -28,10 +27,11 @@ from limbwatch.sim.mujoco.control import Controller, MjGait
 from limbwatch.sim.mujoco.engine import MJ_FAULT_KINDS, MjTrialSpec, run_mj_trial
 from limbwatch.sim.mujoco.models import ROBOTS, robot as robot_config
 from limbwatch.sim.mujoco.robot import STUMP_FRACTION
-from limbwatch.sim.runs import intact_checks, run_local, timing_report, write_csv, write_json, write_results
+from limbwatch.sim.runs import (JOINT_MANIFEST_COLUMNS, finish_joint_dataset, format_joint_validation,
+                                joint_manifest_row, joint_validation, run_local, timed_summary, write_csv,
+                                write_results)
 
-MJ_MANIFEST_COLUMNS = (*MANIFEST_COLUMNS, "fault", "fault_joint", "gait", "robot", "weak_limited_s", "controller",
-                       "engine", "stump_fraction", "upright")
+MJ_MANIFEST_COLUMNS = (*JOINT_MANIFEST_COLUMNS, "stump_fraction", "upright")
 CONTROLLERS = (Controller.CLOSED, Controller.CPG)
 
 
@@ -124,23 +124,21 @@ def simulate_mj_one(spec: MjTrialSpec, out_dir: str) -> tuple[int, None, dict]:
     t0 = time.perf_counter()
     run = run_mj_trial(spec)
     run.write_bag(Path(out_dir) / trial_relpath(spec), spec.robot)
-    s = run.summary()
-    s["wall_s"] = round(time.perf_counter() - t0, 3)
-    s["sim_s"] = round(run.steps * spec.cfg.dt_s, 3)
-    return spec.index, None, s
+    return spec.index, None, timed_summary(run, t0, spec.cfg.dt_s)
 
 
 def write_mj_manifest(path: Path, specs: list[MjTrialSpec], summaries: dict[int, dict]) -> None:
+    write_csv(path, _manifest(specs, summaries))
+
+
+def _manifest(specs: list[MjTrialSpec], summaries: dict[int, dict]) -> list[list]:
     rows = []
     for s in specs:
         su = summaries[s.index]
-        rows.append([trial_relpath(s), "N" if s.limb is None else s.limb.name, s.index, f"{s.speed_cmd_mps:.2f}",
-                     f"{su['distance_m']:.2f}", "fixed", "" if s.fault_time_ms is None else s.fault_time_ms,
-                     "" if s.fault is None else s.fault.value, s.fault_joint or "", s.gait_name, s.robot,
-                     "" if su.get("weak_limited_s") is None else f"{su['weak_limited_s']:.3f}", s.controller.value,
-                     "mujoco", "" if s.fault is not FaultKind.LOST else f"{s.stump_fraction:.3f}",
-                     1 if su["upright"] else 0])
-    write_csv(path, [MJ_MANIFEST_COLUMNS, *rows])
+        rows.append([*joint_manifest_row(trial_relpath(s), s, su, robot=s.robot, controller=s.controller.value,
+                                         engine="mujoco"),
+                     "" if s.fault is not FaultKind.LOST else f"{s.stump_fraction:.3f}", 1 if su["upright"] else 0])
+    return [MJ_MANIFEST_COLUMNS, *rows]
 
 
 def simulate_mj_dataset(out_dir, *, robot: str, preset: str | MjPreset = "quick", seed: int = 0, jobs: int = 1,
@@ -153,13 +151,11 @@ def simulate_mj_dataset(out_dir, *, robot: str, preset: str | MjPreset = "quick"
     atomic_write_bytes(out / "profile.toml", profile_bytes(robot))
     summaries, wall = write_results(run_local(simulate_mj_one, specs, jobs, str(out)), lambda index, data: None,
                                     total=len(specs), desc=f"simulate {robot}", progress=progress)
-    write_mj_manifest(out / "manifest.csv", specs, summaries)
-    report = mj_validation([summaries[s.index] for s in specs])
-    report.update({"robot": robot, "engine": "mujoco", "preset": preset if isinstance(preset, str) else preset.name,
-                   "seed": seed, "clean": clean})
-    write_json(out / "validation.json", report, sort_keys=True)
-    write_json(out / "timing.json", timing_report(summaries, wall_s=wall, jobs=jobs))
-    return out
+    return finish_joint_dataset(out, specs, summaries, wall, jobs=jobs, manifest=_manifest(specs, summaries),
+                                validation=mj_validation,
+                                meta={"robot": robot, "engine": "mujoco",
+                                      "preset": preset if isinstance(preset, str) else preset.name, "seed": seed,
+                                      "clean": clean})
 
 
 #: Intact trials upright; the closed loop at its commanded speed; the open-loop CPG moving forward at no less
@@ -167,49 +163,13 @@ def simulate_mj_dataset(out_dir, *, robot: str, preset: str | MjPreset = "quick"
 MJ_THRESHOLDS = {"intact_upright_share": 0.95, "intact_speed_tolerance": 0.20, "cpg_min_speed_ratio": 0.33}
 
 
-def _group(items: list[dict]) -> dict:
-    up = [s for s in items if s["upright"]]
-    ratios = [s["speed_mps"] / s["speed_cmd_mps"] for s in up if s["speed_cmd_mps"] > 0]
-    return {"trials": len(items), "upright_share": round(len(up) / len(items), 4),
-            "speed_ratio_mean": round(float(np.mean(ratios)), 4) if ratios else None,
-            "speed_ratio_min": round(float(np.min(ratios)), 4) if ratios else None,
-            "gait_frequency_hz_mean": round(float(np.mean([s["gait_frequency_hz"] for s in up])), 3) if up else None}
-
-
 def mj_validation(summaries: list[dict]) -> dict:
     """Per group (intact by controller and gait; faults by kind, whole-trial or mid-run): upright share, speed
-    ratio, gait Hz; the checks on the intact trials."""
-    groups: dict[str, list[dict]] = {}
-    for s in summaries:
-        key = f"N/{s['gait']}" if not s["fault"] else s["fault"] + ("@midrun" if s["midrun"] else "")
-        groups.setdefault(key, []).append(s)
-    per = {k: _group(v) for k, v in sorted(groups.items())}
-    checks = {}
-    closed = [s for s in summaries if not s["fault"] and s["controller"] == Controller.CLOSED.value]
-    cpg = [s for s in summaries if not s["fault"] and s["controller"] == Controller.CPG.value]
-    if closed:
-        checks.update(intact_checks(_group(closed), upright_min=MJ_THRESHOLDS["intact_upright_share"],
-                                    speed_tolerance=MJ_THRESHOLDS["intact_speed_tolerance"]))
-    if cpg:
-        g = _group(cpg)
-        checks["cpg_upright"] = {"value": g["upright_share"], "min": MJ_THRESHOLDS["intact_upright_share"],
-                                 "ok": g["upright_share"] >= MJ_THRESHOLDS["intact_upright_share"]}
-        checks["cpg_forward"] = {"value": g["speed_ratio_min"], "min": MJ_THRESHOLDS["cpg_min_speed_ratio"],
-                                 "ok": g["speed_ratio_min"] is not None
-                                 and g["speed_ratio_min"] >= MJ_THRESHOLDS["cpg_min_speed_ratio"]}
-    return {"groups": per, "checks": checks, "ok": all(c["ok"] for c in checks.values()),
-            "trials": [{k: v for k, v in s.items() if k != "wall_s"} for s in summaries]}
+    ratio, gait Hz; the checks on the intact trials (:func:`limbwatch.sim.runs.joint_validation`)."""
+    return joint_validation(summaries, MJ_THRESHOLDS)
 
 
-def format_mj_validation(report: dict) -> str:
-    lines = [f"{'group':<16} {'n':>3} {'upright':>8} {'v/v_cmd':>8} {'gait Hz':>8}"]
-    for name, g in report["groups"].items():
-        r = "-" if g["speed_ratio_mean"] is None else f"{g['speed_ratio_mean']:.2f}"
-        f = "-" if g["gait_frequency_hz_mean"] is None else f"{g['gait_frequency_hz_mean']:.2f}"
-        lines.append(f"{name:<16} {g['trials']:>3} {g['upright_share']:>8.2f} {r:>8} {f:>8}")
-    for name, c in report["checks"].items():
-        lines.append(f"check {name}: {c['value']} -> {'ok' if c['ok'] else 'FAIL'}")
-    return "\n".join(lines)
+format_mj_validation = format_joint_validation
 
 
 __all__ = ["MJ_PRESETS", "MJ_MANIFEST_COLUMNS", "ROBOTS", "mj_preset_specs", "simulate_mj_dataset"]

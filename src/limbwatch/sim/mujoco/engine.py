@@ -25,7 +25,8 @@ from limbwatch.limbs import FaultKind, Limb
 from limbwatch.sim.mujoco import control as ctl
 from limbwatch.sim.mujoco.models import MjRobot, robot as robot_config
 from limbwatch.sim.mujoco.robot import JOINTS, LEG_LIMB, LIMB_LEG, MjQuadruped
-from limbwatch.sim.runs import GaitStats, TrialTimeline
+from limbwatch.sim.runs import (GaitStats, JointRun, Plant, TrialPlan, TrialTimeline, WeakTruth, joint_sensors,
+                                run_steps, topic_artefacts)
 
 SETTLE_S = 0.5
 FALLEN_UP_Z = 0.5
@@ -92,21 +93,13 @@ class MjTrialSpec(TrialTimeline):
         return self.speed_mps
 
 
-@dataclass
-class MjRun:
+@dataclass(kw_only=True)
+class MjRun(JointRun):
     spec: MjTrialSpec
     time_ms: np.ndarray  # (T,) the messages' stamps
     values: np.ndarray  # (T, 4 legs (XML order), 3 joints, 3: position, velocity, effort)
     joint_names: tuple[str, ...]
-    upright: bool
-    forward_speed_mps: float
-    gait_frequency_hz: float
-    distance_m: float
-    steps: int
-    fell_at_s: float | None = None
     rms_effort_nm: dict = field(default_factory=dict)
-    weak_fault_s: float | None = None
-    weak_limited_s: float | None = None
     locked_angle_rad: float | None = None
 
     def summary(self) -> dict:
@@ -156,31 +149,12 @@ class MjRun:
                                           frame_id="base")
 
 
-@dataclass(frozen=True)
-class _Plan:
-    settle: int
-    n_steps: int
-    gait_start: int
-    gait_stop: int
-    fault_step: int | None
-    log_every: int
-    n_log: int
-
-    @classmethod
-    def of(cls, spec: MjTrialSpec) -> _Plan:
-        cfg = spec.cfg
-        dt = cfg.dt_s
-        every = (1.0 / dt) / cfg.log_rate_hz
-        if abs(every - round(every)) > 1e-9:
-            raise SimulationError(f"{cfg.name}: the log rate {cfg.log_rate_hz} Hz does not divide the physics rate")
-        n_steps = int(round(spec.duration_s / dt))
-        gait_start = int(round(spec.stand_before_s / dt))
-        fault_step = None
-        if spec.fault is not None:
-            fault_step = gait_start + int(round(float(spec.fault_time_s) / dt)) if spec.is_midrun else 0
-        return cls(settle=int(round(SETTLE_S / dt)), n_steps=n_steps, gait_start=gait_start,
-                   gait_stop=gait_start + int(round(spec.gait_s / dt)), fault_step=fault_step,
-                   log_every=int(round(every)), n_log=n_steps // int(round(every)))
+def _log_every(cfg: MjRobot) -> int:
+    """The physics steps per logged message."""
+    every = (1.0 / cfg.dt_s) / cfg.log_rate_hz
+    if abs(every - round(every)) > 1e-9:
+        raise SimulationError(f"{cfg.name}: the log rate {cfg.log_rate_hz} Hz does not divide the physics rate")
+    return int(round(every))
 
 
 def make_controller(spec: MjTrialSpec, geom):
@@ -191,10 +165,45 @@ def make_controller(spec: MjTrialSpec, geom):
     return ctl.ClosedLoopGait(cfg, geom, spec.gait, spec.speed_mps, cfg.dt_s)
 
 
+class _MjPlant(Plant):
+    """A MuJoCo robot as the trial's loop drives it: the PD servo, the driver's clip at the actuator's limit (a weak
+    knee's at ``weak_scale`` of it), the motor's ``strength``; the fault's step (a weak knee's limit drops, a knee
+    locks, a mid-run loss breaks the calf)."""
+
+    def __init__(self, spec: MjTrialSpec, robot: MjQuadruped, control):
+        self.spec, self.robot, self.control = spec, robot, control
+        self.limit = robot.ctrl_limit_nm.copy()
+        self.limit_scale = np.ones(12)
+        self.strength = np.asarray(spec.motor_strength, dtype=float)
+        self.knee = None if spec.limb is None else 3 * robot.legs.index(LIMB_LEG[spec.limb]) + 2
+        self.locked_angle: float | None = None
+        self.lim = self.limit  # the drivers' limits at the last step (N m)
+
+    def start_fault(self) -> None:
+        spec = self.spec
+        if spec.fault is FaultKind.WEAK:
+            self.limit_scale[self.knee] = spec.weak_scale
+        elif spec.fault is FaultKind.LOCKED:
+            self.locked_angle = self.robot.lock_knee(spec.limb)
+        elif spec.fault is FaultKind.LOST and spec.is_midrun:
+            self.robot.lose_lower_leg(spec.limb, spec.stump_fraction)
+
+    def actuate(self, qd, q, dq):
+        tau_cmd = ctl.servo(qd, q, dq, self.control.kp, self.control.kd)
+        self.lim = self.limit * self.limit_scale
+        tau = np.minimum(np.maximum(tau_cmd, -self.lim), self.lim)
+        self.robot.step(self.strength * tau)
+        return tau_cmd, tau
+
+    def clips(self, j: int, tau_cmd) -> bool:
+        return bool(abs(tau_cmd[j]) > self.lim[j])
+
+
 def run_mj_trial(spec: MjTrialSpec) -> MjRun:
     """Simulate ``spec`` (a fresh model and data)."""
-    cfg, plan = spec.cfg, _Plan.of(spec)
+    cfg = spec.cfg
     dt = cfg.dt_s
+    plan = TrialPlan.of(spec, dt_s=dt, log_every=_log_every(cfg), settle_s=SETTLE_S)
     probe = MjQuadruped(cfg)
     stand_q = ctl.stand_pose(probe.geometry, cfg.body_height_m)
     robot = MjQuadruped(cfg, friction=spec.friction, payload_kg=spec.payload_kg, start_yaw_rad=spec.start_yaw_rad,
@@ -202,90 +211,30 @@ def run_mj_trial(spec: MjTrialSpec) -> MjRun:
     if spec.fault is FaultKind.LOST and not spec.is_midrun:
         robot.lose_lower_leg(spec.limb, spec.stump_fraction)
     control = make_controller(spec, robot.geometry)
-    limit = robot.ctrl_limit_nm.copy()
-    strength = np.asarray(spec.motor_strength, dtype=float)
-    knee = None if spec.limb is None else 3 * robot.legs.index(LIMB_LEG[spec.limb]) + 2
-    scale = np.ones(12)
-    true = np.zeros((plan.n_log, 4, 3, 3))
-    thigh_log = []
+    plant = _MjPlant(spec, robot, control)
     stats = GaitStats(plan.gait_start, plan.gait_stop, int(round(ctl.SPEED_RAMP_S / dt)), dt, FALLEN_UP_Z)
-    weak_on = weak_clip = 0
-    locked_angle = None
-    stand_ramp = int(round(STAND_RAMP_S / dt))
+    weak = WeakTruth(plant.knee if spec.fault is FaultKind.WEAK else None, dt)
     q0, _ = robot.joint_state()
-    for k in range(-plan.settle, plan.n_steps):
-        if k == plan.fault_step:
-            if spec.fault is FaultKind.WEAK:
-                scale[knee] = spec.weak_scale
-            elif spec.fault is FaultKind.LOCKED:
-                locked_angle = robot.lock_knee(spec.limb)
-            elif spec.fault is FaultKind.LOST and spec.is_midrun:
-                robot.lose_lower_leg(spec.limb, spec.stump_fraction)
-        q, dq = robot.joint_state()
-        b = robot.body_state()
-        in_gait = plan.gait_start <= k < plan.gait_stop
-        qd = control.targets(k - plan.gait_start if in_gait else None, b)
-        if k < 0:
-            qd = q0 + (qd - q0) * min(1.0, (k + plan.settle) / max(stand_ramp, 1))
-        tau_cmd = ctl.servo(qd, q, dq, control.kp, control.kd)
-        lim = limit * scale
-        tau = np.minimum(np.maximum(tau_cmd, -lim), lim)
-        robot.step(strength * tau)
-        if k < 0:
-            continue
-        if in_gait and knee is not None and scale[knee] < 1.0:
-            weak_on += 1
-            weak_clip += int(abs(tau_cmd[knee]) > lim[knee])
-        stats.observe(k, b, lambda: (tau.reshape(4, 3) ** 2).sum(axis=1), 3)
-        if k % plan.log_every == 0 and k // plan.log_every < plan.n_log:
-            true[k // plan.log_every] = np.stack([q.reshape(4, 3), dq.reshape(4, 3), tau.reshape(4, 3)], axis=-1)
-            if in_gait:
-                thigh_log.append(q.reshape(4, 3)[:, 1])
-    stats.finish(robot.body_state())
-    t_ms, values = _sensors(spec, true)
-    healthy = [k for k in range(4) if knee is None or k != knee // 3]
-    th = np.asarray(thigh_log)
-    freq = float(np.median([_dominant_frequency(th[:, k], cfg.log_rate_hz) for k in healthy])) if th.size else 0.0
+    log = run_steps(plan, plant, control.targets, ramp_from=q0, stand_ramp=int(round(STAND_RAMP_S / dt)),
+                    stats=stats, weak=weak, fault_before_state=True)
+    t_ms, values = _sensors(spec, log.true)
+    freq = log.gait_frequency(None if plant.knee is None else plant.knee // 3, cfg.log_rate_hz)
     rms = stats.rms_current_a  # the per-limb RMS of what GaitStats was given: the torques (N m)
-    weak = {"weak_fault_s": None, "weak_limited_s": None}
-    if spec.fault is FaultKind.WEAK:
-        weak = {"weak_fault_s": round(weak_on * dt, 3), "weak_limited_s": round(weak_clip * dt, 3)}
     return MjRun(spec=spec, time_ms=t_ms, values=values, joint_names=robot.joint_names, upright=stats.upright,
                  forward_speed_mps=stats.forward_speed_mps, gait_frequency_hz=freq, distance_m=stats.distance_m,
                  steps=plan.settle + plan.n_steps, fell_at_s=stats.fell_at_s,
                  rms_effort_nm={LEG_LIMB[leg].name: round(float(v), 4) for leg, v in zip(robot.legs, rms, strict=True)},
-                 locked_angle_rad=locked_angle, **weak)
-
-
-def _dominant_frequency(x: np.ndarray, rate_hz: float) -> float:
-    x = x - x.mean()
-    if x.size < 16 or not np.any(x):
-        return 0.0
-    spec = np.abs(np.fft.rfft(x * np.hanning(x.size)))
-    f = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
-    spec[f < 0.5] = 0.0
-    return float(f[int(np.argmax(spec))])
+                 locked_angle_rad=plant.locked_angle, **weak.fields())
 
 
 def _sensors(spec: MjTrialSpec, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cfg = spec.cfg
-    rng = spec.rng(1)
-    T = true.shape[0]
-    q = true[..., 0] + rng.normal(0.0, cfg.encoder_rad, (T, 4, 3))
-    q = np.round(q / cfg.encoder_lsb_rad) * cfg.encoder_lsb_rad
-    dq = true[..., 1] + rng.normal(0.0, cfg.velocity_rad_s, (T, 4, 3))
-    offset = rng.normal(0.0, cfg.effort_offset_nm, (4, 3))
-    tau = true[..., 2] + offset + rng.normal(0.0, cfg.effort_nm, (T, 4, 3))
-    tau = np.round(tau / cfg.effort_lsb_nm) * cfg.effort_lsb_nm
-    values = np.stack([q, dq, tau], axis=-1)
-    t_ms = spec.boot_ms + np.arange(T) * (1000.0 / cfg.log_rate_hz)
-    if not spec.clean:
-        art = spec.rng(3)
-        t_ms = np.maximum.accumulate(t_ms + np.clip(art.normal(0.0, cfg.jitter_ms, T), -2 * cfg.jitter_ms,
-                                                    2 * cfg.jitter_ms))
-        keep = art.random(T) >= cfg.drop_message_prob
-        keep[0] = keep[-1] = True
-        t_ms, values = t_ms[keep], values[keep]
+    q, dq, tau = joint_sensors(true, spec.rng(1), encoder_rad=cfg.encoder_rad, encoder_lsb_rad=cfg.encoder_lsb_rad,
+                               velocity_rad_s=cfg.velocity_rad_s, x_offset=cfg.effort_offset_nm, x_noise=cfg.effort_nm,
+                               x_lsb=cfg.effort_lsb_nm)
+    t_ms, values = topic_artefacts(spec, np.stack([q, dq, tau], axis=-1), rate_hz=cfg.log_rate_hz,
+                                   jitter_ms=cfg.jitter_ms, jitter_clip_ms=2 * cfg.jitter_ms,
+                                   drop_prob=cfg.drop_message_prob)
     return np.round(t_ms, 6), values
 
 

@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --holdout: folds of trials within each other gait for the model choice (default 3)")
     p.add_argument("--diagnoser-option", action="append", default=[], metavar="KEY=VALUE",
                    help="with --holdout: set a DiagnoserConfig field by name for every fit (repeatable; e.g. "
-                        "ceiling=false, spans_ticks=5,30, llr_k=none); an unknown key is an error")
+                        "ceiling=false, spans_s=0.1,0.5, llr_k=none); an unknown key is an error")
     p.add_argument("--reference", action="store_true",
                    help="with --holdout: add the reference row on the same splits (1 s window mean and std of "
                         "every channel: a Ledoit-Wolf Mahalanobis distance unlabeled, a random forest labelled)")

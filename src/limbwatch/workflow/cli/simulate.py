@@ -72,50 +72,44 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 ROBOTS = ("minitaur", "a1", "aliengo", "b2")
-MUJOCO_ROBOTS = ("aliengo", "b2")
+PYBULLET_ROBOTS = ("minitaur", "a1")
 
 
-def _run_mujoco(args: argparse.Namespace) -> int:
-    from limbwatch.sim.mujoco.dataset import MJ_PRESETS, format_mj_validation, simulate_mj_dataset
+def _run_joint_robot(args: argparse.Namespace) -> int:
+    """The 12-joint robots: the A1 (PyBullet, JointState CSVs), the Aliengo and the B2 (MuJoCo, bags)."""
+    if args.robot == "a1":
+        from limbwatch.sim.a1.dataset import A1_PRESETS as presets
+        from limbwatch.sim.a1.dataset import format_a1_validation as format_validation
+        from limbwatch.sim.a1.dataset import simulate_a1_dataset as simulate
+    else:
+        from functools import partial
 
-    if args.preset not in MJ_PRESETS:
-        raise SimulationError(f"the {args.robot} has the presets {', '.join(MJ_PRESETS)}, not {args.preset!r}")
+        from limbwatch.sim.mujoco.dataset import MJ_PRESETS as presets
+        from limbwatch.sim.mujoco.dataset import format_mj_validation as format_validation
+        from limbwatch.sim.mujoco.dataset import simulate_mj_dataset
+
+        simulate = partial(simulate_mj_dataset, robot=args.robot)
+    if args.preset not in presets:
+        raise SimulationError(f"the {args.robot} has the presets {', '.join(presets)}, not {args.preset!r}")
     if args.out is None:
         raise SimulationError("give --out DIR")
     if args.preview is not None or args.closed_loop is not None:
         raise SimulationError("--preview and --closed-loop are for the minitaur only")
     if args.jobs < 1:
         raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
-    out = simulate_mj_dataset(args.out, robot=args.robot, preset=args.preset, seed=args.seed, jobs=args.jobs,
-                              clean=args.clean, progress=not args.no_progress)
-    report = json.loads((out / "validation.json").read_text())
-    timing = json.loads((out / "timing.json").read_text())
-    print(format_mj_validation(report))
-    print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
-          f"with {args.jobs} job(s): {timing['real_time_factor_per_worker']:.2f}x real time per worker")
-    print(f"wrote {out}")
-    return 0 if report["ok"] else 4
+    out = simulate(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
+                   progress=not args.no_progress)
+    return _report(args, out, format_validation)
 
 
-def _run_a1(args: argparse.Namespace) -> int:
-    from limbwatch.sim.a1.dataset import A1_PRESETS, format_a1_validation, simulate_a1_dataset
-
-    if args.preset not in A1_PRESETS:
-        raise SimulationError(f"the a1 has the presets {', '.join(A1_PRESETS)}, not {args.preset!r}")
-    if args.out is None:
-        raise SimulationError("give --out DIR")
-    if args.preview is not None or args.closed_loop is not None:
-        raise SimulationError("--preview and --closed-loop are for the minitaur only (not yet for the a1)")
-    if args.jobs < 1:
-        raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
-    out = simulate_a1_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
-                              progress=not args.no_progress)
+def _report(args: argparse.Namespace, out: Path, format_validation) -> int:
+    """The dataset's validation and timing: printed, and the ``--json`` document; exit 4 when a check failed."""
     report = json.loads((out / "validation.json").read_text())
     timing = json.loads((out / "timing.json").read_text())
     set_result(args, {"out": str(out), "validation": report, "timing": timing})
-    print(format_a1_validation(report))
+    print(format_validation(report))
     print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
-          f"with {args.jobs} job(s)")
+          f"with {args.jobs} job(s): {timing['real_time_factor_per_worker']:.2f}x real time per worker")
     print(f"wrote {out}")
     return 0 if report["ok"] else 4
 
@@ -124,7 +118,7 @@ def _extras(args: argparse.Namespace) -> None:
     """The simulator's optional dependencies, named before any work starts (exit 2 with the extra to install)."""
     from limbwatch.errors import require
 
-    if getattr(args, "robot", "minitaur") in ROBOTS:  # the PyBullet robots
+    if getattr(args, "robot", "minitaur") in PYBULLET_ROBOTS:
         from limbwatch.sim.runs import quiet_pybullet_import
 
         quiet_pybullet_import()  # PyBullet's C library prints its build banner on import, into our output
@@ -140,10 +134,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.out is not None or args.preview is not None or args.closed_loop is not None:
         _extras(args)
-    if args.robot == "a1":
-        return _run_a1(args)
-    if args.robot in MUJOCO_ROBOTS:
-        return _run_mujoco(args)
+    if args.robot != "minitaur":
+        return _run_joint_robot(args)
     if args.preset not in PRESETS:
         raise SimulationError(f"the minitaur has the presets {', '.join(PRESETS)}, not {args.preset!r}")
 
@@ -172,11 +164,4 @@ def _run(args: argparse.Namespace) -> int:
     out = simulate_dataset(args.out, preset=args.preset, seed=args.seed, jobs=args.jobs, clean=args.clean,
                            executor=args.executor, address=args.address, progress=not args.no_progress,
                            lost_leg=args.lost_leg, fmt=args.out_format, gaits=gaits)
-    report = json.loads((out / "validation.json").read_text())
-    timing = json.loads((out / "timing.json").read_text())
-    set_result(args, {"out": str(out), "validation": report, "timing": timing})
-    print(format_validation(report))
-    print(f"{timing['trials']} trials, {timing['simulated_s']:.0f} s simulated in {timing['wall_s']:.1f} s "
-          f"with {args.jobs} job(s): {timing['real_time_factor_per_worker']:.2f}x real time per worker")
-    print(f"wrote {out}")
-    return 0 if report["ok"] else 4
+    return _report(args, out, format_validation)
