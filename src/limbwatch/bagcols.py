@@ -940,12 +940,12 @@ class ColumnReader:
     one it takes."""
 
     def __init__(self, path: str | Path, *, profile=None, topic: str | None = None):
-        from limbwatch.profiles import load_profile
+        from limbwatch.bags import bag_profile
 
         self.path = Path(path)
         self.topic = topic
         # the channels a JointState message carries (a profile's `none` channels are in no bag)
-        self.profile = None if profile is None else load_profile(profile).bag_view()
+        self.profile = bag_profile(profile)
         if not self.path.exists():
             raise InputError("no such bag", path=self.path)
         self.bag = BagBlocks(self.path)
@@ -964,7 +964,7 @@ class ColumnReader:
         self.truncated_at: int | None = None
 
     def blocks(self) -> Iterator[Block]:
-        from limbwatch.bags import detect_profile
+        from limbwatch.bags import bag_profile
 
         ros1 = self.bag.kind == "ros1"
         deserialize = _deserializer(ros1)
@@ -986,10 +986,8 @@ class ColumnReader:
             limbs: list[LimbBlock] = []
             if groups and self.mapper is None:
                 first = min(groups, key=lambda g: int(g.idx.min()))
-                prof = self.profile if self.profile is not None else \
-                    detect_profile(first.names, where=self.path).bag_view()
-                self.profile = prof
-                self.mapper = ColumnMapper(prof)
+                self.profile = bag_profile(self.profile, first.names, where=self.path)
+                self.mapper = ColumnMapper(self.profile)
             if groups:
                 limbs, more = self.mapper.map(groups, base)
                 for k, v in more.items():

@@ -73,11 +73,20 @@ def is_bag(path: str | Path) -> bool:
     return bag_kind(path) is not None
 
 
-def _open_reader(path: Path):
+def _require_ros(path: Path) -> None:
+    """The ``[ros]`` extra's packages, or the :class:`~limbwatch.errors.MissingExtraError` naming it: every bag
+    reader needs them (rosbags' ``AnyReader``; the columnar reader decodes itself but reads rosbag2 metadata and
+    chunks with the extra's packages: PyYAML, lz4, zstandard come with rosbags and mcap)."""
     from limbwatch.errors import require
 
-    AnyReader = require("rosbags.highlevel", "reading a ROS bag or MCAP file", path=path).AnyReader
+    require("rosbags.highlevel", "reading a ROS bag or MCAP file", path=path)
     require("mcap", "reading a ROS bag or MCAP file", path=path)
+
+
+def _open_reader(path: Path):
+    """rosbags' ``AnyReader`` of ``path``, open (after :func:`_require_ros`)."""
+    from rosbags.highlevel import AnyReader
+
     kind = bag_kind(path)
     target, link_dir = path, None
     if kind in _SUFFIX and path.suffix.lower() != _SUFFIX[kind]:  # renamed: rosbags goes by the suffix
@@ -140,6 +149,19 @@ def detect_profile(joint_names: Sequence[str], *, where: str | Path | None = Non
     raise InputError(f"the joints fit several profiles ({', '.join(fits)}): give --profile", path=where)
 
 
+def bag_profile(profile: Profile | str | Path | None, joint_names: Sequence[str] | None = None, *,
+                where: str | Path | None = None) -> Profile | None:
+    """The profile a bag (or a live JointState stream) is read with, as its messages carry it
+    (:meth:`~limbwatch.profiles.Profile.bag_view`: the JointState channels only): ``profile`` (a name, a TOML
+    file or a :class:`Profile`), else the shipped profile the first message's ``joint_names`` fit
+    (:func:`detect_profile`); None while neither is known (no message yet)."""
+    if profile is None:
+        if joint_names is None:
+            return None
+        profile = detect_profile(joint_names, where=where)
+    return load_profile(profile).bag_view()
+
+
 def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None,
              engine: str = "auto") -> Trial:
     """One bag's JointState topic as a :class:`Trial` (``profile`` None: detected from the joint names).
@@ -150,13 +172,8 @@ def read_bag(path: str | Path, *, profile: Profile | str | None = None, topic: s
     path = Path(path)
     if engine not in ("auto", "columns", "rosbags"):
         raise ValueError(f"engine must be auto, columns or rosbags, got {engine!r}")
+    _require_ros(path)
     if engine != "rosbags":
-        from limbwatch.errors import require
-
-        # the columnar reader decodes itself but reads rosbag2 metadata and chunks with the [ros] extra's
-        # packages (PyYAML, lz4, zstandard come with rosbags and mcap): without it, the extra's hint
-        require("rosbags.highlevel", "reading a ROS bag or MCAP file", path=path)
-        require("mcap", "reading a ROS bag or MCAP file", path=path)
         from limbwatch.bagcols import Fallback, read_bag_columns
 
         try:
@@ -184,7 +201,7 @@ class JointMapper:
     """
 
     def __init__(self, profile: Profile):
-        self.profile = profile.bag_view()  # the channels a JointState message carries
+        self.profile = profile  # a bag's (bag_profile): the channels a JointState message carries
         self._layouts: dict[tuple[str, ...], list] = {}
         self.seen: set[str] = set()
         self.last_t = [-np.inf] * len(profile.limbs)
@@ -246,7 +263,7 @@ def stamp_ms(msg, receive_ns: int) -> float:
 
 
 def _read_messages(reader, conns, path: Path, profile) -> Trial:
-    prof = None if profile is None else load_profile(profile).bag_view()
+    prof = bag_profile(profile)
     report = ParseReport(source=str(path))
     report.skipped_by_reason.update({r: 0 for r in BAG_SKIP_REASONS if r not in report.skipped_by_reason})
     mapper = None
@@ -271,7 +288,7 @@ def _read_messages(reader, conns, path: Path, profile) -> Trial:
             report.skip("malformed_message", n)
             continue
         if mapper is None:
-            prof = prof if prof is not None else detect_profile(names, where=path).bag_view()
+            prof = bag_profile(prof, names, where=path)
             mapper = JointMapper(prof)
             L = len(prof.limbs)
             times, vals, nums = [[] for _ in range(L)], [[] for _ in range(L)], [[] for _ in range(L)]
@@ -302,6 +319,7 @@ def _read_messages(reader, conns, path: Path, profile) -> Trial:
 
 def list_joint_state_topics(path: str | Path) -> list[str]:
     """The JointState topics of a bag (for messages and the CLI's help)."""
+    _require_ros(Path(path))
     reader = _open_reader(Path(path))
     try:
         return sorted({c.topic for c in reader.connections if c.msgtype == JOINT_STATE})
@@ -385,7 +403,7 @@ def write_joint_bag(trial: Trial, path: str | Path, *, profile: Profile | str | 
     fields the profile does not read (see :func:`joint_state_messages`); NaN without it."""
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
-    prof = load_profile(profile).bag_view()  # a channel with source "none" is not written (no JointState field)
+    prof = bag_profile(load_profile(profile))  # a channel with source "none" is not written (no JointState field)
     return write_joint_state_messages(joint_state_messages(trial, prof, joint_fields), path, storage=storage,
                                       topic=topic, frame_id=frame_id)
 

@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from limbwatch.bags import JOINT_STATE, JointMapper, detect_profile, stamp_ms
+from limbwatch.bags import JOINT_STATE, JointMapper, bag_profile, stamp_ms
 from limbwatch.errors import InputError
 from limbwatch.logs import Record
-from limbwatch.profiles import Profile, load_profile
+from limbwatch.profiles import Profile
 from limbwatch.stream.clock import Clock, MonotonicClock
 from limbwatch.stream.monitor import Monitor
 from limbwatch.stream.sources import IDLE, Link
@@ -250,7 +250,7 @@ class McapFollowSource:
     def __init__(self, path: str | Path, *, profile: Profile | str | None = None, topic: str | None = None,
                  clock: Clock | None = None, poll_s: float = 0.05, stop_after_idle_s: float | None = None):
         self.path = Path(path)
-        self.profile = None if profile is None else load_profile(profile).bag_view()
+        self.profile = bag_profile(profile)
         self.topic = topic
         self.clock = clock if clock is not None else MonotonicClock()
         self.poll_s = poll_s
@@ -303,7 +303,7 @@ class McapFollowSource:
                     yield Skipped("malformed_message")
                     continue
                 if self.mapper is None:
-                    self.profile = detect_profile(tuple(msg.name), where=self.path).bag_view()
+                    self.profile = bag_profile(self.profile, tuple(msg.name), where=self.path)
                     self.mapper = JointMapper(self.profile)
                 t = stamp_ms(msg, rec.log_time)
                 for j, got in self.mapper.map(tuple(msg.name), t, msg.position, msg.velocity, msg.effort):
