@@ -26,13 +26,22 @@ def quick_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return Path(simulate_dataset(out, preset="quick", seed=0, jobs=2, clean=False))
 
 
+#: The trials of the `quick` preset (seed 0) simulated clean for the tests of the clean files: each kind of the
+#: plan once (intact under both stepping policies, each limb's whole-trial loss with the policies alternating, two
+#: mid-run losses), 8 of its 21 trials. A trial is a pure function of (preset, seed, index, clean): these files are
+#: byte for byte those of ``limbwatch simulate --preset quick --seed 0 --clean``.
+QUICK_CLEAN_TRIALS = (0, 1, 5, 9, 11, 15, 17, 20)
+
+
 @pytest.fixture(scope="session")
 def quick_dataset_clean(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The simulator's `quick` preset without serial artefacts (`--clean`), seed 0."""
-    from limbwatch.sim import simulate_dataset
+    """The `quick` preset's trials :data:`QUICK_CLEAN_TRIALS` without serial artefacts (`--clean`), seed 0, as a
+    dataset folder (files + manifest.csv). The preset's plan itself is checked from its specs (test_sim.py)."""
+    from helpers import write_specs
+    from limbwatch.sim.dataset import preset_specs
 
-    out = tmp_path_factory.mktemp("quick_clean") / "data"
-    return Path(simulate_dataset(out, preset="quick", seed=0, jobs=2, clean=True))
+    specs = [s for s in preset_specs("quick", seed=0, clean=True) if s.index in QUICK_CLEAN_TRIALS]
+    return write_specs(tmp_path_factory.mktemp("quick_clean") / "data", specs, jobs=2)
 
 
 @pytest.fixture(scope="session")

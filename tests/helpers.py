@@ -59,7 +59,8 @@ def simulate_unaware_trials(out, *, seed: int, intact: int = 2, per_limb: int = 
 
 
 def write_specs(out, specs, jobs: int):
-    """Simulate ``specs`` and write them as a dataset folder (trial files with serial artefacts + manifest.csv)."""
+    """Simulate ``specs`` and write them as a dataset folder (trial files, with serial artefacts unless the specs
+    are clean, + manifest.csv)."""
     from pathlib import Path
 
     from limbwatch.dataset import write_manifest

@@ -9,6 +9,7 @@ verdict is ``diagnose``'s. ``make fuzz`` runs it 20x longer (``LIMBWATCH_FUZZ_SC
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -70,16 +71,68 @@ def test_fuzz_model_folder_bytes(tmp, target, edits, reseal):
     fi.check_target(target, fi.mutate(fi.seeds()[target], edits), tmp, reseal=reseal)
 
 
-@pytest.mark.parametrize("target", ["bundle_json", pytest.param("diagnoser_json", marks=pytest.mark.xfail(
-    strict=False, reason="known: in the whole suite's run (not when this file runs alone) a re-sealed diagnoser.json "
-    "value is found that the Diagnoser neither refuses nor survives; not traced yet"))])
+def _spot_of(target: str, key: str) -> int:
+    """The index :func:`fuzzing_inputs.json_edit` gives the config setting ``key`` of a seed's JSON."""
+    for spot in range(10_000):
+        doc = json.loads(fi.json_edit(fi.seeds()[target], spot, "\0marker"))
+        if isinstance(doc, dict) and isinstance(doc.get("config"), dict) and doc["config"].get(key) == "\0marker":
+            return spot
+    raise AssertionError(key)
+
+
+@pytest.mark.parametrize("target", ["bundle_json", "diagnoser_json"])
 @_fuzz(15)
 @given(spot=st.integers(0, 10_000), value=_json_value)
 @example(spot=0, value=None)
 def test_fuzz_model_json_values_resealed(tmp, target, spot, value):
     """One value of the JSON replaced by any JSON value, the folder re-sealed consistently: past the hash,
-    every check must still hold (or the model loads and diagnoses)."""
+    every check must still hold (or the model loads and diagnoses).
+
+    Which values are drawn depends on the whole run, not on this file alone: Hypothesis mixes into its draws the
+    constants of every local module loaded so far (``derandomize`` fixes the seed, not that pool), so the whole
+    suite's run draws values this file alone never draws. Every setting of diagnoser.json's ``config`` tried
+    with a null, a string, a flag, a list and extreme numbers: a null in any of several crashed the Diagnoser
+    (a TypeError in its gate); such values are now refused as a ModelError by ``limbwatch.configio``, pinned by
+    the next test whatever the pool."""
     fi.check_target(target, fi.json_edit(fi.seeds()[target], spot, value), tmp, reseal=True)
+
+
+@pytest.mark.parametrize("key, value", [("gate_window_s", None), ("steady_ratio", None), ("rest_s", None),
+                                        ("warmup_s", None), ("spans_s", [0.1, None]), ("signature", "yes"),
+                                        ("h_min", True), ("evidence_clip", float("inf")), ("confirm_s", "0.25")])
+def test_a_resealed_diagnoser_json_with_a_setting_of_the_wrong_type_is_refused(tmp, key, value):
+    """What trying every setting found (a null gate window reached the gate and raised a TypeError there), and its
+    kin: a ModelError naming diagnoser.json and the setting."""
+    from limbwatch.errors import ModelError
+
+    data = fi.json_edit(fi.seeds()["diagnoser_json"], _spot_of("diagnoser_json", key), value)
+    with pytest.raises(ModelError, match=f"diagnoser.json: {key} = "):
+        _load_with(tmp, "diagnoser.json", data, reseal=True)
+    assert fi.check_target("diagnoser_json", data, tmp, reseal=True) is None  # the fuzz oracle's view: refused
+
+
+def test_a_resealed_diagnoser_json_with_an_absurd_tick_window_is_refused(tmp):
+    from limbwatch.errors import ModelError
+
+    """A file of the time the settings were in ticks, with a window of 2**40 ticks (32 TiB of NumPy once)."""
+    doc = json.loads(fi.seeds()["diagnoser_json"])
+    del doc["config"]["presence_window_s"]
+    doc["config"]["presence_window_ticks"] = 1 << 40
+    data = (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode()
+    with pytest.raises(ModelError, match="presence_window_ticks"):
+        model = _load_with(tmp, "diagnoser.json", data, reseal=True)
+        model.diagnose([fi._small_trial()])
+
+
+def test_a_resealed_diagnoser_json_with_a_zero_score_scale_is_refused(tmp):
+    from limbwatch.errors import ModelError
+
+    doc = json.loads(fi.seeds()["diagnoser_json"])
+    doc["state"]["sd"][0] = 0
+    data = (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode()
+    with pytest.raises(ModelError, match="sd"):
+        model = _load_with(tmp, "diagnoser.json", data, reseal=True)
+        model.diagnose([fi._small_trial()])
 
 
 def test_a_resealed_edit_is_what_reaches_past_the_hash(tmp):

@@ -157,7 +157,8 @@ class FollowSource(_Source):
     restarts at its beginning (``reconnected``, ``truncated``). A new file at the path
     (rotation) is read from its start once the old one is read to its end
     (``reconnected``, ``rotated``). A removed file is ``disconnected`` until it
-    reappears. ``stop_after_idle_s``: end after that long (wall clock) without new bytes.
+    reappears. ``stop_after_idle_s``: end after that long (wall clock) without new bytes; a last line
+    without its newline then ends the input (an :class:`EdgeLine`, as at the end of standard input).
     """
 
     def __init__(self, path: str | Path, *, clock: Clock | None = None, poll_s: float = 0.05,
@@ -241,6 +242,9 @@ class FollowSource(_Source):
                     continue
                 yield IDLE
                 if self._idle_over(last_data):
+                    tail = split.drop_partial()
+                    if tail:
+                        yield EdgeLine(tail)  # the last line of a finished capture, without its newline
                     return
                 self.clock.sleep(self.poll_s)
         finally:
