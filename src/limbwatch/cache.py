@@ -36,10 +36,11 @@ from limbwatch.errors import ParseError
 from limbwatch.fsutil import atomic_write_bytes
 from limbwatch.limbs import ARRAY_ORDER, Limb
 from limbwatch.logs import parse_log_bytes
-from limbwatch.trial import Channel, LimbRecords, ParseReport, Trial
+from limbwatch.trial import Channel, LimbRecords, MotionSpec, ParseReport, Trial
 
 #: Bump when parsing changes what it keeps: old entries then miss.
-PARSER_VERSION = "2"  # 2: time_outlier (longest in-order run per limb), UTF-8 BOM stripped, |x| > float32 max non_finite
+PARSER_VERSION = "3"  # 2: time_outlier (longest in-order run per limb), UTF-8 BOM stripped, |x| > float32 max non_finite;
+#                       3: one metadata document per entry (limbwatch.trial)
 
 
 def default_cache_dir() -> Path:
@@ -66,6 +67,19 @@ def bag_files(path: Path) -> list[Path]:
     if path.is_dir():
         return sorted(p for p in path.iterdir() if p.is_file() and not p.name.startswith("."))
     return [path]
+
+
+def _bag_stat(path: Path) -> tuple[list[Path], list[int]]:
+    """The bag's files (:func:`bag_files`) and their stamps (size, mtime ns, inode each), in one directory pass."""
+    if not path.is_dir():
+        st = path.stat()
+        return [path], [st.st_size, st.st_mtime_ns, st.st_ino]
+    entries = sorted((e for e in os.scandir(path) if not e.name.startswith(".") and e.is_file()), key=lambda e: e.name)
+    stamp = []
+    for e in entries:
+        st = e.stat()
+        stamp.extend([st.st_size, st.st_mtime_ns, st.st_ino])
+    return [path / e.name for e in entries], stamp
 
 
 def files_key(files: list[Path]) -> str:
@@ -110,14 +124,13 @@ def trial_to_table(trial: Trial) -> pa.Table:
     }
     for i, ch in enumerate(trial.channels):
         cols[ch.name] = pa.array(v[:, i])
-    meta = {
-        b"limbwatch.channels": json.dumps([[c.name, c.unit, c.description] for c in trial.channels]).encode(),
-        b"limbwatch.report": json.dumps(trial.report.to_dict()).encode(),
-        b"limbwatch.parser": PARSER_VERSION.encode(),
-        b"limbwatch.motion": json.dumps([trial.motion.channel, trial.motion.rms_threshold]).encode(),
-    }
+    doc = {"channels": [[c.name, c.unit, c.description] for c in trial.channels], "report": trial.report.to_dict(),
+           "motion": [trial.motion.channel, trial.motion.rms_threshold]}
     if trial.limb_names:
-        meta[b"limbwatch.limb_names"] = json.dumps({str(lb.code): n for lb, n in trial.limb_names.items()}).encode()
+        doc["limb_names"] = {str(lb.code): n for lb, n in trial.limb_names.items()}
+    # one metadata document (one JSON decode on a hit), and the channel list apart for a pack's shared header
+    meta = {b"limbwatch.trial": json.dumps(doc).encode(), b"limbwatch.channels": json.dumps(doc["channels"]).encode(),
+            b"limbwatch.parser": PARSER_VERSION.encode()}
     # Non-nullable columns: Parquet then stores no definition levels, and decodes about twice as fast.
     schema = pa.schema([pa.field(k, v.type, nullable=False) for k, v in cols.items()], metadata=meta)
     return pa.table(cols, schema=schema)
@@ -132,13 +145,21 @@ def _write_parquet(table: pa.Table) -> bytes:
 
 def table_to_trial(table: pa.Table, source: str | None) -> Trial:
     meta = table.schema.metadata or {}
-    channels = tuple(Channel(*c) for c in json.loads(meta[b"limbwatch.channels"]))
-    report = ParseReport.from_dict(json.loads(meta[b"limbwatch.report"]))
+    if b"limbwatch.trial" in meta:
+        doc = json.loads(meta[b"limbwatch.trial"])
+    else:  # a pack's part: the shared channel list and the trial's own report
+        doc = {"channels": json.loads(meta[b"limbwatch.channels"]), "report": json.loads(meta[b"limbwatch.report"])}
+    channels = tuple(Channel(*c) for c in doc["channels"])
+    report = ParseReport.from_dict(doc["report"])
     report.source = source
-    limb = table.column("limb").to_numpy()
-    t = table.column("time_ms").to_numpy()
-    line = table.column("line").to_numpy()
-    values = np.column_stack([table.column(c.name).to_numpy() for c in channels])
+    cols = table.columns
+    limb = cols[0].to_numpy()
+    t = cols[1].to_numpy()
+    line = cols[2].to_numpy()
+    # the channels are the columns after limb, time_ms, line (trial_to_table writes them so), in channel order
+    values = np.empty((table.num_rows, len(channels)))
+    for i in range(len(channels)):
+        values[:, i] = cols[3 + i].to_numpy()
     # Rows are grouped by limb in code order (trial_to_table writes them so): slice, don't mask.
     if limb.size and np.any(np.diff(limb) < 0):
         order = np.argsort(limb, kind="stable")
@@ -150,13 +171,11 @@ def table_to_trial(table: pa.Table, source: str | None) -> Trial:
         if b > a:
             records[Limb(lb.code)] = LimbRecords(t[a:b], values[a:b], line[a:b])
     extra = {}
-    if b"limbwatch.motion" in meta:
-        from limbwatch.trial import MotionSpec
-
-        ch, thr = json.loads(meta[b"limbwatch.motion"])
+    if "motion" in doc:
+        ch, thr = doc["motion"]
         extra["motion"] = MotionSpec(ch, float(thr))
-    if b"limbwatch.limb_names" in meta:
-        extra["limb_names"] = {Limb(int(k)): v for k, v in json.loads(meta[b"limbwatch.limb_names"]).items()}
+    if "limb_names" in doc:
+        extra["limb_names"] = {Limb(int(k)): v for k, v in doc["limb_names"].items()}
     return Trial(records=records, channels=channels, source=source, report=report, **extra)
 
 
@@ -206,7 +225,8 @@ class TrialCache:
             tables.append(tb.append_column(pa.field("trial", pa.int32(), nullable=False),
                                            pa.array(np.full(tb.num_rows, i, dtype=np.int32))))
         meta = {
-            b"limbwatch.pack": json.dumps([t.schema.metadata[b"limbwatch.report"].decode() for t in tables]).encode(),
+            b"limbwatch.pack": json.dumps([json.dumps(json.loads(t.schema.metadata[b"limbwatch.trial"])["report"])
+                                           for t in tables]).encode(),
             b"limbwatch.channels": tables[0].schema.metadata[b"limbwatch.channels"] if tables else b"[]",
             b"limbwatch.parser": PARSER_VERSION.encode(),
         }
@@ -262,15 +282,11 @@ class TrialCache:
 
         path = Path(path)
         try:
-            files = bag_files(path)
-            stamp = []
-            for f in files:
-                st = f.stat()
-                stamp.extend([st.st_size, st.st_mtime_ns, st.st_ino])
+            files, stamp = _bag_stat(path)
         except OSError:
             return read_bag(path, profile=profile, topic=topic)  # a missing bag: the reader's error
         index = self._load_index()
-        ikey = "bag:" + str(path.resolve())
+        ikey = "bag:" + os.path.abspath(path)  # the stat stamp (size, mtime, inode) guards the name
         known = index.get(ikey)
         try:
             if not self.verify and known and known[:-1] == stamp:
