@@ -8,6 +8,14 @@ STAMP  := $(VENV)/.limbwatch-installed
 DEMO_STAMP := $(VENV)/.limbwatch-demo-installed
 DEMO_DIR ?= demo-out
 
+# NumPy picks its SIMD kernels (exp, log, sin, ...) by CPU: AVX-512 kernels round some results in the last bit
+# differently from AVX2 ones, and a model trained on the same seed then differs between machines (measured: the
+# default model named 4 of the 8 held-out mid-run losses of tests/conftest.py's seed 23 with AVX-512 kernels, 6+
+# without). The demo, the tests and the benchmarks run on the AVX2 kernels on every x86-64 machine, so the same
+# seed gives the same data and model everywhere (a feature a CPU lacks is ignored); `make ... NPY_DISABLE_CPU_FEATURES=`
+# lifts it.
+export NPY_DISABLE_CPU_FEATURES ?= X86_V4 AVX512_ICL AVX512_SPR
+
 .PHONY: demo test fuzz soak bench bench-small install clean
 
 $(STAMP): pyproject.toml Makefile

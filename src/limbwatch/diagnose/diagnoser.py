@@ -78,7 +78,7 @@ class Diagnoser(FitMixin, LearnedRule, LossSignatureRule, JointSignatureRule, Ce
 
     def __new__(cls, detector: Detector = None, config: DiagnoserConfig | None = None):
         # ``arbiter="evidence"`` selects the evidence arbiter wherever a Diagnoser is made (train, compare, load)
-        if cls is Diagnoser and config is not None and config.arbiter == "evidence":
+        if cls is Diagnoser and (config if config is not None else DiagnoserConfig()).arbiter == "evidence":
             from limbwatch.diagnose.evidence_diagnoser import EvidenceDiagnoser
 
             return super().__new__(EvidenceDiagnoser)
