@@ -163,6 +163,33 @@ def test_cache_hits_match_the_parse_and_a_changed_file_misses(tmp_path):
     assert cache.read(p).n_records == third.n_records and cache.misses == 3
 
 
+def test_an_index_of_another_parser_version_is_not_trusted(tmp_path, monkeypatch):
+    """The stat index maps a file to its content key; a key made by another parser version names an entry that
+    version wrote: a new version must parse again, not read it (it did, while the file's stamp was unchanged)."""
+    import json
+
+    import limbwatch.cache as cache_mod
+
+    a, _ = synthetic_trial(seed=4)
+    b, _ = synthetic_trial(seed=5)
+    p, q = tmp_path / "a.txt", tmp_path / "b.txt"
+    write_log(a, p)
+    write_log(b, q)
+    root = tmp_path / "cache"
+    monkeypatch.setattr(cache_mod, "_INDEX_VERSION", "parser 0, bags 0")  # an older limbwatch's index ...
+    old = TrialCache(root)
+    old.read(q)
+    index = json.loads((root / "index.json").read_text())
+    # ... that says a.txt's content is b.txt's entry (as a key of another version would name another entry)
+    index[str(p.resolve())] = [*[p.stat().st_size, p.stat().st_mtime_ns, p.stat().st_ino], index[str(q.resolve())][3]]
+    (root / "index.json").write_text(json.dumps(index))
+    monkeypatch.undo()
+    new = TrialCache(root)
+    got = new.read(p)
+    assert new.misses == 1 and got.n_records == read_log(p).n_records
+    np.testing.assert_array_equal(got.records[got.limbs[0]].values, read_log(p).records[got.limbs[0]].values)
+
+
 def test_dataset_loads_through_the_cache(tmp_path):
     _make_folder_dataset(tmp_path / "d", {"N": 2})
     ds = load_dataset(tmp_path / "d", cache=tmp_path / "c")

@@ -43,6 +43,12 @@ PARSER_VERSION = "3"  # 2: time_outlier (longest in-order run per limb), UTF-8 B
 #                       3: one metadata document per entry (limbwatch.trial)
 
 
+#: Bump when the bag reader changes what it keeps.
+BAG_READER_VERSION = "1"
+_INDEX_VERSION_KEY = "_limbwatch_versions"
+_INDEX_VERSION = f"parser {PARSER_VERSION}, bags {BAG_READER_VERSION}"
+
+
 def default_cache_dir() -> Path:
     env = os.environ.get("LIMBWATCH_CACHE_DIR")
     if env:
@@ -55,10 +61,6 @@ def content_key(data: bytes) -> str:
     h = hashlib.sha256(data)
     h.update(b"limbwatch-parser-" + PARSER_VERSION.encode())
     return h.hexdigest()[:40]
-
-
-#: Bump when the bag reader changes what it keeps.
-BAG_READER_VERSION = "1"
 
 
 def bag_files(path: Path) -> list[Path]:
@@ -143,6 +145,11 @@ def _write_parquet(table: pa.Table) -> bytes:
     return buf.getvalue()
 
 
+def _numpy(col: pa.ChunkedArray) -> np.ndarray:
+    """A column as NumPy (zero copy for one chunk of a non-null numeric column: ChunkedArray.to_numpy costs ~4x)."""
+    return col.chunk(0).to_numpy() if col.num_chunks == 1 else col.to_numpy()
+
+
 def table_to_trial(table: pa.Table, source: str | None) -> Trial:
     meta = table.schema.metadata or {}
     if b"limbwatch.trial" in meta:
@@ -152,14 +159,10 @@ def table_to_trial(table: pa.Table, source: str | None) -> Trial:
     channels = tuple(Channel(*c) for c in doc["channels"])
     report = ParseReport.from_dict(doc["report"])
     report.source = source
-    cols = table.columns
-    limb = cols[0].to_numpy()
-    t = cols[1].to_numpy()
-    line = cols[2].to_numpy()
+    cols = [_numpy(c) for c in table.columns]
+    limb, t, line = cols[0], cols[1], cols[2]
     # the channels are the columns after limb, time_ms, line (trial_to_table writes them so), in channel order
-    values = np.empty((table.num_rows, len(channels)))
-    for i in range(len(channels)):
-        values[:, i] = cols[3 + i].to_numpy()
+    values = np.column_stack(cols[3:3 + len(channels)]) if channels else np.zeros((table.num_rows, 0))
     # Rows are grouped by limb in code order (trial_to_table writes them so): slice, don't mask.
     if limb.size and np.any(np.diff(limb) < 0):
         order = np.argsort(limb, kind="stable")
@@ -261,13 +264,17 @@ class TrialCache:
             return None
 
     def _load_index(self) -> dict[str, list]:
+        """``index.json``: per file (or bag) its stamp and content key. The keys are salted with the parser's and
+        the bag reader's versions, so an index written by another version is dropped, not trusted (else its
+        stamps would lead a new version to the old entries)."""
         if self._index is None:
             try:
                 self._index = json.loads((self.root / "index.json").read_text())
-                if not isinstance(self._index, dict):
+                if not isinstance(self._index, dict) or self._index.get(_INDEX_VERSION_KEY) != _INDEX_VERSION:
                     self._index = {}
             except (OSError, ValueError):
                 self._index = {}
+            self._index[_INDEX_VERSION_KEY] = _INDEX_VERSION
         return self._index
 
     def _save_index(self) -> None:
@@ -353,11 +360,12 @@ class TrialCache:
     def _read_entry(entry: Path, path: Path) -> Trial | None:
         """The cached trial, or None when there is no entry or it is damaged (then it is a miss)."""
         try:
-            raw = entry.read_bytes()
+            f = pa.OSFile(str(entry))  # read by Parquet's own reader: no copy of the whole file first
         except OSError:
             return None
         try:
-            table = pq.ParquetFile(pa.BufferReader(raw)).read(use_threads=False)
+            with f:
+                table = pq.ParquetFile(f, pre_buffer=False).read(use_threads=False)
             return table_to_trial(table, str(path))
         except Exception:
             return None
