@@ -471,3 +471,26 @@ def test_a_rearmed_alarm_restarts_the_arbiters_test(fitted):
         break
     else:
         pytest.fail("no fault trial alarmed")
+
+
+def test_centred_levels_ignore_a_rise_on_every_limb_and_still_name_one_limb():
+    """``centre``: evidence that rises on all four limbs alike (motion no calibration trial had) leaves the
+    posterior where it was; without it the same rise reads as a fault. The compiled tick's matrix gives the
+    design's numbers, and one limb's shift is still named."""
+    rng = np.random.default_rng(7)
+    lv, lb = _synthetic_levels(rng, 40)
+    fold = np.arange(40) % 4
+    plain = StackedArbiter().fit(lv, lb, ("signal", "noise"), np.ones(4, bool), fold)
+    centred = StackedArbiter(ArbiterConfig(centre=True)).fit(lv, lb, ("signal", "noise"), np.ones(4, bool), fold)
+    quiet = np.zeros((1, 2, 4))
+    loud = quiet + np.array([3.0, 0.0])[None, :, None]  # every limb's signal up by 3 (about 3 sd)
+    p_q, p_l = centred.posterior_rows(quiet), centred.posterior_rows(loud)
+    np.testing.assert_allclose(p_l, p_q, atol=1e-12)
+    assert plain.posterior_rows(loud)[0, 0] < 0.5 * plain.posterior_rows(quiet)[0, 0]  # the plain one alarms
+    one = quiet.copy()
+    one[0, 0, 2] = 3.0  # RF alone
+    p = centred.posterior_rows(one)[0]
+    assert int(np.argmax(p)) == 1 + 2 and p[3] > 0.5
+    out = np.zeros(5)
+    for x in (quiet, loud, one, rng.normal(0, 1, (1, 2, 4))):
+        np.testing.assert_allclose(centred.posterior_fast(x[0], out), centred.posterior_rows(x)[0], atol=1e-12)

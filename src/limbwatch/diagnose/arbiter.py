@@ -40,6 +40,7 @@ class ArbiterConfig:
     llr_k_nats: float = 0.0  # the sequential test's reference
     h_margin: float = 1.5  # h = margin x the largest out-of-fold intact statistic ...
     h_min_nat_s: float = 0.5  # ... and at least this (nat-seconds: the statistic integrates over time)
+    centre: bool = False  # each source's levels less their mean over the four limbs (no common mode)
     max_ticks: int = 30_000  # the weights' training ticks at most (a deterministic stride)
     temperature_bounds: tuple[float, float] = (0.05, 20.0)
 
@@ -49,9 +50,16 @@ class ArbiterConfig:
         return d
 
 
-def design(levels: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """(n, 4, 4S + 1): per tick and limb class the standardised levels of each source in the four roles and 1."""
+def design(levels: np.ndarray, scale: np.ndarray, centre: bool = False) -> np.ndarray:
+    """(n, 4, 4S + 1): per tick and limb class the standardised levels of each source in the four roles and 1.
+
+    ``centre``: each source's levels less their mean over the four limbs first, so evidence that rises on every
+    limb alike (motion faster than any the calibration saw, a rough floor) moves no limb's logit against N, while
+    a fault of one limb, uneven over the limbs, stays. (Taking off only a share of the mean would change
+    nothing the weights can fit: the design would be an invertible map of the plain one.)"""
     e = levels / scale[None, :, None]  # (n, S, 4)
+    if centre:
+        e = e - e.mean(axis=2, keepdims=True)
     n, S, _ = e.shape
     X = np.empty((n, 4, 4 * S + 1))
     for j in range(4):
@@ -161,7 +169,7 @@ class StackedArbiter:
         stride = max(1, len(y) // self.config.max_ticks)
         L, y, owner = L[::stride], y[::stride], owner[::stride]
         w = balanced_weights(y, owner)
-        X = design(L, self.scale_)
+        X = design(L, self.scale_, self.config.centre)
         self.theta_ = fit_weights(X, y, w, self.active_, self.config.l2)
         self.temperature_ = 1.0
         self.h_ = self.config.h_min_nat_s
@@ -203,6 +211,10 @@ class StackedArbiter:
             for s in range(S):
                 for r, nb in enumerate(NEIGHBOURS):
                     M[j, s * 4 + (j ^ nb)] += theta[4 * s + r] / self.scale_[s]
+        if self.config.centre:  # the centring is linear: (I - 1/4) on each source's four levels, folded in
+            P = np.eye(4) - 0.25
+            for s in range(S):
+                M[:, s * 4:(s + 1) * 4] = M[:, s * 4:(s + 1) * 4] @ P
         return M
 
     def compiled(self) -> tuple:
@@ -232,7 +244,7 @@ class StackedArbiter:
     def posterior_rows(self, levels: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
         """(n, 5) the posterior [N, LF, LB, RF, RB] of levels (n, S, 4)."""
         th = self.theta_ if theta is None else theta
-        return softmax(_logits(design(levels, self.scale_), th, self.active_) / self.temperature_)
+        return softmax(_logits(design(levels, self.scale_, self.config.centre), th, self.active_) / self.temperature_)
 
     def posterior(self, levels: np.ndarray) -> np.ndarray:
         """(5,) the posterior of one tick's levels (S, 4)."""

@@ -164,6 +164,7 @@ class DiagnoserConfig:
     arbiter_release_s: float = 1.0
     arbiter_h_margin: float = 1.5
     arbiter_h_min_nat_s: float = 0.5
+    arbiter_centre: bool = False  # the arbiter weighs each source's levels less their mean over the limbs
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):

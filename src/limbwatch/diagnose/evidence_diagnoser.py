@@ -145,7 +145,8 @@ class EvidenceDiagnoser(Diagnoser):
         c = self.config
         return ArbiterConfig(l2=c.arbiter_l2, folds=c.arbiter_folds, name_above=c.arbiter_name_above,
                              confirm_s=c.arbiter_confirm_s, release_s=c.arbiter_release_s,
-                             h_margin=c.arbiter_h_margin, h_min_nat_s=c.arbiter_h_min_nat_s)
+                             h_margin=c.arbiter_h_margin, h_min_nat_s=c.arbiter_h_min_nat_s,
+                             centre=c.arbiter_centre)
 
     # ------------------------------------------------------------------ fit
     def _after_fit(self, runs) -> None:
