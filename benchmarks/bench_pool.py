@@ -50,29 +50,37 @@ HOUR_SEEDS = {"minitaur": 13, "a1": 13, "aliengo": 0, "b2": 13}
 CANDIDATES = ("iforest", "winstats")
 
 
-def _simulate(robot: str, preset: str, seed: int, out: Path) -> None:
+def _simulate(robot: str, preset: str, seed: int, out: Path, jobs: int = 2) -> float:
+    """``limbwatch simulate`` of one robot's preset (niced, ``jobs`` processes); its wall time in seconds."""
     args = [sys.executable, "-m", "limbwatch", "simulate", "--preset", preset, "--seed", str(seed), "--out", str(out),
-            "--jobs", "1", "--no-progress"]
+            "--jobs", str(jobs), "--no-progress"]
     if robot != "minitaur":
         args[4:4] = ["--robot", robot]
+    t0 = time.perf_counter()
     subprocess.run(["nice", "-n", "10", *args], check=True, env={**os.environ, "PYTHONPATH": os.environ.get(
         "PYTHONPATH", str(ROOT / "src"))})
+    wall = time.perf_counter() - t0
+    print(f"build: {robot} {preset} seed {seed}: {wall / 60:.1f} min wall ({jobs} jobs)", flush=True)
+    return wall
 
 
-def build_pool(pool: Path, hours: Path, robots: list[str], parts: Path | None = None) -> None:
-    """Simulate (what is missing of) the pool and its intact hours (module doc)."""
+def build_pool(pool: Path, hours: Path, robots: list[str], parts: Path | None = None, jobs: int = 2) -> float:
+    """Simulate (what is missing of) the pool and its intact hours (module doc); the wall time in seconds."""
     parts = parts or pool.parent / (pool.name + "-parts")
+    wall = 0.0
     for robot in robots:
         if not (pool / robot / "manifest.csv").is_file():
             srcs = []
             for s in SEEDS:
                 d = parts / f"{robot}-s{s}"
                 if not (d / "manifest.csv").is_file():
-                    _simulate(robot, PRESET[robot], s, d)
+                    wall += _simulate(robot, PRESET[robot], s, d, jobs)
                 srcs.append(d)
             merge(pool / robot, srcs)
         if not (hours / robot / "manifest.csv").is_file():
-            _simulate(robot, "intact-hour", HOUR_SEEDS.get(robot, 13), hours / robot)
+            wall += _simulate(robot, "intact-hour", HOUR_SEEDS.get(robot, 13), hours / robot, jobs)
+    print(f"build: {', '.join(robots)}: {wall / 60:.1f} min wall in all", flush=True)
+    return wall
 
 
 def _paths() -> tuple[Path, Path]:
