@@ -152,12 +152,6 @@ def test_batch_streaming_and_monitor_agree(calibrated, tmp_path, name, condition
         assert mon[-1][1] is batch.verdict
 
 
-@pytest.mark.xfail(strict=True, reason="found with the fresh midrun_heldout seed 23: on its first capture (LB/trial_004) "
-                   "`monitor` ends on RB and `diagnose` on LF. Traced: the serial link dropped three whole ticks (at "
-                   "7221, 11404 and 11988 ms); the batch grid keeps them as empty ticks the Diagnoser's recursion "
-                   "counts, the monitor's assembler makes no tick at all, and the Diagnoser fed the grid without its "
-                   "empty ticks gives the monitor's verdicts exactly. One tick convention for both paths is the fix "
-                   "(stream assembler or grid): drop this mark when they agree")
 def test_monitor_and_diagnose_commands_agree_on_a_capture(default_model, midrun_heldout, tmp_path):
     """The two commands a user runs, on one held-out simulator capture (serial artefacts and all): ``limbwatch
     monitor MODEL - < capture`` and ``limbwatch diagnose MODEL capture --json`` give the same final verdict

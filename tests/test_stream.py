@@ -429,7 +429,12 @@ def test_a_gap_of_the_whole_stream_is_not_a_silent_limb():
     scorer = AlphaScorer()
     m, events = run_monitor(gapped, scorer)
     assert faults(events) == []
-    assert all(tk.present.all() for tk in scorer.seen) and len(scorer.seen) == 480 - 40
+    # one tick every period, as the batch grid has: the 40 of the gap with no limb present, the rest whole
+    assert len(scorer.seen) == 480
+    empty = [k for k, tk in enumerate(scorer.seen) if not tk.present.any()]
+    assert empty == list(range(200, 240)) and all(scorer.seen[k].present.all() for k in range(480) if k not in empty)
+    dt = np.diff([tk.time_ms for tk in scorer.seen])
+    assert np.all(np.abs(dt - 1000.0 / 60.0) < 0.5 * 1000.0 / 60.0), dt  # in time order, a period apart
 
 
 def test_gait_switcher_switches_to_the_tripod_of_a_verdict_that_holds():

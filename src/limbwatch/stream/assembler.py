@@ -29,6 +29,7 @@ import numpy as np
 
 from limbwatch.limbs import ARRAY_ORDER, Limb
 from limbwatch.logs import Record
+from limbwatch.trial import MAX_GAP_MS
 from limbwatch.verdict import Tick
 
 
@@ -245,9 +246,26 @@ class TickAssembler:
                 complete = bool(np.all(head.present | ~exp))
             if complete or (now is not None and now - head.time_ms > self.config.wait_ms):
                 self._pending.pop(0)
+                self._fill_to(head.time_ms, out.ticks)
                 out.ticks.append(self._tick(head))
             else:
                 break
+
+    def _fill_to(self, t: float, ticks: list) -> None:
+        """The ticks no record came for between the last tick out and the one at ``t``, each with every limb
+        absent: the batch grid keeps a tick every period, empty where the link dropped one, and the Diagnoser's
+        recursion counts them, so the stream must have the same ticks (a whole dropped tick made the monitor and
+        ``diagnose`` differ). Gaps longer than the grid bridges (``MAX_GAP_MS``) are not filled."""
+        last = self._last_emitted_ms
+        if last is None:
+            return
+        period = self.config.period_ms
+        n = int(round((t - last) / period)) - 1
+        if n <= 0 or t - last > MAX_GAP_MS:
+            return
+        L, C = len(self.config.limbs), self.config.n_channels
+        for k in range(1, n + 1):
+            ticks.append(self._tick(_Pending(last + k * period, np.full((L, C), np.nan), np.zeros(L, dtype=bool))))
 
     def _tick(self, p: _Pending) -> Tick:
         self._last_emitted_ms = p.time_ms
@@ -259,7 +277,9 @@ class TickAssembler:
         """Emit every pending tick now (end of stream, broken link, stall), missing limbs absent."""
         out = AssemblerOutput()
         while self._pending:
-            out.ticks.append(self._tick(self._pending.pop(0)))
+            head = self._pending.pop(0)
+            self._fill_to(head.time_ms, out.ticks)
+            out.ticks.append(self._tick(head))
         return out
 
     def _note(self, out: AssemblerOutput, a: Anomaly) -> None:

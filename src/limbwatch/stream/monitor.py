@@ -235,9 +235,11 @@ class Monitor:
             absent[:] = [None] * len(absent)
             self._none_absent = True
         # silence: a run of ticks without the limb spanning silent_limb_ms (a gap of the whole
-        # stream has no ticks, so it is no silence of one limb)
+        # stream, the assembler's empty ticks where no limb sent, is no silence of one limb)
         if self._none_absent and all(present):  # the common tick: nothing to update
             silent_now = self._quiet
+        elif not any(present):
+            silent_now = self._silent
         else:
             period = self._period_ms
             silent_now = []
