@@ -97,6 +97,9 @@ VARIANTS = {
                             "(`--choice auto`)"),
     "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`) with today's "
                                        "default detectors (`--choice defaults`)"),
+    "centre": ("evidence, centred", "the evidence arbiter weighing each source's levels less their mean over the "
+                                    "limbs (`--diagnoser-option arbiter=evidence --diagnoser-option "
+                                    "arbiter_centre=true`), tried on development pools (seeds 20-22) first"),
 }
 #: The table's fault-kind columns: each band of :func:`protocol.kind_band`, the weak ones by clipping.
 KIND_COLUMNS = ("lost", "lower", "locked", "weak, clipped >= 1 s", "weak, clipped < 1 s", "weak, never clipped",
@@ -143,7 +146,7 @@ def _fah(x: dict | None) -> str:
 
 
 def _not_run(variant: str, mode: str) -> str:
-    if variant == "evidence" and mode == "unlabeled":  # no fault labels: the evidence arbiter runs the rules'
+    if variant in ("evidence", "centre") and mode == "unlabeled":  # no fault labels: the evidence arbiter runs the rules'
         return "not run: the rules' rows (no fault labels to weigh sources on: the rules' arbiter runs)"
     return "not run"
 
@@ -300,13 +303,13 @@ def _runs_section(sec: Section, spec: dict) -> None:
             cmds.append(f"`{p['command']}`{t}")
     commit = spec.get("commit", "?")
     commit = commit[:9] if len(commit) == 40 and all(c in "0123456789abcdef" for c in commit) else commit
-    sec.notes.append(f"Measured on commit {commit}, niced on the shared 2-core machine; the runs "
-                     "(one process each, at most two at a time): " + "; ".join(cmds) + ".")
+    sec.notes.append(f"Measured on commit {commit}, on the 2-core machine; the runs (one process each, at most two "
+                     "at a time): " + "; ".join(cmds) + ".")
     sec.notes += list(spec.get("notes", []))  # e.g. what a run stopped before its end had measured (its log)
     sims = spec.get("sims", [])
     if sims:
-        sec.table("The intact hours: simulated with seeds no choice used, one process each (niced; wall on the "
-                  "shared machine, CPU user + system)", ["robot", "command", "trials", "wall min", "CPU min"],
+        sec.table("The pool and its intact hours, simulated (the hours' seeds no choice used; wall on the 2-core "
+                  "machine, CPU user + system where measured)", ["robot", "command", "trials", "wall min", "CPU min"],
                   [[s["robot"], f"`{s['command']}`", str(s.get("trials", "")),
                     "–" if s.get("wall_s") is None else f"{s['wall_s'] / 60:.1f}",
                     "–" if s.get("cpu_s") is None else f"{s['cpu_s'] / 60:.1f}"] for s in sims])
