@@ -206,7 +206,8 @@ def test_trees_deeper_than_the_level_limit_take_the_node_walk():
 
 class _PerLimbRuleMonitor:
     """The monitor's silence and presence rule as it was before its common-tick shortcut (commit 310aabc,
-    verbatim): every limb updated at every tick. The reference the shortcut is held to."""
+    verbatim, but for the one tick convention's rule that a tick with no limb present, a gap of the whole stream,
+    changes no silence): every limb updated at every tick. The reference the shortcut is held to."""
 
     @staticmethod
     def tick_events(self, tick):
@@ -225,7 +226,9 @@ class _PerLimbRuleMonitor:
             absent[:] = [None] * len(absent)
         period = self._period_ms
         silent_now = []
-        for j, p in enumerate(present):
+        if not any(present):  # since the one tick convention: a gap of the whole stream is no limb's silence
+            silent_now = list(self._silent)
+        for j, p in enumerate(present if any(present) else ()):
             if p:
                 absent[j] = None
             elif absent[j] is None:
