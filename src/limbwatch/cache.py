@@ -1,8 +1,9 @@
 """A Parquet cache of parsed trials, keyed by the content hash of each file.
 
 An entry is ``<root>/<sha256 of the file's bytes + parser version>.parquet``: the
-records (limb, time, channels, line) and, in the schema metadata, the channel list
-and the parse report as JSON. Parquet holds data only, so a cache file from a
+records (limb, time, line, and ``values``: each record's channels as one fixed-size binary
+value, float64 little-endian, so a hit decodes one column and views it in place) and, in the
+schema metadata, the channel list and the parse report as JSON. Parquet holds data only, so a cache file from a
 stranger cannot run code. A changed file has another hash, so it misses the cache.
 
 A dataset read as a whole (:meth:`TrialCache.read_many`, used by
@@ -40,7 +41,8 @@ from limbwatch.trial import Channel, LimbRecords, MotionSpec, ParseReport, Trial
 
 #: Bump when parsing changes what it keeps: old entries then miss.
 PARSER_VERSION = "3"  # 2: time_outlier (longest in-order run per limb), UTF-8 BOM stripped, |x| > float32 max non_finite;
-#                       3: one metadata document per entry (limbwatch.trial)
+#                       3: one metadata document per entry (limbwatch.trial), the channels row-major in one
+#                          fixed-size binary column ``values``
 
 
 #: Bump when the bag reader changes what it keeps.
@@ -63,25 +65,21 @@ def content_key(data: bytes) -> str:
     return h.hexdigest()[:40]
 
 
-def bag_files(path: Path) -> list[Path]:
-    """The files whose bytes make a bag: a folder's regular files (sorted), or the file itself."""
-    path = Path(path)
-    if path.is_dir():
-        return sorted(p for p in path.iterdir() if p.is_file() and not p.name.startswith("."))
-    return [path]
-
-
-def _bag_stat(path: Path) -> tuple[list[Path], list[int]]:
-    """The bag's files (:func:`bag_files`) and their stamps (size, mtime ns, inode each), in one directory pass."""
-    if not path.is_dir():
-        st = path.stat()
+def _bag_stat(path: str) -> tuple[list[str], list[int]]:
+    """The files whose bytes make a bag (a folder's regular files, sorted, or the file itself), as strings, and
+    their stamps (size, mtime ns, inode each), in one directory pass."""
+    try:
+        it = os.scandir(path)
+    except NotADirectoryError:
+        st = os.stat(path)
         return [path], [st.st_size, st.st_mtime_ns, st.st_ino]
-    entries = sorted((e for e in os.scandir(path) if not e.name.startswith(".") and e.is_file()), key=lambda e: e.name)
+    with it:
+        entries = sorted((e for e in it if not e.name.startswith(".") and e.is_file()), key=lambda e: e.name)
     stamp = []
     for e in entries:
         st = e.stat()
         stamp.extend([st.st_size, st.st_mtime_ns, st.st_ino])
-    return [path / e.name for e in entries], stamp
+    return [e.path for e in entries], stamp
 
 
 def files_key(files: list[Path]) -> str:
@@ -124,8 +122,10 @@ def trial_to_table(trial: Trial) -> pa.Table:
         "time_ms": pa.array(np.concatenate(times) if times else np.zeros(0)),
         "line": pa.array(np.concatenate(lines).astype(np.int64) if lines else np.zeros(0, np.int64)),
     }
-    for i, ch in enumerate(trial.channels):
-        cols[ch.name] = pa.array(v[:, i])
+    C = len(trial.channels)
+    if C:  # every record's channels as one row-major fixed-size value: a hit is one decode and a zero-copy view
+        v = np.ascontiguousarray(v, dtype="<f8")
+        cols["values"] = pa.FixedSizeBinaryArray.from_buffers(pa.binary(8 * C), len(v), [None, pa.py_buffer(v)])
     doc = {"channels": [[c.name, c.unit, c.description] for c in trial.channels], "report": trial.report.to_dict(),
            "motion": [trial.motion.channel, trial.motion.rms_threshold]}
     if trial.limb_names:
@@ -145,9 +145,26 @@ def _write_parquet(table: pa.Table) -> bytes:
     return buf.getvalue()
 
 
+_CODE_BOUNDS = np.array([lb.code for lb in ARRAY_ORDER] + [len(ARRAY_ORDER)], dtype=np.int8)
+
+
 def _numpy(col: pa.ChunkedArray) -> np.ndarray:
     """A column as NumPy (zero copy for one chunk of a non-null numeric column: ChunkedArray.to_numpy costs ~4x)."""
     return col.chunk(0).to_numpy() if col.num_chunks == 1 else col.to_numpy()
+
+
+def _values(table: pa.Table, n_channels: int) -> np.ndarray:
+    """(rows, channels) float64: the ``values`` column (each row's channels, little-endian, row-major) viewed in
+    place where it is one chunk (a pack's slice included), copied once otherwise."""
+    n = table.num_rows
+    if not n_channels:
+        return np.zeros((n, 0))
+    col = table.column(3)
+    if not pa.types.is_fixed_size_binary(col.type) or col.type.byte_width != 8 * n_channels:
+        raise ValueError(f"values column of type {col.type}, not fixed_size_binary[{8 * n_channels}]")
+    a = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
+    return np.frombuffer(a.buffers()[1], dtype="<f8", count=n * n_channels,
+                         offset=a.offset * 8 * n_channels).reshape(n, n_channels)
 
 
 def table_to_trial(table: pa.Table, source: str | None) -> Trial:
@@ -159,20 +176,18 @@ def table_to_trial(table: pa.Table, source: str | None) -> Trial:
     channels = tuple(Channel(*c) for c in doc["channels"])
     report = ParseReport.from_dict(doc["report"])
     report.source = source
-    cols = [_numpy(c) for c in table.columns]
-    limb, t, line = cols[0], cols[1], cols[2]
-    # the channels are the columns after limb, time_ms, line (trial_to_table writes them so), in channel order
-    values = np.column_stack(cols[3:3 + len(channels)]) if channels else np.zeros((table.num_rows, 0))
+    limb, t, line = (_numpy(table.column(i)) for i in range(3))
+    values = _values(table, len(channels))
     # Rows are grouped by limb in code order (trial_to_table writes them so): slice, don't mask.
     if limb.size and np.any(np.diff(limb) < 0):
         order = np.argsort(limb, kind="stable")
         limb, t, line, values = limb[order], t[order], line[order], values[order]
-    bounds = np.searchsorted(limb, [lb.code for lb in ARRAY_ORDER] + [len(ARRAY_ORDER)])
+    bounds = np.searchsorted(limb, _CODE_BOUNDS).tolist()
     records = {}
     for i, lb in enumerate(ARRAY_ORDER):
-        a, b = int(bounds[i]), int(bounds[i + 1])
+        a, b = bounds[i], bounds[i + 1]
         if b > a:
-            records[Limb(lb.code)] = LimbRecords(t[a:b], values[a:b], line[a:b])
+            records[lb] = LimbRecords(t[a:b], values[a:b], line[a:b])
     extra = {}
     if "motion" in doc:
         ch, thr = doc["motion"]
@@ -287,25 +302,26 @@ class TrialCache:
         """A bag's trial (:func:`limbwatch.bags.read_bag`) through the cache: read on a miss, Parquet on a hit."""
         from limbwatch.bags import read_bag
 
+        spath = os.fspath(path)
         path = Path(path)
         try:
-            files, stamp = _bag_stat(path)
+            files, stamp = _bag_stat(spath)
         except OSError:
             return read_bag(path, profile=profile, topic=topic)  # a missing bag: the reader's error
         index = self._load_index()
-        ikey = "bag:" + os.path.abspath(path)  # the stat stamp (size, mtime, inode) guards the name
+        ikey = "bag:" + os.path.abspath(spath)  # the stat stamp (size, mtime, inode) guards the name
         known = index.get(ikey)
         try:
             if not self.verify and known and known[:-1] == stamp:
                 content = str(known[-1])
             else:
-                content = files_key(files)
+                content = files_key([Path(f) for f in files])
         except OSError as exc:
             raise ParseError(f"cannot read: {exc.strerror or exc}", path=path, reason="io") from None
         index[ikey] = [*stamp, content]
         key = hashlib.sha256(f"{content}|{profile_fingerprint(profile)}|{topic or ''}".encode()).hexdigest()[:40]
-        entry = self.root / "bags" / f"{key}.parquet"
-        trial = self._read_entry(entry, path)
+        entry = os.path.join(self.root, "bags", key + ".parquet")
+        trial = self._read_entry(entry, spath)
         if trial is not None:
             self.hits += 1
             if known is None or known[:-1] != stamp:
@@ -314,7 +330,7 @@ class TrialCache:
         self.misses += 1
         trial = read_bag(path, profile=profile, topic=topic)
         try:
-            atomic_write_bytes(entry, _write_parquet(trial_to_table(trial)))
+            atomic_write_bytes(Path(entry), _write_parquet(trial_to_table(trial)))
         except OSError:
             pass
         self._save_index()
@@ -357,15 +373,15 @@ class TrialCache:
         return trial
 
     @staticmethod
-    def _read_entry(entry: Path, path: Path) -> Trial | None:
+    def _read_entry(entry: str | Path, path: str | Path) -> Trial | None:
         """The cached trial, or None when there is no entry or it is damaged (then it is a miss)."""
         try:
-            f = pa.OSFile(str(entry))  # read by Parquet's own reader: no copy of the whole file first
+            f = pa.OSFile(os.fspath(entry))  # read by Parquet's own reader: no copy of the whole file first
         except OSError:
             return None
         try:
             with f:
                 table = pq.ParquetFile(f, pre_buffer=False).read(use_threads=False)
-            return table_to_trial(table, str(path))
+            return table_to_trial(table, os.fspath(path))
         except Exception:
             return None
