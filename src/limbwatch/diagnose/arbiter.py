@@ -227,15 +227,11 @@ class StackedArbiter:
 
     def posterior_fast(self, levels: np.ndarray, out: np.ndarray) -> np.ndarray:
         """One tick's posterior (5,) into ``out``: :meth:`posterior` without the design rows (the tick loop's)."""
-        M = getattr(self, "_M", None)
-        if M is None:
-            self._M = M = self._matrix(self.theta_)
-            self._lg = np.zeros(5)
-        lg = self._lg
-        lg[1:] = M @ levels.ravel() + self.theta_[-1]
-        lg[1:][~self.active_] = -np.inf
-        lg[0] = 0.0
-        lg /= self.temperature_
+        M, bias, active, temperature = self.compiled()
+        lg = np.zeros(5)
+        lg[1:] = M @ levels.ravel() + bias
+        lg[1:][~active] = -np.inf
+        lg /= temperature
         m = lg.max()
         np.exp(lg - m, out=out)
         out /= out.sum()
