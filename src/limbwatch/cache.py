@@ -243,8 +243,7 @@ class TrialCache:
             tables.append(tb.append_column(pa.field("trial", pa.int32(), nullable=False),
                                            pa.array(np.full(tb.num_rows, i, dtype=np.int32))))
         meta = {
-            b"limbwatch.pack": json.dumps([json.dumps(json.loads(t.schema.metadata[b"limbwatch.trial"])["report"])
-                                           for t in tables]).encode(),
+            b"limbwatch.pack": json.dumps([json.dumps(t.report.to_dict()) for t in trials]).encode(),
             b"limbwatch.channels": tables[0].schema.metadata[b"limbwatch.channels"] if tables else b"[]",
             b"limbwatch.parser": PARSER_VERSION.encode(),
         }
