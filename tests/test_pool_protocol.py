@@ -224,3 +224,29 @@ def test_holdout_controller_judges_each_robot_with_the_controller(pools, tmp_pat
     assert res["choices"]["cpg"]["unlabeled"]["chosen_on"] == ["alpha/closed"]
     zs = res["rows"][3]
     assert {n.split("/")[0] for n in zs["fitted_on"]} == {"alpha"}  # another controller, the same layout
+
+
+def test_a_share_of_the_intact_hour_calibrates_and_the_rest_is_judged(pools):
+    """``hours_to_calibration``: the held-out robot's labelled and unlabeled fits get that share of its intact
+    hour (renamed ``ROBOT/hour/...``), zero-shot none; only the rest of the hour is judged, so no hour trial is
+    both fitted on and judged."""
+    clean, _ = pools
+    res = _run(clean, hours_to_calibration=0.5)
+    given = res["hour_calibration_trials"]
+    assert list(given) == ["alpha"] and len(given["alpha"]) == 1  # round(0.5 x 2) of alpha's hour; beta has none
+    for r in res["rows"]:
+        if "error" in r:
+            continue
+        hour_fits = [n for n in r["fitted_on"] if "/hour/" in n]
+        if r["holdout"] == "alpha" and r["protocol"] != "zero-shot":
+            assert len(hour_fits) == 1 and r["reference"]["fitted_on"] == r["fitted_on"]
+            assert r["hour"]["trials"] == 1  # the other trial of the hour
+        else:
+            assert hour_fits == []
+        if r["holdout"] == "alpha":
+            assert r["hour"]["trials"] == 1
+    with pytest.raises(InputError, match="share"):
+        _run(clean, hours_to_calibration=1.0)
+    with pytest.raises(InputError, match="held out by robot"):
+        protocol.holdout_compare(clean, by="controller", candidates=CANDIDATES, quick=True, diagnoser=FAST,
+                                 intact_hours=clean.parent / "hours", hours_to_calibration=0.5, log=lambda m: None)

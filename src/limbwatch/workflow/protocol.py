@@ -377,29 +377,69 @@ def _load_units(data: Path, by: str, protocols: Sequence[str], robots: Sequence[
     return labeled, gaits, lambda: dict(zip(labeled, dataset_features(ds, labeled), strict=True)), cell
 
 
-def _holdout_parts(proto: str, own: list[TrialInfo], others: list[TrialInfo], seed: int) -> tuple[list, list, list]:
-    """(fit, calibration, test) trials of one protocol on the held-out group ``own`` (see the module doc)."""
+def _holdout_parts(proto: str, own: list[TrialInfo], others: list[TrialInfo], seed: int,
+                   hour: Sequence[TrialInfo] = ()) -> tuple[list, list, list]:
+    """(fit, calibration, test) trials of one protocol on the held-out group ``own`` (see the module doc).
+    ``hour``: the held-out robot's own intact-hour trials given to calibration (:func:`split_hours`), split
+    between fit and calibration as its other trials are (labelled 60:40, unlabeled 50:50; zero-shot: none)."""
     if proto == "labelled":
         train, test = stratified_halves(own, 0.5, seed)
         fit, cal = stratified_halves(train, 0.6, seed + 1)
+        if hour:
+            hf, hc = stratified_halves(list(hour), 0.6, seed + 2)
+            fit, cal = fit + hf, cal + hc
     elif proto == "unlabeled":
         intact = [i for i in own if i.condition.is_intact]
         train, _ = stratified_halves(intact, 0.5, seed)
         test = [i for i in own if i not in train]
         fit, cal = stratified_halves(train, 0.5, seed + 1)
+        if hour:
+            hf, hc = stratified_halves(list(hour), 0.5, seed + 2)
+            fit, cal = fit + hf, cal + hc
     else:
         test = own
         fit, cal = stratified_halves(others, 0.7, seed + 1)
     return fit, cal, test
 
 
+def split_hours(hours, robots: Sequence[str], frac: float, seed: int) -> tuple[dict, dict, set[str]]:
+    """The user's hour of intact logs, in part given to calibration: per robot of ``robots`` with an hour in
+    ``hours``, ``round(frac * n)`` of its intact trials (seeded, by trial: :func:`stratified_halves`).
+
+    (features by TrialInfo of the calibration part, TrialInfos by robot, names of the calibration trials): the
+    names are what :func:`judge_hours` then skips, so no trial is both fitted on and judged. The calibration
+    trials are renamed ``ROBOT/hour/ID`` (an hour's trial ids restart at 0, as the pool's do)."""
+    import dataclasses
+
+    from limbwatch.workflow.pool import load_pool
+
+    have = sorted(r for r in robots if (Path(hours) / r / "manifest.csv").is_file())
+    feats: dict = {}
+    by_robot: dict[str, list] = {}
+    names: set[str] = set()
+    if not have:
+        return feats, by_robot, names
+    ds = load_pool(hours, robots=have)
+    for r in have:
+        intact = [i for i in ds.infos if i.meta["robot"] == r and i.condition is not None and i.condition.is_intact]
+        cal, _ = stratified_halves(intact, frac, seed + 17)
+        cal = sorted(cal, key=lambda i: i.name)
+        names |= {i.name for i in cal}
+        cal = [dataclasses.replace(i, trial_id=f"{r}/hour/{i.name[len(r) + 1:]}") for i in cal]
+        by_robot[r] = cal
+        for i, f in zip(cal, dataset_features(ds, cal), strict=True):
+            feats[i] = f
+    return feats, by_robot, names
+
+
 def _holdout_row(g: str, proto: str, choice: dict, feats: dict, own: list, others: list, *, by: str, seed: int,
                  quick: bool, false_alarms_per_hour: float, diagnoser, log: Callable[[str], None],
-                 fitted: dict | None = None) -> dict:
+                 fitted: dict | None = None, hour: Sequence[TrialInfo] = ()) -> dict:
     """One (held-out group, protocol) row: the chosen model fitted without the test trials, then measured.
-    ``fitted``: when given, gets the fitted (detector, Diagnoser) under ``"model"``."""
+    ``fitted``: when given, gets the fitted (detector, Diagnoser) under ``"model"``; ``hour``: intact-hour
+    trials of the held-out robot given to calibration (:func:`_holdout_parts`)."""
     name = choice["best"]
-    fit, cal, test = _holdout_parts(proto, own, others, seed)
+    fit, cal, test = _holdout_parts(proto, own, others, seed, hour)
     ff, fc = [feats[i] for i in fit], [feats[i] for i in cal]
     try:
         if proto == "unlabeled":
@@ -422,12 +462,12 @@ def _holdout_row(g: str, proto: str, choice: dict, feats: dict, own: list, other
 
 
 def _reference_row(proto: str, feats: dict, own: list, others: list, seed: int, log: Callable[[str], None],
-                   fitted: dict | None = None) -> dict:
+                   fitted: dict | None = None, hour: Sequence[TrialInfo] = ()) -> dict:
     """The reference row (:mod:`limbwatch.workflow.reference`) on the same (fit, calibration, test) trials:
     the Ledoit-Wolf distance for ``unlabeled``, the forest (on fit + calibration) otherwise."""
     from limbwatch.workflow.reference import ForestReference, MahalanobisReference, ReferenceConfig
 
-    fit, cal, test = _holdout_parts(proto, own, others, seed)
+    fit, cal, test = _holdout_parts(proto, own, others, seed, hour)
     cfg = ReferenceConfig(seed=seed)
     try:
         if proto == "unlabeled":
@@ -472,13 +512,15 @@ def _hour_false_alarms(det, diag, f: TrialFeatures) -> tuple[int, int]:
     return sum(1 for k in alarms if st[k] == n_idx), int(intact.sum())
 
 
-def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None] = _log) -> dict:
+def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None] = _log,
+                skip: frozenset[str] | set[str] = frozenset()) -> dict:
     """False alarms per hour of every fitted model on the intact hours (never seen by any choice or fit).
 
     ``hours``: a robot pool of intact trials (one subfolder per robot, as the pool's); ``units``: per robot,
     a list of (row, fitted) with ``fitted`` {"model": (detector, Diagnoser), "reference": ...}. Each hour trial
     is loaded once and judged by every model of its robot whose row holds out the trial's ``by`` group (its
-    robot; with ``by="controller"``, its controller). Adds ``hour`` to each row (and its reference)."""
+    robot; with ``by="controller"``, its controller); the trials named in ``skip`` (given to calibration:
+    :func:`split_hours`) are not judged. Adds ``hour`` to each row (and its reference)."""
     from limbwatch.detect.features import trial_features
     from limbwatch.workflow.pool import load_pool
 
@@ -489,7 +531,7 @@ def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None
     ds = load_pool(hours, robots=have)
     acc: dict[int, list] = {}
     for info in sorted(ds.infos, key=lambda i: i.name):
-        if info.condition is None or not info.condition.is_intact:
+        if info.condition is None or not info.condition.is_intact or info.name in skip:
             continue
         robot = info.meta["robot"]
         f = trial_features(ds.load(info), info)
@@ -523,7 +565,7 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
                     quick: bool = False, false_alarms_per_hour: float = 1.0, protocols: Sequence[str] = PROTOCOLS,
                     diagnoser=None, chooser: Callable = None, folds: int = 3, reference: bool = False,
                     intact_hours=None, robots: Sequence[str] | None = None, held_out: Sequence[str] | None = None,
-                    log: Callable[[str], None] = _log) -> dict:
+                    hours_to_calibration: float = 0.0, log: Callable[[str], None] = _log) -> dict:
     """Leave one group out (see the module doc). JSON-able; deterministic for a seed.
 
     ``data``: one dataset (``by`` a manifest column, e.g. ``policy``) or a robot pool
@@ -538,17 +580,39 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
     ``intact_hours``: a pool of intact trials per robot (same subfolder names), judged by every fitted model
     for false alarms per hour (:func:`judge_hours`); ``robots``: only these robots of a pool; ``held_out``:
     hold out only these groups (the others still serve the choices and zero-shot fits: a run split in parts
-    gives the rows of one whole run)."""
+    gives the rows of one whole run); ``hours_to_calibration``: with ``by="robot"``, this share of the held-out
+    robot's intact hour (by trial, seeded: :func:`split_hours`) joins its labelled and unlabeled fitting trials,
+    as the hour of intact logs a user brings, and only the rest of the hour is judged (0: the hour is judged
+    whole and fits nothing; zero-shot rows never get it)."""
     from limbwatch.workflow.pool import layout
 
     chooser = chooser or choose_model
     cache: dict = {}  # a gait's within-gait folds are the same whichever other gait is held out
     data = Path(data)
+    if hours_to_calibration:
+        if not 0.0 < hours_to_calibration < 1.0:
+            raise InputError(f"the share of the intact hours given to calibration must be in (0, 1), got "
+                             f"{hours_to_calibration}")
+        if intact_hours is None or by != "robot":
+            raise InputError("giving part of the intact hours to calibration needs --intact-hours and the pool "
+                             "held out by robot", path=data)
     labeled, gaits, load, cell = _load_units(data, by, protocols, robots)
     pooled = cell != by
     t0 = time.perf_counter()
     feats = load()
     log(f"holdout: {len(labeled)} trials, {by}s {', '.join(gaits)}; loaded in {time.perf_counter() - t0:.1f} s")
+    hour_cal: dict[str, list] = {}
+    skip: set[str] = set()
+    if hours_to_calibration:
+        if not pooled:
+            raise InputError("giving part of the intact hours to calibration needs a robot pool", path=data)
+        t0 = time.perf_counter()
+        hf, hour_cal, skip = split_hours(intact_hours, sorted({i.meta["robot"] for i in labeled}),
+                                         hours_to_calibration, seed)
+        feats.update(hf)
+        log(f"holdout: {len(skip)} intact-hour trials given to calibration "
+            f"({', '.join(f'{r} {len(v)}' for r, v in sorted(hour_cal.items()))}); loaded in "
+            f"{time.perf_counter() - t0:.1f} s")
     modes = [m for m in ("labelled", "unlabeled")  # chosen by the same protocol, within each other gait
              if (m == "labelled" and {"labelled", "zero-shot"} & set(protocols))
              or (m == "unlabeled" and "unlabeled" in protocols)]
@@ -585,22 +649,25 @@ def holdout_compare(data, *, by: str = "policy", candidates: Sequence[str] = AUT
                                           f"{', '.join(lay[1])})"})
                     continue
                 fitted: dict = {}
+                hour = hour_cal.get(robot, []) if proto != "zero-shot" else []
                 row = _holdout_row(g, proto, choice["unlabeled" if proto == "unlabeled" else "labelled"], feats,
                                    own, same, by=by, seed=seed, quick=quick,
                                    false_alarms_per_hour=false_alarms_per_hour, diagnoser=diagnoser, log=log,
-                                   fitted=fitted)
+                                   fitted=fitted, hour=hour)
                 if robot is not None:
                     row["robot"] = robot
                 if reference and "error" not in row:
-                    row["reference"] = _reference_row(proto, feats, own, same, seed, log, fitted)
+                    row["reference"] = _reference_row(proto, feats, own, same, seed, log, fitted, hour)
                 rows.append(row)
                 if "error" not in row:
                     hour_units[robot or ""].append((row, fitted))
     if intact_hours is not None:
         if not pooled:
             raise InputError("--intact-hours needs a robot pool as DATA", path=data)
-        judge_hours(intact_hours, hour_units, by=by, log=log)
+        judge_hours(intact_hours, hour_units, by=by, log=log, skip=skip)
     return {"data": str(data), "by": by, "groups": gaits, "seed": seed, "quick": quick, "folds": folds,
+            "hours_to_calibration": hours_to_calibration,
+            "hour_calibration_trials": {r: sorted(i.name for i in v) for r, v in sorted(hour_cal.items())},
             "false_alarms_per_hour_target": false_alarms_per_hour, "candidates": list(candidates),
             "held_out": list(held_out) if held_out else list(gaits), "pool": pooled, "diagnoser": None if diagnoser is None else diagnoser.to_dict(),
             "intact_hours": None if intact_hours is None else str(intact_hours),
@@ -803,7 +870,8 @@ def merge_results(parts: Sequence[dict]) -> dict:
         raise ValueError("no result to merge")
     first = parts[0]
     for p in parts[1:]:
-        for k in ("data", "by", "seed", "quick", "folds", "candidates", "diagnoser", "intact_hours"):
+        for k in ("data", "by", "seed", "quick", "folds", "candidates", "diagnoser", "intact_hours",
+                  "hours_to_calibration"):
             if p.get(k) != first.get(k):
                 raise ValueError(f"the parts differ in {k!r}: {first.get(k)!r} and {p.get(k)!r}")
     out = dict(first)

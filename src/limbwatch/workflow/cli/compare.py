@@ -42,6 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--intact-hours", metavar="HOURS", default=None,
                    help="with --holdout on a robot pool: a pool of intact trials per robot (same folder names), "
                         "never used by any choice or fit, judged by every fitted model for false alarms per hour")
+    p.add_argument("--hours-to-calibration", type=float, default=0.0, metavar="SHARE",
+                   help="with --intact-hours and --holdout robot: give this share of the held-out robot's intact "
+                        "hour (by trial, seeded) to its labelled and unlabeled fits, as the hour of intact logs a "
+                        "user brings, and judge false alarms on the rest only (default 0: the hour fits nothing)")
     p.add_argument("--robots", default=None, metavar="R1,R2",
                    help="with --holdout on a robot pool: only these robots' folders")
     p.add_argument("--choice", choices=("auto", "defaults"), default="auto",
@@ -85,7 +89,7 @@ def _run(args: argparse.Namespace) -> int:
                               diagnoser=diag, reference=args.reference, intact_hours=args.intact_hours,
                               robots=robots, chooser=defaults_chooser if args.choice == "defaults" else None,
                               held_out=[g.strip() for g in args.held_out.split(",") if g.strip()] if args.held_out
-                              else None)
+                              else None, hours_to_calibration=args.hours_to_calibration)
         print(format_holdout(res))
         if res["pool"] or args.reference:
             print()
