@@ -4,6 +4,7 @@ source's weight, the partner case, lock release and rate invariance (issue 27)."
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -98,7 +99,7 @@ def _arbiter(theta, names=("a", "b"), temperature=1.0, **cfg) -> StackedArbiter:
     a = StackedArbiter(ArbiterConfig(**cfg))
     a.names_, a.scale_ = tuple(names), np.ones(len(names))
     a.theta_, a.temperature_ = np.asarray(theta, float), float(temperature)
-    a.active_, a.h_ = np.ones(4, bool), 0.5
+    a.active_, a.h_, a.k_ = np.ones(4, bool), 0.5, 0.0
     return a
 
 
@@ -350,7 +351,7 @@ def test_the_compiled_decision_confirms_locks_and_releases_by_gated_seconds():
     h = 0.5
 
     def tick(level, gate=True):
-        arbiter_tick(np.asarray([level], float), M, bias, active, temp, p, st, gate, dt, c.llr_k_nats,
+        arbiter_tick(np.asarray([level], float), M, bias, active, temp, p, st, gate, dt, arb.k_,
                      c.llr_clip_nats, h, c.name_above, c.confirm_s, c.release_s)
 
     lf = [8.0, 0.0, 0.0, 0.0]
@@ -449,7 +450,7 @@ def test_the_alarm_level_is_read_from_the_levels_it_is_given():
     assert h.h_ > 2.0 * base.h_
     from limbwatch.diagnose.arbiter import cusum_peak
 
-    peak = max(cusum_peak(h.llr(h.posterior_rows(x[it])), 0.01, 0.0) for x, it in zip(louder, intact) if it.any())
+    peak = max(cusum_peak(h.llr(h.posterior_rows(x[it])), 0.01, h.k_) for x, it in zip(louder, intact) if it.any())
     assert h.h_ == pytest.approx(max(h.config.h_min_nat_s, h.config.h_margin * peak), rel=1e-9)
 
 
@@ -494,3 +495,39 @@ def test_centred_levels_ignore_a_rise_on_every_limb_and_still_name_one_limb():
     out = np.zeros(5)
     for x in (quiet, loud, one, rng.normal(0, 1, (1, 2, 4))):
         np.testing.assert_allclose(centred.posterior_fast(x[0], out), centred.posterior_rows(x)[0], atol=1e-12)
+
+
+def test_the_tests_reference_is_chosen_on_the_calibration_faults_delays():
+    """Intact motion with a sustained moderate rise (faster than the rest, say) drives a CUSUM with no reference
+    far up, so ``h`` follows it and faults wait; the arbiter tries each ``k`` of ``llr_k_grid`` with ``h``
+    recalibrated for it and keeps the one with the fewest missed faults, then the smallest delays (the rules'
+    test's own choice): here a ``k`` > 0, a lower ``h`` and faults detected sooner than with ``k`` fixed at 0."""
+    rng = np.random.default_rng(5)
+    lv, lb = _synthetic_levels(rng, 40, sep=3.0)
+    for i, (x, lab) in enumerate(zip(lv, lb)):
+        if lab[0] > 0:  # a mid-run fault: intact for the first half
+            j = lab[0] - 1
+            x[:100, 0, j] -= 3.0
+            x[:100, 0, j ^ 3] -= 1.5
+            lab[:100] = 0
+        elif i % 10 == 0:  # a sustained moderate rise on every limb over a whole intact trial
+            x[:, 0] += 0.8
+    intact = [lab == 0 for lab in lb]
+    dts = [0.01] * len(lv)
+    fold = np.arange(len(lv)) % 4
+    fixed = StackedArbiter(ArbiterConfig(llr_k_nats=0.0)).fit(lv, lb, ("signal", "noise"), np.ones(4, bool), fold,
+                                                                dts, intact)
+    chosen = StackedArbiter().fit(lv, lb, ("signal", "noise"), np.ones(4, bool), fold, dts, intact)
+    assert fixed.k_ == 0.0 and [g["k_nats"] for g in fixed.k_grid_] == [0.0]
+    assert [g["k_nats"] for g in chosen.k_grid_] == list(chosen.config.llr_k_grid)
+    g0 = chosen.k_grid_[0]
+    assert g0["h_nat_s"] == pytest.approx(fixed.h_, rel=1e-9)  # the same test at k = 0
+    best = next(g for g in chosen.k_grid_ if g["k_nats"] == chosen.k_)
+    assert chosen.k_ > 0.0 and chosen.h_ < fixed.h_
+    assert (best["missed"], best["p95_delay_s"]) <= (g0["missed"], g0["p95_delay_s"])
+    assert best["median_delay_s"] < g0["median_delay_s"]
+    key = lambda g: (g["missed"], g["p95_delay_s"], g["median_delay_s"])  # noqa: E731
+    assert key(best) == min(key(g) for g in chosen.k_grid_)
+    # the reference travels with the arbiter
+    again = StackedArbiter.from_json(json.loads(json.dumps(chosen.to_json())))
+    assert again.k_ == chosen.k_ and again.h_ == chosen.h_

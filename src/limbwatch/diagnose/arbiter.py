@@ -37,7 +37,11 @@ class ArbiterConfig:
     confirm_s: float = 0.25  # a limb named over this many gated seconds in a row is locked in
     release_s: float = 1.0  # a lock is released when another class outweighs it over this many gated seconds
     llr_clip_nats: float = 10.0  # the sequential test's per-tick evidence, clipped
-    llr_k_nats: float = 0.0  # the sequential test's reference
+    # the sequential test's reference (nats per second of evidence); None: chosen by :meth:`StackedArbiter.fit`
+    # from ``llr_k_grid`` as the rules' test chooses its own (fewest missed faults, then the smallest p95 and
+    # median delay, on the calibration trials out of fold, ``h`` recalibrated for each)
+    llr_k_nats: float | None = None
+    llr_k_grid: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0)
     h_margin: float = 1.5  # h = margin x the largest out-of-fold intact statistic ...
     h_min_nat_s: float = 0.5  # ... and at least this (nat-seconds: the statistic integrates over time)
     centre: bool = False  # each source's levels less their mean over the four limbs (no common mode)
@@ -47,6 +51,7 @@ class ArbiterConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["temperature_bounds"] = list(self.temperature_bounds)
+        d["llr_k_grid"] = list(self.llr_k_grid)
         return d
 
 
@@ -173,6 +178,8 @@ class StackedArbiter:
         self.theta_ = fit_weights(X, y, w, self.active_, self.config.l2)
         self.temperature_ = 1.0
         self.h_ = self.config.h_min_nat_s
+        self.k_ = 0.0 if self.config.llr_k_nats is None else float(self.config.llr_k_nats)
+        self.k_grid_ = []
         self.oof_ = None
         if folds is not None and len(set(np.asarray(folds).tolist())) > 1:
             lg = np.zeros((len(y), 5))
@@ -189,17 +196,47 @@ class StackedArbiter:
             self.temperature_ = fit_temperature(lg, y, w, self.config.temperature_bounds)
             self.oof_ = {"y": y, "p": softmax(lg / self.temperature_), "owner": owner}
             if dt_s is not None and intact is not None:
-                peak = 0.0
-                for i, (lv, it) in enumerate(zip(levels if h_levels is None else h_levels, intact, strict=True)):
-                    th = fold_theta.get(folds[i], self.theta_) if h_levels is None else self.theta_
-                    sel = np.flatnonzero(it)
-                    if sel.size == 0:
-                        continue
-                    p = self.posterior_rows(lv[sel], th)
-                    peak = max(peak, cusum_peak(self.llr(p), dt_s[i], self.config.llr_k_nats))
-                self.intact_peak_ = peak
-                self.h_ = max(self.config.h_min_nat_s, self.config.h_margin * peak)
+                self._fit_test(levels, labels, folds, fold_theta, dt_s, intact, h_levels)
         return self
+
+    def _fit_test(self, levels, labels, folds, fold_theta, dt_s, intact, h_levels) -> None:
+        """The sequential test's ``k`` and ``h`` from the out-of-fold posteriors: for each candidate ``k``, ``h`` is
+        ``h_margin`` x the largest intact statistic (at least ``h_min_nat_s``) and the calibration faults'
+        detection delays are read with it; the ``k`` with the fewest missed faults, then the smallest p95 and
+        median delay, is kept (a fixed ``llr_k_nats`` skips the choice)."""
+        c = self.config
+        intact_llr, owners = [], []
+        for i, (lv, it) in enumerate(zip(levels if h_levels is None else h_levels, intact, strict=True)):
+            sel = np.flatnonzero(it)
+            if sel.size:
+                th = fold_theta.get(folds[i], self.theta_) if h_levels is None else self.theta_
+                intact_llr.append((np.ascontiguousarray(self.llr(self.posterior_rows(lv[sel], th))), dt_s[i]))
+                owners.append(i)
+        faults = []  # (llr over the evaluated ticks, index of the first damaged one, dt)
+        for i, (lv, lb) in enumerate(zip(levels, labels, strict=True)):
+            ev = np.flatnonzero(lb >= 0)
+            dmg = np.flatnonzero(lb[ev] > 0)
+            if dmg.size:
+                th = fold_theta.get(folds[i], self.theta_)
+                faults.append((np.ascontiguousarray(self.llr(self.posterior_rows(lv[ev], th))), int(dmg[0]),
+                               dt_s[i]))
+        ks = list(c.llr_k_grid) if c.llr_k_nats is None else [float(c.llr_k_nats)]
+        best, grid = None, []
+        for k in ks:
+            peaks = [_cusum_peak(x, dt, k) for x, dt in intact_llr]
+            peak = max(peaks, default=0.0)
+            h = max(c.h_min_nat_s, c.h_margin * peak)
+            d = np.asarray([_cusum_delay_s(x, onset, dt, k, h) for x, onset, dt in faults], float)
+            fin = d[np.isfinite(d)]
+            key = (int((~np.isfinite(d)).sum()), float(np.quantile(fin, 0.95)) if fin.size else 1e9,
+                   float(np.median(fin)) if fin.size else 1e9)
+            grid.append({"k_nats": k, "h_nat_s": h, "intact_peak": peak, "missed": key[0], "faults": len(faults),
+                         "p95_delay_s": key[1], "median_delay_s": key[2],
+                         "peak_trial": owners[int(np.argmax(peaks))] if peaks else None})
+            if best is None or key < best[0]:
+                best = (key, k, peak, h)
+        _, self.k_, self.intact_peak_, self.h_ = best
+        self.k_grid_ = grid
 
     # ---------------------------------------------------------------- use
     def _matrix(self, theta: np.ndarray) -> np.ndarray:
@@ -266,12 +303,14 @@ class StackedArbiter:
     def to_json(self) -> dict:
         return {"config": self.config.to_dict(), "names": list(self.names_), "scale": self.scale_.tolist(),
                 "theta": self.theta_.tolist(), "temperature": self.temperature_, "active": self.active_.tolist(),
-                "h": self.h_}
+                "h": self.h_, "k": self.k_}
 
     @classmethod
     def from_json(cls, d: Mapping) -> StackedArbiter:
         cfg = dict(d["config"])
         cfg["temperature_bounds"] = tuple(cfg["temperature_bounds"])
+        if "llr_k_grid" in cfg:
+            cfg["llr_k_grid"] = tuple(float(v) for v in cfg["llr_k_grid"])
         a = cls(ArbiterConfig(**cfg))
         a.names_ = tuple(d["names"])
         a.scale_ = np.asarray(d["scale"], float).reshape(len(a.names_))
@@ -279,7 +318,10 @@ class StackedArbiter:
         a.temperature_ = float(d["temperature"])
         a.active_ = np.asarray(d["active"], bool).reshape(4)
         a.h_ = float(d["h"])
-        if not (np.isfinite(a.theta_).all() and a.temperature_ > 0 and a.h_ > 0):
+        # a bundle from before the choice of k ran with its config's fixed reference (0 then)
+        a.k_ = float(d["k"]) if "k" in d else float(a.config.llr_k_nats or 0.0)
+        if not (np.isfinite(a.theta_).all() and a.temperature_ > 0 and a.h_ > 0 and np.isfinite(a.k_)
+                and a.k_ >= 0):
             raise ValueError("bad arbiter state")
         return a
 
@@ -369,6 +411,28 @@ def arbiter_tick(levels, M, bias, active, temperature, p, st, gate, dt, k, clip,
     st[3] = float(j)
     if st[4] >= confirm_s - 1e-9:
         st[2], st[5] = float(j), 0.0
+
+
+@njit(cache=True, nogil=True)
+def _cusum_peak(llr, dt, k):  # pragma: no cover - compiled (:func:`cusum_peak`)
+    L = peak = 0.0
+    for v in llr:
+        L = max(0.0, L + (v - k) * dt)
+        if L > peak:
+            peak = L
+    return peak
+
+
+@njit(cache=True, nogil=True)
+def _cusum_delay_s(llr, onset, dt, k, h):  # pragma: no cover - compiled
+    """Seconds (evaluated ticks x dt) from tick ``onset`` to the first tick at or after it where
+    ``L = max(0, L + (llr - k) dt)`` exceeds ``h``; inf when never."""
+    L = 0.0
+    for t in range(len(llr)):
+        L = max(0.0, L + (llr[t] - k) * dt)
+        if L > h and t >= onset:
+            return (t - onset) * dt
+    return np.inf
 
 
 def cusum_peak(llr: np.ndarray, dt_s: float, k: float) -> float:

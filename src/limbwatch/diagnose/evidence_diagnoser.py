@@ -191,8 +191,12 @@ class EvidenceDiagnoser(Diagnoser):
         self.arbiter_ = arb
         # the rules' own tests are sources now: their states are not kept beside the arbiter's
         self.signature_ = self.joint_signature_ = self.ceiling_ = None
+        for g in arb.k_grid_:  # the calibration trial whose intact motion sets h (by name: the user can look)
+            t = g.pop("peak_trial", None)
+            g["h_set_by"] = None if t is None else rs[t].features.name
         self.fit_report_["arbiter"] = {"kind": "evidence", "weights": arb.weights(),
-                                       "temperature": arb.temperature_, "h_nat_s": arb.h_,
+                                       "temperature": arb.temperature_, "h_nat_s": arb.h_, "k_nats": arb.k_,
+                                       "k_grid": arb.k_grid_,
                                        "fitted": {n: s.fitted for n, s in zip(names, self.sources_, strict=True)}}
         self.reset()
 
@@ -276,7 +280,7 @@ class EvidenceDiagnoser(Diagnoser):
         arb = self.arbiter_
         c, dec, p = arb.config, a.dec, a.p
         M, bias, active, temp = arb.compiled()
-        arbiter_tick(levels, M, bias, active, temp, p, dec, g, a.dt, c.llr_k_nats, c.llr_clip_nats, arb.h_,
+        arbiter_tick(levels, M, bias, active, temp, p, dec, g, a.dt, arb.k_, c.llr_clip_nats, arb.h_,
                      c.name_above, c.confirm_s, c.release_s)
         st.post = p[1:]
         if a.stump is not None:  # hard evidence first

@@ -196,6 +196,17 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
         log(f"train: evidence arbiter: sources carrying weight (nats per std of their evidence): "
             f"{', '.join(carry) or 'none'}; ~0 weight: {', '.join(none) or 'none'}; confidence temperature "
             f"{arb['temperature']:.2f} (out of fold)")
+        best = next((g for g in arb.get("k_grid", []) if g["k_nats"] == arb.get("k_nats")), None)
+        if best is not None:
+            md = best["median_delay_s"]
+            log(f"train: evidence arbiter: alarm h {best['h_nat_s']:.1f} nat-s, reference k {best['k_nats']:g} nats "
+                f"(chosen out of fold): {best['faults'] - best['missed']}/{best['faults']} calibration faults "
+                f"detected, median delay {'-' if md >= 1e9 else f'{md:.2f} s'}; h is set by the intact motion of "
+                f"{best['h_set_by']}")
+            if best["faults"] and best["missed"] == best["faults"]:
+                log(f"train: warning: at the alarm level your intact trials need, no calibration fault is detected: "
+                    f"{best['h_set_by']} looks as unusual as a fault (a fall, or motion unlike the faulty trials'); "
+                    f"check it, or add faulty trials of that motion")
     elif arb is not None:
         log(f"train: evidence arbiter off: {arb.get('why')} (the rules' arbiter runs)")
 
