@@ -73,10 +73,11 @@ def test_every_source_keeps_the_contract(fitted, name):
 
 
 def test_the_learned_and_window_sources_carry_evidence_on_faults(fitted):
-    """On a held-out lost-limb trial the own limb's level of the two learned sources is the largest at the end."""
+    """On a held-out lost-limb trial the own limb's level of the learned and window sources is the largest at the
+    end."""
     det, diag, (tr, va, te) = fitted
     runs = _runs(diag, tr + va)
-    for name in ("learned", "window"):
+    for name in ("learned", "window", "window_class"):
         src = SOURCES[name]().fit(runs)
         assert src.fitted
         right = 0
@@ -86,7 +87,7 @@ def test_the_learned_and_window_sources_carry_evidence_on_faults(fitted):
         assert right >= len(faults) - 1, name
 
 
-@pytest.mark.parametrize("name", ["learned", "window"])
+@pytest.mark.parametrize("name", ["learned", "window", "window_class"])
 def test_vectorised_levels_equal_the_tick_loop(fitted, name):
     det, diag, (tr, va, te) = fitted
     src = SOURCES[name]().fit(_runs(diag, tr + va))

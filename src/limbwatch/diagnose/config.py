@@ -184,7 +184,8 @@ class DiagnoserConfig:
             raise ValueError("uncalibrated_h_over_h_min must be > 0")
         if self.arbiter not in ("rules", "evidence"):
             raise ValueError("arbiter must be 'rules' or 'evidence'")
-        bad = set(self.evidence_sources) - {"learned", "window", "loss_signature", "joint_signature", "ceiling"}
+        bad = set(self.evidence_sources) - {"learned", "window", "window_class", "loss_signature", "joint_signature",
+                                            "ceiling"}
         if bad:
             raise ValueError(f"unknown evidence source(s) {sorted(bad)}")
         if self.use_limbs is not None:

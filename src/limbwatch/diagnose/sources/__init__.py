@@ -10,9 +10,10 @@ from limbwatch.diagnose.sources.kind import KindSource
 from limbwatch.diagnose.sources.learned import LearnedSource
 from limbwatch.diagnose.sources.loss_signature import LossSignatureSource
 from limbwatch.diagnose.sources.window import WindowSource
+from limbwatch.diagnose.sources.window_class import WindowClassSource
 
-SOURCES = {c.name: c for c in (LearnedSource, WindowSource, LossSignatureSource, JointSignatureSource, CeilingSource,
-                               GaitSource, KindSource)}
-WEIGHED = ("learned", "window", "loss_signature", "joint_signature", "ceiling")
+SOURCES = {c.name: c for c in (LearnedSource, WindowSource, WindowClassSource, LossSignatureSource,
+                               JointSignatureSource, CeilingSource, GaitSource, KindSource)}
+WEIGHED = ("learned", "window", "window_class", "loss_signature", "joint_signature", "ceiling")
 
 __all__ = ["SOURCES", "WEIGHED", "EvidenceSource", "Run"]

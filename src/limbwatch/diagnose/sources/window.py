@@ -57,10 +57,9 @@ def window_features(s1: np.ndarray, s2: np.ndarray, n: np.ndarray) -> np.ndarray
 
 
 @njit(cache=True, nogil=True)
-def window_step(values, present, codes, idx, ring, okr, pos, s1, s2, n, gate, mean, whiten, scale, active, clip,
-                level, work):  # pragma: no cover - compiled
-    """One tick of the window source: the ring and its running sums, and (gated) the level of every judged limb
-    (the arithmetic of :func:`window_features` and :meth:`WindowSource._level`); returns the ring's next slot."""
+def ring_update(values, present, codes, idx, ring, okr, pos, s1, s2, n):  # pragma: no cover - compiled
+    """One tick into the window's ring: the oldest tick's values out of the running sums, this tick's in; returns
+    the ring's next slot."""
     C = idx.shape[0]
     for j in range(4):
         for c in range(C):
@@ -81,10 +80,18 @@ def window_step(values, present, codes, idx, ring, okr, pos, s1, s2, n, gate, me
                     s1[j, c] += v
                     s2[j, c] += v * v
                     n[j, c] += 1.0
-    W = ring.shape[0]
-    nxt = (pos + 1) % W
+    return (pos + 1) % ring.shape[0]
+
+
+@njit(cache=True, nogil=True)
+def window_step(values, present, codes, idx, ring, okr, pos, s1, s2, n, gate, mean, whiten, scale, active, clip,
+                level, work):  # pragma: no cover - compiled
+    """One tick of the window source: the ring and its running sums, and (gated) the level of every judged limb
+    (the arithmetic of :func:`window_features` and :meth:`WindowSource._level`); returns the ring's next slot."""
+    nxt = ring_update(values, present, codes, idx, ring, okr, pos, s1, s2, n)
     if not gate:
         return nxt
+    C = idx.shape[0]
     D = 2 * C
     for j in range(4):
         ok = active[j]
@@ -249,4 +256,4 @@ class WindowSource(EvidenceSource):
         self._contiguous()
 
 
-__all__ = ["WindowConfig", "WindowSource", "window_features"]
+__all__ = ["WindowConfig", "WindowSource", "ring_update", "window_features"]
