@@ -97,6 +97,11 @@ VARIANTS = {
                             "(`--choice auto`)"),
     "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`) with today's "
                                        "default detectors (`--choice defaults`)"),
+    "rules-hour": ("rules, half hour calibrating", "today's Diagnoser and default detectors, half of the held-out "
+                                                  "robot's intact hour (by trial) in its labelled and unlabeled "
+                                                  "fits, the other half judged (`--hours-to-calibration 0.5`)"),
+    "evidence-hour": ("evidence, half hour calibrating", "the evidence arbiter, half of the held-out robot's intact "
+                                                         "hour in its labelled fit, the other half judged"),
     "centre": ("evidence, centred", "the evidence arbiter weighing each source's levels less their mean over the "
                                     "limbs (`--diagnoser-option arbiter=evidence --diagnoser-option "
                                     "arbiter_centre=true`), tried on development pools (seeds 20-22) first"),
@@ -142,13 +147,32 @@ def _delays(trials: list[dict]) -> str:
 def _fah(x: dict | None) -> str:
     if not x or x.get("false_alarms_per_hour") is None:
         return "–"
-    return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h)"
+    fell = (f"; {x['false_alarms_in_falls']} of them in {x['fallen_trials']} trial(s) the robot fell in"
+            if x.get("fallen_trials") else "")
+    return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h{fell})"
 
 
 def _not_run(variant: str, mode: str) -> str:
     if variant in ("evidence", "centre") and mode == "unlabeled":  # no fault labels: the evidence arbiter runs the rules'
         return "not run: the rules' rows (no fault labels to weigh sources on: the rules' arbiter runs)"
     return "not run"
+
+
+def _share(run: dict) -> float:
+    """The share of the intact hour a run gave to calibration (its splits: runs of one share have the same)."""
+    return float(run["res"].get("hours_to_calibration") or 0.0)
+
+
+def _with_references(runs: list[dict]) -> list:
+    """The runs in order, each split's reference row after its last run: ``(run with the reference, label)``."""
+    out = []
+    for k, run in enumerate(runs):
+        out.append(run)
+        if k + 1 == len(runs) or _share(runs[k + 1]) != _share(run):
+            first = next(r for r in runs if _share(r) == _share(run))
+            out.append((first, "reference" if not _share(run) else f"reference, {_share(run):g} of the hour "
+                                                                    "calibrating"))
+    return out
 
 
 def compact_rows(runs: list[dict]) -> tuple[list[str], list[list[str]]]:
@@ -172,12 +196,12 @@ def compact_rows(runs: list[dict]) -> tuple[list[str], list[list[str]]]:
             keys.append(k)
     out = []
     for g, robot, mode in keys:
-        first = index.get((runs[0]["variant"], g, robot, mode))
-        for j, run in enumerate([*runs, None]):
-            if run is None:  # the reference row, last: the first run's (every variant has the same splits)
+        for j, run in enumerate(_with_references(runs)):
+            if isinstance(run, tuple):  # a reference row: the first run's of a split (every run of it shares it)
+                first = index.get((run[0]["variant"], g, robot, mode))
                 if first is None or "reference" not in first:
                     continue
-                r, lab = first, "reference"
+                r, lab = first, run[1]
                 targets = [(lab, first["reference"].get("model", "reference"), first["reference"])]
             else:
                 r = index.get((run["variant"], g, robot, mode))
@@ -209,9 +233,11 @@ def goal_rows(runs: list[dict]) -> list[list[str]]:
     from limbwatch.workflow.protocol import band_measures
 
     ref = {}
-    for r in runs[0]["res"]["rows"]:
-        if "error" not in r and "error" not in r.get("reference", {"error": 1}):
-            ref[(r["holdout"], r.get("robot"), r["protocol"])] = band_measures(r["reference"]["trials"])
+    for run in runs:  # the reference of each split: its first run's that has one
+        for r in run["res"]["rows"]:
+            key = (_share(run), r["holdout"], r.get("robot"), r["protocol"])
+            if key not in ref and "error" not in r and "error" not in r.get("reference", {"error": 1}):
+                ref[key] = band_measures(r["reference"]["trials"])
     out = []
     for run in runs:
         lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
@@ -219,7 +245,7 @@ def goal_rows(runs: list[dict]) -> list[list[str]]:
             if "error" in r:
                 continue
             a = band_measures(r["trials"])
-            rb = ref.get((r["holdout"], r.get("robot"), r["protocol"]), {})
+            rb = ref.get((_share(run), r["holdout"], r.get("robot"), r["protocol"]), {})
             for band, x in a.items():
                 y = rb.get(band)
                 below = y is not None and (x["alarmed"] > y["alarmed"] if band == "intact" else
@@ -274,7 +300,7 @@ def _runs_section(sec: Section, spec: dict) -> None:
     from limbwatch.workflow.protocol import CHOICE_HEADER, choice_rows
 
     runs = [r for r in spec["runs"] if r.get("by", "robot") == "robot"]
-    runs.sort(key=lambda r: list(VARIANTS).index(r["variant"]) if r["variant"] in VARIANTS else 99)
+    runs.sort(key=lambda r: (_share(r), list(VARIANTS).index(r["variant"]) if r["variant"] in VARIANTS else 99))
     by_c = [r for r in spec["runs"] if r.get("by") == "controller"]
     if runs:
         hdr, rows = compact_rows(runs)
@@ -299,12 +325,12 @@ def _runs_section(sec: Section, spec: dict) -> None:
     for run in spec["runs"]:
         for p in run["parts"]:
             t = ("" if p.get("wall_s") is None else f" ({p['wall_s'] / 60:.1f} min wall, {p['cpu_s'] / 60:.1f} min "
-                 "CPU)")
+                 "CPU" + (f", commit {p['commit']}" if p.get("commit") else "") + ")")
             cmds.append(f"`{p['command']}`{t}")
     commit = spec.get("commit", "?")
     commit = commit[:9] if len(commit) == 40 and all(c in "0123456789abcdef" for c in commit) else commit
-    sec.notes.append(f"Measured on commit {commit}, on the 2-core machine; the runs (one process each, at most two "
-                     "at a time): " + "; ".join(cmds) + ".")
+    sec.notes.append(f"Measured on commit {commit} (a run that names its own commit: on that one), on the 2-core "
+                     "machine; the runs (one process each, at most two at a time): " + "; ".join(cmds) + ".")
     sec.notes += list(spec.get("notes", []))  # e.g. what a run stopped before its end had measured (its log)
     sims = spec.get("sims", [])
     if sims:

@@ -85,6 +85,7 @@ def test_intact_hours_are_judged_by_every_model_of_their_robot(results):
         if r["holdout"] == "alpha":  # judged: the hour's 2 intact trials, by limbwatch's model and the reference
             assert r["hour"]["trials"] == 2 and r["reference"]["hour"]["trials"] == 2
             assert r["hour"]["intact_motion_hours"] > 0
+            assert r["hour"]["fallen_trials"] == 0 == r["hour"]["false_alarms_in_falls"]  # no `upright` column
         else:  # beta has no intact hour: said, not invented
             assert "hour" not in r and "hour" not in r["reference"]
 
@@ -250,3 +251,58 @@ def test_a_share_of_the_intact_hour_calibrates_and_the_rest_is_judged(pools):
     with pytest.raises(InputError, match="held out by robot"):
         protocol.holdout_compare(clean, by="controller", candidates=CANDIDATES, quick=True, diagnoser=FAST,
                                  intact_hours=clean.parent / "hours", hours_to_calibration=0.5, log=lambda m: None)
+
+
+def test_an_intact_trial_the_robot_fell_in_is_left_out_of_every_fit(tmp_path):
+    """``upright`` 0 on an intact trial (the robot fell): no fit or calibration reads it, limbwatch's or the
+    reference's; the trial list says so, and ``train``'s log names it."""
+    from limbwatch.workflow.training import fell_over, fit_pair, detector_for
+
+    pool = tmp_path / "pool"
+    _robot(pool / "alpha", 40)
+    _robot(pool / "beta", 41)
+    man = pool / "alpha" / "manifest.csv"
+    with open(man, newline="") as f:
+        rows = list(csv.DictReader(f))
+    fell = [r for r in rows if r["condition"] == "N"][:2]
+    for r in rows:
+        r["upright"] = "0" if r in fell else "1"
+    with open(man, "w", newline="") as f:
+        w = csv.DictWriter(f, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    hours = tmp_path / "hours"
+    write_synthetic_dataset(hours / "alpha", seed=50, trials_per_condition={Condition.N: 2}, duration_s=6.0)
+    hman = hours / "alpha" / "manifest.csv"
+    with open(hman, newline="") as f:
+        hrows = list(csv.DictReader(f))
+    for k, r in enumerate(hrows):
+        r["upright"] = "0" if k == 0 else "1"
+    with open(hman, "w", newline="") as f:
+        w = csv.DictWriter(f, list(hrows[0]))
+        w.writeheader()
+        w.writerows(hrows)
+    res = protocol.holdout_compare(pool, by="robot", candidates=CANDIDATES, quick=True, diagnoser=FAST, folds=2,
+                                   protocols=("labelled", "unlabeled"), reference=True, log=lambda m: None,
+                                   chooser=protocol.defaults_chooser, intact_hours=hours)
+    for r in res["rows"]:  # the hour's fallen trial is judged, and its alarms are counted apart
+        if r["holdout"] == "alpha" and "error" not in r:
+            assert r["hour"]["trials"] == 2 and r["hour"]["fallen_trials"] == 1
+            assert 0 <= r["hour"]["false_alarms_in_falls"] <= r["hour"]["false_alarms"]
+    ds = load_pool(pool)
+    fallen = {i.name for i in ds.infos if i.meta.get("upright") == "0"}
+    assert len(fallen) == 2
+    for r in res["rows"]:
+        if "error" in r:
+            continue
+        assert not fallen & set(r["fitted_on"]) and not fallen & set(r["reference"]["fitted_on"])
+    feats = dict(zip(ds.infos, protocol.dataset_features(ds, ds.infos)))
+    alpha = [f for i, f in feats.items() if i.meta["robot"] == "alpha"]
+    assert sum(fell_over(f) for f in alpha) == 2
+    pair = fit_pair(detector_for("winstats", quick=True), alpha, alpha, diagnoser=FAST)
+    assert pair.fell == tuple(sorted(fallen))
+    lines = []
+    from limbwatch.workflow.training import log_calibration
+
+    log_calibration(pair, 1.0, lines.append)
+    assert any("fell" in ln and sorted(fallen)[0] in ln for ln in lines)

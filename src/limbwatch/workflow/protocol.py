@@ -57,6 +57,7 @@ from limbwatch.errors import InputError
 from limbwatch.splits import split_trials
 from limbwatch.workflow.defaults import AUTO_CANDIDATES, DEFAULT_INTACT_ONLY_MODEL, DEFAULT_MODEL
 from limbwatch.workflow.model import Model
+from limbwatch.workflow.training import fell_over
 
 PROTOCOLS = ("labelled", "unlabeled", "zero-shot")
 #: The Diagnoser of the candidates while a model is being chosen (many fits; the chosen one gets the default).
@@ -440,6 +441,8 @@ def _holdout_row(g: str, proto: str, choice: dict, feats: dict, own: list, other
     trials of the held-out robot given to calibration (:func:`_holdout_parts`)."""
     name = choice["best"]
     fit, cal, test = _holdout_parts(proto, own, others, seed, hour)
+    fit = [i for i in fit if not fell_over(feats[i])]  # what the fit leaves out anyway, said in ``fitted_on``
+    cal = [i for i in cal if not fell_over(feats[i])]
     ff, fc = [feats[i] for i in fit], [feats[i] for i in cal]
     try:
         if proto == "unlabeled":
@@ -468,6 +471,8 @@ def _reference_row(proto: str, feats: dict, own: list, others: list, seed: int, 
     from limbwatch.workflow.reference import ForestReference, MahalanobisReference, ReferenceConfig
 
     fit, cal, test = _holdout_parts(proto, own, others, seed, hour)
+    fit = [i for i in fit if not fell_over(feats[i])]  # as limbwatch's fits (:func:`~.training.fit_pair`)
+    cal = [i for i in cal if not fell_over(feats[i])]
     cfg = ReferenceConfig(seed=seed)
     try:
         if proto == "unlabeled":
@@ -547,16 +552,20 @@ def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None
                 else:
                     v = fitted["reference"].judge(f)
                     fa, ticks = v["false_alarms"], v["intact_motion_ticks"]
-                a = acc.setdefault(id(target), [target, 0, 0, 0, f.grid.rate_hz or 60.0, []])
+                a = acc.setdefault(id(target), [target, 0, 0, 0, f.grid.rate_hz or 60.0, [], 0, 0])
                 a[1] += fa
                 a[2] += ticks
                 a[3] += 1
                 if fa:
                     a[5].append(f.name)
-    for target, fa, ticks, n, rate, names in acc.values():
+                if str(info.meta.get("upright", "")).strip() == "0":  # the robot fell: counted, and said apart
+                    a[6] += 1
+                    a[7] += fa
+    for target, fa, ticks, n, rate, names, n_fell, fa_fell in acc.values():
         h = ticks / rate / 3600.0
         target["hour"] = {"trials": n, "intact_motion_hours": h, "false_alarms": fa,
-                          "false_alarms_per_hour": fa / h if h else None, "alarmed_trials": names}
+                          "false_alarms_per_hour": fa / h if h else None, "alarmed_trials": names,
+                          "fallen_trials": n_fell, "false_alarms_in_falls": fa_fell}
     log(f"holdout: intact hours judged ({len(acc)} models)")
     return units
 

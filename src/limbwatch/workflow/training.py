@@ -65,6 +65,17 @@ class FittedPair:
     diagnoser: Diagnoser
     fit_s: float
     calibrate_s: float
+    fell: tuple[str, ...] = ()  # intact trials left out: the robot fell in them (:func:`fell_over`)
+
+
+def fell_over(f: TrialFeatures) -> bool:
+    """True for an intact trial whose manifest says the robot fell (``upright`` 0: the simulator writes it, a user
+    may). A fall is not intact motion: such a trial is left out of every fit and calibration (a detector that
+    learned it as normal, or an alarm level set above it, would miss the faults); it is still judged."""
+    c = f.condition
+    if c is None or not c.is_intact or f.info is None:
+        return False
+    return str(f.info.meta.get("upright", "")).strip() == "0"
 
 
 def fit_pair(detector: Detector, train: Sequence[TrialFeatures], val: Sequence[TrialFeatures], *,
@@ -73,7 +84,10 @@ def fit_pair(detector: Detector, train: Sequence[TrialFeatures], val: Sequence[T
     """Fit ``detector`` on ``train`` (thresholds on ``val``), then its Diagnoser (see the module doc).
 
     A detector that cannot be fitted on these trials raises ValueError, or, with ``where`` (the data's
-    folder), an :class:`InputError` naming it."""
+    folder), an :class:`InputError` naming it. Intact trials the robot fell in are left out (:func:`fell_over`)."""
+    fell = tuple(sorted({f.name for f in [*train, *val] if fell_over(f)}))
+    train = [f for f in train if not fell_over(f)]
+    val = [f for f in val if not fell_over(f)]
     t0 = time.perf_counter()
     try:
         detector.fit(list(train), list(val))
@@ -90,7 +104,7 @@ def fit_pair(detector: Detector, train: Sequence[TrialFeatures], val: Sequence[T
                                 config=diagnoser)
     else:
         diag = Diagnoser(detector, diagnoser).fit(list(train), val=list(val))
-    return FittedPair(detector, diag, fit_s, time.perf_counter() - t0)
+    return FittedPair(detector, diag, fit_s, time.perf_counter() - t0, fell)
 
 
 # ------------------------------------------------------------------------------ a dataset's split
@@ -181,6 +195,9 @@ def training_record(ds: Dataset, data: Path, labeled: Sequence[TrialInfo], split
 def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callable[[str], None]) -> None:
     """The ``train`` log line of the Diagnoser's calibration."""
     r = pair.diagnoser.fit_report_
+    if pair.fell:
+        log(f"train: {len(pair.fell)} intact trial(s) left out: the robot fell in them (upright 0): "
+            f"{', '.join(pair.fell[:5])}{' ...' if len(pair.fell) > 5 else ''}")
     if r.get("intact_only"):
         log(f"train: intact-only: alarm h {r['h']:.1f} for {false_alarms_per_hour:g} false alarm(s) per hour, "
             f"from {r['calibration_trials']} held-out intact trials ({60 * r['calibration_intact_motion_hours']:.1f} "
