@@ -153,8 +153,10 @@ def _fah(x: dict | None) -> str:
 
 
 def _not_run(variant: str, mode: str) -> str:
-    if variant in ("evidence", "centre") and mode == "unlabeled":  # no fault labels: the evidence arbiter runs the rules'
+    if variant in ("evidence", "centre", "evidence-hour") and mode == "unlabeled":  # no fault labels: the rules' arbiter
         return "not run: the rules' rows (no fault labels to weigh sources on: the rules' arbiter runs)"
+    if variant.endswith("-hour") and mode == "zero-shot":  # zero-shot gets no data of the held-out robot
+        return "not run: zero-shot gets no hour (its rows are the variant's without it)"
     return "not run"
 
 
@@ -282,7 +284,17 @@ def summary_rows(runs: list[dict]) -> list[list[str]]:
         if (r["holdout"], r["protocol"]) not in keys and "error" not in r:
             keys.append((r["holdout"], r["protocol"]))
     for g, mode in keys:
-        for run in runs:
+        for run in _with_references(runs):
+            if isinstance(run, tuple):  # the reference row of the split, on the same trials
+                rows = [r["reference"] for r in run[0]["res"]["rows"] if r["holdout"] == g and r["protocol"] == mode
+                        and "error" not in r and "trials" in r.get("reference", {})]
+                if rows:
+                    n = len([t for r in rows for t in r["trials"]])
+                    cw = sum(b["confident_wrong"] for r in rows for b in band_measures(r["trials"]).values())
+                    right = sum(t["verdict"] == t["truth"] for r in rows for t in r["trials"])
+                    out.append([g, mode, run[1], ", ".join(sorted({r["model"] for r in rows})), f"{right}/{n}",
+                                "–", str(cw), "; ".join(_fah(r.get("hour")) for r in rows)])
+                continue
             lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
             rows = [r for r in run["res"]["rows"] if r["holdout"] == g and r["protocol"] == mode and "error" not in r]
             if not rows:
@@ -307,7 +319,8 @@ def _runs_section(sec: Section, spec: dict) -> None:
         sec.table("Per held-out robot x mode: each variant, then the reference row (same splits). A fault kind's "
                   "cell: trials alarmed / limb named of its trials; intact: trials with any alarm", hdr, rows)
         sec.table("Headline per held-out robot x mode: the auto choice beside the defaults, the evidence arbiter "
-                  "beside the rules", SUMMARY_HEADER, summary_rows(runs))
+                  "beside the rules, each split's reference row after its variants", SUMMARY_HEADER,
+                  summary_rows(runs))
         sec.table("Goals missed: below the reference row (intact: more trials alarmed; a fault: fewer alarmed or "
                   "named), a confident wrong limb (the goal is 0), or more than 1 false alarm per hour on the "
                   "intact hour", GOAL_HEADER, goal_rows(runs))
