@@ -532,3 +532,29 @@ def test_the_tests_reference_is_chosen_on_the_calibration_faults_delays():
     # the reference travels with the arbiter
     again = StackedArbiter.from_json(json.loads(json.dumps(chosen.to_json())))
     assert again.k_ == chosen.k_ and again.h_ == chosen.h_
+
+
+def test_train_says_what_sets_the_alarm_level_and_warns_when_no_fault_is_caught(fitted):
+    """The fit report names the intact calibration trial whose statistic sets ``h`` for the chosen ``k``, and
+    ``train``'s log says it (and warns when no calibration fault is detected at that level)."""
+    from limbwatch.workflow.training import FittedPair, log_calibration
+
+    det, diag, (tr, va, te) = fitted
+    arb = diag.fit_report_["arbiter"]
+    names = {f.name for f in tr + va}
+    chosen = [g for g in arb["k_grid"] if g["k_nats"] == arb["k_nats"]]
+    assert len(chosen) == 1 and chosen[0]["h_set_by"] in names
+    assert chosen[0]["h_nat_s"] == pytest.approx(diag.arbiter_.h_)
+    lines = []
+    log_calibration(FittedPair(det, diag, 0.0, 0.0), 1.0, lines.append)
+    assert any(f"set by the intact motion of {chosen[0]['h_set_by']}" in ln for ln in lines)
+    assert any("warning" in ln for ln in lines) == (chosen[0]["missed"] == chosen[0]["faults"])
+    import copy
+
+    blind = copy.copy(diag)
+    blind.fit_report_ = copy.deepcopy(diag.fit_report_)
+    for g in blind.fit_report_["arbiter"]["k_grid"]:
+        g["missed"] = g["faults"]
+    lines = []
+    log_calibration(FittedPair(det, blind, 0.0, 0.0), 1.0, lines.append)
+    assert any("warning" in ln and chosen[0]["h_set_by"] in ln for ln in lines)
