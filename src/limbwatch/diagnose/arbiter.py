@@ -437,11 +437,7 @@ def _cusum_delay_s(llr, onset, dt, k, h):  # pragma: no cover - compiled
 
 def cusum_peak(llr: np.ndarray, dt_s: float, k: float) -> float:
     """The largest ``L = max(0, L + (llr - k) dt)`` over a sequence (nat-seconds)."""
-    L = peak = 0.0
-    for v in llr:
-        L = max(0.0, L + (float(v) - k) * dt_s)
-        peak = max(peak, L)
-    return peak
+    return float(_cusum_peak(np.ascontiguousarray(llr, dtype=np.float64), float(dt_s), float(k)))
 
 
 __all__ = ["ArbiterConfig", "NEIGHBOURS", "StackedArbiter", "arbiter_tick", "balanced_weights", "cusum_peak",

@@ -41,20 +41,28 @@ class CalibrationTrace:
     label: np.ndarray
 
 
+def tick_labels(f: TrialFeatures, gate: np.ndarray, usable=None) -> np.ndarray:
+    """(T,) each tick's class for learning the faulty limb: 0 a gated intact tick, 1 + code a gated tick of the
+    fault, -1 no example. A trial whose faulty limb is not in ``usable`` (limb codes; None: every limb) is no
+    example at all: a loss the learner cannot name."""
+    lab = np.full(len(gate), -1)
+    lab[gate & (f.state == _N_IDX)] = 0
+    c = f.condition
+    if c is not None and not c.is_intact:
+        if usable is None or c.limb.code in usable:
+            lab[gate & f.damaged] = 1 + c.limb.code
+        else:
+            lab[:] = -1
+    return lab
+
+
 def label_traces(runs, z_of, spans_ticks, used_codes: set[int]) -> list[CalibrationTrace]:
     """``runs``: (features, scores, gate) per trial; ``z_of`` the fitted normalisation."""
     traces = []
     for f, s, gate in runs:
         z = z_of(s)
         X = evidence_features(z, gate, spans_ticks)
-        lab = np.full(len(z), -1)
-        lab[gate & (f.state == _N_IDX)] = 0
-        lost = f.condition is not None and not f.condition.is_intact
-        if lost and f.condition.limb.code in used_codes:
-            lab[gate & f.damaged] = 1 + f.condition.limb.code
-        if lost and f.condition.limb.code not in used_codes:
-            lab[:] = -1  # a loss this diagnoser cannot name: not a training example
-        traces.append(CalibrationTrace(f, z, gate, X, lab))
+        traces.append(CalibrationTrace(f, z, gate, X, tick_labels(f, gate, used_codes)))
     return traces
 
 
@@ -183,4 +191,4 @@ def detection_mode(traces: list[CalibrationTrace], config: DiagnoserConfig) -> s
 
 
 __all__ = ["CalibrationTrace", "calibrate_kind", "calibrate_learned", "cusum_z_peak", "detection_mode",
-           "label_traces", "tick_weights"]
+           "label_traces", "tick_labels", "tick_weights"]

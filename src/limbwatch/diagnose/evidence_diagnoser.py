@@ -28,6 +28,7 @@ from numba import njit
 
 from limbwatch.diagnose.arbiter import ST_ALARMED, ST_L, ST_LOCKED, ArbiterConfig, StackedArbiter, arbiter_tick, \
     decision_state, named_limb
+from limbwatch.diagnose.calibration import tick_labels
 from limbwatch.diagnose.diagnoser import Diagnoser
 from limbwatch.diagnose.sources import SOURCES, Run
 from limbwatch.diagnose.sources.gait import GaitSource
@@ -163,17 +164,11 @@ class EvidenceDiagnoser(Diagnoser):
         names = list(cfg.evidence_sources)
         oof = _oof_levels(rs, fold, names)
         labels, intact, dts = [], [], []
+        usable = {j for j in range(4) if active[j]}
         for r in rs:
             f = r.features
-            lab = np.full(f.grid.n_ticks, -1)
-            lab[r.gate & (f.state == 0)] = 0
             c = f.condition
-            if c is not None and not c.is_intact:
-                if active[c.limb.code]:
-                    lab[r.gate & f.damaged] = 1 + c.limb.code
-                else:
-                    lab[:] = -1
-            labels.append(lab)
+            labels.append(tick_labels(f, r.gate, usable))
             d = np.flatnonzero(f.damaged) if c is not None and not c.is_intact else np.zeros(0, int)
             it = r.gate.copy()
             if d.size:

@@ -534,13 +534,14 @@ def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None
         log(f"holdout: no intact hours in {hours} for {', '.join(sorted(units))}")
         return units
     ds = load_pool(hours, robots=have)
-    acc: dict[int, list] = {}
+    acc: dict[int, dict] = {}  # per judged model (its row or reference row): the hour's counts so far
     for info in sorted(ds.infos, key=lambda i: i.name):
         if info.condition is None or not info.condition.is_intact or info.name in skip:
             continue
         robot = info.meta["robot"]
         f = trial_features(ds.load(info), info)
         ds._memo.clear()
+        fell = str(info.meta.get("upright", "")).strip() == "0"  # the robot fell: counted, and said apart
         for row, fitted in units.get(robot, []):
             if group_of(info, by) != row["holdout"]:
                 continue
@@ -552,20 +553,23 @@ def judge_hours(hours, units: dict, by: str = "robot", log: Callable[[str], None
                 else:
                     v = fitted["reference"].judge(f)
                     fa, ticks = v["false_alarms"], v["intact_motion_ticks"]
-                a = acc.setdefault(id(target), [target, 0, 0, 0, f.grid.rate_hz or 60.0, [], 0, 0])
-                a[1] += fa
-                a[2] += ticks
-                a[3] += 1
+                a = acc.setdefault(id(target), {"target": target, "rate": f.grid.rate_hz or 60.0, "ticks": 0,
+                                                "trials": 0, "false_alarms": 0, "alarmed_trials": [],
+                                                "fallen_trials": 0, "false_alarms_in_falls": 0})
+                a["false_alarms"] += fa
+                a["ticks"] += ticks
+                a["trials"] += 1
                 if fa:
-                    a[5].append(f.name)
-                if str(info.meta.get("upright", "")).strip() == "0":  # the robot fell: counted, and said apart
-                    a[6] += 1
-                    a[7] += fa
-    for target, fa, ticks, n, rate, names, n_fell, fa_fell in acc.values():
-        h = ticks / rate / 3600.0
-        target["hour"] = {"trials": n, "intact_motion_hours": h, "false_alarms": fa,
-                          "false_alarms_per_hour": fa / h if h else None, "alarmed_trials": names,
-                          "fallen_trials": n_fell, "false_alarms_in_falls": fa_fell}
+                    a["alarmed_trials"].append(f.name)
+                if fell:
+                    a["fallen_trials"] += 1
+                    a["false_alarms_in_falls"] += fa
+    for a in acc.values():
+        h = a["ticks"] / a["rate"] / 3600.0
+        a["target"]["hour"] = {"trials": a["trials"], "intact_motion_hours": h, "false_alarms": a["false_alarms"],
+                               "false_alarms_per_hour": a["false_alarms"] / h if h else None,
+                               "alarmed_trials": a["alarmed_trials"], "fallen_trials": a["fallen_trials"],
+                               "false_alarms_in_falls": a["false_alarms_in_falls"]}
     log(f"holdout: intact hours judged ({len(acc)} models)")
     return units
 

@@ -147,22 +147,34 @@ class WindowSource(EvidenceSource):
 
         return window_features(wsum(x), wsum(x * x), wsum(ok))
 
+    def _fit_windows(self, runs: Sequence[Run]):
+        """(channels, per run (run, window features (T, 4, 2C), window ticks, fit stride in ticks)) of the
+        calibration runs, one run's features at a time; None when the first run has no channel to read or
+        another run lacks one of them (the source is then not fitted)."""
+        if not runs:
+            return None
+        names = self._channels(runs[0].channels)
+        if not names or any(not set(names) <= set(r.channels) for r in runs):
+            return None
+        cfg = self.config
+
+        def each():
+            for r in runs:
+                idx = np.asarray([r.channels.index(n) for n in names])
+                yield (r, self._window_trace(r, idx), max(2, int(round(cfg.window_s * r.rate_hz))),
+                       max(1, int(round(cfg.fit_every_s * r.rate_hz))))
+
+        return names, each()
+
     def fit(self, runs: Sequence[Run]) -> WindowSource:
         self.fitted_ = False
-        if not runs:
+        windows = self._fit_windows(runs)
+        if windows is None:
             return self
-        names = self._channels(runs[0].channels)
-        if not names:
-            return self
+        names, per_run = windows
         cfg = self.config
         feats = [[] for _ in range(4)]
-        for r in runs:
-            if not set(names) <= set(r.channels):
-                return self
-            idx = np.asarray([r.channels.index(n) for n in names])
-            F = self._window_trace(r, idx)
-            W = max(2, int(round(cfg.window_s * r.rate_hz)))
-            every = max(1, int(round(cfg.fit_every_s * r.rate_hz)))
+        for r, F, W, every in per_run:
             intact = r.gate & (r.features.state == 0)
             intact[:W] = False
             sel = np.flatnonzero(intact)[::every]
@@ -196,11 +208,12 @@ class WindowSource(EvidenceSource):
         self._contiguous()
         return self
 
+    #: the learned arrays the compiled tick reads, and their dtypes
+    _ARRAYS = {"mean_": np.float64, "whiten_": np.float64, "scale_": np.float64, "active_": np.bool_}
+
     def _contiguous(self) -> None:
-        self.mean_ = np.ascontiguousarray(self.mean_, dtype=np.float64)
-        self.whiten_ = np.ascontiguousarray(self.whiten_, dtype=np.float64)
-        self.scale_ = np.ascontiguousarray(self.scale_, dtype=np.float64)
-        self.active_ = np.ascontiguousarray(self.active_, dtype=np.bool_)
+        for name, dtype in self._ARRAYS.items():
+            setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=dtype))
 
     def _level(self, F: np.ndarray) -> np.ndarray:
         """(..., 4) the level of window features (..., 4, 2C)."""

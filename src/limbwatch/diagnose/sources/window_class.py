@@ -25,6 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
+from limbwatch.diagnose.calibration import tick_labels
 from limbwatch.diagnose.sources.base import Run
 from limbwatch.diagnose.sources.window import WindowSource, _State, ring_update
 
@@ -82,26 +83,14 @@ class WindowClassSource(WindowSource):
 
     def fit(self, runs: Sequence[Run]) -> WindowClassSource:
         self.fitted_ = False
-        if not runs:
+        windows = self._fit_windows(runs)
+        if windows is None:
             return self
-        names = self._channels(runs[0].channels)
-        if not names:
-            return self
+        names, per_run = windows
         cfg = self.config
         xs, ys = [], []
-        for r in runs:
-            if not set(names) <= set(r.channels):
-                return self
-            idx = np.asarray([r.channels.index(n) for n in names])
-            F = self._window_trace(r, idx)
-            W = max(2, int(round(cfg.window_s * r.rate_hz)))
-            every = max(1, int(round(cfg.fit_every_s * r.rate_hz)))
-            f = r.features
-            c = f.condition
-            lab = np.full(f.grid.n_ticks, -1)
-            lab[r.gate & (f.state == 0)] = 0
-            if c is not None and not c.is_intact:
-                lab[r.gate & f.damaged] = 1 + c.limb.code
+        for r, F, W, every in per_run:
+            lab = tick_labels(r.features, r.gate)
             lab[:W] = -1  # a window not yet full
             sel = np.flatnonzero(lab >= 0)[::every]
             xs.append(F[sel].reshape(len(sel), -1))
@@ -138,12 +127,8 @@ class WindowClassSource(WindowSource):
         self._contiguous()
         return self
 
-    def _contiguous(self) -> None:
-        self.mean_ = np.ascontiguousarray(self.mean_, dtype=np.float64)
-        self.scale_ = np.ascontiguousarray(self.scale_, dtype=np.float64)
-        self.coef_ = np.ascontiguousarray(self.coef_, dtype=np.float64)
-        self.bias_ = np.ascontiguousarray(self.bias_, dtype=np.float64)
-        self.known_ = np.ascontiguousarray(self.known_, dtype=np.bool_)
+    _ARRAYS = {"mean_": np.float64, "scale_": np.float64, "coef_": np.float64, "bias_": np.float64,
+               "known_": np.bool_}
 
     def _level(self, F: np.ndarray) -> np.ndarray:
         """(n, 4) the level of window features (n, 4, 2C)."""
