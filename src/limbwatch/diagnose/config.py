@@ -165,6 +165,15 @@ class DiagnoserConfig:
     arbiter_h_margin: float = 1.5
     arbiter_h_min_nat_s: float = 0.5
     arbiter_centre: bool = False  # the arbiter weighs each source's levels less their mean over the limbs
+    # Without fault labels (:func:`~.unlabeled.calibrate_intact`): "cusum_z" (a per-limb CUSUM of z, h by a false-alarm
+    # target, the limb by the slow evidence's softmax) or "robot_window" (:mod:`.intact_arbiter`: the whole robot's
+    # 1 s window distance over its largest intact value, the limb by each limb's distance over its own)
+    intact_alarm: str = "robot_window"
+    intact_confirm_windows: int = 2  # robot_window: judged windows in a row above the level for an alarm
+    intact_min_gated_share: float = 0.75  # robot_window: a window is judged when this share of it is in the gate
+    intact_margin: float = 1.25  # robot_window: the level is this x the largest intact distance the fit did not see
+    intact_separation: float = 2.0  # robot_window: a limb is named when its ratio is this x the runner-up's ...
+    intact_name_within_s: float = 3.0  # ... at a window within this long of the alarm (judged windows); else unknown
 
     def __post_init__(self) -> None:
         if self.classifier not in ("auto", "mlp", "linear"):
@@ -184,8 +193,12 @@ class DiagnoserConfig:
             raise ValueError("uncalibrated_h_over_h_min must be > 0")
         if self.arbiter not in ("rules", "evidence"):
             raise ValueError("arbiter must be 'rules' or 'evidence'")
-        bad = set(self.evidence_sources) - {"learned", "window", "window_class", "loss_signature", "joint_signature",
-                                            "ceiling"}
+        if self.intact_alarm not in ("cusum_z", "robot_window"):
+            raise ValueError("intact_alarm must be 'cusum_z' or 'robot_window'")
+        if self.intact_confirm_windows < 1 or not self.intact_separation >= 1 or not self.intact_name_within_s > 0:
+            raise ValueError("intact_confirm_windows must be >= 1, intact_separation >= 1, intact_name_within_s > 0")
+        bad = set(self.evidence_sources) - {"learned", "window", "window_class", "robot_window", "loss_signature",
+                                            "joint_signature", "ceiling"}
         if bad:
             raise ValueError(f"unknown evidence source(s) {sorted(bad)}")
         if self.use_limbs is not None:

@@ -18,7 +18,9 @@ read from the posterior:
   is X (confidence ``GaitConfig.told_confidence``) and the weighted sources stand still, as in the rules' arbiter.
 
 Without fault labels in the calibration trials the weights cannot be fitted: the Diagnoser then runs the
-rules' arbiter (its parent class), and says so in ``fit_report_["arbiter"]``.
+rules' arbiter (its parent class), and says so in ``fit_report_["arbiter"]``; or, fitted by
+:meth:`EvidenceDiagnoser.fit_intact` (``DiagnoserConfig(intact_alarm="robot_window")``), the intact arbiter of
+:mod:`.intact_arbiter` on the whole robot's window distance.
 """
 
 from __future__ import annotations
@@ -30,8 +32,10 @@ from limbwatch.diagnose.arbiter import ST_ALARMED, ST_L, ST_LOCKED, ArbiterConfi
     decision_state, named_limb
 from limbwatch.diagnose.calibration import tick_labels
 from limbwatch.diagnose.diagnoser import Diagnoser
+from limbwatch.diagnose.intact_arbiter import IntactArbiterConfig, IntactState, intact_tick, intact_verdict
 from limbwatch.diagnose.sources import SOURCES, Run
 from limbwatch.diagnose.sources.gait import GaitSource
+from limbwatch.diagnose.sources.robot_window import RobotWindowConfig, RobotWindowSource
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
 from limbwatch.verdict import Verdict
@@ -141,6 +145,48 @@ class EvidenceDiagnoser(Diagnoser):
 
     arbiter_: StackedArbiter | None = None
     sources_: list = []
+    #: the robot window of the intact arbiter (:meth:`fit_intact`; None: not fitted so)
+    intact_: RobotWindowSource | None = None
+
+    def _intact_config(self) -> IntactArbiterConfig:
+        c = self.config
+        hop = self.intact_.config.hop_s if self.intact_ is not None else 0.25
+        return IntactArbiterConfig(confirm_windows=c.intact_confirm_windows, separation=c.intact_separation,
+                                   name_within_windows=max(1, int(round(c.intact_name_within_s / hop))),
+                                   told_confidence=_TOLD_CONFIDENCE)
+
+    def fit_intact(self, fit, cal) -> bool:
+        """The intact arbiter (:mod:`.intact_arbiter`): the robot window's covariances on the intact trials
+        ``fit``, its levels on the intact trials ``cal`` (none: out of fold over ``fit``). After :meth:`fit`;
+        False (and nothing changed) when the trials give no window to fit on."""
+        def runs(fs):
+            out = []
+            for f in fs:
+                if f.condition is not None and not f.condition.is_intact:
+                    continue
+                T = f.grid.n_ticks
+                nan = np.full((T, 4), np.nan)
+                out.append(Run(f, nan, self.gate_of(f), nan))
+            return out
+
+        fr, cr = runs(fit), runs(cal)
+        if not fr:
+            fr, cr = cr, []
+        src = RobotWindowSource(RobotWindowConfig(min_gated_share=self.config.intact_min_gated_share,
+                                                  margin=self.config.intact_margin))
+        src.fit_split(fr, cr or None)
+        if not src.fitted:
+            return False
+        self.intact_ = src
+        self.arbiter_, self.sources_ = None, []
+        self.signature_ = self.joint_signature_ = self.ceiling_ = None
+        self.fit_report_ = dict(self.fit_report_)
+        self.fit_report_["arbiter"] = {"kind": "intact", "source": "robot_window", **src.report_,
+                                       "fit_trials": len(fr), "confirm_windows": self.config.intact_confirm_windows,
+                                       "separation": self.config.intact_separation,
+                                       "name_within_s": self.config.intact_name_within_s}
+        self.reset()
+        return True
 
     def _arbiter_config(self) -> ArbiterConfig:
         c = self.config
@@ -204,10 +250,14 @@ class EvidenceDiagnoser(Diagnoser):
     # ------------------------------------------------------------------ the tick loop
     def reset(self) -> None:
         super().reset()
-        if self.arbiter_ is None:
+        if self.arbiter_ is None and self.intact_ is None:
             return
         b = getattr(self, "_batch", None)
         channels, rate = (b[3], b[4]) if b is not None else (self._layout[0], self._layout[2])
+        if self.intact_ is not None:
+            self._state.arb = IntactState(self.intact_.start(channels, rate))
+            self._icfg = self._intact_config()
+            return
         th = self.arbiter_.theta_
         weighed = [bool(np.any(th[4 * i:4 * i + 4] != 0.0)) if 4 * i + 4 < len(th) else True
                    for i in range(len(self.sources_))]
@@ -216,7 +266,7 @@ class EvidenceDiagnoser(Diagnoser):
 
     def _stream_scorer(self):
         sc = super()._stream_scorer()
-        if self.arbiter_ is not None:
+        if self.arbiter_ is not None or self.intact_ is not None:
             self._fused = None  # the one-call path is the rules' arbiter's; the evidence runs the tick loop
         return sc
 
@@ -228,7 +278,7 @@ class EvidenceDiagnoser(Diagnoser):
         return super().update_one(tick)
 
     def _run(self, features, scores, gate, *, rearm=False, gait=None):
-        if self.arbiter_ is None:
+        if self.arbiter_ is None and self.intact_ is None:
             return super()._run(features, scores, gate, rearm=rearm, gait=gait)
         g = features.grid
         rate = g.rate_hz if np.isfinite(g.rate_hz) and g.rate_hz > 0 else 60.0
@@ -241,14 +291,37 @@ class EvidenceDiagnoser(Diagnoser):
             self.reset()
 
     def _advance(self, scores, z, gate, present_share_ok, time_ms):
-        if self.arbiter_ is None:
+        if self.intact_ is not None:
+            v, conf = self._intact_tick(gate, present_share_ok)
+        elif self.arbiter_ is None:
             return super()._advance(scores, z, gate, present_share_ok, time_ms)
-        v, conf = self._evidence_tick(scores, z, gate, present_share_ok)
+        else:
+            v, conf = self._evidence_tick(scores, z, gate, present_share_ok)
         st = self._state
         if v is not Verdict.N and st.alarm_time_ms is None:
             st.alarm_time_ms = time_ms
         st.verdict = v
         return v, conf
+
+    def _intact_tick(self, gate, present_share_ok):
+        """One tick of the robot window and the intact arbiter: (verdict, confidence)."""
+        st = self._state
+        a = st.arb
+        if a.src is not None:
+            values, present, codes = self._tick_inputs_intact(a)
+            self.intact_.step(a.src, values, present, codes, bool(gate) and a.stump is None, None)
+            intact_tick(a, a.src.judged, a.src.ratio, self._icfg)
+        st.post = a.p[1:]
+        st.alarmed = a.alarmed or a.stump is not None
+        return intact_verdict(a, present_share_ok, self._icfg)
+
+    def _tick_inputs_intact(self, a):
+        b = self._batch
+        if b is not None:
+            k = a.k
+            a.k = k + 1
+            return b[0][k], b[1][k], b[2]
+        return self._tick_values, self._tick_present, self._state.codes
 
     def _evidence_tick(self, scores, z, gate, present_share_ok):
         """One tick of the sources, the arbiter, the sequential test and the lock: (verdict, confidence)."""
@@ -297,17 +370,21 @@ class EvidenceDiagnoser(Diagnoser):
         return Verdict.N, float(p[0])
 
     def statistic(self) -> float:
+        if self.intact_ is not None:
+            return float(self.stream_state.arb.r[0])
         if self.arbiter_ is None:
             return super().statistic()
         return float(self.stream_state.arb.dec[ST_L] / self.arbiter_.h_)
 
     def set_gait(self, gait) -> None:
-        if self.arbiter_ is None:
+        if self.arbiter_ is None and self.intact_ is None:
             return super().set_gait(gait)
         st = self.stream_state
         st.gait = gait
         stump = gait.missing_limb if gait is not None else None
         st.arb.stump = stump if stump is not None and self.normaliser_.active_[stump.code] else None
+        if self.intact_ is not None:
+            return
         for src, s in zip(self.sources_, st.arb.states, strict=True):
             if s is not None and hasattr(src, "set_gait"):
                 src.set_gait(s, gait)
@@ -321,11 +398,22 @@ class EvidenceDiagnoser(Diagnoser):
         d = super().to_dict()
         d["state"]["evidence_arbiter"] = None if self.arbiter_ is None else {
             "sources": [s.to_json() for s in self.sources_], "arbiter": self.arbiter_.to_json()}
+        d["state"]["intact_arbiter"] = None if self.intact_ is None else {"source": self.intact_.to_json()}
         return d
 
     def _load_extra(self, st, where) -> None:
         ea = st.get("evidence_arbiter")
-        self.arbiter_, self.sources_ = None, []
+        self.arbiter_, self.sources_, self.intact_ = None, [], None
+        ia = st.get("intact_arbiter")
+        if ia is not None:
+            try:
+                self.intact_ = RobotWindowSource.from_json(ia["source"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ModelError(f"{where}: the intact arbiter's state is malformed ({exc!r})") from None
+            if not self.intact_.fitted:
+                raise ModelError(f"{where}: the intact arbiter's robot window is not fitted")
+            self.reset()
+            return
         if ea is None:
             return
         try:

@@ -96,14 +96,25 @@ def gumbel_level(maxima: np.ndarray, p_exceed: float) -> float:
 
 def calibrate_intact(detector: Detector, intact: Sequence[TrialFeatures], *,
                      calibration: IntactCalibration | None = None,
-                     config: DiagnoserConfig | None = None) -> Diagnoser:
-    """A ``cusum_z`` Diagnoser for ``detector`` calibrated on held-out ``intact`` trials (no fault labels)."""
+                     config: DiagnoserConfig | None = None, fit: Sequence[TrialFeatures] = ()) -> Diagnoser:
+    """A Diagnoser for ``detector`` calibrated on held-out ``intact`` trials (no fault labels): the ``cusum_z``
+    rule above, or with ``config.intact_alarm == "robot_window"`` the intact arbiter (:mod:`.intact_arbiter`),
+    its covariances on the intact trials ``fit`` (the detector's; none: out of fold over ``intact``) and its
+    levels on ``intact``."""
     cal = calibration if calibration is not None else IntactCalibration()
     intact = [f for f in intact if f.condition is None or f.condition.is_intact]
     if not intact:
         raise ValueError("the intact-only calibration needs held-out intact trials")
     cfg = dataclasses.replace(config if config is not None else DiagnoserConfig(), detection="cusum_z",
                               cusum_h=None, unknown_below=cal.unknown_below)
+    if cfg.intact_alarm == "robot_window":
+        diag = Diagnoser(detector, dataclasses.replace(cfg, arbiter="evidence")).fit(val=intact)
+        if diag.fit_intact(list(fit), intact):
+            diag.fit_report_.update({"intact_only": True, "calibration_trials": len(intact),
+                                     "false_alarms_per_hour_target": None,
+                                     "h_rule": "the robot's 1 s window distance over its largest intact value"})
+            return diag
+        # no window to fit on (trials shorter than a window, no channel): the per-limb CUSUM below
     diag = Diagnoser(detector, cfg).fit(val=intact)
     rate = intact[0].grid.rate_hz or 60.0
     traces = [cusum_max_trace(diag, f) for f in intact]

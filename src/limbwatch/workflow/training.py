@@ -101,7 +101,7 @@ def fit_pair(detector: Detector, train: Sequence[TrialFeatures], val: Sequence[T
         from limbwatch.diagnose.unlabeled import IntactCalibration, calibrate_intact
 
         diag = calibrate_intact(detector, list(val), calibration=IntactCalibration(false_alarms_per_hour),
-                                config=diagnoser)
+                                config=diagnoser, fit=list(train))
     else:
         diag = Diagnoser(detector, diagnoser).fit(list(train), val=list(val))
     return FittedPair(detector, diag, fit_s, time.perf_counter() - t0, fell)

@@ -9,11 +9,12 @@ from limbwatch.diagnose.sources.joint_signature import JointSignatureSource
 from limbwatch.diagnose.sources.kind import KindSource
 from limbwatch.diagnose.sources.learned import LearnedSource
 from limbwatch.diagnose.sources.loss_signature import LossSignatureSource
+from limbwatch.diagnose.sources.robot_window import RobotWindowSource
 from limbwatch.diagnose.sources.window import WindowSource
 from limbwatch.diagnose.sources.window_class import WindowClassSource
 
 SOURCES = {c.name: c for c in (LearnedSource, WindowSource, WindowClassSource, LossSignatureSource,
-                               JointSignatureSource, CeilingSource, GaitSource, KindSource)}
-WEIGHED = ("learned", "window", "window_class", "loss_signature", "joint_signature", "ceiling")
+                               JointSignatureSource, CeilingSource, GaitSource, KindSource, RobotWindowSource)}
+WEIGHED = ("learned", "window", "window_class", "robot_window", "loss_signature", "joint_signature", "ceiling")
 
 __all__ = ["SOURCES", "WEIGHED", "EvidenceSource", "Run"]
