@@ -164,19 +164,26 @@ def test_intact_only_training_flags_held_out_losses(intact_and_faults, tmp_path,
     assert main(["train", str(train), "--out", str(tmp_path / "default")]) == 0
     meta = json.loads((tmp_path / "default" / "bundle.json").read_text())
     assert meta["model"] == DEFAULT_INTACT_ONLY_MODEL and meta["data"]["intact_only"] is True
-    train_model(train, tmp_path / "iforest", model="iforest", log=lambda m: None)  # the baseline, same way
+    from limbwatch.diagnose.config import DiagnoserConfig
+
+    # the baseline: the per-sample forest with the per-limb CUSUM of z (the unlabeled path before the robot window)
+    train_model(train, tmp_path / "iforest", model="iforest", log=lambda m: None,
+                diagnoser=DiagnoserConfig(intact_alarm="cusum_z"))
     for name in ("default", "iforest"):
         share[name], fa, n_intact, diag = _alarm_outcomes(tmp_path / name, test)
-        assert diag.detection_ == "cusum_z" and diag.fit_report_["intact_only"]
-        assert diag.fit_report_["false_alarms_per_hour_target"] == 1.0
+        assert diag.fit_report_["intact_only"]
         if name == "default":
+            assert diag.fit_report_["arbiter"]["kind"] == "intact"  # the whole robot's window decides
             assert fa <= 1, f"{fa} of {n_intact} unseen intact trials alarmed"
+        else:
+            assert diag.detection_ == "cusum_z" and diag.fit_report_["false_alarms_per_hour_target"] == 1.0
     assert share["default"] >= 0.9
     assert share["default"] > share["iforest"]
 
 
 def test_intact_only_threshold_follows_the_false_alarm_target(intact_and_faults):
     from limbwatch.detect.registry import get_detector_class
+    from limbwatch.diagnose.config import DiagnoserConfig
     from limbwatch.diagnose.unlabeled import IntactCalibration, calibrate_intact, cusum_max_trace
 
     train, test = intact_and_faults
@@ -188,7 +195,8 @@ def test_intact_only_threshold_follows_the_false_alarm_target(intact_and_faults)
     det = cls(cls.quick_config()).fit(feats[:6], feats[6:])
     hs, peaks = [], []
     for target in (10.0, 1.0, 0.1):
-        d = calibrate_intact(det, feats[6:], calibration=IntactCalibration(target))
+        d = calibrate_intact(det, feats[6:], calibration=IntactCalibration(target),
+                             config=DiagnoserConfig(intact_alarm="cusum_z"))  # the target sets its h
         hs.append(d.h_)
         # the rule: never alarms on its own calibration trials
         for f in feats[6:]:

@@ -75,9 +75,11 @@ def test_levels_come_from_intact_windows_the_covariance_did_not_see(fitted, data
     _, diag = fitted
     src = diag.intact_
     intact = data[0]
-    # no calibration window is above its own level (the level is their largest), and one reaches it
+    # the level is margin x the largest calibration distance: no calibration window is above 1 / margin, one on it
     top = np.max([src.ratios(_run(diag, f))[0].max(axis=0) for f in intact[6:]], axis=0)
-    assert np.all(top <= 1.0 + 1e-9) and np.isclose(top[0], 1.0)
+    m = src.config.margin
+    assert m == diag.config.intact_margin > 1.0
+    assert np.all(top <= 1.0 / m + 1e-9) and np.isclose(top[0], 1.0 / m)
     assert diag.fit_report_["arbiter"]["kind"] == "intact"
     assert diag.fit_report_["arbiter"]["level_from"] == "calibration trials"
     # without calibration trials the levels come out of fold and are still positive, finite

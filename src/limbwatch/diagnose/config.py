@@ -155,7 +155,10 @@ class DiagnoserConfig:
     # order the precedence) or "evidence" (every source gives per-limb evidence, :mod:`.arbiter` weighs them out of
     # fold into one calibrated posterior; without fault labels it falls back to "rules")
     arbiter: str = "rules"
-    evidence_sources: tuple[str, ...] = ("learned", "window", "loss_signature", "joint_signature", "ceiling")
+    # robot_window (each limb's 1 s window distance over its own intact maximum) added after the development pools
+    # (seeds 20-22, half the hour calibrating): Minitaur 8/19 -> 12/19 right, Aliengo and B2 unchanged
+    evidence_sources: tuple[str, ...] = ("learned", "window", "robot_window", "loss_signature", "joint_signature",
+                                         "ceiling")
     arbiter_l2: float = 1.0
     arbiter_folds: int = 4
     arbiter_loto_max_trials: int = 30  # up to this many calibration trials: leave one trial out, not the folds

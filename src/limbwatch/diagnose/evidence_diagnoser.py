@@ -183,6 +183,7 @@ class EvidenceDiagnoser(Diagnoser):
         self.fit_report_ = dict(self.fit_report_)
         self.fit_report_["arbiter"] = {"kind": "intact", "source": "robot_window", **src.report_,
                                        "fit_trials": len(fr), "confirm_windows": self.config.intact_confirm_windows,
+                                       "margin": src.config.margin,
                                        "separation": self.config.intact_separation,
                                        "name_within_s": self.config.intact_name_within_s}
         self.reset()

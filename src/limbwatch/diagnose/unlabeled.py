@@ -36,6 +36,7 @@ import numpy as np
 
 from limbwatch.detect.base import Detector
 from limbwatch.detect.features import STATE_INDEX, TrialFeatures
+from limbwatch.diagnose.config import rate_or_default
 from limbwatch.diagnose.diagnoser import Diagnoser, DiagnoserConfig
 from limbwatch.limbs import Condition
 
@@ -110,7 +111,9 @@ def calibrate_intact(detector: Detector, intact: Sequence[TrialFeatures], *,
     if cfg.intact_alarm == "robot_window":
         diag = Diagnoser(detector, dataclasses.replace(cfg, arbiter="evidence")).fit(val=intact)
         if diag.fit_intact(list(fit), intact):
+            hours = sum(float(diag.gate_of(f).sum()) / rate_or_default(f.grid.rate_hz) for f in intact) / 3600.0
             diag.fit_report_.update({"intact_only": True, "calibration_trials": len(intact),
+                                     "calibration_intact_motion_hours": hours,
                                      "false_alarms_per_hour_target": None,
                                      "h_rule": "the robot's 1 s window distance over its largest intact value"})
             return diag

@@ -198,14 +198,24 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
     if pair.fell:
         log(f"train: {len(pair.fell)} intact trial(s) left out: the robot fell in them (upright 0): "
             f"{', '.join(pair.fell[:5])}{' ...' if len(pair.fell) > 5 else ''}")
-    if r.get("intact_only"):
+    arb = r.get("arbiter")
+    if r.get("intact_only") and arb is not None and arb.get("kind") == "intact":
+        lv = arb["levels"]
+        log(f"train: intact-only: the whole robot's 1 s window distance, covariances on {arb['fit_windows']} intact "
+            f"windows of {arb['fit_trials']} trials, levels (x {arb['margin']:g}) from {arb['level_from']} "
+            f"({r['calibration_trials']} trials, {60 * r['calibration_intact_motion_hours']:.1f} min of motion): "
+            f"robot {lv[0]:.1f}, limbs {', '.join(f'{v:.1f}' for v in lv[1:])}; a limb is named at "
+            f"{arb['separation']:g} x the runner-up's ratio, else unknown. The false alarm target "
+            f"({false_alarms_per_hour:g}/h) does not set this level (it is the largest intact distance; the "
+            f"target sets the per-limb CUSUM's, intact_alarm=cusum_z); "
+            f"calibrated in {pair.calibrate_s:.1f} s")
+    elif r.get("intact_only"):
         log(f"train: intact-only: alarm h {r['h']:.1f} for {false_alarms_per_hour:g} false alarm(s) per hour, "
             f"from {r['calibration_trials']} held-out intact trials ({60 * r['calibration_intact_motion_hours']:.1f} "
             f"min of motion, {r['n_blocks']} blocks; largest intact statistic {r['intact_peak']:.1f}); "
             f"calibrated in {pair.calibrate_s:.1f} s")
     else:
         log(f"train: calibrated the Diagnoser in {pair.calibrate_s:.1f} s")
-    arb = r.get("arbiter")
     if arb is not None and arb.get("kind") == "evidence":
         ws = sorted(arb["weights"].items(), key=lambda kv: -kv[1]["norm"])
         carry = [f"{n} {w['norm']:.2f}" for n, w in ws if w["norm"] >= 0.05]
@@ -224,7 +234,7 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
                 log(f"train: warning: at the alarm level your intact trials need, no calibration fault is detected: "
                     f"{best['h_set_by']} looks as unusual as a fault (a fall, or motion unlike the faulty trials'); "
                     f"check it, or add faulty trials of that motion")
-    elif arb is not None:
+    elif arb is not None and arb.get("kind") != "intact":
         log(f"train: evidence arbiter off: {arb.get('why')} (the rules' arbiter runs)")
 
 

@@ -43,8 +43,8 @@ class RobotWindowConfig:
     min_gated_share: float = 0.9  # a window counts when this share of its ticks is in the motion gate
     margin: float = 1.0  # level = margin x the largest distance over intact windows the fit did not see
     folds: int = 4  # fit() without calibration trials: the level out of this many folds of trials
-    max_windows: int = 50_000  # the covariance's windows at most (a deterministic stride)
-    min_windows: int = 20
+    max_fit_samples: int = 50_000  # the covariance's windows at most (a deterministic stride)
+    min_fit_samples: int = 20
     clip_nats: float = 8.0
 
     def __post_init__(self) -> None:
@@ -201,7 +201,7 @@ class RobotWindowSource(EvidenceSource):
         return out
 
     def _fit_cov(self, X: np.ndarray, C: int):
-        X = X[np.linspace(0, len(X) - 1, min(len(X), self.config.max_windows)).astype(int)]
+        X = X[np.linspace(0, len(X) - 1, min(len(X), self.config.max_fit_samples)).astype(int)]
         m0, w0 = _whiten(X)
         ml, wl = [], []
         for j in range(4):
@@ -233,7 +233,7 @@ class RobotWindowSource(EvidenceSource):
         C = len(names)
         xs = self._intact_windows(runs, [np.asarray([r.channels.index(n) for n in names]) for r in runs])
         X = np.concatenate(xs) if xs else np.zeros((0, 8 * C))
-        if len(X) < cfg.min_windows:
+        if len(X) < cfg.min_fit_samples:
             return self
         # a limb with no record in any intact window (a three-legged layout) is not judged
         active = np.asarray([bool(np.any(X[:, j * 2 * C:(j + 1) * 2 * C] != 0.0)) for j in range(4)])
@@ -252,7 +252,7 @@ class RobotWindowSource(EvidenceSource):
                 tr = [x for x, f in zip(xs, fold, strict=True) if f != q]
                 te = [x for x, f in zip(xs, fold, strict=True) if f == q and len(x)]
                 Xt = np.concatenate(tr) if tr else np.zeros((0, 8 * C))
-                if len(Xt) < cfg.min_windows or not te:
+                if len(Xt) < cfg.min_fit_samples or not te:
                     continue
                 peak = np.maximum(peak, self._distances(np.concatenate(te), self._fit_cov(Xt, C), C).max(axis=0))
             n_level = len(xs)
