@@ -96,7 +96,12 @@ VARIANTS = {
     "auto": ("rules, auto", "today's Diagnoser, the detector of each mode chosen out of fold on the other robots "
                             "(`--choice auto`)"),
     "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`) with today's "
-                                       "default detectors (`--choice defaults`)"),
+                                       "default detectors (`--choice defaults`) and default sources (the robot "
+                                       "window's among them since f5f1450)"),
+    "window": ("robot window, defaults", "the unlabeled path's default since f5ea56a (`intact_alarm=robot_window`): "
+                                         "the whole robot's 1 s window distance, the limb at twice the runner-up's"),
+    "window-hour": ("robot window, half hour calibrating", "the robot window, half of the held-out robot's intact "
+                                                           "hour in its unlabeled fit, the other half judged"),
     "rules-hour": ("rules, half hour calibrating", "today's Diagnoser and default detectors, half of the held-out "
                                                   "robot's intact hour (by trial) in its labelled and unlabeled "
                                                   "fits, the other half judged (`--hours-to-calibration 0.5`)"),
@@ -153,8 +158,10 @@ def _fah(x: dict | None) -> str:
 
 
 def _not_run(variant: str, mode: str) -> str:
-    if variant in ("evidence", "centre", "evidence-hour") and mode == "unlabeled":  # no fault labels: the rules' arbiter
-        return "not run: the rules' rows (no fault labels to weigh sources on: the rules' arbiter runs)"
+    if variant in ("evidence", "centre", "evidence-hour") and mode == "unlabeled":  # no fault labels to weigh
+        return "not run: no fault labels to weigh sources on (the unlabeled path: the robot window's rows)"
+    if variant.startswith("window") and mode != "unlabeled":
+        return "not run: the unlabeled path only"
     if variant.endswith("-hour") and mode == "zero-shot":  # zero-shot gets no data of the held-out robot
         return "not run: zero-shot gets no hour (its rows are the variant's without it)"
     return "not run"

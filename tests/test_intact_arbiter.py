@@ -203,3 +203,45 @@ def test_without_windows_to_fit_on_the_per_limb_cusum_is_kept(fitted, data):
         short.append(TrialFeatures(f.name, g2, f.motion[cut], f.damaged[cut], f.condition))
     d = calibrate_intact(det, short, config=CFG)
     assert getattr(d, "intact_", None) is None and d.detection_ == "cusum_z"
+
+
+# ---------------------------------------------------------------- labelled: the window's alarm beside the test
+def test_the_window_alarm_beside_the_arbiters_test_only_adds_alarms_and_round_trips(tmp_path_factory):
+    import json
+
+    import helpers
+
+    from limbwatch.diagnose.diagnoser import Diagnoser
+    from limbwatch.workflow.defaults import DEFAULT_MODEL
+    from limbwatch.workflow.training import detector_for
+
+    tr, va, te = helpers.synthetic_split(tmp_path_factory.mktemp("window_alarm") / "data", seed=3, duration_s=12.0,
+                                         trials_per_condition={Condition.N: 6, Condition.LF: 3, Condition.RF: 3,
+                                                               Condition.LB: 3, Condition.RB: 3},
+                                         midrun_per_fault=1)[1]
+    det = detector_for(DEFAULT_MODEL, quick=True).fit(tr, va)
+    # the arbiter's test off (h at least 3000 nat-s: 300 s of the largest llr): what rings is the window's alarm
+    base = DiagnoserConfig(arbiter="evidence", classifier="linear", arbiter_h_min_nat_s=3000.0)
+    plain = Diagnoser(det, base).fit(tr, val=va)
+    both = Diagnoser(det, dataclasses.replace(base, arbiter_window_alarm=True)).fit(tr, val=va)
+    assert plain.window_alarm_ is None and both.window_alarm_ is not None
+    assert "window_alarm" in both.fit_report_["arbiter"]
+    back = Diagnoser.from_dict(det, json.loads(json.dumps(both.to_dict())))
+    assert back.window_alarm_ is not None
+    earlier = lost = 0
+    for f in te:
+        a, b = plain.diagnose_trial(f), both.diagnose_trial(f)
+        fa, fb = a.trace.first_alarm(), b.trace.first_alarm()
+        # the arbiter's own test is untouched: an alarm it raises is there, no later, with the window's beside it
+        assert fa is None or (fb is not None and fb <= fa), (f.name, fa, fb)
+        earlier += fb is not None and (fa is None or fb < fa)
+        if f.condition.is_intact:
+            assert b.verdict is Verdict.N, f.name
+        else:
+            lost += 1
+            assert b.verdict.limb is None or b.verdict.limb is f.condition.limb, (f.name, b.verdict)
+        np.testing.assert_array_equal(back.diagnose_trial(f).trace.verdict, b.trace.verdict)
+        back.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
+        out = [back.update_one(t) for t in f.grid.ticks()]
+        np.testing.assert_allclose([o.confidence for o in out], b.trace.confidence, atol=1e-9)
+    assert earlier >= lost - 1 >= 1, (earlier, lost)  # the window rang where the arbiter's test could not

@@ -47,7 +47,7 @@ _TOLD_CONFIDENCE = GaitSource().config.told_confidence
 class _ArbiterState:
     """One stream's state of the evidence arbiter (sources' states, levels, statistic, alarm, lock)."""
 
-    __slots__ = ("states", "levels", "dec", "k", "dt", "gait", "stump", "p", "seen", "alpha")
+    __slots__ = ("states", "levels", "dec", "k", "dt", "gait", "stump", "p", "seen", "alpha", "wa")
 
     def __init__(self, sources, channels, rate_hz, weighed=None):
         # a source the arbiter gives no weight at all (every role 0) cannot move the posterior: it is not run
@@ -61,11 +61,14 @@ class _ArbiterState:
         self.stump = None
         self.p = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
         self.seen = False
+        self.wa = None  # the robot window's alarm beside the arbiter's test (``arbiter_window_alarm``)
 
     def rearm(self) -> None:
         """After an alarm in batch with re-arming: the sequential test, the alarm and the lock start again (the
         sources' states and the posterior go on, as the rules keep their windows)."""
         self.dec[:] = decision_state()
+        if self.wa is not None:
+            self.wa.rearm()
 
 
 @njit(cache=True, nogil=True)
@@ -147,6 +150,8 @@ class EvidenceDiagnoser(Diagnoser):
     sources_: list = []
     #: the robot window of the intact arbiter (:meth:`fit_intact`; None: not fitted so)
     intact_: RobotWindowSource | None = None
+    #: labelled: the robot window whose alarm stands beside the arbiter's test (``arbiter_window_alarm``)
+    window_alarm_: RobotWindowSource | None = None
 
     def _intact_config(self) -> IntactArbiterConfig:
         c = self.config
@@ -199,7 +204,7 @@ class EvidenceDiagnoser(Diagnoser):
     # ------------------------------------------------------------------ fit
     def _after_fit(self, runs) -> None:
         """Out-of-fold source levels on the calibration runs, then the arbiter's weights, temperature and ``h``."""
-        self.arbiter_, self.sources_ = None, []
+        self.arbiter_, self.sources_, self.window_alarm_ = None, [], None
         cfg = self.config
         if self.detection_ != "learned":  # no fault labels (or too few): the rules' arbiter runs
             self.fit_report_["arbiter"] = {"kind": "rules", "why": "no fault labels to weigh the sources on"}
@@ -231,6 +236,10 @@ class EvidenceDiagnoser(Diagnoser):
                                                          h_levels=h_levels)
         self.sources_ = [SOURCES[n]().fit(rs) for n in names]
         self.arbiter_ = arb
+        if cfg.arbiter_window_alarm:
+            wa = RobotWindowSource(RobotWindowConfig(min_gated_share=cfg.intact_min_gated_share,
+                                                     margin=cfg.intact_margin)).fit(rs)
+            self.window_alarm_ = wa if wa.fitted else None
         # the rules' own tests are sources now: their states are not kept beside the arbiter's
         self.signature_ = self.joint_signature_ = self.ceiling_ = None
         for g in arb.k_grid_:  # the calibration trial whose intact motion sets h (by name: the user can look)
@@ -240,6 +249,8 @@ class EvidenceDiagnoser(Diagnoser):
                                        "temperature": arb.temperature_, "h_nat_s": arb.h_, "k_nats": arb.k_,
                                        "k_grid": arb.k_grid_,
                                        "fitted": {n: s.fitted for n, s in zip(names, self.sources_, strict=True)}}
+        if self.window_alarm_ is not None:
+            self.fit_report_["arbiter"]["window_alarm"] = self.window_alarm_.report_
         self.reset()
 
     def carrying_weight(self, at_least: float = 0.05) -> list[str]:
@@ -263,6 +274,9 @@ class EvidenceDiagnoser(Diagnoser):
         weighed = [bool(np.any(th[4 * i:4 * i + 4] != 0.0)) if 4 * i + 4 < len(th) else True
                    for i in range(len(self.sources_))]
         self._state.arb = _ArbiterState(self.sources_, channels, rate, weighed)
+        if self.window_alarm_ is not None:
+            self._state.arb.wa = IntactState(self.window_alarm_.start(channels, rate))
+            self._icfg = self._intact_config()
         self._state.arb.alpha = np.ascontiguousarray(np.asarray(self._alpha, dtype=np.float64).reshape(-1))
 
     def _stream_scorer(self):
@@ -352,10 +366,14 @@ class EvidenceDiagnoser(Diagnoser):
         arbiter_tick(levels, M, bias, active, temp, p, dec, g, a.dt, arb.k_, c.llr_clip_nats, arb.h_,
                      c.name_above, c.confirm_s, c.release_s)
         st.post = p[1:]
+        wa = a.wa
+        if wa is not None and wa.src is not None:  # the robot window's alarm, beside the test
+            self.window_alarm_.step(wa.src, values, present, codes, g, None)
+            intact_tick(wa, wa.src.judged, wa.src.ratio, self._icfg)
         if a.stump is not None:  # hard evidence first
             st.alarmed = True
             return Verdict.of(a.stump), _TOLD_CONFIDENCE
-        st.alarmed = alarmed = dec[ST_ALARMED] > 0.0
+        st.alarmed = alarmed = dec[ST_ALARMED] > 0.0 or (wa is not None and wa.alarmed)
         locked = int(dec[ST_LOCKED])
         if locked >= 0:
             return _LIMB_VERDICT[locked], float(p[1 + locked])
@@ -365,6 +383,8 @@ class EvidenceDiagnoser(Diagnoser):
             j = named_limb(p, c.name_above)
             if j >= 0:
                 return _LIMB_VERDICT[j], float(p[1 + j])
+            if dec[ST_ALARMED] <= 0.0 and wa.named >= 0:  # the window's alarm alone, and it tells the limb
+                return _LIMB_VERDICT[wa.named], float(p[1 + wa.named])
             return Verdict.UNKNOWN, float(1.0 - p[0])
         if not a.seen:
             return Verdict.N, 0.5
@@ -398,13 +418,14 @@ class EvidenceDiagnoser(Diagnoser):
     def to_dict(self) -> dict:
         d = super().to_dict()
         d["state"]["evidence_arbiter"] = None if self.arbiter_ is None else {
-            "sources": [s.to_json() for s in self.sources_], "arbiter": self.arbiter_.to_json()}
+            "sources": [s.to_json() for s in self.sources_], "arbiter": self.arbiter_.to_json(),
+            "window_alarm": None if self.window_alarm_ is None else self.window_alarm_.to_json()}
         d["state"]["intact_arbiter"] = None if self.intact_ is None else {"source": self.intact_.to_json()}
         return d
 
     def _load_extra(self, st, where) -> None:
         ea = st.get("evidence_arbiter")
-        self.arbiter_, self.sources_, self.intact_ = None, [], None
+        self.arbiter_, self.sources_, self.intact_, self.window_alarm_ = None, [], None, None
         ia = st.get("intact_arbiter")
         if ia is not None:
             try:
@@ -420,6 +441,8 @@ class EvidenceDiagnoser(Diagnoser):
         try:
             self.sources_ = [SOURCES[s["name"]].from_json(s) for s in ea["sources"]]
             self.arbiter_ = StackedArbiter.from_json(ea["arbiter"])
+            wa = ea.get("window_alarm")
+            self.window_alarm_ = None if wa is None else RobotWindowSource.from_json(wa)
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: the evidence arbiter's state is malformed ({exc!r})") from None
         if list(self.arbiter_.names_) != [s.name for s in self.sources_]:

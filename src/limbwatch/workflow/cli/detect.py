@@ -59,9 +59,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, default=None, metavar="E", help="training epochs (model default if unset)")
     p.add_argument("--intact-only", action="store_true",
                    help="use no fault label: fit on intact trials, calibrate the alarm on held-out intact trials "
-                        "to --false-alarms-per-hour (automatic when DATA's trials are all intact)")
+                        "(automatic when DATA's trials are all intact)")
+    p.add_argument("--intact-alarm", choices=("robot_window", "cusum_z"), default=None,
+                   help="intact-only: the alarm (default: DiagnoserConfig's, robot_window): robot_window (the whole "
+                        "robot's 1 s window distance over its largest intact value; the limb at twice the "
+                        "runner-up's, else unknown) or cusum_z (a per-limb CUSUM, h set by --false-alarms-per-hour)")
     p.add_argument("--false-alarms-per-hour", type=float, default=1.0, metavar="R",
-                   help="intact-only: the alarm's false-alarm target per hour of intact motion (default 1)")
+                   help="intact-only with --intact-alarm cusum_z: the false-alarm target per hour of intact motion "
+                        "(default 1)")
     p.add_argument("--arbiter", choices=("rules", "evidence"), default=None,
                    help="the Diagnoser's arbiter (default: DiagnoserConfig's): rules (the rules in order) or "
                         "evidence (every source weighed out of fold into one calibrated posterior; "
@@ -147,10 +152,11 @@ def _run_train(args: argparse.Namespace) -> int:
         model, intact_only = auto_model(args.data, seed=args.seed, intact_only=intact_only,
                                         false_alarms_per_hour=args.false_alarms_per_hour)
     diagnoser = None
-    if getattr(args, "arbiter", None) is not None:
+    choices = {k: v for k in ("arbiter", "intact_alarm") if (v := getattr(args, k, None)) is not None}
+    if choices:
         from limbwatch.diagnose.config import DiagnoserConfig
 
-        diagnoser = DiagnoserConfig(arbiter=args.arbiter)
+        diagnoser = DiagnoserConfig(**choices)
     bundle = train_model(args.data, args.out, model=model, seed=args.seed, epochs=args.epochs,
                          intact_only=intact_only, false_alarms_per_hour=args.false_alarms_per_hour,
                          diagnoser=diagnoser)
