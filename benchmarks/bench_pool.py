@@ -100,13 +100,13 @@ VARIANTS = {
                                        "window's among them since f5f1450)"),
     "window": ("robot window, defaults", "the unlabeled path's default since f5ea56a (`intact_alarm=robot_window`): "
                                          "the whole robot's 1 s window distance, the limb at twice the runner-up's"),
-    "window-hour": ("robot window, half hour calibrating", "the robot window, half of the held-out robot's intact "
-                                                           "hour in its unlabeled fit, the other half judged"),
     "rules-hour": ("rules, half hour calibrating", "today's Diagnoser and default detectors, half of the held-out "
                                                   "robot's intact hour (by trial) in its labelled and unlabeled "
                                                   "fits, the other half judged (`--hours-to-calibration 0.5`)"),
     "evidence-hour": ("evidence, half hour calibrating", "the evidence arbiter, half of the held-out robot's intact "
                                                          "hour in its labelled fit, the other half judged"),
+    "window-hour": ("robot window, half hour calibrating", "the robot window, half of the held-out robot's intact "
+                                                           "hour in its unlabeled fit, the other half judged"),
     "centre": ("evidence, centred", "the evidence arbiter weighing each source's levels less their mean over the "
                                     "limbs (`--diagnoser-option arbiter=evidence --diagnoser-option "
                                     "arbiter_centre=true`), tried on development pools (seeds 20-22) first"),
@@ -157,11 +157,12 @@ def _fah(x: dict | None) -> str:
     return f"{x['false_alarms_per_hour']:.1f} ({x['false_alarms']} in {x['intact_motion_hours']:.2f} h{fell})"
 
 
-def _not_run(variant: str, mode: str) -> str:
-    if variant in ("evidence", "centre", "evidence-hour") and mode == "unlabeled":  # no fault labels to weigh
-        return "not run: no fault labels to weigh sources on (the unlabeled path: the robot window's rows)"
-    if variant.startswith("window") and mode != "unlabeled":
-        return "not run: the unlabeled path only"
+def _not_run(variant: str, mode: str) -> str | None:
+    """Why a variant has no row for a mode; None where it has none by design (the row is left out)."""
+    if variant in ("evidence", "centre", "evidence-hour") and mode == "unlabeled":  # no labels: the window's rows
+        return None
+    if variant.startswith("window") and mode != "unlabeled":  # the unlabeled path only
+        return None
     if variant.endswith("-hour") and mode == "zero-shot":  # zero-shot gets no data of the held-out robot
         return "not run: zero-shot gets no hour (its rows are the variant's without it)"
     return "not run"
@@ -217,7 +218,9 @@ def compact_rows(runs: list[dict]) -> tuple[list[str], list[list[str]]]:
                 lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
                 targets = [] if r is None else [(lab, r["model"], r)]
             if r is None:
-                out.append([g, robot, mode, lab, _not_run(run["variant"], mode)] + [""] * (len(header) - 5))
+                why = _not_run(run["variant"], mode)
+                if why is not None:
+                    out.append([g, robot, mode, lab, why] + [""] * (len(header) - 5))
                 continue
             for label, model, x in targets:
                 if "error" in x or "error" in r:
@@ -305,7 +308,9 @@ def summary_rows(runs: list[dict]) -> list[list[str]]:
             lab = VARIANTS.get(run["variant"], (run["variant"],))[0]
             rows = [r for r in run["res"]["rows"] if r["holdout"] == g and r["protocol"] == mode and "error" not in r]
             if not rows:
-                out.append([g, mode, lab, _not_run(run["variant"], mode), "", "", "", ""])
+                why = _not_run(run["variant"], mode)
+                if why is not None:
+                    out.append([g, mode, lab, why, "", "", "", ""])
                 continue
             n = sum(r["n_trials"] for r in rows)
             cw = sum(b["confident_wrong"] for r in rows for b in band_measures(r["trials"]).values())
@@ -431,8 +436,9 @@ def _notes(sec: Section, res: dict, pool: Path, wall: float | None = None) -> No
         + ".")
     sec.notes.append(
         "No setting reads the held-out robot R: `--choice defaults` runs no choice (today's defaults, iforest "
-        "labelled and zero-shot, winstats unlabeled, fixed before this pool existed, on the Minitaur); `--choice "
-        "auto` ranks the candidates out of fold within each other robot; the Diagnoser's h and the unlabeled alarm "
+        "labelled and zero-shot, winstats unlabeled, fixed before this pool existed, on the Minitaur; the robot "
+        "window variants' verdicts read no detector, their settings chosen on development pools, seeds 20-22); "
+        "`--choice auto` ranks the candidates out of fold within each other robot; the Diagnoser's h and the unlabeled alarm "
         "level are calibrated by their rules on the fitting trials of each mode. Modes on R: labelled (fitted on "
         "half of each condition x kind of R, tested on the rest), unlabeled (half of R's intact trials), zero-shot "
         "(the other robots of R's channel layout only; n/a when none has it). Reference row on the same splits: "

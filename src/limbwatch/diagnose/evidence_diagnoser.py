@@ -202,7 +202,7 @@ class EvidenceDiagnoser(Diagnoser):
                              centre=c.arbiter_centre)
 
     # ------------------------------------------------------------------ fit
-    def _after_fit(self, runs) -> None:
+    def _after_fit(self, runs, n_val: int | None = None) -> None:
         """Out-of-fold source levels on the calibration runs, then the arbiter's weights, temperature and ``h``."""
         self.arbiter_, self.sources_, self.window_alarm_ = None, [], None
         cfg = self.config
@@ -237,8 +237,17 @@ class EvidenceDiagnoser(Diagnoser):
         self.sources_ = [SOURCES[n]().fit(rs) for n in names]
         self.arbiter_ = arb
         if cfg.arbiter_window_alarm:
+            # intact trials only, as the unlabeled path: covariances on the detector's (the trials after the first
+            # n_val), levels on the validation trials' (out of fold over all when there is no such split). Folds of
+            # every calibration trial set the robot's level at 30 000 on the development B2: a fold held the only
+            # trials of one controller, so its windows were further from the others than any fault
             wa = RobotWindowSource(RobotWindowConfig(min_gated_share=cfg.intact_min_gated_share,
-                                                     margin=cfg.intact_margin)).fit(rs)
+                                                     margin=cfg.intact_margin))
+            ok = [c == 0 for c in classes]
+            nv = len(rs) if n_val is None else n_val
+            va_i = [r for r, o in zip(rs[:nv], ok[:nv], strict=True) if o]
+            tr_i = [r for r, o in zip(rs[nv:], ok[nv:], strict=True) if o]
+            wa.fit_split(tr_i, va_i) if tr_i and va_i else wa.fit(tr_i + va_i)
             self.window_alarm_ = wa if wa.fitted else None
         # the rules' own tests are sources now: their states are not kept beside the arbiter's
         self.signature_ = self.joint_signature_ = self.ceiling_ = None

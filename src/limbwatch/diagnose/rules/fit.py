@@ -80,16 +80,16 @@ class FitMixin:
         ceil = self._fit_ceiling(runs, norm.active_) if cfg.ceiling else None
         report["ceiling"] = ceil.report() if ceil is not None else None
         self._fitted(norm, clf, test, report, kind, sig, jsig, ceil, rate_hz=self._fit_rate(runs))
-        self._after_fit(runs)
+        self._after_fit(runs, n_val=len(val))
         return self
 
     def _fit_rate(self, runs) -> float:
         """The calibration data's rate (the median of its trials'): ``h`` and the rules' levels are in its ticks."""
         return float(np.median([_rate(f) for f, _, _ in runs]))
 
-    def _after_fit(self, runs) -> None:
+    def _after_fit(self, runs, n_val: int | None = None) -> None:
         """A subclass's own calibration on the scored calibration runs ``(features, scores, gate)`` (the evidence
-        arbiter's); nothing here."""
+        arbiter's), the first ``n_val`` of them the validation trials, the rest the detector's; nothing here."""
 
 
 
