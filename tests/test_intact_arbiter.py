@@ -221,7 +221,8 @@ def test_the_window_alarm_beside_the_arbiters_test_only_adds_alarms_and_round_tr
                                          midrun_per_fault=1)[1]
     det = detector_for(DEFAULT_MODEL, quick=True).fit(tr, va)
     # the arbiter's test off (h at least 3000 nat-s: 300 s of the largest llr): what rings is the window's alarm
-    base = DiagnoserConfig(arbiter="evidence", classifier="linear", arbiter_h_min_nat_s=3000.0)
+    base = DiagnoserConfig(arbiter="evidence", classifier="linear", arbiter_h_min_nat_s=3000.0,
+                           arbiter_window_alarm=False)
     plain = Diagnoser(det, base).fit(tr, val=va)
     both = Diagnoser(det, dataclasses.replace(base, arbiter_window_alarm=True)).fit(tr, val=va)
     assert plain.window_alarm_ is None and both.window_alarm_ is not None

@@ -169,8 +169,10 @@ class DiagnoserConfig:
     arbiter_h_min_nat_s: float = 0.5
     arbiter_centre: bool = False  # the arbiter weighs each source's levels less their mean over the limbs
     # labelled: the robot window's alarm (below, fitted on the calibration trials' intact windows) stands beside the
-    # arbiter's test: an alarm when either rings; the limb from the posterior, else the window's own rule, else unknown
-    arbiter_window_alarm: bool = False
+    # arbiter's test: an alarm when either rings; the limb from the posterior, else the window's own rule, else unknown.
+    # On by the development pools (seeds 20-22, half the hour calibrating): B2 11/22 -> 18/22 right (lost legs 1/6 ->
+    # 6/6 named), Minitaur 12 -> 13, Aliengo 19 = 19; the B2's upright intact half hour 0 -> 14 false alarms
+    arbiter_window_alarm: bool = True
     # Without fault labels (:func:`~.unlabeled.calibrate_intact`): "cusum_z" (a per-limb CUSUM of z, h by a false-alarm
     # target, the limb by the slow evidence's softmax) or "robot_window" (:mod:`.intact_arbiter`: the whole robot's
     # 1 s window distance over its largest intact value, the limb by each limb's distance over its own)
