@@ -132,6 +132,15 @@ def _fit(train_path: Path):
         t0 = time.perf_counter()
         out[arb] = Diagnoser(det, DiagnoserConfig(arbiter=arb)).fit(tr, val=va)
         out[arb + "_fit_s"] = time.perf_counter() - t0
+    # the unlabeled default (``train --intact-only``): its detector on the intact trials, the robot window's alarm
+    from limbwatch.diagnose.unlabeled import calibrate_intact
+    from limbwatch.workflow.defaults import DEFAULT_INTACT_ONLY_MODEL
+
+    itr = [f for f in tr if f.condition.is_intact]
+    iva = [f for f in va if f.condition.is_intact]
+    if itr and iva:
+        idet = detector_for(DEFAULT_INTACT_ONLY_MODEL, seed=0).fit(itr, iva)
+        out["intact-only"] = calibrate_intact(idet, iva, fit=itr)
     return det, out
 
 
@@ -219,7 +228,9 @@ def _latency_rows(fitted, small: bool) -> Section:
         ticks = list(f.grid.ticks())
         if small:
             ticks = ticks[:2000]
-        for arb in ARBITERS:
+        for arb in (*ARBITERS, "intact-only"):
+            if arb not in diags:
+                continue
             d = diags[arb]
             d.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
             wall, cpu = [], []
@@ -234,7 +245,9 @@ def _latency_rows(fitted, small: bool) -> Section:
             rate = f.grid.rate_hz
             sec.add(f"update_one p99, {label} {rate:.0f} Hz stream, {arb}", float(np.percentile(w, 99)), "us",
                     note=f"p50 {np.percentile(w, 50):.1f} us, CPU p99 {np.percentile(c, 99):.1f} us; "
-                         f"{len(ticks)} ticks of {f.name}, the default model; goal <= 100 us")
+                         f"{len(ticks)} ticks of {f.name}, "
+                         + ("the unlabeled default (winstats, the robot window's alarm)" if arb == "intact-only"
+                            else "the default model") + "; goal <= 100 us")
     return sec
 
 
