@@ -141,6 +141,8 @@ def _fit(train_path: Path):
     if itr and iva:
         idet = detector_for(DEFAULT_INTACT_ONLY_MODEL, seed=0).fit(itr, iva)
         out["intact-only"] = calibrate_intact(idet, iva, fit=itr)
+        # the unlabeled default before f5ea56a (the same detector, the per-limb CUSUM of z): the before of the tick
+        out["intact-only, cusum_z"] = calibrate_intact(idet, iva, config=DiagnoserConfig(intact_alarm="cusum_z"))
     return det, out
 
 
@@ -228,7 +230,7 @@ def _latency_rows(fitted, small: bool) -> Section:
         ticks = list(f.grid.ticks())
         if small:
             ticks = ticks[:2000]
-        for arb in (*ARBITERS, "intact-only"):
+        for arb in (*ARBITERS, "intact-only", "intact-only, cusum_z"):
             if arb not in diags:
                 continue
             d = diags[arb]
@@ -247,7 +249,8 @@ def _latency_rows(fitted, small: bool) -> Section:
                     note=f"p50 {np.percentile(w, 50):.1f} us, CPU p99 {np.percentile(c, 99):.1f} us; "
                          f"{len(ticks)} ticks of {f.name}, "
                          + ("the unlabeled default (winstats, the robot window's alarm)" if arb == "intact-only"
-                            else "the default model") + "; goal <= 100 us")
+                            else "the unlabeled default before f5ea56a (winstats, the per-limb CUSUM of z)"
+                            if arb.startswith("intact-only") else "the default model") + "; goal <= 100 us")
     return sec
 
 

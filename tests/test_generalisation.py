@@ -222,7 +222,10 @@ def test_train_cli_intact_only_flag_ignores_fault_trials(intact_and_faults, tmp_
     parts = data["parts"]
     assert data["intact_only"] is True and data["false_alarms_per_hour_target"] == 2.0
     assert all(p["condition"] == "N" for part in ("train", "val") for p in parts[part])
-    assert "false alarm" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "false alarm" in err
+    # a few intact trials: the whole robot's covariance rests on too few windows, and train says so
+    assert "warning: the whole robot's covariance rests on" in err and "an hour" in err
     assert main(["train", str(test), "--out", str(out), "--false-alarms-per-hour", "0"]) == 2
 
 

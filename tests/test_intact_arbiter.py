@@ -224,7 +224,11 @@ def test_the_window_alarm_beside_the_arbiters_test_only_adds_alarms_and_round_tr
     base = DiagnoserConfig(arbiter="evidence", classifier="linear", arbiter_h_min_nat_s=3000.0,
                            arbiter_window_alarm=False)
     plain = Diagnoser(det, base).fit(tr, val=va)
-    both = Diagnoser(det, dataclasses.replace(base, arbiter_window_alarm=True)).fit(tr, val=va)
+    # these few trials give the window's covariance fewer intact windows than the guard asks for: off, and said
+    guarded = Diagnoser(det, dataclasses.replace(base, arbiter_window_alarm=True)).fit(tr, val=va)
+    assert guarded.window_alarm_ is None and "per feature" in guarded.fit_report_["arbiter"]["window_alarm"]["off"]
+    both = Diagnoser(det, dataclasses.replace(base, arbiter_window_alarm=True,
+                                              arbiter_window_min_per_feature=0.0)).fit(tr, val=va)
     assert plain.window_alarm_ is None and both.window_alarm_ is not None
     assert "window_alarm" in both.fit_report_["arbiter"]
     back = Diagnoser.from_dict(det, json.loads(json.dumps(both.to_dict())))

@@ -205,6 +205,7 @@ class EvidenceDiagnoser(Diagnoser):
     def _after_fit(self, runs, n_val: int | None = None) -> None:
         """Out-of-fold source levels on the calibration runs, then the arbiter's weights, temperature and ``h``."""
         self.arbiter_, self.sources_, self.window_alarm_ = None, [], None
+        self._window_alarm_off = None
         cfg = self.config
         if self.detection_ != "learned":  # no fault labels (or too few): the rules' arbiter runs
             self.fit_report_["arbiter"] = {"kind": "rules", "why": "no fault labels to weigh the sources on"}
@@ -249,6 +250,10 @@ class EvidenceDiagnoser(Diagnoser):
             tr_i = [r for r, o in zip(rs[nv:], ok[nv:], strict=True) if o]
             wa.fit_split(tr_i, va_i) if tr_i and va_i else wa.fit(tr_i + va_i)
             self.window_alarm_ = wa if wa.fitted else None
+            if wa.fitted and wa.report_["fit_windows"] < cfg.arbiter_window_min_per_feature * 8 * len(wa.channels_):
+                self.window_alarm_ = None
+                self._window_alarm_off = (f"{wa.report_['fit_windows']} intact windows for {8 * len(wa.channels_)} "
+                                          f"features (< {cfg.arbiter_window_min_per_feature:g} per feature)")
         # the rules' own tests are sources now: their states are not kept beside the arbiter's
         self.signature_ = self.joint_signature_ = self.ceiling_ = None
         for g in arb.k_grid_:  # the calibration trial whose intact motion sets h (by name: the user can look)
@@ -260,6 +265,8 @@ class EvidenceDiagnoser(Diagnoser):
                                        "fitted": {n: s.fitted for n, s in zip(names, self.sources_, strict=True)}}
         if self.window_alarm_ is not None:
             self.fit_report_["arbiter"]["window_alarm"] = self.window_alarm_.report_
+        elif getattr(self, "_window_alarm_off", None):
+            self.fit_report_["arbiter"]["window_alarm"] = {"off": self._window_alarm_off}
         self.reset()
 
     def carrying_weight(self, at_least: float = 0.05) -> list[str]:

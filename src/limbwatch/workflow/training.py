@@ -209,6 +209,11 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
             f"({false_alarms_per_hour:g}/h) does not set this level (it is the largest intact distance; the "
             f"target sets the per-limb CUSUM's, intact_alarm=cusum_z); "
             f"calibrated in {pair.calibrate_s:.1f} s")
+        n_feat = 8 * len(pair.diagnoser.intact_.channels_)
+        if arb["fit_windows"] < 10 * n_feat:
+            log(f"train: warning: the whole robot's covariance rests on {arb['fit_windows']} intact 1 s windows "
+                f"for {n_feat} features: it does not know the robot's motion yet (false alarms, losses missed). "
+                f"Give it more intact motion: an hour covering the robot's speeds and gaits")
     elif r.get("intact_only"):
         log(f"train: intact-only: alarm h {r['h']:.1f} for {false_alarms_per_hour:g} false alarm(s) per hour, "
             f"from {r['calibration_trials']} held-out intact trials ({60 * r['calibration_intact_motion_hours']:.1f} "
@@ -223,6 +228,11 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
         log(f"train: evidence arbiter: sources carrying weight (nats per std of their evidence): "
             f"{', '.join(carry) or 'none'}; ~0 weight: {', '.join(none) or 'none'}; confidence temperature "
             f"{arb['temperature']:.2f} (out of fold)")
+        wa = arb.get("window_alarm")
+        if wa is not None:
+            log("train: the robot window's alarm beside the test: " + (
+                f"off: {wa['off']}; give it more intact motion" if "off" in wa else
+                f"on: levels from {wa['level_from']}, robot {wa['levels'][0]:.1f}"))
         best = next((g for g in arb.get("k_grid", []) if g["k_nats"] == arb.get("k_nats")), None)
         if best is not None:
             md = best["median_delay_s"]
