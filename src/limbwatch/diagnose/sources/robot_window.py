@@ -238,13 +238,15 @@ class RobotWindowSource(EvidenceSource):
         # a limb with no record in any intact window (a three-legged layout) is not judged
         active = np.asarray([bool(np.any(X[:, j * 2 * C:(j + 1) * 2 * C] != 0.0)) for j in range(4)])
         peak = np.zeros(5)
+        cov = None
         if level_runs:
             cs = self._intact_windows(level_runs, [np.asarray([r.channels.index(n) for n in names])
                                                    for r in level_runs])
             Xc = np.concatenate(cs) if cs else np.zeros((0, 8 * C))
             if len(Xc) == 0:
                 return self
-            peak = self._distances(Xc, self._fit_cov(X, C), C).max(axis=0)
+            cov = self._fit_cov(X, C)
+            peak = self._distances(Xc, cov, C).max(axis=0)
             n_level = len(level_runs)
         else:
             fold = np.arange(len(xs)) % cfg.folds
@@ -258,7 +260,7 @@ class RobotWindowSource(EvidenceSource):
             n_level = len(xs)
             if not (peak > 0).all():
                 return self
-        m0, w0, ml, wl = self._fit_cov(X, C)
+        m0, w0, ml, wl = cov if cov is not None else self._fit_cov(X, C)
         self.mean0_, self.whiten0_, self.mean_l_, self.whiten_l_ = m0, w0, ml, wl
         self.levels_ = np.maximum(cfg.margin * peak, 1e-9)
         self.active_ = active
