@@ -254,7 +254,9 @@ def test_batch_and_stream_give_the_same_verdicts_and_the_json_round_trip_keeps_t
 def test_train_reports_which_sources_carry_weight(fitted):
     det, diag, _ = fitted
     rep = diag.fit_report_["arbiter"]
-    assert rep["kind"] == "evidence" and set(rep["weights"]) == set(CFG.evidence_sources)
+    # every configured source is weighed, but the robot window, left out (and said so) on these few trials
+    assert "per feature" in rep["robot_window_source_off"]
+    assert rep["kind"] == "evidence" and set(rep["weights"]) == set(CFG.evidence_sources) - {"robot_window"}
     assert "learned" in diag.carrying_weight() or "window" in diag.carrying_weight()
     # sources that cannot be fitted on these logs (no joint or current-ceiling channels) carry nothing
     for n, ok in rep["fitted"].items():

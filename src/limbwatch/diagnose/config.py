@@ -173,9 +173,11 @@ class DiagnoserConfig:
     # On by the development pools (seeds 20-22, half the hour calibrating): B2 11/22 -> 18/22 right (lost legs 1/6 ->
     # 6/6 named), Minitaur 12 -> 13, Aliengo 19 = 19; the B2's upright intact half hour 0 -> 14 false alarms
     arbiter_window_alarm: bool = True
-    # ... and only when its covariance rests on at least this many intact windows per feature (8 per channel): on
-    # bench_arbiter's development sets (the A1: 92 windows for 96 features, levels from 1 trial) the window alarm
-    # rang 31 times on 0.01 h of intact motion; the development pools with the hour have about 60 per feature
+    # ... and only when its covariance rests on at least this many intact windows per feature (8 per channel); so
+    # too the robot window among the sources (else it is left out): on bench_arbiter's development sets (the A1:
+    # 92 windows for 96 features, levels from 1 trial) the alarm rang 31 times on 0.01 h of intact motion and the
+    # source took the A1 21 -> 19 right, the Aliengo's confident wrong 1 -> 3; the development pools with half
+    # their hour have about 60 per feature (where the source took the Minitaur 8 -> 12)
     arbiter_window_min_per_feature: float = 10.0
     # Without fault labels (:func:`~.unlabeled.calibrate_intact`): "cusum_z" (a per-limb CUSUM of z, h by a false-alarm
     # target, the limb by the slow evidence's softmax) or "robot_window" (:mod:`.intact_arbiter`: the whole robot's

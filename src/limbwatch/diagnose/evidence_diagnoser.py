@@ -112,6 +112,23 @@ def _oof_levels(rs, fold: np.ndarray, names, only=None) -> list[np.ndarray]:
     return out
 
 
+def _robot_window_support(rs, classes) -> tuple[int, int]:
+    """(intact windows, whole-robot features) the robot window would be fitted on from these calibration runs."""
+    src = RobotWindowSource()
+    intact = [r for r, c in zip(rs, classes, strict=True) if c == 0]
+    if not intact:
+        return 0, 1
+    names = src._channels(intact[0].channels)
+    if not names or any(not set(names) <= set(r.channels) for r in intact):
+        return 0, 1
+    src.channels_ = names
+    n = 0
+    for r in intact:
+        _, e = src.windows(r)
+        n += int(len(e))
+    return n, 8 * len(names)
+
+
 def _class_of(f) -> int:
     """0 an intact trial, 1 + code the faulty limb."""
     c = f.condition
@@ -205,7 +222,7 @@ class EvidenceDiagnoser(Diagnoser):
     def _after_fit(self, runs, n_val: int | None = None) -> None:
         """Out-of-fold source levels on the calibration runs, then the arbiter's weights, temperature and ``h``."""
         self.arbiter_, self.sources_, self.window_alarm_ = None, [], None
-        self._window_alarm_off = None
+        self._window_alarm_off = self._window_source_off = None
         cfg = self.config
         if self.detection_ != "learned":  # no fault labels (or too few): the rules' arbiter runs
             self.fit_report_["arbiter"] = {"kind": "rules", "why": "no fault labels to weigh the sources on"}
@@ -215,6 +232,12 @@ class EvidenceDiagnoser(Diagnoser):
         classes = [_class_of(r.features) for r in rs]
         fold = calibration_folds(classes, cfg.arbiter_folds, cfg.arbiter_loto_max_trials, cfg.seed)
         names = list(cfg.evidence_sources)
+        if "robot_window" in names:  # the robot window on too few intact windows says more noise than evidence
+            n_win, n_feat = _robot_window_support(rs, classes)
+            if n_win < cfg.arbiter_window_min_per_feature * n_feat:
+                names.remove("robot_window")
+                self._window_source_off = (f"{n_win} intact windows for {n_feat} features "
+                                           f"(< {cfg.arbiter_window_min_per_feature:g} per feature)")
         oof = _oof_levels(rs, fold, names)
         labels, intact, dts = [], [], []
         usable = {j for j in range(4) if active[j]}
@@ -267,6 +290,8 @@ class EvidenceDiagnoser(Diagnoser):
             self.fit_report_["arbiter"]["window_alarm"] = self.window_alarm_.report_
         elif getattr(self, "_window_alarm_off", None):
             self.fit_report_["arbiter"]["window_alarm"] = {"off": self._window_alarm_off}
+        if getattr(self, "_window_source_off", None):
+            self.fit_report_["arbiter"]["robot_window_source_off"] = self._window_source_off
         self.reset()
 
     def carrying_weight(self, at_least: float = 0.05) -> list[str]:

@@ -228,6 +228,9 @@ def log_calibration(pair: FittedPair, false_alarms_per_hour: float, log: Callabl
         log(f"train: evidence arbiter: sources carrying weight (nats per std of their evidence): "
             f"{', '.join(carry) or 'none'}; ~0 weight: {', '.join(none) or 'none'}; confidence temperature "
             f"{arb['temperature']:.2f} (out of fold)")
+        if arb.get("robot_window_source_off"):
+            log(f"train: the robot window left out of the sources: {arb['robot_window_source_off']}; give it more "
+                f"intact motion")
         wa = arb.get("window_alarm")
         if wa is not None:
             log("train: the robot window's alarm beside the test: " + (
