@@ -96,8 +96,9 @@ VARIANTS = {
     "auto": ("rules, auto", "today's Diagnoser, the detector of each mode chosen out of fold on the other robots "
                             "(`--choice auto`)"),
     "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`) with today's "
-                                       "default detectors (`--choice defaults`) and defaults (since d92d541 the "
-                                       "robot window among its sources, and its alarm beside the test)"),
+                                       "default detectors (`--choice defaults`) and defaults (since ee62848 the "
+                                       "robot window among its sources, and its alarm beside the test, on >= 10 "
+                                       "intact windows per feature)"),
     "window": ("robot window, defaults", "the unlabeled path's default since f5ea56a (`intact_alarm=robot_window`): "
                                          "the whole robot's 1 s window distance, the limb at twice the runner-up's"),
     "rules-hour": ("rules, half hour calibrating", "today's Diagnoser and default detectors, half of the held-out "
