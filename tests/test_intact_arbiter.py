@@ -160,6 +160,19 @@ def test_intact_trials_stay_quiet_and_lost_limbs_alarm_never_a_wrong_limb(fitted
         wrong += v.limb is not None and v.limb is not f.condition.limb
     assert intact_ok == 4
     assert alarmed >= n_lost - 1 and wrong == 0, (alarmed, n_lost, wrong)
+    # the detector's scores still fill the assessment's per-limb summary (what `diagnose` prints as flagged)
+    lost = next(f for f in data[1] if not f.condition.is_intact)
+    per_limb = dict(diag.diagnose_trial(lost).per_limb)
+    assert per_limb and all(np.isfinite(e.score) for e in per_limb.values())
+    assert max(e.flagged_share for e in per_limb.values()) > 0.0
+
+
+def test_diagnose_says_what_an_intact_only_models_confidence_is(fitted):
+    from limbwatch.workflow.cli.diagnose import INTACT_LEGEND, LEGEND, legend_for
+
+    _, diag = fitted
+    assert legend_for(diag) is INTACT_LEGEND and "not a probability" in INTACT_LEGEND
+    assert legend_for(object()) is LEGEND
 
 
 def test_batch_and_stream_agree_and_the_model_round_trips(fitted, data, tmp_path):

@@ -309,6 +309,7 @@ class EvidenceDiagnoser(Diagnoser):
         channels, rate = (b[3], b[4]) if b is not None else (self._layout[0], self._layout[2])
         if self.intact_ is not None:
             self._state.arb = IntactState(self.intact_.start(channels, rate))
+            self._state.arb.alpha = np.ascontiguousarray(np.asarray(self._alpha, dtype=np.float64).reshape(-1))
             self._icfg = self._intact_config()
             return
         th = self.arbiter_.theta_
@@ -348,7 +349,7 @@ class EvidenceDiagnoser(Diagnoser):
 
     def _advance(self, scores, z, gate, present_share_ok, time_ms):
         if self.intact_ is not None:
-            v, conf = self._intact_tick(gate, present_share_ok)
+            v, conf = self._intact_tick(scores, z, gate, present_share_ok)
         elif self.arbiter_ is None:
             return super()._advance(scores, z, gate, present_share_ok, time_ms)
         else:
@@ -359,10 +360,14 @@ class EvidenceDiagnoser(Diagnoser):
         st.verdict = v
         return v, conf
 
-    def _intact_tick(self, gate, present_share_ok):
-        """One tick of the robot window and the intact arbiter: (verdict, confidence)."""
+    def _intact_tick(self, scores, z, gate, present_share_ok):
+        """One tick of the robot window and the intact arbiter: (verdict, confidence). The detector's scores feed
+        only the per-limb evidence summary of the assessment (each limb's flagged share), not the verdict."""
         st = self._state
         a = st.arb
+        if gate:
+            ev = st.evidence
+            _evidence_sums(ev.E, a.alpha, z, scores, self._thr, ev.n_upd, ev.sum_score, ev.n_scored, ev.n_flagged)
         if a.src is not None:
             values, present, codes = self._tick_inputs_intact(a)
             self.intact_.step(a.src, values, present, codes, bool(gate) and a.stump is None, None)

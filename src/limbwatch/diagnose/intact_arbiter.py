@@ -50,7 +50,7 @@ class IntactArbiterConfig:
 class IntactState:
     """One stream's decision state: the source's window, the run of abnormal windows, the alarm and its name."""
 
-    __slots__ = ("src", "run", "named", "conf", "p", "seen", "stump", "r", "k", "since")
+    __slots__ = ("src", "run", "named", "conf", "p", "seen", "stump", "r", "k", "since", "alpha")
 
     def __init__(self, src_state):
         self.src = src_state
@@ -63,6 +63,7 @@ class IntactState:
         self.r = np.zeros(5)
         self.k = 0  # batch: the tick index
         self.since = 0  # judged windows since the alarm
+        self.alpha = None  # the Diagnoser's EWMA weights (its per-limb evidence summary, not the verdict)
 
     @property
     def alarmed(self) -> bool:

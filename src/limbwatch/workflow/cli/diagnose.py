@@ -224,10 +224,16 @@ def _run_diagnose(args: argparse.Namespace) -> int:
         raise
     if diag_out is not None:
         diag_out.close()
-    return report_rows(out, args, failed)
+    return report_rows(out, args, failed, legend=legend_for(diagnoser))
 
 
-def report_rows(out: list[dict], args: argparse.Namespace, failed: int) -> int:
+def legend_for(diagnoser) -> str:
+    """The legend of a ``diagnose`` line for this Diagnoser (a model without fault labels says what its confidence
+    is: a share, not a probability)."""
+    return INTACT_LEGEND if getattr(diagnoser, "intact_", None) is not None else LEGEND
+
+
+def report_rows(out: list[dict], args: argparse.Namespace, failed: int, legend: str | None = None) -> int:
     """The results: ``--json`` (:func:`set_result`), a line per file that was judged, the right/wrong summary
     of the labelled ones and the legend; the exit code of ``failed`` inputs."""
     set_result(args, out)
@@ -249,7 +255,7 @@ def report_rows(out: list[dict], args: argparse.Namespace, failed: int) -> int:
                 line += (f"; on the {len(unseen)} the model was not trained or validated on: "
                          f"{len(unseen) - uw} right")
             print(line + (f"; WRONG: {', '.join(Path(r['file']).name for r in wrong)}" if wrong else ""))
-        print(LEGEND)
+        print(legend or LEGEND)
     return exit_code(failed)
 
 
@@ -257,6 +263,11 @@ def report_rows(out: list[dict], args: argparse.Namespace, failed: int) -> int:
 LEGEND = ("confidence: for N, 1.00 = no sign of a fault, 0.50 = the evidence at the alarm's threshold (or no "
           "motion to judge); for a limb, the probability the Diagnoser gives that limb. flagged: each limb's share "
           "of samples above its detector threshold (intact logs flag some; the verdict weighs them over time).")
+#: The legend for a model trained without fault labels (the robot window's alarm, docs/diagnosis.md).
+INTACT_LEGEND = ("confidence (a model trained on intact logs only): for N, 0.50 = the whole robot's window at its alarm "
+                 "level, higher the further below it; for a limb, its share of the four limbs' window ratios, "
+                 "not a probability (no fault label calibrates one); unknown = an alarm whose limb cannot be told. "
+                 "flagged: each limb's share of samples above its detector threshold (the verdict does not read it).")
 
 
 def gait_meaning(gait: str) -> str:
