@@ -85,7 +85,8 @@ def test_readme_walkthrough_runs_on_bags(tmp_path, monkeypatch, capsys):
     for r in results:  # each line says what to do and what the confidence means
         assert r["expected"] in ("N", "LF", "RF", "LB", "RB")
     assert "keep the normal gait" in text or "switch to" in text
-    assert "confidence: for N, 1.00 = no sign of a fault" in text
+    # trained on intact logs only: the legend says its limb confidence is a share of the window ratios
+    assert "confidence (a model trained on intact logs only)" in text and "not a probability" in text
     assert re.search(r"\d+ of 17 labelled file\(s\) right", text)
     # trained on intact logs alone, it names every lost limb of these synthetic bags (none of them seen), and the
     # intact bag it was not trained or validated on stays N; 4 intact bags were its training and validation
