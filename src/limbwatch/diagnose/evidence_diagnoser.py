@@ -369,14 +369,15 @@ class EvidenceDiagnoser(Diagnoser):
             ev = st.evidence
             _evidence_sums(ev.E, a.alpha, z, scores, self._thr, ev.n_upd, ev.sum_score, ev.n_scored, ev.n_flagged)
         if a.src is not None:
-            values, present, codes = self._tick_inputs_intact(a)
+            values, present, codes = self._tick_rows(a)
             self.intact_.step(a.src, values, present, codes, bool(gate) and a.stump is None, None)
             intact_tick(a, a.src.judged, a.src.ratio, self._icfg)
         st.post = a.p[1:]
         st.alarmed = a.alarmed or a.stump is not None
         return intact_verdict(a, present_share_ok, self._icfg)
 
-    def _tick_inputs_intact(self, a):
+    def _tick_rows(self, a):
+        """(values, present, codes) of this tick: the batch trial's row ``a.k`` (then the next), or the stream's."""
         b = self._batch
         if b is not None:
             k = a.k
@@ -388,13 +389,7 @@ class EvidenceDiagnoser(Diagnoser):
         """One tick of the sources, the arbiter, the sequential test and the lock: (verdict, confidence)."""
         st = self._state
         a = st.arb
-        b = self._batch
-        if b is not None:
-            k = a.k
-            a.k += 1
-            values, present, codes = b[0][k], b[1][k], b[2]
-        else:
-            values, present, codes = self._tick_values, self._tick_present, st.codes
+        values, present, codes = self._tick_rows(a)
         g = gate and a.stump is None  # a told tripod: the weighted sources stand still
         levels, states = a.levels, a.states
         for i, src in enumerate(self.sources_):

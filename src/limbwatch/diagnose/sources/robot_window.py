@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from limbwatch.diagnose.sources.base import EvidenceSource, Run
-from limbwatch.diagnose.sources.window import WindowSource, ring_update
+from limbwatch.diagnose.sources.window import WindowRing, WindowSource, limb_arrays, ring_update, whitener
 
 
 @dataclass(frozen=True)
@@ -56,27 +56,19 @@ class RobotWindowConfig:
             raise ValueError("folds must be >= 2")
 
 
-class RobotWindowState:
-    """One stream's window: the ring and its running sums, the gate's ring, the last judged window's ratios."""
+class RobotWindowState(WindowRing):
+    """One stream's window (:class:`~.window.WindowRing`), the gate's ring, the last judged window's ratios."""
 
-    __slots__ = ("ring", "okr", "pos", "s1", "s2", "n", "gring", "cnt", "idx", "W", "hop", "need", "feat",
-                 "work", "ratio", "level", "judged")
+    __slots__ = ("gring", "cnt", "hop", "need", "feat", "work", "ratio", "judged")
 
     def __init__(self, W: int, hop: int, need: int, C: int, idx: np.ndarray):
-        self.W, self.hop, self.need = W, hop, need
-        self.ring = np.zeros((W, 4, C))
-        self.okr = np.zeros((W, 4, C))
-        self.pos = 0
-        self.s1 = np.zeros((4, C))
-        self.s2 = np.zeros((4, C))
-        self.n = np.zeros((4, C))
+        super().__init__(W, C, idx)
+        self.hop, self.need = hop, need
         self.gring = np.zeros(W, dtype=np.int64)
         self.cnt = np.zeros(2, dtype=np.int64)  # ticks seen, gated ticks in the ring
-        self.idx = idx
         self.feat = np.zeros(8 * C)
         self.work = np.zeros(8 * C)
         self.ratio = np.zeros(5)  # the last judged window's r0 (the robot) and r_j (array order)
-        self.level = np.zeros(4)
         self.judged = False  # this tick judged a window
 
 
@@ -132,18 +124,6 @@ def robot_window_step(values, present, codes, idx, ring, okr, pos, s1, s2, n, gr
     return nxt, True
 
 
-def _whiten(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mean, W) of a Ledoit-Wolf fit on ``X`` standardised: ``d2 = ||W (x - mean)||^2``."""
-    from sklearn.covariance import LedoitWolf
-
-    mu, sd = X.mean(axis=0), X.std(axis=0)
-    sd = np.where(sd > 1e-9, sd, 1.0)
-    lw = LedoitWolf().fit((X - mu) / sd)
-    prec = np.linalg.pinv(lw.covariance_)
-    w, V = np.linalg.eigh((prec + prec.T) / 2)
-    return mu, (V * np.sqrt(np.maximum(w, 0.0))).T / sd
-
-
 def _d2(X: np.ndarray, mu: np.ndarray, W: np.ndarray) -> np.ndarray:
     return (((X - mu) @ W.T) ** 2).sum(axis=1)
 
@@ -167,13 +147,7 @@ class RobotWindowSource(EvidenceSource):
         g = run.features.grid
         T, C = g.n_ticks, len(idx)
         W, hop, need = self._ticks(run.rate_hz)
-        x = np.zeros((T, 4, C))
-        ok = np.zeros((T, 4, C))
-        for r, lb in enumerate(g.limbs):
-            v = g.values[:, r][:, idx].astype(np.float64)
-            good = g.present[:, r][:, None] & np.isfinite(v)
-            x[:, lb.code] = np.where(good, v, 0.0)
-            ok[:, lb.code] = good
+        x, ok = limb_arrays(g, idx)
         ends = np.arange(W - 1, T, hop)
         if ends.size == 0:
             return np.zeros((0, 8 * C)), np.zeros(0, dtype=np.int64)
@@ -202,10 +176,10 @@ class RobotWindowSource(EvidenceSource):
 
     def _fit_cov(self, X: np.ndarray, C: int):
         X = X[np.linspace(0, len(X) - 1, min(len(X), self.config.max_fit_samples)).astype(int)]
-        m0, w0 = _whiten(X)
+        m0, w0 = whitener(X)
         ml, wl = [], []
         for j in range(4):
-            mj, wj = _whiten(X[:, j * 2 * C:(j + 1) * 2 * C])
+            mj, wj = whitener(X[:, j * 2 * C:(j + 1) * 2 * C])
             ml.append(mj)
             wl.append(wj)
         return m0, w0, np.stack(ml), np.stack(wl)

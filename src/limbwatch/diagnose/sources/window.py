@@ -32,8 +32,11 @@ class WindowConfig:
     min_samples: int = 20  # fewer intact windows of a limb: the limb is not judged
 
 
-class _State:
-    __slots__ = ("W", "ring", "okr", "pos", "s1", "s2", "n", "level", "idx", "work")
+class WindowRing:
+    """A stream's trailing window of ``W`` ticks of ``C`` channels per limb: the ring (:func:`ring_update`), its
+    running sums, the channels ``idx`` it reads, and the per-limb level the source last gave."""
+
+    __slots__ = ("W", "ring", "okr", "pos", "s1", "s2", "n", "level", "idx")
 
     def __init__(self, W: int, C: int, idx: np.ndarray):
         self.W = W
@@ -45,7 +48,40 @@ class _State:
         self.n = np.zeros((4, C))
         self.level = np.zeros(4)
         self.idx = idx
+
+
+class _State(WindowRing):
+    __slots__ = ("work",)
+
+    def __init__(self, W: int, C: int, idx: np.ndarray):
+        super().__init__(W, C, idx)
         self.work = np.zeros(2 * C)
+
+
+def limb_arrays(grid, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(values (T, 4, C), present (T, 4, C)) of the channels ``idx`` in array order: 0 and False where a limb has no
+    record or a value is not finite (what :func:`ring_update` adds, tick by tick)."""
+    T = grid.n_ticks
+    x = np.zeros((T, 4, len(idx)))
+    ok = np.zeros((T, 4, len(idx)))
+    for r, lb in enumerate(grid.limbs):
+        v = grid.values[:, r][:, idx]
+        good = grid.present[:, r][:, None] & np.isfinite(v)
+        x[:, lb.code] = np.where(good, v, 0.0)
+        ok[:, lb.code] = good
+    return x, ok
+
+
+def whitener(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, W) of a Ledoit-Wolf covariance fitted on ``X`` standardised: ``d2 = ||W (x - mean)||^2``."""
+    from sklearn.covariance import LedoitWolf
+
+    mu, sd = X.mean(axis=0), X.std(axis=0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    lw = LedoitWolf().fit((X - mu) / sd)
+    prec = np.linalg.pinv(lw.covariance_)
+    w, V = np.linalg.eigh((prec + prec.T) / 2)
+    return mu, (V * np.sqrt(np.maximum(w, 0.0))).T / sd
 
 
 def window_features(s1: np.ndarray, s2: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -130,14 +166,7 @@ class WindowSource(EvidenceSource):
         """(T, 4, 2C) the window features after every tick (cumulative sums; what the tick loop keeps)."""
         g = run.features.grid
         T = g.n_ticks
-        C = len(idx)
-        x = np.zeros((T, 4, C))
-        ok = np.zeros((T, 4, C))
-        for r, lb in enumerate(g.limbs):
-            v = g.values[:, r][:, idx]
-            good = g.present[:, r][:, None] & np.isfinite(v)
-            x[:, lb.code] = np.where(good, v, 0.0)
-            ok[:, lb.code] = good
+        x, ok = limb_arrays(g, idx)
         W = max(2, int(round(self.config.window_s * run.rate_hz)))
 
         def wsum(a):
@@ -181,8 +210,6 @@ class WindowSource(EvidenceSource):
             for j in range(4):
                 f = F[sel, j]
                 feats[j].append(f[np.isfinite(f).all(axis=1)])
-        from sklearn.covariance import LedoitWolf
-
         D = 2 * len(names)
         self.mean_ = np.zeros((4, D))
         self.whiten_ = np.zeros((4, D, D))
@@ -193,12 +220,7 @@ class WindowSource(EvidenceSource):
             if len(X) < cfg.min_samples:
                 continue
             X = X[np.linspace(0, len(X) - 1, min(len(X), cfg.max_samples_per_limb)).astype(int)]
-            mu, sd = X.mean(axis=0), X.std(axis=0)
-            sd = np.where(sd > 1e-9, sd, 1.0)
-            lw = LedoitWolf().fit((X - mu) / sd)
-            prec = np.linalg.pinv(lw.covariance_)
-            w, V = np.linalg.eigh((prec + prec.T) / 2)
-            Wm = (V * np.sqrt(np.maximum(w, 0.0))).T / sd  # d2 = ||Wm (f - mu)||^2
+            mu, Wm = whitener(X)  # d2 = ||Wm (f - mu)||^2
             d2 = (((X - mu) @ Wm.T) ** 2).sum(axis=1)
             self.mean_[j], self.whiten_[j] = mu, Wm
             self.scale_[j] = max(float(np.median(d2)), 1e-9)
@@ -269,4 +291,5 @@ class WindowSource(EvidenceSource):
         self._contiguous()
 
 
-__all__ = ["WindowConfig", "WindowSource", "ring_update", "window_features"]
+__all__ = ["WindowConfig", "WindowRing", "WindowSource", "limb_arrays", "ring_update", "whitener",
+           "window_features"]
