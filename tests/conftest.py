@@ -64,6 +64,20 @@ def default_model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory)
 
 
 @pytest.fixture(scope="session")
+def rules_model(quick_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """:func:`default_model` with the rules' arbiter (``DiagnoserConfig(arbiter="rules")``): the tests of the rules
+    themselves (the loss signature's rule 8, the one-call fast path), which the default arbiter no longer runs."""
+    from limbwatch.diagnose import DiagnoserConfig
+    from limbwatch.workflow.defaults import DEFAULT_MODEL
+    from limbwatch.workflow.model import train_model
+
+    out = tmp_path_factory.mktemp("rules_model") / DEFAULT_MODEL
+    train_model(quick_dataset, out, model=DEFAULT_MODEL, seed=0, log=lambda m: None,
+                diagnoser=DiagnoserConfig(arbiter="rules"))
+    return out
+
+
+@pytest.fixture(scope="session")
 def midrun_heldout(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Eight short mid-run lost-limb trials (two per limb; the quadrupedal controller keeps pronking after
     the loss, no switch), simulator seed 23: no model trained on the `quick` data (seed 0) has seen them.
@@ -142,4 +156,15 @@ def a1_model(a1_train: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     out = tmp_path_factory.mktemp("a1k_model") / "model"
     assert main(["train", str(a1_train), "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def a1_rules_model(a1_train: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """:func:`a1_model` with the rules' arbiter (``train --arbiter rules``): the tests of rules 9 and 10 (the joint
+    signature, the current ceiling) as the rules run them; the default arbiter weighs them as sources."""
+    from limbwatch.cli import main
+
+    out = tmp_path_factory.mktemp("a1k_rules_model") / "model"
+    assert main(["train", str(a1_train), "--out", str(out), "--seed", "0", "--arbiter", "rules"]) == 0
     return out

@@ -133,12 +133,12 @@ def test_every_weak_minitaur_motor_of_another_seed_is_named_and_no_intact_trial_
             assert first is cond.limb, named
 
 
-def test_the_diagnoser_saves_and_loads_it(a1_model):
+def test_the_diagnoser_saves_and_loads_it(a1_rules_model):
     from limbwatch.diagnose.diagnoser import Diagnoser
     from limbwatch.errors import ModelError
     from limbwatch.workflow.model import Model
 
-    d = Model.load(a1_model).diagnoser
+    d = Model.load(a1_rules_model).diagnoser
     # the test's A1 trials are 2.5 s of gait, short of the ceiling's 10 s: it has no levels there; fitted here
     assert d.ceiling_ is None and d.fit_report_["ceiling"] is None
     chans = ("hip_current_A", "thigh_current_A", "calf_current_A")
@@ -198,7 +198,7 @@ def test_it_fires_after_confirm_evaluations_in_a_row_and_the_kind_then_holds_wea
     assert _with_ceiling((FaultKind.LOST,), ss, Verdict.RF, (FaultKind.LOST,)) == (FaultKind.LOST,)
 
 
-def test_batch_and_stream_agree_with_the_ceiling_on(a1_model, train_f, judged_f):
+def test_batch_and_stream_agree_with_the_ceiling_on(a1_rules_model, train_f, judged_f):
     """The A1 test trials are too short for the default 10 s: the ceiling is fitted here with 1 s on the training
     seed's intact trials, then a judged weak trial runs through the Diagnoser in batch and tick by tick."""
     from limbwatch.diagnose.rules._runs import before_fault as _before_fault
@@ -206,7 +206,7 @@ def test_batch_and_stream_agree_with_the_ceiling_on(a1_model, train_f, judged_f)
     from limbwatch.diagnose.trace import VERDICT_CODE
     from limbwatch.workflow.model import Model
 
-    d = Model.load(a1_model).diagnoser
+    d = Model.load(a1_rules_model).diagnoser
     chans = ("hip_current_A", "thigh_current_A", "calf_current_A")
     rows = []
     for f in train_f:
@@ -283,7 +283,7 @@ def test_an_older_folder_without_a_half_life_counts_since_the_start():
 
 
 @pytest.mark.parametrize("over_learned", [True, False])
-def test_the_ceiling_replaces_only_a_limb_the_learned_isolation_locked(a1_model, over_learned):
+def test_the_ceiling_replaces_only_a_limb_the_learned_isolation_locked(a1_rules_model, over_learned):
     """The learned isolation's run of ticks locks a limb in; the ceiling naming another limb replaces it (the
     per-sample detectors name a weak A1 knee's diagonal partner), unless ``over_learned`` is off. A limb locked in
     by rules 8-9 or the controller (``lock_in``) stays, and so does the same limb."""
@@ -295,7 +295,7 @@ def test_the_ceiling_replaces_only_a_limb_the_learned_isolation_locked(a1_model,
     from limbwatch.verdict import Verdict
     from limbwatch.workflow.model import Model
 
-    d = Model.load(a1_model).diagnoser
+    d = Model.load(a1_rules_model).diagnoser
     d.ceiling_ = CeilingTest(over_learned=over_learned)
     fire = lambda limb: d._fire(SimpleNamespace(fired=None), limb, unless_locked=True,  # noqa: E731
                                 over_learned=d.ceiling_.over_learned)

@@ -16,11 +16,15 @@ import pytest
 
 from limbwatch.diagnose.config import DiagnoserConfig
 from limbwatch.trial import Trial
+from limbwatch.verdict import Verdict
 
 RATES_HZ = (60.0, 100.0, 200.0, 500.0)
 #: The alarm of the same motion at another rate may move by this much (s): the ticks of a window round to the
 #: rate, and a resampled tick falls between two of the 60 Hz log's.
 ONSET_TOL_S = 0.1
+#: A verdict at least this confident at 60 Hz must be the same at every rate (the evidence arbiter's posterior:
+#: a limb is named at 0.5, so a verdict near it may fall to ``unknown`` when the samples change)
+FIRM = 0.6
 
 
 def _resampled(trial: Trial, rate_hz: float) -> Trial:
@@ -60,14 +64,22 @@ def judged(default_model, midrun_heldout):
 
 
 def test_the_same_motion_at_any_rate_gives_the_same_verdict_and_onset(judged):
+    """The same verdict at every rate, but for a marginal limb (named below ``FIRM``: the posterior near the naming
+    level, which the resampled samples move by a few hundredths) and ``unknown``, which may trade places; never
+    another limb, never N against an alarm. The alarm, at every rate, within ``ONSET_TOL_S`` of the 60 Hz one."""
     _, out = judged
     assert len(out) == 8
-    alarmed = 0
+    alarmed = firm = 0
     for name, rows in out.items():
         (_, _, ref), *others = rows
         alarmed += ref.alarm_time_ms is not None
+        firm += ref.confidence >= FIRM
         for rate, _, a in others:
-            assert a.verdict is ref.verdict, (name, rate, ref.verdict, a.verdict)
+            if a.verdict is not ref.verdict:  # only a marginal limb and unknown may trade places
+                pair = {ref.verdict, a.verdict}
+                named = ref if ref.verdict.limb is not None else a
+                assert Verdict.UNKNOWN in pair and named.verdict.limb is not None and named.confidence < FIRM, (
+                    name, rate, ref.verdict, ref.confidence, a.verdict, a.confidence)
             if ref.alarm_time_ms is None:
                 assert a.alarm_time_ms is None, (name, rate)
             else:
@@ -75,6 +87,7 @@ def test_the_same_motion_at_any_rate_gives_the_same_verdict_and_onset(judged):
                 assert abs(a.alarm_time_ms - ref.alarm_time_ms) / 1000.0 <= ONSET_TOL_S, (
                     name, rate, ref.alarm_time_ms, a.alarm_time_ms)
     assert alarmed >= 1  # else the onsets above compared nothing
+    assert firm >= 2  # else the verdicts above were compared loosely only
 
 
 def test_the_stream_at_another_rate_gives_the_batch_verdict(judged):

@@ -560,3 +560,31 @@ def test_train_says_what_sets_the_alarm_level_and_warns_when_no_fault_is_caught(
     lines = []
     log_calibration(FittedPair(det, blind, 0.0, 0.0), 1.0, lines.append)
     assert any("warning" in ln and chosen[0]["h_set_by"] in ln for ln in lines)
+
+
+def test_a_told_tripod_is_the_verdict_and_stays_locked_when_the_controller_then_stands(fitted):
+    """Hard evidence first: told a tripod without RF, the verdict is RF at the told confidence and the weighed
+    sources stand still; the controller then standing (told no tripod) does not undo it (only evidence against it
+    over ``arbiter_release_s`` would; here half a second follows). A fresh stream forgets it."""
+    from limbwatch.diagnose.sources.gait import GaitSource
+    from limbwatch.verdict import Gait
+
+    det, diag, (tr, va, te) = fitted
+    f = next(x for x in te if x.condition.is_intact)
+    told = GaitSource().config.told_confidence
+    diag.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
+    diag.reset()
+    ticks = list(f.grid.ticks())
+    diag.set_gait(Gait.PRONK)
+    before = [diag.update_one(t).verdict for t in ticks[:60]]
+    assert set(before) <= {Verdict.N}
+    diag.set_gait(Gait.TRIPOD_NO_RF)
+    levels = diag.stream_state.arb.levels.copy()
+    during = [diag.update_one(t) for t in ticks[60:120]]
+    assert {a.verdict for a in during} == {Verdict.RF} and all(a.confidence == told for a in during)
+    np.testing.assert_array_equal(diag.stream_state.arb.levels, levels)  # the sources stood still
+    diag.set_gait(Gait.STAND)
+    after = [diag.update_one(t) for t in ticks[120:150]]
+    assert {a.verdict for a in after} == {Verdict.RF} and all(a.confidence == told for a in after)
+    diag.reset()
+    assert diag.update_one(ticks[0]).verdict is Verdict.N

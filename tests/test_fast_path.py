@@ -68,7 +68,7 @@ def test_batch_stream_and_the_numpy_reference_agree(fitted, kind):
     from limbwatch.diagnose._reference import NumpyReferenceDiagnoser
 
     det, tr, va, te = fitted
-    d = Diagnoser(det, DiagnoserConfig(classifier=kind)).fit(tr, val=va)
+    d = Diagnoser(det, DiagnoserConfig(classifier=kind, arbiter="rules")).fit(tr, val=va)
     assert d.detection_ == "learned" and d.classifier_.kind == kind
     ref = NumpyReferenceDiagnoser.of(d)
     # equality, not accuracy, is checked: any trial with a mid-run fault serves
@@ -327,7 +327,7 @@ def test_the_one_call_tick_equals_the_separate_calls_exactly(fitted, kind, monke
     from limbwatch.diagnose import DiagnoserConfig
 
     det, tr, va, te = fitted
-    one = Diagnoser(det, DiagnoserConfig(classifier=kind)).fit(tr, val=va)
+    one = Diagnoser(det, DiagnoserConfig(classifier=kind, arbiter="rules")).fit(tr, val=va)
     sep = Diagnoser.from_dict(det, one.to_dict())
     sep._stream_scorer()
     sep._fused = None  # the separate calls

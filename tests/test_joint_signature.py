@@ -105,8 +105,8 @@ def _named(d, feats):
     return {f.name: d.diagnose_trial(f).verdict.limb for f in feats}
 
 
-def test_every_lost_lower_and_locked_limb_of_another_seed_is_named(a1_model, judged_f):
-    d = Model.load(a1_model).diagnoser
+def test_every_lost_lower_and_locked_limb_of_another_seed_is_named(a1_rules_model, judged_f):
+    d = Model.load(a1_rules_model).diagnoser
     assert d.joint_signature_ is not None
     faults = [f for f in judged_f if trial_kind(f) in (FaultKind.LOST, FaultKind.LOWER, FaultKind.LOCKED)]
     assert len(faults) == 12
@@ -120,8 +120,8 @@ def test_every_lost_lower_and_locked_limb_of_another_seed_is_named(a1_model, jud
     assert sum(before[f.name] is f.condition.limb for f in faults) < len(faults)
 
 
-def test_intact_trials_of_another_seed_raise_no_joint_signature(a1_model, judged_f):
-    d = Model.load(a1_model).diagnoser
+def test_intact_trials_of_another_seed_raise_no_joint_signature(a1_rules_model, judged_f):
+    d = Model.load(a1_rules_model).diagnoser
     intact = [f for f in judged_f if f.condition.is_intact]
     assert len(intact) == 4
     for f in intact:
@@ -132,10 +132,10 @@ def test_intact_trials_of_another_seed_raise_no_joint_signature(a1_model, judged
     d.reset()
 
 
-def test_batch_and_stream_agree(a1_model, judged_f):
+def test_batch_and_stream_agree(a1_rules_model, judged_f):
     from limbwatch.diagnose.trace import VERDICT_CODE
 
-    d = Model.load(a1_model).diagnoser
+    d = Model.load(a1_rules_model).diagnoser
     for f in [f for f in judged_f if trial_kind(f) in (FaultKind.LOCKED, FaultKind.LOWER)][:2]:
         batch = d.diagnose_trial(f).trace.verdict
         d.set_stream_layout(f.grid.channels, f.grid.motion, f.grid.rate_hz)
@@ -145,10 +145,10 @@ def test_batch_and_stream_agree(a1_model, judged_f):
     d.reset()
 
 
-def test_a_model_folder_without_it_loads_and_a_damaged_one_is_refused(a1_model):
+def test_a_model_folder_without_it_loads_and_a_damaged_one_is_refused(a1_rules_model):
     from limbwatch.diagnose.diagnoser import Diagnoser
 
-    d = Model.load(a1_model).diagnoser
+    d = Model.load(a1_rules_model).diagnoser
     state = d.to_dict()
     state["state"].pop("joint_signature")
     assert Diagnoser.from_dict(d.detector, state).joint_signature_ is None

@@ -464,6 +464,9 @@ def test_the_layout_plots_what_the_server_publishes(capsys, live_run):
     kinds = {k.split("!")[0] for k in lay["configById"]}
     assert {"Plot", "DiagnosticSummary", "DiagnosticStatusPanel"} <= kinds
     ev = json.loads(live_run["good"].got[EVIDENCE_TOPIC][-1][1])
+    # the statistic is the Diagnoser's own (it rose on the way to the run's fault verdict; it read the rules'
+    # test, 0 throughout, under the evidence arbiter until 2026-12-24)
+    assert max(json.loads(m[1])["statistic"] for m in live_run["good"].got[EVIDENCE_TOPIC]) > 0.0
     paths = [p["value"] for c in lay["configById"].values() for p in c.get("paths", [])]
     assert len(paths) >= 12
     for p in paths:  # every plotted path is a number in the messages the server sends
@@ -472,7 +475,7 @@ def test_the_layout_plots_what_the_server_publishes(capsys, live_run):
         v = ev
         for k in field.split("."):
             v = v[k]
-        assert isinstance(v, float), p
+        assert isinstance(v, (int, float)) and not isinstance(v, bool), p  # a JSON number (0 is printed 0)
     assert all(p in paths for p in (f"{EVIDENCE_TOPIC}.limbs.{lb}.evidence" for lb in ("LF", "RF", "LB", "RB")))
     assert lay["configById"]["DiagnosticSummary!diag"]["topicToRender"] == DIAGNOSTICS_TOPIC
     assert main(["layout", "--viewer"]) == 0

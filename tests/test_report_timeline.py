@@ -180,7 +180,7 @@ def _check_midrun_timeline(diag, f):
     np.testing.assert_array_equal(d.extension_m[:, lost], g.values[:, j, g.channel_index("position_m")])
     assert d.verdict[-1] == a.verdict.value == f.condition.value
     assert d.alarm_time_s is not None and d.alarm_time_s >= d.fault_time_s
-    k = int(np.searchsorted(d.time_s, d.alarm_time_s))
+    k = int(np.searchsorted(d.time_s, d.alarm_time_s - 1e-9))  # the alarm's tick (its time and the axis's: 1 ulp)
     assert d.verdict[k - 1] == "N" and d.verdict[k] != "N" and d.statistic[k] > 1.0 >= d.statistic[:k].max()
     assert f.condition.value in a.verdict.value and "lost at" in d.title
 

@@ -96,10 +96,12 @@ def test_levels_per_gait_the_alarm_and_a_round_trip():
 
 
 @pytest.fixture(scope="module")
-def model(default_model: Path):
+def model(rules_model: Path):
+    """The default model with the rules' arbiter: these are the tests of rule 8 (the evidence arbiter weighs the
+    signature as a source: tests/test_evidence_arbiter.py, tests/test_batch_stream_monitor.py)."""
     from limbwatch.workflow.model import Model
 
-    return Model.load(default_model)
+    return Model.load(rules_model)
 
 
 @pytest.fixture(scope="module")

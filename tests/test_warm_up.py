@@ -40,16 +40,20 @@ from limbwatch.diagnose import _kernels as K
 from limbwatch.stream import ManualClock, Monitor
 m = lw.Model.load({str(default_model)!r})
 d = m.diagnoser
+from limbwatch.diagnose import arbiter as A0
 assert not any(k.signatures for k in (K.tick_inputs, K.gate_raw, K.tick_z, K.learned_step, K.fused_forest_tick,
-                                     FK.level_stacked_scores))
+                                     FK.level_stacked_scores, A0.arbiter_tick))
 Monitor(d, clock=ManualClock())
-if d.detector.name == "iforest" and d.detection_ == "learned":  # the default configuration: one call a tick
+if getattr(d, "arbiter_", None) is not None:  # the evidence arbiter: the separate calls and its own tick
+    from limbwatch.diagnose import arbiter as A, evidence_diagnoser as ED
+    used = [K.tick_inputs, K.gate_raw, K.tick_z, A.arbiter_tick, ED._evidence_sums]
+elif d.detector.name == "iforest" and d.detection_ == "learned":  # the rules' default: one call a tick
     used = [K.fused_forest_tick]
 else:
     used = [K.tick_inputs, K.gate_raw, K.tick_z] + ([K.learned_step] if d.detection_ == "learned" else [])
 missing = [k.__name__ for k in used if not k.signatures]
 assert not missing, missing
-print("ok", d.detection_)
+print("ok", d.detection_, type(d).__name__)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

@@ -154,7 +154,7 @@ class DiagnoserConfig:
     # The arbiter (issue 27, docs/diagnosis.md "The evidence arbiter"): "rules" (the rules 1-10 above, their call
     # order the precedence) or "evidence" (every source gives per-limb evidence, :mod:`.arbiter` weighs them out of
     # fold into one calibrated posterior; without fault labels it falls back to "rules")
-    arbiter: str = "rules"
+    arbiter: str = "evidence"
     # robot_window (each limb's 1 s window distance over its own intact maximum) added after the development pools
     # (seeds 20-22, half the hour calibrating): Minitaur 8/19 -> 12/19 right, Aliengo and B2 unchanged
     evidence_sources: tuple[str, ...] = ("learned", "window", "robot_window", "loss_signature", "joint_signature",
@@ -168,6 +168,10 @@ class DiagnoserConfig:
     arbiter_h_margin: float = 1.5
     arbiter_h_min_nat_s: float = 0.5
     arbiter_centre: bool = False  # the arbiter weighs each source's levels less their mean over the limbs
+    # the gait the calibration trials are taken to be told, for the sources that judge only a told gait (the loss
+    # signature: the pronk's quadrupedal levels): their weight is what they say when the controller tells the
+    # gait (``monitor --gait pronk``, the closed loop); None: weighed not told (weight 0, as before 2026-12-24)
+    arbiter_calibration_gait: str | None = "pronk"
     # labelled: the robot window's alarm (below, fitted on the calibration trials' intact windows) stands beside the
     # arbiter's test: an alarm when either rings; the limb from the posterior, else the window's own rule, else unknown.
     # On by the development pools (seeds 20-22, half the hour calibrating): B2 11/22 -> 18/22 right (lost legs 1/6 ->
@@ -207,6 +211,11 @@ class DiagnoserConfig:
             raise ValueError("uncalibrated_h_over_h_min must be > 0")
         if self.arbiter not in ("rules", "evidence"):
             raise ValueError("arbiter must be 'rules' or 'evidence'")
+        if self.arbiter_calibration_gait is not None:
+            from limbwatch.verdict import Gait
+
+            if self.arbiter_calibration_gait not in {g.value for g in Gait}:
+                raise ValueError(f"arbiter_calibration_gait must be None or a gait: {sorted(g.value for g in Gait)}")
         if self.intact_alarm not in ("cusum_z", "robot_window"):
             raise ValueError("intact_alarm must be 'cusum_z' or 'robot_window'")
         if self.intact_confirm_windows < 1 or not self.intact_separation >= 1 or not self.intact_name_within_s > 0:

@@ -257,9 +257,16 @@ def format_diagnosis(report: Mapping) -> str:
     r = report
     L = []
     dg = r["diagnoser"]
+    arb = (dg.get("fit_report") or {}).get("arbiter") or {}
+    if arb.get("kind") == "evidence":  # the evidence arbiter: its own test and the sources it weighs
+        w = [n for n, v in arb.get("weights", {}).items() if v.get("norm", 0.0) >= 0.05]
+        how = f"evidence arbiter, h {arb['h_nat_s']:.2f} nat-s, sources weighed: {', '.join(w) or 'none'}"
+    elif arb.get("kind") == "intact":
+        how = "intact arbiter (the robot's 1 s window, no fault labels)"
+    else:
+        how = f"rules, CUSUM h {dg['h']:.1f}, isolation {dg['isolation']}"
     L.append(f"diagnosis: model {r['model']} on {r['n_trials']} trials "
-             f"({', '.join(f'{k} {v}' for k, v in r['trials_by_condition'].items())}); "
-             f"CUSUM h {dg['h']:.1f}, isolation {dg['isolation']}")
+             f"({', '.join(f'{k} {v}' for k, v in r['trials_by_condition'].items())}); {how}")
     L.append("per sample (%)      " + "".join(f"{lb:>16s}" for lb in r["per_sample"]["per_limb"]))
     L.append("  detector TNR/TPR  " + "".join(f"{_p(v['tnr'])} / {_p(v['tpr'])}  "
                                               for v in r["per_sample"]["per_limb"].values()))

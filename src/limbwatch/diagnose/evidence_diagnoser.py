@@ -28,9 +28,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from limbwatch.diagnose.arbiter import ST_ALARMED, ST_L, ST_LOCKED, ArbiterConfig, StackedArbiter, arbiter_tick, \
+from limbwatch.diagnose.arbiter import ST_ALARMED, ST_CONTRA_S, ST_L, ST_LOCKED, ArbiterConfig, StackedArbiter, arbiter_tick, \
     decision_state, named_limb
 from limbwatch.diagnose.calibration import tick_labels
+from limbwatch.diagnose.config import same_rate
 from limbwatch.diagnose.diagnoser import Diagnoser
 from limbwatch.diagnose.intact_arbiter import IntactArbiterConfig, IntactState, intact_tick, intact_verdict
 from limbwatch.diagnose.sources import SOURCES, Run
@@ -38,7 +39,7 @@ from limbwatch.diagnose.sources.gait import GaitSource
 from limbwatch.diagnose.sources.robot_window import RobotWindowConfig, RobotWindowSource
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
-from limbwatch.verdict import Verdict
+from limbwatch.verdict import Gait, Verdict
 
 _LIMB_VERDICT = tuple(Verdict.of(lb) for lb in ARRAY_ORDER)
 _TOLD_CONFIDENCE = GaitSource().config.told_confidence
@@ -47,7 +48,7 @@ _TOLD_CONFIDENCE = GaitSource().config.told_confidence
 class _ArbiterState:
     """One stream's state of the evidence arbiter (sources' states, levels, statistic, alarm, lock)."""
 
-    __slots__ = ("states", "levels", "dec", "k", "dt", "gait", "stump", "p", "seen", "alpha", "wa")
+    __slots__ = ("states", "levels", "dec", "k", "dt", "gait", "stump", "told", "p", "seen", "alpha", "wa")
 
     def __init__(self, sources, channels, rate_hz, weighed=None):
         # a source the arbiter gives no weight at all (every role 0) cannot move the posterior: it is not run
@@ -59,6 +60,7 @@ class _ArbiterState:
         self.dt = 1.0 / rate_hz
         self.gait = GaitSource().fit([]).start(channels, rate_hz)
         self.stump = None
+        self.told = -1  # the limb a told tripod locked in (kept when the controller then stands), else -1
         self.p = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
         self.seen = False
         self.wa = None  # the robot window's alarm beside the arbiter's test (``arbiter_window_alarm``)
@@ -89,9 +91,9 @@ def _evidence_sums(E, alpha, z, scores, thr, n_upd, sum_score, n_scored, n_flagg
     return any_ok
 
 
-def _oof_levels(rs, fold: np.ndarray, names, only=None) -> list[np.ndarray]:
+def _oof_levels(rs, fold: np.ndarray, names, only=None, told=None) -> list[np.ndarray]:
     """Per run (T, S, 4) the sources' levels from sources refitted without the run's fold (zeros for a run not in
-    ``only``, when given).
+    ``only``, when given), every run told the gait ``told`` (None: not told).
 
     Leaving one trial out gives the weights and the temperature levels as strong as the final sources' (fitted on
     every calibration trial), but an intact trial held out alone still has its near twins (the same speed, the
@@ -108,7 +110,7 @@ def _oof_levels(rs, fold: np.ndarray, names, only=None) -> list[np.ndarray]:
         fitted = [SOURCES[n]().fit(tr) for n in names]
         for i in held:
             for s, src in enumerate(fitted):
-                out[i][:, s] = src.levels(rs[i]) if src.fitted else 0.0
+                out[i][:, s] = src.levels(rs[i], told) if src.fitted else 0.0
     return out
 
 
@@ -238,7 +240,11 @@ class EvidenceDiagnoser(Diagnoser):
                 names.remove("robot_window")
                 self._window_source_off = (f"{n_win} intact windows for {n_feat} features "
                                            f"(< {cfg.arbiter_window_min_per_feature:g} per feature)")
-        oof = _oof_levels(rs, fold, names)
+        # the sources that judge only a told gait (the loss signature) are weighed on the calibration trials told
+        # ``arbiter_calibration_gait`` (the pronk): their weight is then what they say when the controller tells
+        # it (``monitor --gait``, the closed loop); not told, their level is 0 and they move nothing
+        told = Gait(cfg.arbiter_calibration_gait) if cfg.arbiter_calibration_gait is not None else None
+        oof = _oof_levels(rs, fold, names, told=told)
         labels, intact, dts = [], [], []
         usable = {j for j in range(4) if active[j]}
         for r in rs:
@@ -255,7 +261,7 @@ class EvidenceDiagnoser(Diagnoser):
         if len(rs) > cfg.arbiter_folds and int(fold.max()) + 1 == len(rs):
             # left one trial out: the alarm level comes from coarser folds (see :func:`_oof_levels`)
             hf = calibration_folds(classes, cfg.arbiter_folds, 0, cfg.seed)
-            h_levels = _oof_levels(rs, hf, names, only=[bool(it.any()) for it in intact])
+            h_levels = _oof_levels(rs, hf, names, only=[bool(it.any()) for it in intact], told=told)
         arb = StackedArbiter(self._arbiter_config()).fit(oof, labels, names, active, fold, dts, intact,
                                                          h_levels=h_levels)
         self.sources_ = [SOURCES[n]().fit(rs) for n in names]
@@ -307,6 +313,12 @@ class EvidenceDiagnoser(Diagnoser):
             return
         b = getattr(self, "_batch", None)
         channels, rate = (b[3], b[4]) if b is not None else (self._layout[0], self._layout[2])
+        # a trial's measured rate (60.00025 Hz) and a stream's nominal one (60) are one rate: the calibration
+        # data's, so that batch and stream accumulate the same seconds per tick (the lock's confirm and release
+        # holds, the test's nat-seconds) and agree tick for tick, as the rules' ticks do (:func:`same_rate`)
+        fit_rate = getattr(self, "rate_hz_", None)
+        if fit_rate is not None and same_rate(rate, fit_rate):
+            rate = float(fit_rate)
         if self.intact_ is not None:
             self._state.arb = IntactState(self.intact_.start(channels, rate))
             self._state.arb.alpha = np.ascontiguousarray(np.asarray(self._alpha, dtype=np.float64).reshape(-1))
@@ -417,7 +429,9 @@ class EvidenceDiagnoser(Diagnoser):
         st.alarmed = alarmed = dec[ST_ALARMED] > 0.0 or (wa is not None and wa.alarmed)
         locked = int(dec[ST_LOCKED])
         if locked >= 0:
-            return _LIMB_VERDICT[locked], float(p[1 + locked])
+            # the limb the controller told stays the verdict, at the told confidence, until evidence releases it
+            return _LIMB_VERDICT[locked], _TOLD_CONFIDENCE if locked == a.told else float(p[1 + locked])
+        a.told = -1
         if not present_share_ok:
             return Verdict.UNKNOWN, 0.0
         if alarmed:
@@ -445,6 +459,13 @@ class EvidenceDiagnoser(Diagnoser):
         st.gait = gait
         stump = gait.missing_limb if gait is not None else None
         st.arb.stump = stump if stump is not None and self.normaliser_.active_[stump.code] else None
+        if st.arb.stump is not None:  # the controller's word is a lock: a later stand or stop does not undo it
+            if self.intact_ is not None:
+                st.arb.named, st.arb.conf = stump.code, _TOLD_CONFIDENCE
+            else:
+                d = st.arb.dec
+                d[ST_ALARMED], d[ST_LOCKED], d[ST_CONTRA_S] = 1.0, float(stump.code), 0.0
+                st.arb.told = stump.code
         if self.intact_ is not None:
             return
         for src, s in zip(self.sources_, st.arb.states, strict=True):

@@ -406,7 +406,7 @@ class LivePublisher:
                 k = n[c]
                 limb_args += (post[c], ssum[c] / k if k else nan, last[c] if last is not None else nan, thr[c],
                               "true" if pres[j] else "false")
-            args[2] = sc.sequential_.statistic(st.L, st.S)
+            args[2] = sc.statistic()  # the Diagnoser's own (the rules' test or the evidence arbiter's)
         else:  # another scorer: what its assessment says
             per = a.per_limb
             limb_args = []

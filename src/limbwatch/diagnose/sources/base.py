@@ -85,14 +85,17 @@ class EvidenceSource:
              z: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def levels(self, run: Run) -> np.ndarray:
-        """(T, 4) the level after each tick: the tick loop (:meth:`step`) over the trial."""
+    def levels(self, run: Run, gait=None) -> np.ndarray:
+        """(T, 4) the level after each tick: the tick loop (:meth:`step`) over the trial; ``gait``: the gait the
+        controller tells from the first tick (a source with ``set_gait`` judges it; None: not told)."""
         g = run.features.grid
         T = g.n_ticks
         out = np.zeros((T, 4))
         state = self.start(run.channels, run.rate_hz) if self.fitted else None
         if state is None:
             return out
+        if gait is not None and hasattr(self, "set_gait"):
+            self.set_gait(state, gait)
         codes = run.codes
         for k in range(T):
             out[k] = self.step(state, g.values[k], g.present[k], codes, bool(run.gate[k]), run.z[k])

@@ -111,7 +111,7 @@ class LearnedSource(EvidenceSource):
             out[:, code] = np.clip(lg[:, r] - lg[:, clf.n_row], -c, c)
         return out
 
-    def levels(self, run: Run) -> np.ndarray:
+    def levels(self, run: Run, gait=None) -> np.ndarray:  # judges no gait: ``gait`` is ignored
         """Vectorised: the EWMAs of a whole trial, the logits at every tick, held before the first update."""
         T = len(run.z)
         if not self.fitted or T == 0:

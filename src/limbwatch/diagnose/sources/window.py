@@ -261,7 +261,7 @@ class WindowSource(EvidenceSource):
                                 float(self.config.clip_nats), state.level, state.work)
         return state.level
 
-    def levels(self, run: Run) -> np.ndarray:
+    def levels(self, run: Run, gait=None) -> np.ndarray:  # judges no gait: ``gait`` is ignored
         """Vectorised: the window features of every tick from cumulative sums, the level at the gated ticks, held
         between them (a test holds it equal to the tick loop)."""
         T = run.features.grid.n_ticks
