@@ -3,7 +3,8 @@ and the reference row on the same splits.
 
 ``limbwatch compare POOL --holdout robot --choice defaults --reference --intact-hours HOURS`` in-process:
 today's defaults (``iforest`` labelled and zero-shot, ``winstats`` unlabeled) and the default Diagnoser (the
-"before" of issue 27), judged per held-out robot, and the reference row on the same splits. The pool is
+evidence arbiter since e1c0d08; the "before" of issue 27, the rules, is ``--diagnoser-option arbiter=rules``),
+judged per held-out robot, and the reference row on the same splits. The pool is
 ``$LIMBWATCH_BENCH_POOL`` (and its intact hours ``$LIMBWATCH_BENCH_POOL_HOURS``) or
 ``bench-data/pool`` (+ ``bench-data/pool-hours``), built once by :func:`build_pool`: for every robot the
 simulator knows, two seeds of its small preset merged into ``POOL/<robot>/`` (so that every limb x kind has
@@ -13,7 +14,7 @@ two trials and the labelled half has one of each) and its ``intact-hour`` preset
 (``compare POOL --holdout robot --choice defaults --robots R1,R2 --reference --intact-hours HOURS --json
 PART.json``: with no choice run, a part needs only its robots and those of their layout), merged.
 ``$LIMBWATCH_BENCH_POOL_RUNS``: a JSON file naming several such runs, each a *variant* of the protocol on the same
-splits (:func:`load_runs`): ``rules`` (``--choice defaults``: the before of the evidence arbiter), ``auto``
+splits (:func:`load_runs`): ``rules`` (``--diagnoser-option arbiter=rules``: the before), ``auto``
 (``--choice auto``) and ``evidence`` (``--diagnoser-option arbiter=evidence``), with their command lines, wall and
 CPU times, the commit, and the intact hours' simulations: the section then gives every variant's rows side by side
 with the reference row, the goals each misses, the auto choice's choices (and ``--holdout controller`` runs).
@@ -91,11 +92,13 @@ def _paths() -> tuple[Path, Path]:
 
 #: The variants of the protocol the section reports, in their table order: (key, label, what it is).
 VARIANTS = {
-    "rules": ("rules, defaults", "today's Diagnoser (the rules arbiter) with today's default detectors "
-                                 "(`--choice defaults`): the before of the redesign"),
+    "rules": ("rules, defaults", "the rules Diagnoser (the default arbiter until e1c0d08: `--choice defaults`; "
+                                 "since, `--diagnoser-option arbiter=rules`) with today's default detectors: the "
+                                 "before of the redesign"),
     "auto": ("rules, auto", "today's Diagnoser, the detector of each mode chosen out of fold on the other robots "
                             "(`--choice auto`)"),
-    "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`) with today's "
+    "evidence": ("evidence, defaults", "the evidence arbiter (`--diagnoser-option arbiter=evidence`; the default "
+                                       "since e1c0d08) with today's "
                                        "default detectors (`--choice defaults`) and defaults (since ee62848 the "
                                        "robot window among its sources, and its alarm beside the test, on >= 10 "
                                        "intact windows per feature)"),

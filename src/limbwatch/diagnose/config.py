@@ -151,9 +151,10 @@ class DiagnoserConfig:
     ceiling_min_current_a: float = 2.0  # a motor whose 99.5th percentile is below this (a stump) is not judged
     ceiling_every_s: float = 0.5  # one evaluation every this much motion
     ceiling_plateau_below: float = 0.8  # plateaus count only below this x the largest intact current
-    # The arbiter (issue 27, docs/diagnosis.md "The evidence arbiter"): "rules" (the rules 1-10 above, their call
-    # order the precedence) or "evidence" (every source gives per-limb evidence, :mod:`.arbiter` weighs them out of
-    # fold into one calibrated posterior; without fault labels it falls back to "rules")
+    # The arbiter (issue 27, docs/diagnosis.md "The evidence arbiter"): "evidence" (the default since 2026-12-24:
+    # every source gives per-limb evidence, :mod:`.arbiter` weighs them out of fold into one calibrated posterior;
+    # without fault labels, the intact arbiter of ``intact_alarm``) or "rules" (the rules 1-10 above, their call
+    # order the precedence: the default before, and what older model folders run)
     arbiter: str = "evidence"
     # robot_window (each limb's 1 s window distance over its own intact maximum) added after the development pools
     # (seeds 20-22, half the hour calibrating): Minitaur 8/19 -> 12/19 right, Aliengo and B2 unchanged

@@ -68,9 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="intact-only with --intact-alarm cusum_z: the false-alarm target per hour of intact motion "
                         "(default 1)")
     p.add_argument("--arbiter", choices=("rules", "evidence"), default=None,
-                   help="the Diagnoser's arbiter (default: DiagnoserConfig's): rules (the rules in order) or "
-                        "evidence (every source weighed out of fold into one calibrated posterior; "
-                        "docs/diagnosis.md)")
+                   help="the Diagnoser's arbiter: evidence (the default: every source weighed out of fold into "
+                        "one calibrated posterior; docs/diagnosis.md) or rules (the rules in order, the default "
+                        "before 2026-12-24)")
     add_json(p, "the model written: its folder, name and each limb's threshold")
     p.set_defaults(func=_run_train)
 
