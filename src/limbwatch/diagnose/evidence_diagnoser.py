@@ -28,8 +28,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from limbwatch.diagnose.arbiter import ST_ALARMED, ST_CONTRA_S, ST_L, ST_LOCKED, ArbiterConfig, StackedArbiter, arbiter_tick, \
-    decision_state, named_limb
+from limbwatch.diagnose.arbiter import ST_ALARMED, ST_CONTRA_S, ST_L, ST_LOCKED, ArbiterConfig, StackedArbiter, \
+    arbiter_tick, decision_state, named_limb
 from limbwatch.diagnose.calibration import tick_labels
 from limbwatch.diagnose.config import same_rate
 from limbwatch.diagnose.diagnoser import Diagnoser
