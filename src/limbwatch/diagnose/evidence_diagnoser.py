@@ -37,6 +37,7 @@ from limbwatch.diagnose.intact_arbiter import IntactArbiterConfig, IntactState, 
 from limbwatch.diagnose.sources import SOURCES, Run
 from limbwatch.diagnose.sources.gait import GaitSource
 from limbwatch.diagnose.sources.robot_window import RobotWindowConfig, RobotWindowSource
+from limbwatch.diagnose.sources.window import shared_channels
 from limbwatch.errors import ModelError
 from limbwatch.limbs import ARRAY_ORDER
 from limbwatch.verdict import Gait, Verdict
@@ -120,8 +121,8 @@ def _robot_window_support(rs, classes) -> tuple[int, int]:
     intact = [r for r, c in zip(rs, classes, strict=True) if c == 0]
     if not intact:
         return 0, 1
-    names = src._channels(intact[0].channels)
-    if not names or any(not set(names) <= set(r.channels) for r in intact):
+    names = shared_channels(intact)
+    if names is None:
         return 0, 1
     src.channels_ = names
     n = 0

@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from limbwatch.diagnose.sources.base import EvidenceSource, Run
-from limbwatch.diagnose.sources.window import WindowRing, WindowSource, limb_arrays, ring_update, whitener
+from limbwatch.diagnose.sources.window import WindowRing, limb_arrays, ring_update, shared_channels, whitener
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,6 @@ class RobotWindowSource(EvidenceSource):
     name = "robot_window"
     config_class = RobotWindowConfig
 
-    _channels = staticmethod(WindowSource._channels)
 
     def _ticks(self, rate_hz: float) -> tuple[int, int, int]:
         """(window, hop, gated ticks needed) at a rate."""
@@ -197,11 +196,8 @@ class RobotWindowSource(EvidenceSource):
     def fit_split(self, runs: Sequence[Run], level_runs: Sequence[Run] | None) -> RobotWindowSource:
         """Covariances on ``runs``' intact windows, levels on ``level_runs``' (None: out of fold over ``runs``)."""
         self.fitted_ = False
-        every = list(runs) + list(level_runs or [])
-        if not every:
-            return self
-        names = self._channels(every[0].channels)
-        if not names or any(not set(names) <= set(r.channels) for r in every):
+        names = shared_channels(list(runs) + list(level_runs or []))
+        if names is None:
             return self
         cfg = self.config
         C = len(names)

@@ -154,13 +154,25 @@ def window_step(values, present, codes, idx, ring, okr, pos, s1, s2, n, gate, me
     return nxt
 
 
+def window_channels(names: Sequence[str]) -> tuple[str, ...]:
+    """The channels the window sources read: every one but the excluded (:data:`_EXCLUDE`)."""
+    return tuple(n for n in names if not any(n.lower().startswith(e) for e in _EXCLUDE))
+
+
+def shared_channels(runs: Sequence[Run]) -> tuple[str, ...] | None:
+    """The window channels of the first run, when it has any and every run has them all; else None (a window
+    source is then not fitted on these runs)."""
+    if not runs:
+        return None
+    names = window_channels(runs[0].channels)
+    if not names or any(not set(names) <= set(r.channels) for r in runs):
+        return None
+    return names
+
+
 class WindowSource(EvidenceSource):
     name = "window"
     config_class = WindowConfig
-
-    @staticmethod
-    def _channels(names: Sequence[str]) -> tuple[str, ...]:
-        return tuple(n for n in names if not any(n.lower().startswith(e) for e in _EXCLUDE))
 
     def _window_trace(self, run: Run, idx: np.ndarray) -> np.ndarray:
         """(T, 4, 2C) the window features after every tick (cumulative sums; what the tick loop keeps)."""
@@ -180,10 +192,8 @@ class WindowSource(EvidenceSource):
         """(channels, per run (run, window features (T, 4, 2C), window ticks, fit stride in ticks)) of the
         calibration runs, one run's features at a time; None when the first run has no channel to read or
         another run lacks one of them (the source is then not fitted)."""
-        if not runs:
-            return None
-        names = self._channels(runs[0].channels)
-        if not names or any(not set(names) <= set(r.channels) for r in runs):
+        names = shared_channels(runs)
+        if names is None:
             return None
         cfg = self.config
 
